@@ -1,0 +1,229 @@
+"""WGS84 geometry, vectorised over numpy arrays.
+
+Frames and units used throughout radalign:
+
+* geodetic: ``lat_deg``, ``lon_deg`` (WGS84), ``h_m`` height above the ellipsoid;
+* ECEF: ``x_m, y_m, z_m`` Earth-centred Earth-fixed (WGS84);
+* ENU: east, north, up metres in the tangent plane at a reference point;
+* radar polar: ``range_m`` slant range from the antenna, ``azimuth_deg`` clockwise
+  from true north in the antenna's local tangent plane, and the target's
+  ellipsoidal height ``alt_m`` (a radar measures no elevation: it is solved from
+  the height, exactly, on the ellipsoid).
+
+Every function broadcasts its arguments, so a site may be a scalar or one value
+per plot.  No flat-Earth or single-radius-sphere shortcut is taken anywhere: at
+400 km the Earth's curvature differs with azimuth by enough to move a plot tens
+of metres.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+WGS84_A_M = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+WGS84_B_M = WGS84_A_M * (1.0 - WGS84_F)
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)            # first eccentricity squared
+WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)         # second eccentricity squared
+
+_DEG = np.pi / 180.0
+
+
+def geodetic_to_ecef(lat_deg, lon_deg, h_m):
+    """Geodetic (deg, deg, m above ellipsoid) -> ECEF metres, exact."""
+    lat = np.asarray(lat_deg, dtype=float) * _DEG
+    lon = np.asarray(lon_deg, dtype=float) * _DEG
+    h = np.asarray(h_m, dtype=float)
+    slat, clat = np.sin(lat), np.cos(lat)
+    n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * slat * slat)
+    x = (n + h) * clat * np.cos(lon)
+    y = (n + h) * clat * np.sin(lon)
+    z = (n * (1.0 - WGS84_E2) + h) * slat
+    return x, y, z
+
+
+def ecef_to_geodetic(x_m, y_m, z_m):
+    """ECEF metres -> geodetic (lat_deg, lon_deg, h_m).
+
+    Bowring's parametric-latitude start followed by two Newton refinements of
+    the latitude; exact to well below a micrometre in height and 1e-12 deg for
+    any point between the Earth's centre region and GEO (far beyond aircraft).
+    """
+    x = np.asarray(x_m, dtype=float)
+    y = np.asarray(y_m, dtype=float)
+    z = np.asarray(z_m, dtype=float)
+    p = np.hypot(x, y)
+    lon = np.arctan2(y, x)
+    # Bowring (1976) start: already accurate to ~1e-9 rad near the surface.
+    beta = np.arctan2(WGS84_A_M * z, WGS84_B_M * p)
+    sb, cb = np.sin(beta), np.cos(beta)
+    lat = np.arctan2(z + WGS84_EP2 * WGS84_B_M * sb ** 3,
+                     p - WGS84_E2 * WGS84_A_M * cb ** 3)
+    for _ in range(2):
+        # One more Bowring step from the current latitude (fixed-point on beta).
+        beta = np.arctan2((1.0 - WGS84_F) * np.sin(lat), np.cos(lat))
+        sb, cb = np.sin(beta), np.cos(beta)
+        lat = np.arctan2(z + WGS84_EP2 * WGS84_B_M * sb ** 3,
+                         p - WGS84_E2 * WGS84_A_M * cb ** 3)
+    slat, clat = np.sin(lat), np.cos(lat)
+    n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * slat * slat)
+    # Height along the normal; this form stays exact at the poles and equator.
+    h = p * clat + z * slat - WGS84_A_M * WGS84_A_M / n
+    return lat / _DEG, lon / _DEG, h
+
+
+def enu_basis(lat_deg, lon_deg):
+    """Unit vectors (east, north, up) in ECEF at the given geodetic point.
+
+    Returns three arrays of shape ``(..., 3)``.
+    """
+    lat = np.asarray(lat_deg, dtype=float) * _DEG
+    lon = np.asarray(lon_deg, dtype=float) * _DEG
+    slat, clat = np.sin(lat), np.cos(lat)
+    slon, clon = np.sin(lon), np.cos(lon)
+    zero = np.zeros_like(slat * slon)
+    east = np.stack([-slon + zero, clon + zero, zero], axis=-1)
+    north = np.stack([-slat * clon, -slat * slon, clat + zero], axis=-1)
+    up = np.stack([clat * clon, clat * slon, slat + zero], axis=-1)
+    return east, north, up
+
+
+def ecef_to_enu(x_m, y_m, z_m, lat0_deg, lon0_deg, h0_m):
+    """ECEF metres -> ENU metres at the reference point (lat0, lon0, h0)."""
+    x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
+    dx = np.asarray(x_m, dtype=float) - x0
+    dy = np.asarray(y_m, dtype=float) - y0
+    dz = np.asarray(z_m, dtype=float) - z0
+    e, n, u = enu_basis(lat0_deg, lon0_deg)
+    east = e[..., 0] * dx + e[..., 1] * dy + e[..., 2] * dz
+    north = n[..., 0] * dx + n[..., 1] * dy + n[..., 2] * dz
+    up = u[..., 0] * dx + u[..., 1] * dy + u[..., 2] * dz
+    return east, north, up
+
+
+def enu_to_ecef(east_m, north_m, up_m, lat0_deg, lon0_deg, h0_m):
+    """ENU metres at (lat0, lon0, h0) -> ECEF metres."""
+    x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
+    e, n, u = enu_basis(lat0_deg, lon0_deg)
+    east = np.asarray(east_m, dtype=float)
+    north = np.asarray(north_m, dtype=float)
+    up = np.asarray(up_m, dtype=float)
+    x = x0 + e[..., 0] * east + n[..., 0] * north + u[..., 0] * up
+    y = y0 + e[..., 1] * east + n[..., 1] * north + u[..., 1] * up
+    z = z0 + e[..., 2] * east + n[..., 2] * north + u[..., 2] * up
+    return x, y, z
+
+
+def ellipsoid_height(x_m, y_m, z_m):
+    """Ellipsoidal height (m) of ECEF points, without trigonometric functions.
+
+    One Bowring step from the parametric latitude, done algebraically; for
+    points within 50 km of the surface its error is far below a micrometre
+    (checked against :func:`ecef_to_geodetic` in the tests).  Used in the hot
+    loop that solves a plot's elevation.
+    """
+    x = np.asarray(x_m, dtype=float)
+    y = np.asarray(y_m, dtype=float)
+    z = np.asarray(z_m, dtype=float)
+    p = np.sqrt(x * x + y * y)
+    t = (WGS84_A_M * z) / (WGS84_B_M * p)
+    cb = 1.0 / np.sqrt(1.0 + t * t)
+    sb = t * cb
+    num = z + WGS84_EP2 * WGS84_B_M * sb * sb * sb
+    den = p - WGS84_E2 * WGS84_A_M * cb * cb * cb
+    inv = 1.0 / np.sqrt(num * num + den * den)
+    slat = num * inv
+    clat = den * inv
+    return p * clat + z * slat - WGS84_A_M * np.sqrt(1.0 - WGS84_E2 * slat * slat)
+
+
+class SiteFrames:
+    """Per-radar constants for fast polar -> ECEF of many plots of few radars.
+
+    ``SiteFrames(lat_deg, lon_deg, h_m)`` takes one value per radar;
+    :meth:`polar_to_ecef` then takes a radar index per plot.
+    """
+
+    def __init__(self, lat_deg, lon_deg, h_m):
+        self.lat_deg = np.atleast_1d(np.asarray(lat_deg, dtype=float))
+        self.lon_deg = np.atleast_1d(np.asarray(lon_deg, dtype=float))
+        self.h_m = np.atleast_1d(np.asarray(h_m, dtype=float))
+        self.ecef = np.stack(geodetic_to_ecef(self.lat_deg, self.lon_deg, self.h_m), axis=-1)
+        self.east, self.north, self.up = enu_basis(self.lat_deg, self.lon_deg)
+        slat = np.sin(self.lat_deg * _DEG)
+        w2 = 1.0 - WGS84_E2 * slat * slat
+        self.inv_n = np.sqrt(w2) / WGS84_A_M                               # 1 / prime vertical radius
+        self.inv_m = (w2 * np.sqrt(w2)) / (WGS84_A_M * (1.0 - WGS84_E2))   # 1 / meridian radius
+
+    def polar_to_ecef(self, idx, range_m, azimuth_deg, alt_m, iterations: int = 2):
+        """ECEF (x, y, z) of plots of radars ``idx`` (see :func:`polar_to_ecef`)."""
+        idx = np.asarray(idx)
+        r = np.asarray(range_m, dtype=float)
+        az = np.asarray(azimuth_deg, dtype=float) * _DEG
+        h = np.asarray(alt_m, dtype=float)
+        h0 = self.h_m[idx]
+        saz, caz = np.sin(az), np.cos(az)
+        r_euler = 1.0 / (caz * caz * self.inv_m[idx] + saz * saz * self.inv_n[idx])
+        rs = r_euler + h0
+        rt = r_euler + h
+        sin_el = np.clip((rt * rt - rs * rs - r * r) / (2.0 * r * rs), -1.0, 1.0)
+        e, n, u = self.east[idx], self.north[idx], self.up[idx]
+        o = self.ecef[idx]
+        hx = saz * e[:, 0] + caz * n[:, 0]
+        hy = saz * e[:, 1] + caz * n[:, 1]
+        hz = saz * e[:, 2] + caz * n[:, 2]
+        ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
+        gain = rt / (r * rs)
+        for it in range(iterations + 1):
+            c_el = np.sqrt(np.maximum(0.0, 1.0 - sin_el * sin_el))
+            px = o[:, 0] + r * (c_el * hx + sin_el * ux)
+            py = o[:, 1] + r * (c_el * hy + sin_el * uy)
+            pz = o[:, 2] + r * (c_el * hz + sin_el * uz)
+            if it == iterations:
+                break
+            # Newton on the exact height; the Euler-sphere start is within metres.
+            sin_el = sin_el - (ellipsoid_height(px, py, pz) - h) * gain
+        bad = np.abs(h - h0) > r
+        if np.any(bad):
+            px, py, pz = (np.where(bad, np.nan, v) for v in (px, py, pz))
+        return px, py, pz
+
+
+def polar_to_ecef(site_lat_deg, site_lon_deg, site_h_m, range_m, azimuth_deg, alt_m):
+    """Radar polar (slant range, azimuth, target height) -> ECEF metres.
+
+    The elevation angle is the unknown: it is solved so that the point at
+    ``range_m`` along the ray has ellipsoidal height ``alt_m``.  Start from the
+    sphere of the Euler radius of curvature in the plot's azimuth, then Newton
+    on the exact ellipsoidal height.  Where no elevation reaches the height
+    (range shorter than the height difference) the result is NaN.
+    """
+    lat0, lon0, h0, r, az, h = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (site_lat_deg, site_lon_deg, site_h_m,
+                                                range_m, azimuth_deg, alt_m)))
+    shape = r.shape
+    frames = SiteFrames(lat0.ravel(), lon0.ravel(), h0.ravel())
+    idx = np.arange(r.size)
+    x, y, z = frames.polar_to_ecef(idx, r.ravel(), az.ravel(), h.ravel())
+    return x.reshape(shape), y.reshape(shape), z.reshape(shape)
+
+
+def polar_to_geodetic(site_lat_deg, site_lon_deg, site_h_m, range_m, azimuth_deg, alt_m):
+    """Radar polar -> geodetic (lat_deg, lon_deg, h_m); see :func:`polar_to_ecef`."""
+    x, y, z = polar_to_ecef(site_lat_deg, site_lon_deg, site_h_m, range_m, azimuth_deg, alt_m)
+    return ecef_to_geodetic(x, y, z)
+
+
+def ecef_to_polar(site_lat_deg, site_lon_deg, site_h_m, x_m, y_m, z_m):
+    """ECEF metres -> radar polar (range_m, azimuth_deg in [0, 360), elevation_deg)."""
+    east, north, up = ecef_to_enu(x_m, y_m, z_m, site_lat_deg, site_lon_deg, site_h_m)
+    rng = np.sqrt(east * east + north * north + up * up)
+    az = np.mod(np.arctan2(east, north) / _DEG, 360.0)
+    az = np.where(az >= 360.0, 0.0, az)
+    el = np.arctan2(up, np.hypot(east, north)) / _DEG
+    return rng, az, el
+
+
+def geodetic_to_polar(site_lat_deg, site_lon_deg, site_h_m, lat_deg, lon_deg, h_m):
+    """Geodetic -> radar polar (range_m, azimuth_deg, elevation_deg)."""
+    x, y, z = geodetic_to_ecef(lat_deg, lon_deg, h_m)
+    return ecef_to_polar(site_lat_deg, site_lon_deg, site_h_m, x, y, z)

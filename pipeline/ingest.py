@@ -1,0 +1,330 @@
+"""Ingest stage: plot archives and radar sites into the store.
+
+Entry point: :func:`ingest`.  Each file is loaded in one transaction and
+recorded in ``ingested_files`` with its SHA-256; loading the same content again
+adds nothing.  Every refused row lands in ``rejected_plots`` with a reason.  A
+file that cannot be read at all (unknown type, unreadable, a required column
+missing) raises :class:`InputError` before anything is written.
+
+Time stamps: TIMESTAMP WITH TIME ZONE values are converted to UTC; naive
+TIMESTAMP values and text without an offset are taken as UTC; numbers are
+seconds since 1970-01-01 UTC.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import glob
+import hashlib
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+
+from . import geodesy, sites as sites_mod, sqlfiles
+from .errors import InputError
+from .store import connect, interruptible, transaction, utcnow
+
+TABULAR_SUFFIXES = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv", ".csv.gz": "csv"}
+
+# Every contract column, with the type an absent one gets.
+CONTRACT_COLUMNS = {
+    "radar_id": "VARCHAR", "aircraft_id": "VARCHAR", "time": "TIMESTAMP",
+    "range_m": "DOUBLE", "azimuth_deg": "DOUBLE", "altitude_m": "DOUBLE",
+    "lat_deg": "DOUBLE", "lon_deg": "DOUBLE",
+    "associable": "BOOLEAN", "mode_3a": "VARCHAR", "track_number": "INTEGER",
+    "report_type": "VARCHAR",
+}
+
+# The only expressions that may stand for {time_expr} in sql/ingest/canonical.sql.
+_TIME_EXPRESSIONS = {
+    "timestamp": "CAST(time AS TIMESTAMP)",
+    "timestamptz": "CAST(time AS TIMESTAMP)",  # the session is UTC
+    "number": "make_timestamp(CAST(round(TRY_CAST(time AS DOUBLE) * 1e6) AS BIGINT))",
+    "text": ("coalesce(CAST(TRY_CAST(time AS TIMESTAMPTZ) AS TIMESTAMP), "
+             "make_timestamp(CAST(round(TRY_CAST(time AS DOUBLE) * 1e6) AS BIGINT)))"),
+}
+
+@dataclass
+class FileResult:
+    """What happened to one input file."""
+
+    path: str
+    status: str                  # "loaded" or "already ingested"
+    format: str
+    file_id: int | None = None
+    rows_read: int = 0
+    rows_stored: int = 0
+    rows_rejected: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+    notes: dict[str, int] = field(default_factory=dict)   # e.g. skipped ASTERIX blocks
+
+
+@dataclass
+class IngestSummary:
+    files: list[FileResult]
+    sites_loaded: int
+
+    @property
+    def rows_stored(self) -> int:
+        return sum(f.rows_stored for f in self.files)
+
+    @property
+    def rows_rejected(self) -> int:
+        return sum(f.rows_rejected for f in self.files)
+
+    def reasons(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for f in self.files:
+            for k, v in f.reasons.items():
+                out[k] = out.get(k, 0) + v
+        return out
+
+
+def expand_paths(patterns: list[str]) -> list[Path]:
+    """Expand glob patterns; a literal path that does not exist is an error."""
+    out: list[Path] = []
+    for pattern in patterns:
+        if glob.has_magic(pattern):
+            matches = sorted(glob.glob(pattern, recursive=True))
+            if not matches:
+                raise InputError(f"{pattern}: no file matches this pattern")
+            out.extend(Path(m) for m in matches if os.path.isfile(m))
+        else:
+            path = Path(pattern)
+            if not path.is_file():
+                raise InputError(f"{pattern}: no such file")
+            out.append(path)
+    seen, unique = set(), []
+    for p in out:
+        key = p.resolve()
+        if key not in seen:
+            seen.add(key)
+            unique.append(p)
+    return unique
+
+
+def file_format(path: Path) -> str:
+    """'parquet', 'csv' or 'asterix' from the file name; InputError otherwise."""
+    name = path.name.lower()
+    for suffix, fmt in TABULAR_SUFFIXES.items():
+        if name.endswith(suffix):
+            return fmt
+    from . import asterix  # imported lazily: only ASTERIX users need its library
+    if asterix.is_asterix_path(path):
+        return "asterix"
+    raise InputError(f"{path}: unknown file type (expected .parquet, .csv or an ASTERIX "
+                     f"recording: {', '.join(sorted(asterix.ASTERIX_SUFFIXES))})")
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _open_tabular(con: duckdb.DuckDBPyConnection, path: Path, fmt: str) -> duckdb.DuckDBPyRelation:
+    """A relation over the file; the path is passed as a value, never as SQL text."""
+    try:
+        if fmt == "parquet":
+            return con.read_parquet(str(path), file_row_number=True)
+        # Identifiers must stay text: "012345" is an aircraft, not the number 12345.
+        header = con.read_csv(str(path), header=True).columns
+        dtypes = {c: "VARCHAR" for c in ("radar_id", "aircraft_id") if c in header}
+        return con.read_csv(str(path), header=True, dtype=dtypes)
+    except duckdb.Error as exc:
+        raise InputError(f"{path}: cannot read as {fmt}: {str(exc).splitlines()[0]}") from exc
+
+
+def _time_kind(dtype: str) -> str:
+    t = dtype.upper()
+    if t.startswith("TIMESTAMP WITH TIME ZONE") or t == "TIMESTAMPTZ":
+        return "timestamptz"
+    if t.startswith("TIMESTAMP") or t == "DATE":
+        return "timestamp"
+    if t in {"DOUBLE", "FLOAT", "REAL", "BIGINT", "INTEGER", "SMALLINT", "TINYINT",
+             "HUGEINT", "UBIGINT", "UINTEGER", "USMALLINT", "UTINYINT"} or t.startswith("DECIMAL"):
+        return "number"
+    if t == "VARCHAR":
+        return "text"
+    raise InputError(f"column 'time' has type {dtype}: expected TIMESTAMP or seconds since 1970")
+
+
+def check_columns(path: Path, columns: list[str], types: list[str], *, asterix: bool = False) -> str:
+    """Raise InputError naming the file and column if the file cannot be ingested.
+
+    Returns the kind of its time column.
+    """
+    cols = dict(zip(columns, (str(t) for t in types)))
+    required = ["radar_id", "time", "altitude_m"] + ([] if asterix else ["aircraft_id"])
+    for name in required:
+        if name not in cols:
+            raise InputError(f"{path}: missing required column '{name}'")
+    has_polar = "range_m" in cols or "azimuth_deg" in cols
+    has_geo = "lat_deg" in cols or "lon_deg" in cols
+    if not has_polar and not has_geo:
+        raise InputError(f"{path}: missing position columns: need 'range_m' and 'azimuth_deg' "
+                         f"(polar form) or 'lat_deg' and 'lon_deg' (geographic form)")
+    for a, b in (("range_m", "azimuth_deg"), ("azimuth_deg", "range_m"),
+                 ("lat_deg", "lon_deg"), ("lon_deg", "lat_deg")):
+        if a in cols and b not in cols:
+            raise InputError(f"{path}: column '{a}' is present but '{b}' is missing")
+    try:
+        return _time_kind(cols["time"])
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def _complete_relation(rel: duckdb.DuckDBPyRelation, has_row_number: bool) -> duckdb.DuckDBPyRelation:
+    """Project the contract's columns, adding absent ones as typed NULLs."""
+    present = set(rel.columns)
+    exprs = []
+    if has_row_number:
+        # 1-based, as an engineer counts rows of a file.
+        exprs.append((duckdb.ColumnExpression("file_row_number") + duckdb.ConstantExpression(1)).alias("row_number"))
+    elif "row_number" in present:
+        exprs.append(duckdb.ColumnExpression("row_number"))
+    for name, sqltype in CONTRACT_COLUMNS.items():
+        if name in present:
+            exprs.append(duckdb.ColumnExpression(name))
+        else:
+            exprs.append(duckdb.ConstantExpression(None).cast(sqltype).alias(name))
+    return rel.select(*exprs)
+
+
+def _fill_position(use_polar, site_lat, site_lon, site_h, rng, az, alt, lat, lon) -> pa.StructArray:
+    """Arrow UDF body: both position forms for a batch of good rows.
+
+    Where the polar form is present it places the plot (geographic values the
+    file gave too are kept); otherwise polar is computed from lat/lon.
+    """
+    polar = use_polar.to_numpy(zero_copy_only=False).astype(bool)
+    slat, slon, sh = (a.to_numpy(zero_copy_only=False) for a in (site_lat, site_lon, site_h))
+    h = alt.to_numpy(zero_copy_only=False)
+    rng, az, lat, lon = (np.array(a.to_numpy(zero_copy_only=False), dtype=float)
+                         for a in (rng, az, lat, lon))
+    need = polar & (np.isnan(lat) | np.isnan(lon))
+    if need.any():
+        la, lo, _ = geodesy.polar_to_geodetic(slat[need], slon[need], sh[need], rng[need], az[need], h[need])
+        lat[need], lon[need] = la, lo
+    geo = ~polar
+    if geo.any():
+        r, a, _ = geodesy.geodetic_to_polar(slat[geo], slon[geo], sh[geo], lat[geo], lon[geo], h[geo])
+        rng[geo], az[geo] = r, a
+    lon = np.where(lon > 180.0, lon - 360.0, lon)
+    return pa.StructArray.from_arrays([pa.array(rng), pa.array(az), pa.array(lat), pa.array(lon)],
+                                      names=["range_m", "azimuth_deg", "lat_deg", "lon_deg"])
+
+
+def _register_udfs(con: duckdb.DuckDBPyConnection) -> None:
+    from duckdb.sqltypes import BOOLEAN, DOUBLE
+    out = duckdb.struct_type({"range_m": DOUBLE, "azimuth_deg": DOUBLE, "lat_deg": DOUBLE, "lon_deg": DOUBLE})
+    con.create_function("radalign_fill_position", _fill_position,
+                        [BOOLEAN] + [DOUBLE] * 8, out, type="arrow", null_handling="special",
+                        side_effects=False)
+
+
+def _load_one(con: duckdb.DuckDBPyConnection, path: Path, fmt: str, source, time_kind: str,
+              digest: str, notes: dict[str, int]) -> FileResult:
+    """Load one prepared source in the caller's transaction."""
+    con.register("src_raw", source)
+    try:
+        con.execute(sqlfiles.load("ingest/canonical").replace("{time_expr}", _TIME_EXPRESSIONS[time_kind]))
+        con.execute(sqlfiles.load("ingest/checked"))
+        rows_read, rows_good, tmin, tmax, complete = con.execute(sqlfiles.load("ingest/summary")).fetchall()[0]
+        far = dt.datetime(1, 1, 1)
+        con.execute(sqlfiles.load("ingest/dup_keys"), {"tmin": tmin or far, "tmax": tmax or far})
+        con.execute(sqlfiles.load("ingest/final"))
+        file_id = con.execute("SELECT nextval('file_id_seq')").fetchall()[0][0]
+        con.execute(sqlfiles.load("ingest/insert_rejected"), {"file_id": file_id})
+        if complete:
+            con.execute(sqlfiles.load("ingest/insert_complete"), {"file_id": file_id})
+        else:
+            con.execute(sqlfiles.load("ingest/insert_geometry"), {"file_id": file_id})
+        reasons = dict(con.execute(
+            "SELECT reason, count(*) FROM rejected_plots WHERE file_id = ? GROUP BY reason ORDER BY 2 DESC",
+            [file_id]).fetchall())
+        rejected = sum(reasons.values())
+        stored = rows_read - rejected
+        con.execute("INSERT INTO ingested_files VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    [file_id, str(path), path.stat().st_size, digest, fmt, rows_read, stored,
+                     rejected, utcnow()])
+    finally:
+        for name in ("src_final", "src_checked", "src_canon"):
+            con.execute(f"DROP VIEW IF EXISTS {name}")
+        con.execute("DROP TABLE IF EXISTS dup_keys")
+        con.unregister("src_raw")
+    return FileResult(str(path), "loaded", fmt, file_id, rows_read, stored, rejected, reasons, notes)
+
+
+def _prepare(con, path: Path, fmt: str, date: dt.date | None):
+    """Open a file as a relation or Arrow table and check it; nothing is written."""
+    notes: dict[str, int] = {}
+    if fmt == "asterix":
+        from . import asterix
+        site_table = con.execute("SELECT radar_id, sac, sic FROM sites").to_arrow_table()
+        try:
+            result = asterix.read_asterix(path, site_table, date)
+        except asterix.AsterixError as exc:
+            raise InputError(f"{path}: {exc}") from exc
+        table = result.table
+        table = table.append_column("row_number", pa.array(np.arange(1, table.num_rows + 1)))
+        notes = dict(result.skipped)
+        rel = con.from_arrow(table)
+        has_rn = False
+    else:
+        rel = _open_tabular(con, path, fmt)
+        has_rn = fmt == "parquet"
+        if fmt == "csv":
+            rel = rel.select(duckdb.StarExpression(),
+                             duckdb.SQLExpression("row_number() OVER ()").alias("row_number"))
+    kind = check_columns(path, rel.columns, rel.types, asterix=(fmt == "asterix"))
+    return _complete_relation(rel, has_rn), kind, notes
+
+
+def ingest(db_path: str | Path, patterns: list[str], sites_path: str | Path | None = None, *,
+           date: dt.date | None = None, update_sites: bool = False,
+           on_file: Callable[[FileResult], None] | None = None) -> IngestSummary:
+    """Load plot archives (and the radar sites) into the store at ``db_path``.
+
+    All files are checked before any is loaded, so a bad file among many
+    writes nothing.  Returns what each file contributed.
+    """
+    paths = expand_paths(patterns)
+    formats = [file_format(p) for p in paths]
+    site_rows = sites_mod.read_sites(Path(sites_path)) if sites_path else None
+    con = connect(db_path)
+    try:
+        _register_udfs(con)
+        with interruptible(con):
+            n_sites = 0
+            if site_rows is not None:
+                n_sites = sites_mod.store_sites(con, site_rows, Path(sites_path), update=update_sites)
+            if con.execute("SELECT count(*) FROM sites").fetchall()[0][0] == 0:
+                raise InputError("no radar sites are stored yet: give --sites SITES")
+            # Check every file first: nothing is written if any cannot be read.
+            for path, fmt in zip(paths, formats):
+                if fmt != "asterix":
+                    _prepare(con, path, fmt, date)
+            results = []
+            for path, fmt in zip(paths, formats):
+                digest = sha256_of(path)
+                known = con.execute("SELECT file_id FROM ingested_files WHERE content_sha256 = ?",
+                                    [digest]).fetchall()
+                if known:
+                    res = FileResult(str(path), "already ingested", fmt, known[0][0])
+                else:
+                    source, kind, notes = _prepare(con, path, fmt, date)
+                    with transaction(con):
+                        res = _load_one(con, path, fmt, source, kind, digest, notes)
+                results.append(res)
+                if on_file:
+                    on_file(res)
+            return IngestSummary(results, n_sites)
+    finally:
+        con.close()

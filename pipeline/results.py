@@ -1,0 +1,193 @@
+"""Result tables of one run: built as Arrow tables, written in one transaction.
+
+Entry point: :func:`write_results`.  Column meanings are those of
+``sql/schema/001_init.sql`` (and the README).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+
+from . import align as align_mod
+from .store import transaction
+
+
+@dataclass
+class RunOutput:
+    """Everything a finished run stores, in radar index order where per radar."""
+
+    network: object
+    biases: object
+    increment: object          # the last solver Increment (covariance, estimable, reasons)
+    alignment: object          # the final Alignment
+    timing: object             # TimeResult
+    iterations: list[dict]
+    converged: bool
+
+
+def _none_if_nan(values):
+    arr = np.asarray(values, dtype=float)
+    return pa.array(arr, mask=~np.isfinite(arr))
+
+
+def bias_table(run_id: int, out: RunOutput) -> pa.Table:
+    inc, b, net = out.increment, out.biases, out.network
+    R = len(net)
+    est = inc.estimable
+    k = inc.k
+    sig = np.sqrt(np.abs(np.diag(inc.cov))).reshape(R, k) if inc.cov.size else np.full((R, k), np.nan)
+    nan = np.full(R, np.nan)
+    return pa.table({
+        "run_id": pa.array(np.full(R, run_id, np.int32)),
+        "radar_id": pa.array(net.radar_ids),
+        "azimuth_bias_deg": _none_if_nan(np.where(est, b.azimuth_deg, nan)),
+        "azimuth_bias_sigma_deg": _none_if_nan(np.where(est, sig[:, 0], nan)),
+        "range_bias_m": _none_if_nan(np.where(est, b.range_m, nan)),
+        "range_bias_sigma_m": _none_if_nan(np.where(est, sig[:, 1], nan)),
+        "range_gain": _none_if_nan(np.where(est & (k == 3), b.range_gain, nan)),
+        "range_gain_sigma": _none_if_nan(np.where(est & (k == 3), sig[:, 2] if k == 3 else nan, nan)),
+        "n_fragments": pa.array(inc.n_fragments.astype(np.int64)),
+        "estimable": pa.array(est.astype(bool)),
+        "reason": pa.array(list(inc.reason), pa.string()),
+    })
+
+
+def noise_table(run_id: int, out: RunOutput) -> pa.Table:
+    nm, net = out.alignment.noise_model, out.network
+    R = len(net)
+    return pa.table({
+        "run_id": pa.array(np.full(R, run_id, np.int32)),
+        "radar_id": pa.array(net.radar_ids),
+        "range_noise_m": _none_if_nan(np.where(nm.n_groups > 0, nm.range_noise_m, np.nan)),
+        "azimuth_noise_deg": _none_if_nan(np.where(nm.n_groups > 0, nm.azimuth_noise_deg, np.nan)),
+        "n_groups": pa.array(nm.n_groups.astype(np.int64)),
+    })
+
+
+def time_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table]:
+    t, net = out.timing, out.network
+    ids = np.array(net.radar_ids, dtype=object)
+    R = len(net)
+    radar = pa.table({
+        "run_id": pa.array(np.full(R, run_id, np.int32)),
+        "radar_id": pa.array(net.radar_ids),
+        "time_offset_s": _none_if_nan(t.offset_s),
+        "time_offset_sigma_s": _none_if_nan(t.sigma_s),
+        "n_pairs": pa.array(t.n_pairs.astype(np.int32)),
+        "estimable": pa.array(t.estimable.astype(bool)),
+        "reason": pa.array(list(t.reason), pa.string()),
+    })
+    P = len(t.pair_a)
+    pairs = pa.table({
+        "run_id": pa.array(np.full(P, run_id, np.int32)),
+        "radar_a": pa.array(list(ids[t.pair_a]) if P else [], pa.string()),
+        "radar_b": pa.array(list(ids[t.pair_b]) if P else [], pa.string()),
+        "time_offset_s": pa.array(t.pair_offset_s, pa.float64()),
+        "time_offset_sigma_s": _none_if_nan(t.pair_sigma_s),
+        "n_plots": pa.array(t.pair_n_plots, pa.int64()),
+        "n_fragments": pa.array(t.pair_n_fragments, pa.int64()),
+    })
+    return radar, pairs
+
+
+def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa.Table]:
+    al, net = out.alignment, out.network
+    F, G = al.n_fragments, al.n_groups
+    ids = np.array(net.radar_ids, dtype=object)
+    frag = pa.table({
+        "run_id": pa.array(np.full(F, run_id, np.int32)),
+        "fragment_id": pa.array(np.arange(F, dtype=np.int64)),
+        "aircraft_id": pa.array(list(al.f_aircraft), pa.string()),
+        "start_time": pa.array(al.f_t_min),
+        "end_time": pa.array(al.f_t_max),
+        "centre_lat_deg": pa.array(al.f_centre[:, 0]),
+        "centre_lon_deg": pa.array(al.f_centre[:, 1]),
+        "centre_h_m": pa.array(al.f_centre[:, 2]),
+        "heading_deg": _none_if_nan(np.where(al.f_n_used > 0, al.f_heading_deg, np.nan)),
+        "cross_rms_m": _none_if_nan(np.where(al.f_n_used > 0, al.f_cross_rms, np.nan)),
+        "length_m": _none_if_nan(np.where(al.f_n_used > 0, al.f_length, np.nan)),
+        "n_radars": pa.array(al.f_n_radars.astype(np.int32)),
+        "n_radars_used": pa.array(al.f_n_used.astype(np.int32)),
+        "n_plots": pa.array(al.f_n_plots.astype(np.int64)),
+        "used": pa.array(al.f_used.astype(bool)),
+        "reason": pa.array(list(al.f_reason), pa.string()),
+    })
+    fr = pa.table({
+        "run_id": pa.array(np.full(G, run_id, np.int32)),
+        "fragment_id": pa.array(al.g_fid.astype(np.int64)),
+        "radar_id": pa.array(list(ids[al.g_radar]) if G else [], pa.string()),
+        "n_plots": pa.array(al.g_n.astype(np.int64)),
+        "centroid_range_m": pa.array(al.g_polar[:, 0]),
+        "centroid_azimuth_deg": pa.array(al.g_polar[:, 1]),
+        "centroid_h_m": pa.array(al.g_polar[:, 2]),
+        "cross_m": pa.array(al.g_y),
+        "cross_sigma_m": pa.array(al.g_sigma_y),
+        "own_rms_m": pa.array(np.sqrt(al.g_own_var)),
+        "expected_rms_m": pa.array(np.sqrt(al.g_expected_var * np.maximum(al.g_n - 2, 1) / np.maximum(al.g_n, 1))),
+        "used": pa.array(al.g_used.astype(bool)),
+        "reason": pa.array(list(al.g_reason), pa.string()),
+    })
+    fid, ga, gb = align_mod.pairs(al)
+    resid = _final_residual(al)
+    nrm = al.f_normal_en[fid] if len(fid) else np.zeros((0, 2))
+    pairs = pa.table({
+        "run_id": pa.array(np.full(len(fid), run_id, np.int32)),
+        "fragment_id": pa.array(fid.astype(np.int64)),
+        "radar_a": pa.array(list(ids[al.g_radar[ga]]) if len(fid) else [], pa.string()),
+        "radar_b": pa.array(list(ids[al.g_radar[gb]]) if len(fid) else [], pa.string()),
+        "d_m": pa.array(al.g_y[ga] - al.g_y[gb]),
+        "d_var_m2": pa.array(al.g_sigma_y[ga] ** 2 + al.g_sigma_y[gb] ** 2),
+        "n_a": pa.array(al.g_n[ga].astype(np.int64)),
+        "n_b": pa.array(al.g_n[gb].astype(np.int64)),
+        "normal_north": pa.array(nrm[:, 1]),
+        "normal_east": pa.array(nrm[:, 0]),
+        "range_a_m": pa.array(al.g_polar[ga, 0]),
+        "azimuth_a_deg": pa.array(al.g_polar[ga, 1]),
+        "h_a_m": pa.array(al.g_polar[ga, 2]),
+        "range_b_m": pa.array(al.g_polar[gb, 0]),
+        "azimuth_b_deg": pa.array(al.g_polar[gb, 1]),
+        "h_b_m": pa.array(al.g_polar[gb, 2]),
+        "residual_m": pa.array(resid[ga] - resid[gb]),
+    })
+    return frag, fr, pairs
+
+
+def _final_residual(al) -> np.ndarray:
+    """Cross-track coordinate of each used group minus its fragment's weighted mean."""
+    w = np.where(al.g_used, 1.0 / np.maximum(al.g_sigma_y, 1e-3) ** 2, 0.0)
+    W = np.bincount(al.g_fid, weights=w, minlength=al.n_fragments)
+    mu = np.bincount(al.g_fid, weights=w * al.g_y, minlength=al.n_fragments) / np.maximum(W, 1e-300)
+    return al.g_y - mu[al.g_fid]
+
+
+def iteration_table(run_id: int, out: RunOutput) -> pa.Table:
+    its = out.iterations
+    return pa.table({
+        "run_id": pa.array([run_id] * len(its), pa.int32()),
+        "iteration": pa.array([i["iteration"] for i in its], pa.int32()),
+        "cost": pa.array([i["cost"] for i in its], pa.float64()),
+        "residual_rms_m": pa.array([i["residual_rms_m"] for i in its], pa.float64()),
+        "max_azimuth_step_deg": pa.array([i["max_azimuth_step_deg"] for i in its], pa.float64()),
+        "max_range_step_m": pa.array([i["max_range_step_m"] for i in its], pa.float64()),
+        "fragments_used": pa.array([i["fragments_used"] for i in its], pa.int64()),
+        "fragment_radars_used": pa.array([i["fragment_radars_used"] for i in its], pa.int64()),
+    })
+
+
+def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -> None:
+    """Insert every result table of the run (the caller holds the transaction)."""
+    frag, fr, pairs = fragment_tables(run_id, out)
+    radar_t, pair_t = time_tables(run_id, out)
+    for name, table in (("radar_bias", bias_table(run_id, out)), ("radar_noise", noise_table(run_id, out)),
+                        ("radar_time_offset", radar_t), ("pair_time_offset", pair_t),
+                        ("fragment", frag), ("fragment_radar", fr), ("alignment_pair", pairs),
+                        ("run_iterations", iteration_table(run_id, out))):
+        con.register("result_rows", table)
+        try:
+            # Table names come from the fixed list above, never from input.
+            con.execute(f"INSERT INTO {name} BY NAME SELECT * FROM result_rows")
+        finally:
+            con.unregister("result_rows")

@@ -1,0 +1,160 @@
+"""One calibration run: fragments, alignment, iterated bias solve, clock offsets.
+
+Entry point: :func:`run`.  Locking: a short write records the run as
+``running``; the computation reads through a read-only connection (so ad-hoc
+queries and other readers go on); the results and the final status are
+written in one short transaction at the end.  A run that fails, is
+interrupted or killed leaves earlier runs intact; a killed run's row stays
+``running`` until the next run marks it ``incomplete``.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import align as align_mod, results, solve, timing
+from .errors import InputError, Interrupted, RadalignError
+from .model import Biases, Network
+from .settings import RunSettings
+from .sites import load_sites
+from .store import connect, interruptible, transaction, utcnow
+
+
+@dataclass
+class RunResult:
+    run_id: int
+    status: str
+    output: results.RunOutput | None
+    n_plots: int
+
+
+def _pid_alive(pid) -> bool:
+    if not pid:
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except (ProcessLookupError, ValueError):
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _start(db_path, settings: RunSettings, workflow: str | None, input_files: list[str] | None) -> int:
+    con = connect(db_path)
+    try:
+        with transaction(con):
+            for run_id, pid in con.execute("SELECT run_id, pid FROM runs WHERE status = 'running'").fetchall():
+                if not _pid_alive(pid) or pid == os.getpid():
+                    con.execute("UPDATE runs SET status = 'incomplete', message = 'the process ended "
+                                "before the run finished (killed?)' WHERE run_id = ?", [run_id])
+            run_id = con.execute("SELECT nextval('run_id_seq')").fetchall()[0][0]
+            con.execute(
+                "INSERT INTO runs (run_id, started_at, status, time_from, time_to, workflow, settings_json, "
+                "input_files_json, pid) VALUES (?, ?, 'running', ?, ?, ?, ?, ?, ?)",
+                [run_id, utcnow(), settings.time_from, settings.time_to, workflow,
+                 json.dumps(settings.to_dict()), json.dumps(input_files or []), os.getpid()])
+        return run_id
+    finally:
+        con.close()
+
+
+def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None) -> None:
+    con = connect(db_path, wait_s=60.0)
+    try:
+        with transaction(con):
+            if output is not None:
+                results.write_results(con, run_id, output)
+            stats = stats or {}
+            con.execute("UPDATE runs SET finished_at = ?, status = ?, message = ?, n_plots = ?, "
+                        "n_fragments = ?, n_fragments_used = ?, n_iterations = ?, converged = ? "
+                        "WHERE run_id = ?",
+                        [utcnow(), status, message, stats.get("n_plots"), stats.get("n_fragments"),
+                         stats.get("n_fragments_used"), stats.get("n_iterations"), stats.get("converged"),
+                         run_id])
+    finally:
+        con.close()
+
+
+def calibrate(con, network: Network, settings: RunSettings,
+              log: Callable[[str], None] = lambda s: None) -> results.RunOutput:
+    """The computation of a run on an open (read-only) connection; writes nothing."""
+    R = len(network)
+    biases = Biases.zeros(R)
+    align_mod.form_groups(con, settings)
+    excluded: dict[int, str] = {}
+    iterations = []
+    converged = False
+    inc = None
+    al = None
+    for it in range(1, settings.max_iterations + 1):
+        al = align_mod.align(con, network, biases, settings)
+        if al.n_groups == 0:
+            raise RadalignError("no fragment has plots of two radars: nothing to align "
+                                "(check the time window and that aircraft ids match across radars)")
+        inc = solve.solve_increment(network, biases, al, settings, excluded)
+        excluded = {r: inc.reason[r] for r in range(R) if not inc.estimable[r]}
+        biases = Biases(biases.azimuth_deg + inc.delta.azimuth_deg, biases.range_m + inc.delta.range_m,
+                        biases.range_gain + inc.delta.range_gain)
+        step_az = float(np.max(np.abs(inc.delta.azimuth_deg), initial=0.0))
+        step_r = float(np.max(np.abs(inc.delta.range_m), initial=0.0))
+        iterations.append({"iteration": it, "cost": inc.cost, "residual_rms_m": inc.residual_rms_m,
+                           "max_azimuth_step_deg": step_az, "max_range_step_m": step_r,
+                           "fragments_used": inc.n_fragments_used, "fragment_radars_used": inc.n_groups_used})
+        log(f"iteration {it}: max step {step_az:.2e} deg, {step_r:.3g} m; "
+            f"{inc.n_fragments_used} fragments, residual RMS {inc.residual_rms_m:.1f} m")
+        if not inc.estimable.any():
+            break
+        if step_az < settings.tol_azimuth_deg and step_r < settings.tol_range_m:
+            converged = True
+            break
+    # Final alignment with the final biases: the tables and the clock offsets use it.
+    al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model)
+    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
+    log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
+                                      for r in range(R) if tres.estimable[r]))
+    return results.RunOutput(network, biases, inc, al, tres, iterations, converged)
+
+
+def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,
+        input_files: list[str] | None = None, log: Callable[[str], None] = lambda s: None) -> RunResult:
+    """Run the whole pipeline on the store and record the results under a new run_id."""
+    settings.validate()
+    if not Path(db_path).exists():
+        raise InputError(f"database {db_path} does not exist (run `radalign ingest` first)")
+    run_id = _start(db_path, settings, workflow, input_files)
+    log(f"run {run_id} started")
+    try:
+        con = connect(db_path, read_only=True, memory_limit=settings.memory_limit,
+                      temp_directory=settings.temp_directory)
+        try:
+            with interruptible(con):
+                sites = load_sites(con)
+                if len(sites) < 2:
+                    raise InputError("fewer than two radar sites are stored")
+                network = Network(sites)
+                output = calibrate(con, network, settings, log)
+        finally:
+            con.close()
+    except KeyboardInterrupt:
+        _finish(db_path, run_id, "interrupted", "interrupted by the user (Ctrl-C)")
+        raise Interrupted(f"run {run_id} interrupted; stored data is intact") from None
+    except RadalignError as exc:
+        _finish(db_path, run_id, "failed", str(exc))
+        raise
+    except Exception as exc:
+        _finish(db_path, run_id, "failed", f"{type(exc).__name__}: {exc}")
+        raise RadalignError(f"run {run_id} failed: {type(exc).__name__}: {exc}") from exc
+    al = output.alignment
+    stats = {"n_plots": al.n_plots, "n_fragments": al.n_fragments,
+             "n_fragments_used": int(al.f_used.sum()), "n_iterations": len(output.iterations),
+             "converged": output.converged}
+    _finish(db_path, run_id, "success", None if output.converged else "did not converge within max_iterations",
+            output, stats)
+    log(f"run {run_id} finished")
+    return RunResult(run_id, "success", output, al.n_plots)

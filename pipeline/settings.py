@@ -1,0 +1,126 @@
+"""Run settings: every knob of fragments, alignment, solver and clock offsets.
+
+Defaults come from this dataclass; a workflow file overrides them; the command
+line overrides the workflow (see :mod:`pipeline.workflow`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+from dataclasses import dataclass, field
+
+from .errors import InputError
+
+ESTIMATORS = ("robust", "paper")
+
+
+@dataclass
+class RunSettings:
+    # Stage 1: fragments
+    fragment_s: float = 150.0            # length of a fragment in time, seconds
+    min_plots_per_radar: int = 8         # a radar counts in a fragment with at least this many plots
+    min_radars: int = 2                  # a fragment needs at least this many such radars
+    # Stage 2: straightness gate (per radar, about its own line)
+    straightness_p: float = 0.999        # chi-square quantile of the own-line RMS test
+    nominal_range_noise_m: float = 60.0  # noise assumed before it is estimated from the data
+    nominal_azimuth_noise_deg: float = 0.1
+    # Stage 3: biases
+    estimator: str = "robust"            # "robust" (weighted, Huber) or "paper" (D^2-weighted, coordinate descent)
+    estimate_range_gain: bool = False
+    huber_k: float = 2.5                 # Huber threshold in standard deviations
+    max_iterations: int = 10
+    tol_azimuth_deg: float = 2e-5        # stop when every increment is below both tolerances
+    tol_range_m: float = 0.05
+    min_fragments_per_radar: int = 10    # fewer: not estimable
+    max_sigma_azimuth_deg: float = 0.05  # larger standard error: not estimable (geometry too poor)
+    max_sigma_range_m: float = 50.0
+    # Stage 4: clock offsets
+    time_reference: str | None = None    # None: offsets of estimable radars average zero
+    min_time_plots: int = 50             # plots a radar pair needs for an offset
+    # Data selection and resources
+    time_from: dt.datetime | None = None
+    time_to: dt.datetime | None = None
+    memory_limit: str | None = None
+    temp_directory: str | None = None
+    batch_rows: int = 2_000_000
+
+    def validate(self) -> "RunSettings":
+        if self.estimator not in ESTIMATORS:
+            raise InputError(f"estimator {self.estimator!r}: expected one of {', '.join(ESTIMATORS)}")
+        if not self.fragment_s > 0:
+            raise InputError(f"fragment_s must be > 0, got {self.fragment_s}")
+        if self.min_radars < 2:
+            raise InputError(f"min_radars must be >= 2, got {self.min_radars}")
+        if self.min_plots_per_radar < 3:
+            raise InputError(f"min_plots_per_radar must be >= 3, got {self.min_plots_per_radar}")
+        if not 0.5 < self.straightness_p < 1:
+            raise InputError(f"straightness_p must be in (0.5, 1), got {self.straightness_p}")
+        if self.max_iterations < 1:
+            raise InputError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if self.time_from and self.time_to and self.time_from >= self.time_to:
+            raise InputError(f"time_from {self.time_from} is not before time_to {self.time_to}")
+        return self
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        for k, v in out.items():
+            if isinstance(v, dt.datetime):
+                out[k] = v.isoformat()
+        return out
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    @classmethod
+    def from_dict(cls, values: dict, *, source: str = "settings") -> "RunSettings":
+        """Build from a mapping, checking every key and type; errors name the key."""
+        base = cls()
+        types = {f.name: f.type for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for key, value in values.items():
+            if key not in types:
+                raise InputError(f"{source}: unknown setting '{key}' (known: {', '.join(cls.keys())})")
+            kwargs[key] = _coerce(key, value, getattr(base, key), types[key], source)
+        return dataclasses.replace(base, **kwargs).validate()
+
+
+def _coerce(key, value, default, type_text, source):
+    if value is None:
+        return None
+    if "datetime" in str(type_text):
+        if isinstance(value, dt.datetime):
+            return value.replace(tzinfo=None) if value.tzinfo is None else \
+                value.astimezone(dt.timezone.utc).replace(tzinfo=None)
+        return parse_time(value, f"{source}: setting '{key}'")
+    if isinstance(default, bool) or "bool" in str(type_text):
+        if isinstance(value, bool):
+            return value
+        raise InputError(f"{source}: setting '{key}' must be true or false, got {value!r}")
+    if isinstance(default, int) and not isinstance(default, bool):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"{source}: setting '{key}' must be an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(f"{source}: setting '{key}' must be a number, got {value!r}")
+        return float(value)
+    if not isinstance(value, str):
+        raise InputError(f"{source}: setting '{key}' must be text, got {value!r}")
+    return value
+
+
+def parse_time(text, what: str = "time") -> dt.datetime:
+    """ISO date or date-time -> naive UTC datetime; an offset is converted to UTC."""
+    if isinstance(text, dt.datetime):
+        return text if text.tzinfo is None else text.astimezone(dt.timezone.utc).replace(tzinfo=None)
+    if isinstance(text, dt.date):
+        return dt.datetime(text.year, text.month, text.day)
+    try:
+        value = dt.datetime.fromisoformat(str(text).replace("Z", "+00:00"))
+    except ValueError:
+        raise InputError(f"{what}: {text!r} is not an ISO date or time (e.g. 2026-01-15 or "
+                         f"2026-01-15T06:00:00Z)") from None
+    if value.tzinfo is not None:
+        value = value.astimezone(dt.timezone.utc).replace(tzinfo=None)
+    return value

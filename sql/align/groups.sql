@@ -1,0 +1,34 @@
+-- Produces: the temp table frag_groups, one row per (fragment, radar) group
+-- that the alignment uses: gid (0..G-1, dense), fid (0..F-1, dense fragment
+-- number), aircraft_id, win (fragment window number: floor(time / fragment
+-- length) on a fixed UTC grid, so any time slice cuts the same fragments),
+-- radar_id, n_plots, t_min/t_max, and a reference point (mean stored lat/lon/
+-- height) that keeps the Python sums well conditioned.
+-- Kept: radars with >= $min_plots plots in the fragment, fragments with >=
+-- $min_radars such radars.  One aggregate pass over the plots of the slice.
+CREATE OR REPLACE TEMP TABLE frag_groups AS
+WITH g AS (
+    SELECT aircraft_id,
+           CAST(floor(epoch_us(time) / $fragment_us) AS BIGINT) AS win,
+           radar_id,
+           count(*)         AS n_plots,
+           min(time)        AS t_min,
+           max(time)        AS t_max,
+           avg(lat_deg)     AS ref_lat_deg,
+           avg(lon_deg)     AS ref_lon_deg,
+           avg(altitude_m)  AS ref_h_m
+    FROM plots
+    WHERE associable AND time >= $t_from AND time < $t_to
+    GROUP BY ALL
+    HAVING count(*) >= $min_plots
+),
+f AS (
+    SELECT aircraft_id, win
+    FROM g
+    GROUP BY ALL
+    HAVING count(*) >= $min_radars
+)
+SELECT CAST(row_number() OVER (ORDER BY g.aircraft_id, g.win, g.radar_id) - 1 AS INTEGER) AS gid,
+       CAST(dense_rank() OVER (ORDER BY g.aircraft_id, g.win) - 1 AS INTEGER)             AS fid,
+       g.*
+FROM g SEMI JOIN f ON f.aircraft_id = g.aircraft_id AND f.win = g.win;

@@ -1,0 +1,40 @@
+-- Produces: the view src_checked: src_canon joined to its radar's site, with
+-- `reason` = why the row is refused (NULL for a good row) and `use_polar` =
+-- whether the polar form places it.  Duplicates are judged later (dup_keys).
+-- The first failing rule names the reason.  (A flat CASE: DuckDB 2.0 mis-evaluated
+-- isnan() inside a nested CASE here.)
+CREATE OR REPLACE TEMP VIEW src_checked AS
+WITH j AS (
+    SELECT c.*,
+           s.radar_id AS site_radar_id,
+           s.lat_deg  AS site_lat_deg,
+           s.lon_deg  AS site_lon_deg,
+           s.height_m AS site_height_m,
+           (c.range_m IS NOT NULL OR c.azimuth_deg IS NOT NULL OR c.range_bad OR c.azimuth_bad) AS use_polar
+    FROM src_canon c
+    LEFT JOIN sites s ON s.radar_id = c.radar_id
+)
+SELECT * EXCLUDE (site_radar_id),
+    CASE
+        WHEN radar_id IS NULL THEN 'radar_id is null'
+        WHEN site_radar_id IS NULL THEN 'radar_id not in sites'
+        WHEN aircraft_id IS NULL AND associable THEN 'aircraft_id is null'
+        WHEN time IS NULL THEN 'time is null or not a time'
+        WHEN altitude_bad THEN 'altitude_m is not a number'
+        WHEN altitude_m IS NULL OR NOT isfinite(altitude_m) THEN 'altitude_m is null or NaN'
+        WHEN use_polar AND range_bad THEN 'range_m is not a number'
+        WHEN use_polar AND (range_m IS NULL OR NOT isfinite(range_m)) THEN 'range_m is null or NaN'
+        WHEN use_polar AND range_m <= 0 THEN 'range_m <= 0'
+        WHEN use_polar AND azimuth_bad THEN 'azimuth_deg is not a number'
+        WHEN use_polar AND (azimuth_deg IS NULL OR NOT isfinite(azimuth_deg)) THEN 'azimuth_deg is null or NaN'
+        WHEN use_polar AND (azimuth_deg < 0 OR azimuth_deg >= 360) THEN 'azimuth_deg outside [0, 360)'
+        WHEN use_polar AND abs(altitude_m - site_height_m) > range_m THEN 'range_m shorter than the height difference'
+        WHEN NOT use_polar AND lat_bad THEN 'lat_deg is not a number'
+        WHEN NOT use_polar AND lon_bad THEN 'lon_deg is not a number'
+        WHEN NOT use_polar AND (lat_deg IS NULL OR NOT isfinite(lat_deg)) THEN 'no position: range_m/azimuth_deg and lat_deg are null or NaN'
+        WHEN NOT use_polar AND (lon_deg IS NULL OR NOT isfinite(lon_deg)) THEN 'lon_deg is null or NaN'
+        WHEN lat_deg IS NOT NULL AND abs(lat_deg) > 90 THEN 'lat_deg outside [-90, 90]'
+        WHEN NOT use_polar AND (lon_deg < -180 OR lon_deg > 360) THEN 'lon_deg outside [-180, 360]'
+        ELSE NULL
+    END AS reason
+FROM j;
