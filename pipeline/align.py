@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass
+from typing import Callable
 
 import duckdb
 import numpy as np
@@ -118,16 +119,18 @@ def _group_table(con, network: Network):
 
 def stream_plots(con, settings: RunSettings):
     """Arrow batches of the plots of frag_groups (gid, time_s, range_m, azimuth_deg, altitude_m)."""
-    reader = con.execute(sqlfiles.load("align/plots"), _bind(settings)).to_arrow_reader(settings.batch_rows)
+    reader = con.sql(sqlfiles.load("align/plots"), params=_bind(settings)).to_arrow_reader(settings.batch_rows)
     for batch in reader:
         yield (batch.column(0).to_numpy(), batch.column(1).to_numpy(), batch.column(2).to_numpy(),
                batch.column(3).to_numpy(), batch.column(4).to_numpy())
 
 
-def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups):
+def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups, progress=None):
     """Per-group sums of corrected ECEF (relative to the group's reference) and time."""
     sums = np.zeros((10, n_groups))
     for gid, t_s, rng, az, alt in stream_plots(con, settings):
+        if progress is not None:
+            progress(len(gid))
         idx = g_radar[gid]
         x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
         x = x - ref_ecef[gid, 0]
@@ -139,12 +142,14 @@ def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups):
 
 
 def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
-          settings: RunSettings, noise_model: noise.NoiseModel | None = None) -> Alignment:
+          settings: RunSettings, noise_model: noise.NoiseModel | None = None,
+          progress: Callable[[int], None] | None = None) -> Alignment:
     """Form fragments (if not formed yet) and align them for plots corrected by ``biases``.
 
     ``noise_model`` (per-radar range and azimuth noise) drives the
     straightness gate and the weights; when None it is estimated from the
-    data, starting from the settings' nominal noise.
+    data, starting from the settings' nominal noise.  ``progress(n)`` is
+    called with the number of plots of each batch processed.
     """
     cols, g_radar = _group_table(con, network)
     G = len(g_radar)
@@ -154,7 +159,7 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     ref = np.stack(geodesy.geodetic_to_ecef(cols["ref_lat_deg"], cols["ref_lon_deg"], cols["ref_h_m"]), -1) \
         if G else np.zeros((0, 3))
 
-    s = _accumulate(con, settings, network, biases, g_radar, ref, G)
+    s = _accumulate(con, settings, network, biases, g_radar, ref, G, progress)
     n = np.maximum(g_n, 1).astype(float)
     mean_rel = s[0:3].T / n[:, None]
     g_ecef = ref + mean_rel

@@ -81,19 +81,29 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
         con.close()
 
 
+ProgressFactory = Callable[[str, int], Callable[[int], None]]
+
+
 def calibrate(con, network: Network, settings: RunSettings,
-              log: Callable[[str], None] = lambda s: None) -> results.RunOutput:
-    """The computation of a run on an open (read-only) connection; writes nothing."""
+              log: Callable[[str], None] = lambda s: None,
+              progress: ProgressFactory | None = None) -> results.RunOutput:
+    """The computation of a run on an open (read-only) connection; writes nothing.
+
+    ``progress(label, total_plots)`` returns a callback advanced by the plots
+    of each processed batch (a progress bar, or nothing).
+    """
     R = len(network)
     biases = Biases.zeros(R)
     align_mod.form_groups(con, settings)
+    total = int(con.sql("SELECT coalesce(sum(n_plots), 0) FROM frag_groups").fetchall()[0][0])
+    bar = (lambda label: progress(label, total)) if progress else (lambda label: None)
     excluded: dict[int, str] = {}
     iterations = []
     converged = False
     inc = None
     al = None
     for it in range(1, settings.max_iterations + 1):
-        al = align_mod.align(con, network, biases, settings)
+        al = align_mod.align(con, network, biases, settings, progress=bar(f"iteration {it}: alignment"))
         if al.n_groups == 0:
             raise RadalignError("no fragment has plots of two radars: nothing to align "
                                 "(check the time window and that aircraft ids match across radars)")
@@ -114,7 +124,8 @@ def calibrate(con, network: Network, settings: RunSettings,
             converged = True
             break
     # Final alignment with the final biases: the tables and the clock offsets use it.
-    al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model)
+    al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model,
+                         progress=bar("final alignment"))
     tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
@@ -122,7 +133,8 @@ def calibrate(con, network: Network, settings: RunSettings,
 
 
 def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,
-        input_files: list[str] | None = None, log: Callable[[str], None] = lambda s: None) -> RunResult:
+        input_files: list[str] | None = None, log: Callable[[str], None] = lambda s: None,
+        progress: ProgressFactory | None = None) -> RunResult:
     """Run the whole pipeline on the store and record the results under a new run_id."""
     settings.validate()
     if not Path(db_path).exists():
@@ -138,7 +150,7 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
                 if len(sites) < 2:
                     raise InputError("fewer than two radar sites are stored")
                 network = Network(sites)
-                output = calibrate(con, network, settings, log)
+                output = calibrate(con, network, settings, log, progress)
         finally:
             con.close()
     except KeyboardInterrupt:

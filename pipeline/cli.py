@@ -1,0 +1,193 @@
+"""The `radalign` command line: parses options and calls library functions.
+
+Library errors become ``Error: ...`` on stderr and an exit code: 1 the work
+failed, 2 bad usage or input, 130 interrupted.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import functools
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from .errors import RadalignError
+from .store import DEFAULT_DB
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Calibrate surveillance radars against each other: biases and clock offsets.")
+
+DbOption = typer.Option(DEFAULT_DB, "--db", help="DuckDB database file.")
+
+
+def _echo_err(text: str) -> None:
+    typer.echo(text, err=True)
+
+
+def handle_errors(fn):
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except RadalignError as exc:
+            _echo_err(f"Error: {exc}")
+            raise typer.Exit(exc.exit_code)
+        except KeyboardInterrupt:
+            _echo_err("Error: interrupted")
+            raise typer.Exit(130)
+    return wrapper
+
+
+def _log(msg: str) -> None:
+    _echo_err(msg)
+
+
+def _parse_date(text: Optional[str]) -> Optional[dt.date]:
+    if text is None:
+        return None
+    from .settings import parse_time
+    return parse_time(text, "--date").date()
+
+
+@app.command()
+@handle_errors
+def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, sites.csv, truth.json."),
+             seed: int = typer.Option(1, help="Random seed (same seed, same data)."),
+             radars: int = typer.Option(12, help="Number of radars."),
+             hours: float = typer.Option(1.0, help="Hours of traffic."),
+             aircraft: Optional[int] = typer.Option(None, help="Aircraft airborne at any time."),
+             outlier_fraction: Optional[float] = typer.Option(None, help="Fraction of gross outlier plots."),
+             misassociation_fraction: Optional[float] = typer.Option(
+                 None, help="Fraction of plots carrying another aircraft's id."),
+             db: str = DbOption):
+    """Simulate a radar network and its traffic (seeded, deterministic)."""
+    from . import simulate as sim
+    kwargs = {"seed": seed, "n_radars": radars, "hours": hours}
+    if aircraft is not None:
+        kwargs["n_aircraft_concurrent"] = aircraft
+    if outlier_fraction is not None:
+        kwargs["outlier_fraction"] = outlier_fraction
+    if misassociation_fraction is not None:
+        kwargs["misassociation_fraction"] = misassociation_fraction
+    scenario = sim.simulate(outdir, **kwargs)
+    typer.echo(f"wrote {scenario.plots.num_rows} plots of {radars} radars to {outdir}/plots.parquet, "
+               f"sites.csv, truth.json")
+
+
+@app.command()
+@handle_errors
+def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, CSV, ASTERIX; globs allowed."),
+           sites: Optional[Path] = typer.Option(None, "--sites", help="Radar sites (CSV or Parquet)."),
+           date: Optional[str] = typer.Option(None, "--date", help="Recording date (UTC) for ASTERIX files "
+                                               "whose framing carries none, YYYY-MM-DD."),
+           update_sites: bool = typer.Option(False, "--update-sites", help="Replace stored sites that differ."),
+           db: str = DbOption):
+    """Load plot archives and radar sites into the database (idempotent per file)."""
+    from . import ingest as ing
+
+    def report(res):
+        if res.status == "already ingested":
+            typer.echo(f"{res.path}: already ingested (file {res.file_id}), nothing added")
+        else:
+            typer.echo(f"{res.path}: {res.rows_stored} plots stored, {res.rows_rejected} rejected")
+            for reason, n in res.reasons.items():
+                typer.echo(f"    rejected {n:>8}  {reason}")
+            for note, n in res.notes.items():
+                typer.echo(f"    skipped  {n:>8}  {note}")
+
+    summary = ing.ingest(db, paths, sites, date=_parse_date(date), update_sites=update_sites, on_file=report)
+    typer.echo(f"total: {summary.rows_stored} plots stored, {summary.rows_rejected} rejected, "
+               f"{len(summary.files)} files")
+
+
+@app.command()
+@handle_errors
+def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workflow file (TOML)."),
+        date: Optional[str] = typer.Option(None, "--date", help="Day to process (workflow runs), YYYY-MM-DD."),
+        time_from: Optional[str] = typer.Option(None, "--from", help="First plot time used (UTC, ISO)."),
+        time_to: Optional[str] = typer.Option(None, "--to", help="Plots before this time are used (UTC, ISO)."),
+        estimator: Optional[str] = typer.Option(None, help="robust (default) or paper."),
+        time_reference: Optional[str] = typer.Option(None, "--time-reference",
+                                                     help="Radar whose clock offset is pinned at zero."),
+        range_gain: Optional[bool] = typer.Option(None, "--range-gain/--no-range-gain",
+                                                  help="Also estimate a range gain per radar."),
+        max_iterations: Optional[int] = typer.Option(None, help="Iteration limit."),
+        fail_on_alert: bool = typer.Option(False, "--fail-on-alert", help="Exit 1 when an alert is raised."),
+        db: Optional[str] = typer.Option(None, "--db", help=f"DuckDB database file (default {DEFAULT_DB})."),
+        ):
+    """Fragments, alignment, iterated bias solve and clock offsets: one run's results."""
+    from . import workflow as wf
+    overrides = {k: v for k, v in {
+        "time_from": time_from, "time_to": time_to, "estimator": estimator, "time_reference": time_reference,
+        "estimate_range_gain": range_gain, "max_iterations": max_iterations}.items() if v is not None}
+    outcome = wf.run_job(workflow, db=db, date=_parse_date(date), overrides=overrides, log=_log)
+    from .report_text import bias_summary
+    typer.echo(bias_summary(outcome.db_path, outcome.run_id))
+    for alert in outcome.alerts:
+        typer.echo(f"ALERT {alert}")
+    if fail_on_alert and outcome.alerts:
+        _echo_err(f"Error: {len(outcome.alerts)} alert(s) raised")
+        raise typer.Exit(1)
+
+
+@app.command()
+@handle_errors
+def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/CSV files."),
+           run_id: Optional[int] = typer.Option(None, "--run", help="Run to export (default: latest)."),
+           db: str = DbOption):
+    """Write the latest run's result tables as Parquet (and the biases as CSV)."""
+    from . import export as exp
+    for path in exp.export_run(db, out, run_id):
+        typer.echo(str(path))
+
+
+@app.command()
+@handle_errors
+def sql(query: str = typer.Argument(..., help="SQL to run (read-only)."),
+        format: str = typer.Option("table", "--format", help="table, csv or json."),
+        db: str = DbOption):
+    """Run a read-only ad-hoc query and print the result."""
+    from .query import format_rows, run_query
+    cols, rows = run_query(db, query)
+    sys.stdout.write(format_rows(cols, rows, format))
+
+
+@app.command()
+@handle_errors
+def history(radar: Optional[str] = typer.Option(None, "--radar", help="Only this radar."),
+            db: str = DbOption):
+    """Each radar's biases and clock offset, run by run."""
+    from . import history as hist
+    from .query import format_rows
+    cols, rows = hist.bias_history(db, radar)
+    sys.stdout.write(format_rows(cols, rows, "table"))
+
+
+@app.command()
+@handle_errors
+def report(out: Path = typer.Option(..., "--out", help="HTML file to write."),
+           run_id: Optional[int] = typer.Option(None, "--run", help="Run to report (default: latest)."),
+           db: str = DbOption):
+    """Write a self-contained HTML page for a run."""
+    from . import report as rep
+    path = rep.write_report(db, out, run_id)
+    typer.echo(f"wrote {path}")
+
+
+@app.command()
+@handle_errors
+def demo(out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for the demo's files."),
+         seed: int = typer.Option(1, help="Random seed.")):
+    """Simulate the paper's case (12 radars, 1 hour), run everything, compare with the truth."""
+    from . import demo as dm
+    typer.echo(dm.run_demo(out, seed=seed, log=_log))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()
