@@ -206,7 +206,7 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     dof = np.maximum(g_n - 2, 1)
     if noise_model is None:
         noise_model = noise.fit(g_radar, own_var * g_n / dof, own_normal, radial, slant, len(network),
-                                settings)
+                                settings, dof)
     exp_own = noise_model.variance_along(g_radar, own_normal, radial, slant)
     # Straightness gate: chi-square test of the own-line RMS against the noise model.
     crit = stats.chi2.ppf(settings.straightness_p, dof) / dof

@@ -14,11 +14,20 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import nnls
+from scipy.stats import chi2
 
 MIN_GROUPS = 20
-# Groups whose scatter exceeds the fit by this factor are left out of the next
-# round: they are turns or carry outliers, not noise.
-TRIM_RATIO = 4.0
+# A group whose scatter exceeds the fit beyond this chi-square quantile is left
+# out of the next round: it is a (partial) turn or carries outliers, not noise.
+# Rounds repeat until the kept set settles, so the first, inflated fit does
+# not decide.  Trimming at 0.99 biases the variance low by about 1%.
+TRIM_QUANTILE = 0.99
+MAX_ROUNDS = 12
+# Where a radar's azimuth noise hides its range noise the fit returns ~0; a
+# floor of a few resolution cells keeps such groups from getting near-infinite
+# weight (ASTERIX range resolution is 7.2 m, azimuth 0.0055 deg).
+RANGE_NOISE_FLOOR_M = 15.0
+AZIMUTH_NOISE_FLOOR_DEG = 0.01
 
 
 @dataclass
@@ -36,8 +45,14 @@ class NoiseModel:
         return sr * sr * vr * vr + sa * sa * vt2
 
 
-def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings) -> NoiseModel:
-    """Fit each radar's noise from per-group scatter about its own line (m^2, unbiased)."""
+def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, dof=None) -> NoiseModel:
+    """Fit each radar's noise from per-group scatter about its own line (m^2, unbiased).
+
+    ``dof`` (per group: plots - 2) sets the trimming threshold of each group.
+    """
+    if dof is None:
+        dof = np.full(len(radar), 10)
+    limit = chi2.ppf(TRIM_QUANTILE, dof) / dof
     sr = np.full(n_radars, float(settings.nominal_range_noise_m))
     sa = np.full(n_radars, float(settings.nominal_azimuth_noise_deg))
     used = np.zeros(n_radars, dtype=np.int64)
@@ -54,19 +69,18 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings) ->
         y = scatter_var[sel]
         keep = np.ones(sel.size, dtype=bool)
         coef = None
-        for _ in range(4):
+        for _ in range(MAX_ROUNDS):
             if keep.sum() < MIN_GROUPS:
                 break
             coef, _ = nnls(A[keep], y[keep])
             pred = A @ coef
-            new_keep = y <= TRIM_RATIO * np.maximum(pred, 1e-6)
+            new_keep = y <= limit[sel] * np.maximum(pred, 1e-6)
             if np.array_equal(new_keep, keep):
                 break
             keep = new_keep
         if coef is None:
             continue
-        # Floors keep a radar whose scatter is all quantisation from weights of infinity.
-        sr[r] = max(np.sqrt(coef[0]), 1.0)
-        sa[r] = max(np.degrees(np.sqrt(coef[1])), 1e-3)
+        sr[r] = max(np.sqrt(coef[0]), RANGE_NOISE_FLOOR_M)
+        sa[r] = max(np.degrees(np.sqrt(coef[1])), AZIMUTH_NOISE_FLOOR_DEG)
         used[r] = int(keep.sum())
     return NoiseModel(sr, sa, used)
