@@ -227,7 +227,9 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     s_ee = np.bincount(g_fid, weights=w * g_cov[:, 0, 0], minlength=F) / wsum
     s_nn = np.bincount(g_fid, weights=w * g_cov[:, 1, 1], minlength=F) / wsum
     s_ne = np.bincount(g_fid, weights=w * g_cov[:, 0, 1], minlength=F) / wsum
-    heading = 0.5 * np.arctan2(2.0 * s_ne, s_nn - s_ee)    # radians, (-pi/2, pi/2]
+    # Heading of the line in [0, pi): the normal follows the reported heading, so the
+    # sign of D is defined by it (n = (sin A, -cos A) in (north, east)).
+    heading = np.mod(0.5 * np.arctan2(2.0 * s_ne, s_nn - s_ee), np.pi)
     normal_en = np.stack([-np.cos(heading), np.sin(heading)], -1)   # (east, north)
     direction_en = np.stack([np.sin(heading), np.cos(heading)], -1)
     s_aa = (direction_en[:, 0] ** 2 * s_ee + direction_en[:, 1] ** 2 * s_nn
@@ -266,7 +268,7 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
         g_y=g_y, g_sigma_y=g_sigma_y, g_polar=g_polar,
         f_aircraft=f_aircraft, f_t_min=f_t_min, f_t_max=f_t_max,
         f_centre=np.stack([f_lat, f_lon, f_h], -1), f_basis=basis,
-        f_heading_deg=np.mod(np.degrees(heading), 180.0), f_normal_en=normal_en,
+        f_heading_deg=np.degrees(heading), f_normal_en=normal_en,
         f_cross_rms=np.sqrt(np.maximum(s_cc, 0.0)), f_length=np.sqrt(12.0 * np.maximum(s_aa, 0.0)),
         f_n_radars=f_n_radars, f_n_used=f_n_used, f_n_plots=f_n_plots.astype(np.int64),
         f_used=f_used, f_reason=f_reason, noise_model=noise_model, n_plots=int(g_n.sum()),

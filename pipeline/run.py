@@ -107,7 +107,8 @@ def calibrate(con, network: Network, settings: RunSettings,
         if al.n_groups == 0:
             raise RadalignError("no fragment has plots of two radars: nothing to align "
                                 "(check the time window and that aircraft ids match across radars)")
-        inc = solve.solve_increment(network, biases, al, settings, excluded)
+        inc = solve.solve_increment(network, biases, al, settings, excluded,
+                                    paper_weights=inc.paper_weights if inc is not None else None)
         excluded = {r: inc.reason[r] for r in range(R) if not inc.estimable[r]}
         biases = Biases(biases.azimuth_deg + inc.delta.azimuth_deg, biases.range_m + inc.delta.range_m,
                         biases.range_gain + inc.delta.range_gain)

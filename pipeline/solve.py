@@ -52,6 +52,7 @@ class Increment:
     n_fragments_used: int
     k: int                        # parameters per radar (2, or 3 with range gain)
     g_residual: np.ndarray        # (G,) centred residual after the increment, NaN where unused
+    paper_weights: tuple | None = None   # paper estimator: (sorted pair keys, D^2 weights) it froze
 
     def sigma(self, radar: int, param: int) -> float:
         i = radar * self.k + param
@@ -160,8 +161,18 @@ def _solve_robust(network, biases, al, sel, k, settings, active_params):
     return delta, N, e_t, s2, cost, mask
 
 
-def _solve_paper(network, biases, al, sel, k, settings, active_params):
-    """The paper's functional by coordinate descent over pairs; sandwich covariance."""
+def _pair_keys(al, ga, gb, R):
+    return (al.g_fid[ga].astype(np.int64) * R + al.g_radar[ga]) * R + al.g_radar[gb]
+
+
+def _solve_paper(network, biases, al, sel, k, settings, active_params, frozen=None):
+    """The paper's functional by coordinate descent over pairs; sandwich covariance.
+
+    The weights are the squared offsets D_k^2 observed before any correction
+    (``frozen``: sorted pair keys and weights from the first iteration), so
+    later iterations minimise the same functional instead of re-weighting by
+    the shrinking residual offsets; pairs first seen later get their current D^2.
+    """
     R = len(network)
     P = R * k
     fid, ga, gb = align_mod.pairs(al)
@@ -175,6 +186,13 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params):
     ridx, e_fun, jac_fun = _model(network, biases, al, sel, k)
     d_obs = al.g_y[ga] - al.g_y[gb]
     w = d_obs ** 2                     # the paper's weighting: the square of the observed offset
+    keys = _pair_keys(al, ga, gb, R)
+    if frozen is not None and len(frozen[0]):
+        pos_k = np.clip(np.searchsorted(frozen[0], keys), 0, len(frozen[0]) - 1)
+        hit = frozen[0][pos_k] == keys
+        w = np.where(hit, frozen[1][pos_k], w)
+    order_k = np.argsort(keys)
+    weights_used = (keys[order_k], w[order_k])
     delta = np.zeros(P)
     mask = np.zeros(P, dtype=bool)
     mask[active_params] = True
@@ -224,15 +242,16 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params):
     e_bar = np.bincount(fid_sel, weights=w0 * e, minlength=al.n_fragments) / np.maximum(W_f, 1e-300)
     e_t = e - e_bar[fid_sel]
     cost = float(np.sum(w * r * r))
-    return delta, cov, e_t, cost, mask
+    return delta, cov, e_t, cost, mask, weights_used
 
 
 def solve_increment(network: Network, biases: Biases, al, settings,
-                    excluded: dict[int, str] | None = None) -> Increment:
+                    excluded: dict[int, str] | None = None, paper_weights=None) -> Increment:
     """Solve for the increment of all estimable radars' biases from one alignment.
 
     ``excluded`` maps radar index -> reason for radars already judged not
-    estimable (their fragments are left out).
+    estimable (their fragments are left out).  ``paper_weights``: the paper
+    estimator's first-iteration weights (``Increment.paper_weights``).
     """
     R = len(network)
     k = 3 if settings.estimate_range_gain else 2
@@ -256,7 +275,9 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             break
         active_params = np.flatnonzero(np.repeat(active, k))
         if settings.estimator == "paper":
-            delta, cov, e_t, cost, mask = _solve_paper(network, biases, al, sel, k, settings, active_params)
+            delta, cov, e_t, cost, mask, used_w = _solve_paper(network, biases, al, sel, k, settings,
+                                                               active_params, paper_weights)
+            paper_weights = paper_weights if paper_weights is not None else used_w
             s2 = float("nan")
         else:
             delta, N, e_t, s2, cost, mask = _solve_robust(network, biases, al, sel, k, settings, active_params)
@@ -288,7 +309,7 @@ def solve_increment(network: Network, biases: Biases, al, settings,
         return Increment(inc, cov, active.copy(), reason, n_frag, cost,
                          float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan"),
                          chi2 if settings.estimator == "paper" else s2,
-                         len(sel), int(len(np.unique(al.g_fid[sel]))), k, g_res)
+                         len(sel), int(len(np.unique(al.g_fid[sel]))), k, g_res, paper_weights)
     R_k = R * k
     return Increment(Biases.zeros(R), np.full((R_k, R_k), np.nan), np.zeros(R, bool), reason,
                      np.zeros(R, np.int64), float("nan"), float("nan"), float("nan"), 0, 0, k,

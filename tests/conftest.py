@@ -1,0 +1,33 @@
+"""Shared test helpers: small synthetic scenes and simulated databases."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
+import pytest
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+def write_inputs(folder: Path, plots: pa.Table, sites: pa.Table, name: str = "plots.parquet"):
+    """Write plots (Parquet) and sites (CSV) into ``folder``; return their paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    pq.write_table(plots, folder / name)
+    pacsv.write_csv(sites, folder / "sites.csv")
+    return folder / name, folder / "sites.csv"
+
+
+def ingest_tables(db: Path, plots: pa.Table, sites: pa.Table, folder: Path):
+    from pipeline import ingest
+    p, s = write_inputs(folder, plots, sites)
+    return ingest.ingest(db, [str(p)], s)
+
+
+@pytest.fixture(scope="session")
+def shared_dir():
+    if not SHARED.is_dir():
+        pytest.skip("../shared is not present beside the project")
+    return SHARED
