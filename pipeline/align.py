@@ -22,12 +22,13 @@ stored plots, and on any time slice.
 from __future__ import annotations
 
 import datetime as dt
+import queue
+import threading
 from dataclasses import dataclass
 from typing import Callable
 
 import duckdb
 import numpy as np
-from scipy import stats
 
 from . import geodesy, noise, sqlfiles
 from .model import Biases, Network, corrected_ecef
@@ -45,7 +46,6 @@ class Alignment:
     g_fid: np.ndarray          # (G,) fragment index
     g_radar: np.ndarray        # (G,) radar index
     g_n: np.ndarray            # (G,) plots
-    g_t_mean_s: np.ndarray     # (G,) mean time stamp, s since 1970
     g_ecef: np.ndarray         # (G, 3) centroid of corrected plots, ECEF m
     g_en: np.ndarray           # (G, 2) centroid in the fragment frame (east, north), m
     g_cov: np.ndarray          # (G, 2, 2) covariance (east, north), population, m^2
@@ -117,27 +117,66 @@ def _group_table(con, network: Network):
     return cols, radar
 
 
-def stream_plots(con, settings: RunSettings):
-    """Arrow batches of the plots of frag_groups (gid, time_s, range_m, azimuth_deg, altitude_m)."""
-    reader = con.sql(sqlfiles.load("align/plots"), params=_bind(settings)).to_arrow_reader(settings.batch_rows)
-    for batch in reader:
-        yield (batch.column(0).to_numpy(), batch.column(1).to_numpy(), batch.column(2).to_numpy(),
-               batch.column(3).to_numpy(), batch.column(4).to_numpy())
+def stream_plots(con, settings: RunSettings, *, with_time: bool = False):
+    """Arrays (gid, range_m, azimuth_deg, altitude_m[, time_s]) per Arrow batch of frag_groups' plots.
+
+    A background thread pulls the next batch from DuckDB (which releases the
+    GIL while it scans and joins) while the caller computes on this one.
+    """
+    sql = sqlfiles.load("align/plots_timed" if with_time else "align/plots")
+    reader = con.sql(sql, params=_bind(settings)).to_arrow_reader(settings.batch_rows)
+    batches: queue.Queue = queue.Queue(maxsize=2)
+    stop = threading.Event()
+
+    def produce():
+        try:
+            for batch in reader:
+                while not stop.is_set():
+                    try:
+                        batches.put(batch, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            batches.put(None)
+        except BaseException as exc:      # handed to the consumer, raised there
+            batches.put(exc)
+
+    worker = threading.Thread(target=produce, name="radalign-plots", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = batches.get()
+            if item is None:
+                break
+            if isinstance(item, BaseException):
+                raise item
+            yield tuple(item.column(i).to_numpy() for i in range(item.num_columns))
+    finally:
+        stop.set()
+        worker.join()
 
 
 def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups, progress=None):
     """Per-group sums of corrected ECEF (relative to the group's reference) and time."""
     sums = np.zeros((10, n_groups))
-    for gid, t_s, rng, az, alt in stream_plots(con, settings):
+    for gid, rng, az, alt in stream_plots(con, settings):
         if progress is not None:
             progress(len(gid))
         idx = g_radar[gid]
         x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
+        # A correction can leave a plot geometrically impossible (range shorter
+        # than the height difference): it drops out of its group.
+        ok = np.isfinite(x)
+        if not ok.all():
+            gid, x, y, z = gid[ok], x[ok], y[ok], z[ok]
         x = x - ref_ecef[gid, 0]
         y = y - ref_ecef[gid, 1]
         z = z - ref_ecef[gid, 2]
-        for k, w in enumerate((x, y, z, x * x, y * y, z * z, x * y, x * z, y * z, t_s)):
+        for k, w in enumerate((x, y, z, x * x, y * y, z * z, x * y, x * z, y * z)):
             sums[k] += np.bincount(gid, weights=w, minlength=n_groups)
+        sums[9] += np.bincount(gid, minlength=n_groups)
     return sums
 
 
@@ -155,11 +194,11 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     G = len(g_radar)
     g_fid = cols["fid"].astype(np.int64)
     F = int(g_fid.max()) + 1 if G else 0
-    g_n = cols["n_plots"].astype(np.int64)
     ref = np.stack(geodesy.geodetic_to_ecef(cols["ref_lat_deg"], cols["ref_lon_deg"], cols["ref_h_m"]), -1) \
         if G else np.zeros((0, 3))
 
     s = _accumulate(con, settings, network, biases, g_radar, ref, G, progress)
+    g_n = s[9].astype(np.int64)
     n = np.maximum(g_n, 1).astype(float)
     mean_rel = s[0:3].T / n[:, None]
     g_ecef = ref + mean_rel
@@ -173,7 +212,6 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     cyz = s[8] / n - m[:, 1] * m[:, 2]
     cov3 = np.stack([np.stack([cxx, cxy, cxz], -1), np.stack([cxy, cyy, cyz], -1),
                      np.stack([cxz, cyz, czz], -1)], -2)
-    g_t_mean = s[9] / n
 
     # Fragment frame: ENU at the mean point of all its plots.
     f_n_plots = np.bincount(g_fid, weights=g_n, minlength=F)
@@ -204,14 +242,17 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     slant = g_polar[:, 0]
 
     dof = np.maximum(g_n - 2, 1)
+    enough = g_n >= settings.min_plots_per_radar
     if noise_model is None:
-        noise_model = noise.fit(g_radar, own_var * g_n / dof, own_normal, radial, slant, len(network),
-                                settings, dof)
+        f = enough
+        noise_model = noise.fit(g_radar[f], (own_var * g_n / dof)[f], own_normal[f], radial[f], slant[f],
+                                len(network), settings, dof[f])
     exp_own = noise_model.variance_along(g_radar, own_normal, radial, slant)
     # Straightness gate: chi-square test of the own-line RMS against the noise model.
-    crit = stats.chi2.ppf(settings.straightness_p, dof) / dof
-    straight = own_var * g_n / dof <= crit * exp_own
-    g_reason = np.where(straight, None, "not straight").astype(object)
+    crit = noise.chi2_ratio(settings.straightness_p, dof)
+    straight = (own_var * g_n / dof <= crit * exp_own) & enough
+    g_reason = np.where(straight, None, np.where(enough, "not straight",
+                                                 "too few plots after correction")).astype(object)
 
     f_n_radars = np.bincount(g_fid, minlength=F)
     f_n_used = np.bincount(g_fid, weights=straight, minlength=F).astype(np.int64)
@@ -263,7 +304,7 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
         f_aircraft = np.zeros(0, dtype=object)
 
     return Alignment(
-        g_fid=g_fid, g_radar=g_radar, g_n=g_n, g_t_mean_s=g_t_mean, g_ecef=g_ecef, g_en=g_en,
+        g_fid=g_fid, g_radar=g_radar, g_n=g_n, g_ecef=g_ecef, g_en=g_en,
         g_cov=g_cov, g_own_var=own_var, g_expected_var=exp_own, g_used=g_used, g_reason=g_reason,
         g_y=g_y, g_sigma_y=g_sigma_y, g_polar=g_polar,
         f_aircraft=f_aircraft, f_t_min=f_t_min, f_t_max=f_t_max,
@@ -326,7 +367,7 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
     out = {"fid": [], "radar": [], "time_s": [], "along_m": []}
-    for gid, t_s, rng, az, alt in stream_plots(con, settings):
+    for gid, rng, az, alt, t_s in stream_plots(con, settings, with_time=True):
         keep = al.g_used[gid]
         gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
         idx = al.g_radar[gid]

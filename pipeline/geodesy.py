@@ -155,29 +155,58 @@ class SiteFrames:
         self.inv_m = (w2 * np.sqrt(w2)) / (WGS84_A_M * (1.0 - WGS84_E2))   # 1 / meridian radius
 
     def polar_to_ecef(self, idx, range_m, azimuth_deg, alt_m, iterations: int = 2):
-        """ECEF (x, y, z) of plots of radars ``idx`` (see :func:`polar_to_ecef`)."""
+        """ECEF (x, y, z) of plots of radars ``idx`` (see :func:`polar_to_ecef`).
+
+        Each Newton iteration multiplies the height error by about 1e-3: one
+        leaves a few micrometres, two leave nanometres.
+        """
         idx = np.asarray(idx)
         r = np.asarray(range_m, dtype=float)
-        az = np.asarray(azimuth_deg, dtype=float) * _DEG
+        az = np.asarray(azimuth_deg, dtype=float)
         h = np.asarray(alt_m, dtype=float)
-        h0 = self.h_m[idx]
+        n_sites = len(self.h_m)
+        if n_sites <= 64 and r.size > 8 * n_sites:
+            # Many plots of few radars: per radar, with the site's constants as scalars.
+            px, py, pz = (np.empty(r.shape) for _ in range(3))
+            counts = np.bincount(idx.ravel(), minlength=n_sites)
+            for k in np.flatnonzero(counts):
+                sel = np.flatnonzero(idx == k) if counts[k] < r.size else slice(None)
+                px[sel], py[sel], pz[sel] = self._solve(k, r[sel], az[sel], h[sel], iterations)
+            return px, py, pz
+        return self._solve(idx, r, az, h, iterations)
+
+    def _solve(self, k, r, az_deg, h, iterations):
+        """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int)."""
+        az = az_deg * _DEG
+        h0 = self.h_m[k]
         saz, caz = np.sin(az), np.cos(az)
-        r_euler = 1.0 / (caz * caz * self.inv_m[idx] + saz * saz * self.inv_n[idx])
+        r_euler = 1.0 / (caz * caz * self.inv_m[k] + saz * saz * self.inv_n[k])
         rs = r_euler + h0
         rt = r_euler + h
-        sin_el = np.clip((rt * rt - rs * rs - r * r) / (2.0 * r * rs), -1.0, 1.0)
-        e, n, u = self.east[idx], self.north[idx], self.up[idx]
-        o = self.ecef[idx]
-        hx = saz * e[:, 0] + caz * n[:, 0]
-        hy = saz * e[:, 1] + caz * n[:, 1]
-        hz = saz * e[:, 2] + caz * n[:, 2]
-        ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
-        gain = rt / (r * rs)
+        inv_2rrs = 1.0 / (2.0 * r * rs)
+        sin_el = np.clip((rt * rt - rs * rs - r * r) * inv_2rrs, -1.0, 1.0)
+        e, n, u, o = self.east[k], self.north[k], self.up[k], self.ecef[k]
+        if np.ndim(k) == 0:
+            ex, ey, ez = e
+            nx, ny, nz = n
+            ux, uy, uz = u
+            ox, oy, oz = o
+        else:
+            ex, ey, ez = e[:, 0], e[:, 1], e[:, 2]
+            nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+            ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
+            ox, oy, oz = o[:, 0], o[:, 1], o[:, 2]
+        # Horizontal unit direction of the ray, in ECEF, times the range.
+        hx = r * (saz * ex + caz * nx)
+        hy = r * (saz * ey + caz * ny)
+        hz = r * (saz * ez + caz * nz)
+        gain = 2.0 * rt * inv_2rrs
         for it in range(iterations + 1):
             c_el = np.sqrt(np.maximum(0.0, 1.0 - sin_el * sin_el))
-            px = o[:, 0] + r * (c_el * hx + sin_el * ux)
-            py = o[:, 1] + r * (c_el * hy + sin_el * uy)
-            pz = o[:, 2] + r * (c_el * hz + sin_el * uz)
+            rs_el = r * sin_el
+            px = ox + c_el * hx + rs_el * ux
+            py = oy + c_el * hy + rs_el * uy
+            pz = oz + c_el * hz + rs_el * uz
             if it == iterations:
                 break
             # Newton on the exact height; the Euler-sphere start is within metres.

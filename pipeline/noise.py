@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
 from scipy.stats import chi2
 
 MIN_GROUPS = 20
@@ -45,6 +44,33 @@ class NoiseModel:
         return sr * sr * vr * vr + sa * sa * vt2
 
 
+def _nnls2(x1, x2, y):
+    """Non-negative least squares y ~ c1*x1 + c2*x2, in closed form (contiguous 1-D arrays)."""
+    # einsum, not np.dot: OpenBLAS's threaded ddot stalls on a loaded 2-core machine.
+    dot = (lambda a, b: float(np.einsum("i,i->", a, b)))
+    a11, a12, a22 = dot(x1, x1), dot(x1, x2), dot(x2, x2)
+    b1, b2 = dot(x1, y), dot(x2, y)
+    det = a11 * a22 - a12 * a12
+    if det > 0:
+        c1 = (a22 * b1 - a12 * b2) / det
+        c2 = (a11 * b2 - a12 * b1) / det
+        if c1 >= 0 and c2 >= 0:
+            return np.array([c1, c2])
+    # The optimum is on a boundary: the better of the two one-column fits.
+    c1 = max(b1 / a11, 0.0) if a11 > 0 else 0.0
+    c2 = max(b2 / a22, 0.0) if a22 > 0 else 0.0
+    r1 = np.sum((y - x1 * c1) ** 2)
+    r2 = np.sum((y - x2 * c2) ** 2)
+    return np.array([c1, 0.0]) if r1 <= r2 else np.array([0.0, c2])
+
+
+def chi2_ratio(q: float, dof) -> np.ndarray:
+    """``chi2.ppf(q, dof) / dof`` for integer dof arrays, computed once per distinct dof."""
+    dof = np.asarray(dof)
+    values, inverse = np.unique(dof, return_inverse=True)
+    return (chi2.ppf(q, values) / values)[inverse].reshape(dof.shape)
+
+
 def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, dof=None) -> NoiseModel:
     """Fit each radar's noise from per-group scatter about its own line (m^2, unbiased).
 
@@ -52,7 +78,7 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, do
     """
     if dof is None:
         dof = np.full(len(radar), 10)
-    limit = chi2.ppf(TRIM_QUANTILE, dof) / dof
+    limit = chi2_ratio(TRIM_QUANTILE, dof)
     sr = np.full(n_radars, float(settings.nominal_range_noise_m))
     sa = np.full(n_radars, float(settings.nominal_azimuth_noise_deg))
     used = np.zeros(n_radars, dtype=np.int64)
@@ -65,16 +91,15 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, do
         sel = order[bounds[r]:bounds[r + 1]]
         if sel.size < MIN_GROUPS:
             continue
-        A = np.stack([x1[sel], x2[sel]], -1)
-        y = scatter_var[sel]
+        a1, a2, y, lim = x1[sel], x2[sel], scatter_var[sel], limit[sel]
         keep = np.ones(sel.size, dtype=bool)
         coef = None
         for _ in range(MAX_ROUNDS):
             if keep.sum() < MIN_GROUPS:
                 break
-            coef, _ = nnls(A[keep], y[keep])
-            pred = A @ coef
-            new_keep = y <= limit[sel] * np.maximum(pred, 1e-6)
+            coef = _nnls2(a1[keep], a2[keep], y[keep])
+            pred = coef[0] * a1 + coef[1] * a2
+            new_keep = y <= lim * np.maximum(pred, 1e-6)
             if np.array_equal(new_keep, keep):
                 break
             keep = new_keep

@@ -26,6 +26,7 @@ class RunOutput:
     timing: object             # TimeResult
     iterations: list[dict]
     converged: bool
+    raw_y: np.ndarray | None = None   # (G,) cross-track coordinates on the uncorrected plots
 
 
 def _none_if_nan(values):
@@ -131,14 +132,14 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
         "reason": pa.array(list(al.g_reason), pa.string()),
     })
     fid, ga, gb = align_mod.pairs(al)
-    resid = _final_residual(al)
+    raw = out.raw_y if out.raw_y is not None else al.g_y
     nrm = al.f_normal_en[fid] if len(fid) else np.zeros((0, 2))
     pairs = pa.table({
         "run_id": pa.array(np.full(len(fid), run_id, np.int32)),
         "fragment_id": pa.array(fid.astype(np.int64)),
         "radar_a": pa.array(list(ids[al.g_radar[ga]]) if len(fid) else [], pa.string()),
         "radar_b": pa.array(list(ids[al.g_radar[gb]]) if len(fid) else [], pa.string()),
-        "d_m": pa.array(al.g_y[ga] - al.g_y[gb]),
+        "d_m": pa.array(raw[ga] - raw[gb]),
         "d_var_m2": pa.array(al.g_sigma_y[ga] ** 2 + al.g_sigma_y[gb] ** 2),
         "n_a": pa.array(al.g_n[ga].astype(np.int64)),
         "n_b": pa.array(al.g_n[gb].astype(np.int64)),
@@ -150,17 +151,9 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
         "range_b_m": pa.array(al.g_polar[gb, 0]),
         "azimuth_b_deg": pa.array(al.g_polar[gb, 1]),
         "h_b_m": pa.array(al.g_polar[gb, 2]),
-        "residual_m": pa.array(resid[ga] - resid[gb]),
+        "residual_m": pa.array(al.g_y[ga] - al.g_y[gb]),
     })
     return frag, fr, pairs
-
-
-def _final_residual(al) -> np.ndarray:
-    """Cross-track coordinate of each used group minus its fragment's weighted mean."""
-    w = np.where(al.g_used, 1.0 / np.maximum(al.g_sigma_y, 1e-3) ** 2, 0.0)
-    W = np.bincount(al.g_fid, weights=w, minlength=al.n_fragments)
-    mu = np.bincount(al.g_fid, weights=w * al.g_y, minlength=al.n_fragments) / np.maximum(W, 1e-300)
-    return al.g_y - mu[al.g_fid]
 
 
 def iteration_table(run_id: int, out: RunOutput) -> pa.Table:

@@ -102,11 +102,15 @@ def calibrate(con, network: Network, settings: RunSettings,
     converged = False
     inc = None
     al = None
+    raw_y = None
     for it in range(1, settings.max_iterations + 1):
         al = align_mod.align(con, network, biases, settings, progress=bar(f"iteration {it}: alignment"))
         if al.n_groups == 0:
             raise RadalignError("no fragment has plots of two radars: nothing to align "
                                 "(check the time window and that aircraft ids match across radars)")
+        if it == 1:
+            # The offsets observed on the uncorrected plots, kept for alignment_pair.d_m.
+            raw_y = al.g_y.copy()
         inc = solve.solve_increment(network, biases, al, settings, excluded,
                                     paper_weights=inc.paper_weights if inc is not None else None)
         excluded = {r: inc.reason[r] for r in range(R) if not inc.estimable[r]}
@@ -130,7 +134,7 @@ def calibrate(con, network: Network, settings: RunSettings,
     tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
-    return results.RunOutput(network, biases, inc, al, tres, iterations, converged)
+    return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y)
 
 
 def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,

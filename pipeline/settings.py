@@ -42,7 +42,7 @@ class RunSettings:
     time_to: dt.datetime | None = None
     memory_limit: str | None = None
     temp_directory: str | None = None
-    batch_rows: int = 2_000_000
+    batch_rows: int = 524_288            # plots per Arrow batch: small enough to stay in cache
 
     def validate(self) -> "RunSettings":
         if self.estimator not in ESTIMATORS:

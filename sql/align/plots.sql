@@ -1,9 +1,7 @@
 -- Produces: the plots of the groups in frag_groups, streamed to the Python
--- alignment stage: gid, time_s (seconds since 1970, the radar's own
--- time stamp), range_m, azimuth_deg, altitude_m, as stored (uncorrected).
-SELECT g.gid,
-       epoch_us(p.time) * 1e-6 AS time_s,
-       p.range_m, p.azimuth_deg, p.altitude_m
+-- alignment stage: gid, range_m, azimuth_deg, altitude_m, as stored
+-- (uncorrected).  The join keeps only plots of kept (fragment, radar) groups.
+SELECT g.gid, p.range_m, p.azimuth_deg, p.altitude_m
 FROM plots p
 JOIN frag_groups g
   ON g.aircraft_id = p.aircraft_id

@@ -177,8 +177,8 @@ CREATE TABLE IF NOT EXISTS alignment_pair (
     fragment_id     BIGINT NOT NULL,
     radar_a         VARCHAR NOT NULL,
     radar_b         VARCHAR NOT NULL,
-    d_m             DOUBLE NOT NULL,   -- <c_a - c_b, n>, cross-track offset of a from b
-    d_var_m2        DOUBLE,
+    d_m             DOUBLE NOT NULL,   -- <c_a - c_b, n>, cross-track offset of a from b, uncorrected plots
+    d_var_m2        DOUBLE,            -- modelled variance of d_m (and of residual_m)
     n_a             BIGINT NOT NULL,
     n_b             BIGINT NOT NULL,
     normal_north    DOUBLE NOT NULL,   -- n = (sin A, -cos A) in (north, east)
@@ -189,7 +189,7 @@ CREATE TABLE IF NOT EXISTS alignment_pair (
     range_b_m       DOUBLE,
     azimuth_b_deg   DOUBLE,
     h_b_m           DOUBLE,
-    residual_m      DOUBLE             -- d after the final correction
+    residual_m      DOUBLE             -- the same offset after the final correction (the solver's residual)
 );
 
 CREATE TABLE IF NOT EXISTS alerts (
