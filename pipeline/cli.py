@@ -104,8 +104,10 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
 
 @app.command()
 @handle_errors
-def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workflow file (TOML)."),
-        date: Optional[str] = typer.Option(None, "--date", help="Day to process (workflow runs), YYYY-MM-DD."),
+def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workflow file (TOML): inputs, "
+                                                "settings, outputs, alert thresholds."),
+        date: Optional[str] = typer.Option(None, "--date", help="Day to process, YYYY-MM-DD, 'today' or "
+                                           "'yesterday' (UTC): its plots and the workflow's {date} files."),
         time_from: Optional[str] = typer.Option(None, "--from", help="First plot time used (UTC, ISO)."),
         time_to: Optional[str] = typer.Option(None, "--to", help="Plots before this time are used (UTC, ISO)."),
         estimator: Optional[str] = typer.Option(None, help="robust (default) or paper."),
@@ -114,21 +116,34 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
         range_gain: Optional[bool] = typer.Option(None, "--range-gain/--no-range-gain",
                                                   help="Also estimate a range gain per radar."),
         max_iterations: Optional[int] = typer.Option(None, help="Iteration limit."),
-        fail_on_alert: bool = typer.Option(False, "--fail-on-alert", help="Exit 1 when an alert is raised."),
-        db: Optional[str] = typer.Option(None, "--db", help=f"DuckDB database file (default {DEFAULT_DB})."),
+        fail_on_alert: Optional[bool] = typer.Option(None, "--fail-on-alert/--no-fail-on-alert",
+                                                     help="Exit 1 when an alert is raised "
+                                                          "(default: fail_on_alert in the workflow's alerts section)."),
+        db: Optional[str] = typer.Option(None, "--db", help=f"DuckDB database file (default: the workflow's "
+                                         f"job database, else {DEFAULT_DB})."),
         ):
-    """Fragments, alignment, iterated bias solve and clock offsets: one run's results."""
+    """Fragments, alignment, iterated bias solve and clock offsets: one run's results.
+
+    With --workflow: ingest the inputs, run, check the alerts, write the outputs.
+    Command-line options win over the workflow file, which wins over the defaults.
+    """
     from . import workflow as wf
+    from .progress import terminal_progress
+    from .settings import parse_time
     overrides = {k: v for k, v in {
-        "time_from": time_from, "time_to": time_to, "estimator": estimator, "time_reference": time_reference,
+        "time_from": parse_time(time_from, "--from") if time_from is not None else None,
+        "time_to": parse_time(time_to, "--to") if time_to is not None else None,
+        "estimator": estimator, "time_reference": time_reference,
         "estimate_range_gain": range_gain, "max_iterations": max_iterations}.items() if v is not None}
-    outcome = wf.run_job(workflow, db=db, date=_parse_date(date), overrides=overrides, log=_log)
+    with terminal_progress() as prog:
+        outcome = wf.run_job(workflow, db=db, date=date, overrides=overrides, log=prog.log, progress=prog,
+                             fail_on_alert=fail_on_alert)
     from .report_text import bias_summary
     typer.echo(bias_summary(outcome.db_path, outcome.run_id))
     for alert in outcome.alerts:
         typer.echo(f"ALERT {alert}")
-    if fail_on_alert and outcome.alerts:
-        _echo_err(f"Error: {len(outcome.alerts)} alert(s) raised")
+    if outcome.fail_on_alert and outcome.alerts:
+        _echo_err(f"Error: {len(outcome.alerts)} alert(s) raised by run {outcome.run_id}")
         raise typer.Exit(1)
 
 
@@ -137,7 +152,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
 def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/CSV files."),
            run_id: Optional[int] = typer.Option(None, "--run", help="Run to export (default: latest)."),
            db: str = DbOption):
-    """Write the latest run's result tables as Parquet (and the biases as CSV)."""
+    """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>."""
     from . import export as exp
     for path in exp.export_run(db, out, run_id):
         typer.echo(str(path))
@@ -147,22 +162,26 @@ def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/C
 @handle_errors
 def sql(query: str = typer.Argument(..., help="SQL to run (read-only)."),
         format: str = typer.Option("table", "--format", help="table, csv or json."),
+        wait: float = typer.Option(10.0, "--wait", help="Seconds to retry while a writer holds the database."),
         db: str = DbOption):
-    """Run a read-only ad-hoc query and print the result."""
-    from .query import format_rows, run_query
-    cols, rows = run_query(db, query)
+    """Run a read-only ad-hoc query and print the result (answered while a run is in progress)."""
+    from .query import check_format, format_rows, run_query
+    check_format(format)
+    cols, rows = run_query(db, query, wait_s=wait)
     sys.stdout.write(format_rows(cols, rows, format))
 
 
 @app.command()
 @handle_errors
 def history(radar: Optional[str] = typer.Option(None, "--radar", help="Only this radar."),
+            format: str = typer.Option("table", "--format", help="table, csv or json."),
             db: str = DbOption):
-    """Each radar's biases and clock offset, run by run."""
+    """Each radar's biases and clock offset, run by run (with the change since the previous run)."""
     from . import history as hist
-    from .query import format_rows
+    from .query import check_format, format_rows
+    check_format(format)
     cols, rows = hist.bias_history(db, radar)
-    sys.stdout.write(format_rows(cols, rows, "table"))
+    sys.stdout.write(format_rows(cols, rows, format))
 
 
 @app.command()
