@@ -55,6 +55,7 @@ class Alignment:
     g_reason: np.ndarray       # (G,) object: why not used
     g_y: np.ndarray            # (G,) cross-track coordinate <c, n>, m
     g_sigma_y: np.ndarray      # (G,) its modelled standard deviation, m
+    g_var_along: np.ndarray    # (G,) modelled per-plot error variance along the track, m^2
     g_polar: np.ndarray        # (G, 3) centroid's (range_m, azimuth_deg, h_m) from its radar
     # fragments
     f_aircraft: np.ndarray     # (F,) object
@@ -283,6 +284,7 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     # Variance of y: the centroid's noise across the line, plus the heading's
     # uncertainty times the centroid's along-track distance from the pooled centre.
     exp_cross = noise_model.variance_along(g_radar, nf, radial, slant)
+    exp_along = noise_model.variance_along(g_radar, direction_en[g_fid], radial, slant)
     c_bar = np.stack([np.bincount(g_fid, weights=w * g_en[:, k], minlength=F) for k in range(2)], -1) \
         / wsum[:, None]
     along = np.einsum("gi,gi->g", g_en - c_bar[g_fid], direction_en[g_fid])
@@ -306,7 +308,7 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     return Alignment(
         g_fid=g_fid, g_radar=g_radar, g_n=g_n, g_ecef=g_ecef, g_en=g_en,
         g_cov=g_cov, g_own_var=own_var, g_expected_var=exp_own, g_used=g_used, g_reason=g_reason,
-        g_y=g_y, g_sigma_y=g_sigma_y, g_polar=g_polar,
+        g_y=g_y, g_sigma_y=g_sigma_y, g_var_along=exp_along, g_polar=g_polar,
         f_aircraft=f_aircraft, f_t_min=f_t_min, f_t_max=f_t_max,
         f_centre=np.stack([f_lat, f_lon, f_h], -1), f_basis=basis,
         f_heading_deg=np.degrees(heading), f_normal_en=normal_en,
@@ -359,8 +361,11 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
     """Per plot of every used group: (fid, radar, time_s, along_m), for clock offsets.
 
     ``along_m`` is the corrected plot's position along the fragment's mean
-    line, from its centre, in the fragment frame.
+    line, from its centre, in the fragment frame; ``time_s`` is the plot's
+    time stamp minus the start of its fragment (small numbers keep the line
+    fits of the clock stage well conditioned).
     """
+    t_start = al.f_t_min.astype("datetime64[us]").astype(np.int64) * 1e-6
     d_en = al.direction_en()
     basis = al.f_basis
     centre_ecef = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)
@@ -378,6 +383,6 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
         along = (x - c[:, 0]) * dv[:, 0] + (y - c[:, 1]) * dv[:, 1] + (z - c[:, 2]) * dv[:, 2]
         out["fid"].append(fid.astype(np.int32))
         out["radar"].append(idx.astype(np.int16))
-        out["time_s"].append(t_s)
+        out["time_s"].append(t_s - t_start[fid])
         out["along_m"].append(along)
     return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}

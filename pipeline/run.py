@@ -53,6 +53,10 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
                 if not _pid_alive(pid) or pid == os.getpid():
                     con.execute("UPDATE runs SET status = 'incomplete', message = 'the process ended "
                                 "before the run finished (killed?)' WHERE run_id = ?", [run_id])
+                else:
+                    # Two runs at once would compare alerts against each other's half-work.
+                    raise RadalignError(f"run {run_id} (process {pid}) is still in progress on {db_path}; "
+                                        f"wait for it to finish")
             run_id = con.execute("SELECT nextval('run_id_seq')").fetchall()[0][0]
             con.execute(
                 "INSERT INTO runs (run_id, started_at, status, time_from, time_to, workflow, settings_json, "
@@ -64,8 +68,13 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
         con.close()
 
 
+# A reader holding the file (a long interactive session) delays the final write;
+# the run waits for it rather than throw away its computation.
+FINISH_WAIT_S = 900.0
+
+
 def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None) -> None:
-    con = connect(db_path, wait_s=60.0)
+    con = connect(db_path, wait_s=FINISH_WAIT_S)
     try:
         with transaction(con):
             if output is not None:
@@ -94,6 +103,12 @@ def calibrate(con, network: Network, settings: RunSettings,
     """
     R = len(network)
     biases = Biases.zeros(R)
+    n_window = con.execute("SELECT count(*) FROM plots WHERE time >= ? AND time < ?",
+                           [settings.time_from or align_mod.FAR_PAST,
+                            settings.time_to or align_mod.FAR_FUTURE]).fetchall()[0][0]
+    if n_window == 0:
+        raise RadalignError(f"no plots between {settings.time_from or 'the first plot'} and "
+                            f"{settings.time_to or 'the last plot'}: nothing to calibrate")
     align_mod.form_groups(con, settings)
     total = int(con.sql("SELECT coalesce(sum(n_plots), 0) FROM frag_groups").fetchall()[0][0])
     bar = (lambda label: progress(label, total)) if progress else (lambda label: None)

@@ -5,7 +5,9 @@ plot of radar a is matched in DuckDB (ASOF join on the along-track position)
 to the segment of radar b's track it falls on; ``sql/timing/pair_fragments.sql``
 returns per fragment and pair the sums of ``dt``.  The pair's offset is
 pooled over fragments (outlying fragments, e.g. an unnoticed acceleration,
-dropped by a median/MAD test) with a standard error from the spread between
+dropped by a median/MAD test), each weighted by its modelled variance (the
+radars' along-track noise from the noise model over the ground speed), with a
+standard error from that model scaled by the spread actually seen between
 fragments, which are independent where single plots are not.  Per-radar
 offsets follow by weighted least squares over all pairs with the contract's
 gauge: estimable radars average zero, or a named reference radar is zero.
@@ -39,35 +41,99 @@ class TimeResult:
     reason: np.ndarray
 
 
-def _pool_pairs(rows, min_plots):
+def _fragment_estimates(rows, al, R):
+    """Per (fragment, pair) row: offset of a relative to b, its modelled variance, plots."""
+    fid = rows["fid"].astype(np.int64)
     a = rows["radar_a"].astype(np.int64)
     b = rows["radar_b"].astype(np.int64)
-    s_ab = np.nan_to_num(rows["sum_ab"].astype(float))
-    s_ba = np.nan_to_num(rows["sum_ba"].astype(float))
-    n = (np.nan_to_num(rows["n_ab"].astype(float)) + np.nan_to_num(rows["n_ba"].astype(float)))
-    o = (s_ab - s_ba) / np.maximum(n, 1)
+    n_ab = rows["n_ab"].astype(float)
+    n_ba = rows["n_ba"].astype(float)
+    n = n_ab + n_ba
+    o = (rows["sum_ab"].astype(float) - rows["sum_ba"].astype(float)) / n
+    # Each dt carries the probe plot's along-track noise; the straightened
+    # track's line carries its radar's noise / sqrt(plots), common to the probes.
+    key = al.g_fid.astype(np.int64) * R + al.g_radar
+    order = np.argsort(key)
+    ks = key[order]
+
+    def var_of(radar):
+        k = fid * R + radar
+        pos = np.clip(np.searchsorted(ks, k), 0, len(ks) - 1)
+        return np.where(ks[pos] == k, al.g_var_along[order[pos]], np.nan)
+    var_a, var_b = var_of(a), var_of(b)
+    v2 = np.maximum(rows["speed_mps"].astype(float), 1.0) ** 2
+    n_a = rows["n_a"].astype(float)
+    n_b = rows["n_b"].astype(float)
+    var_o = ((n_ab * var_a + n_ba * var_b)
+             + (n_ab ** 2 * var_b / n_b + n_ba ** 2 * var_a / n_a)) / (n * n * v2)
+    return a, b, o, var_o, n
+
+
+def _pool_pairs(rows, al, R, min_plots):
+    """Weighted mean over fragments per radar pair, outlying fragments dropped."""
+    if len(rows["fid"]) == 0:
+        return []
+    a, b, o, var_o, n = _fragment_estimates(rows, al, R)
+    fid = rows["fid"].astype(np.int64)
+    ok = np.isfinite(o) & np.isfinite(var_o) & (var_o > 0)
+    a, b, o, var_o, n, fid = a[ok], b[ok], o[ok], var_o[ok], n[ok], fid[ok]
     out = []
-    if len(a) == 0:
-        return out
-    key = a * 100000 + b
+    key = a * R + b
     order = np.argsort(key, kind="stable")
     key_s = key[order]
     starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
     ends = np.r_[starts[1:], len(order)]
     for st, en in zip(starts, ends):       # one iteration per radar pair (tens), not per row
         idx = order[st:en]
-        oi, ni = o[idx], n[idx]
-        med = np.median(oi)
-        mad = 1.4826 * np.median(np.abs(oi - med))
-        keep = np.abs(oi - med) <= MAD_CLIP * max(mad, 1e-3)
-        oi, ni = oi[keep], ni[keep]
+        oi, vi, ni = o[idx], var_o[idx], n[idx]
+        keep = np.ones(len(oi), dtype=bool)
+        for _ in range(3):
+            if keep.sum() < MIN_PAIR_FRAGMENTS:
+                break
+            w = 1.0 / vi[keep]
+            mean = np.sum(w * oi[keep]) / w.sum()
+            z = (oi - mean) / np.sqrt(vi)
+            scale = 1.4826 * np.median(np.abs(z[keep]))
+            new_keep = np.abs(z) <= MAD_CLIP * max(scale, 1e-6)
+            if np.array_equal(new_keep, keep):
+                break
+            keep = new_keep
+        oi, vi, ni, fi = oi[keep], vi[keep], ni[keep], fid[idx][keep]
         if len(oi) < MIN_PAIR_FRAGMENTS or ni.sum() < min_plots:
             continue
-        mean = np.sum(ni * oi) / ni.sum()
-        # Spread between fragments, weighted by plots: each fragment's variance ~ 1/n.
-        var = np.sum(ni * (oi - mean) ** 2) / ((len(oi) - 1) * ni.sum())
-        out.append((a[idx[0]], b[idx[0]], mean, np.sqrt(var), ni.sum(), len(oi)))
+        w = 1.0 / vi
+        mean = np.sum(w * oi) / w.sum()
+        # The model's variance, scaled by the spread actually seen between fragments.
+        chi2 = np.sum(w * (oi - mean) ** 2) / (len(oi) - 1)
+        out.append((a[idx[0]], b[idx[0]], mean, np.sqrt(max(chi2, 1.0) / w.sum()), ni.sum(), len(oi),
+                    (fi, oi, w)))
     return out
+
+
+def _cluster_variance(pairs, sel, A, w, Ni, x):
+    """Variance of the per-radar offsets with fragments as independent clusters.
+
+    Pairs that share a fragment share its plots, so their estimates are
+    correlated and weighted least squares over pairs alone would understate
+    the error.  The offsets are linear in the per-fragment estimates o_f:
+    ``x = G d``, ``d_p = sum_f w_f o_f / W_p``; summing each fragment's
+    influence times its residual, then squaring per fragment, gives the
+    cluster-robust (sandwich) variance.
+    """
+    G = Ni @ (A.T * w[None, :])                    # (members, pairs)
+    fids, contrib = [], []
+    for col, i in enumerate(sel):                  # per radar pair (tens)
+        fi, oi, wi = pairs[i][6]
+        e = oi - A[col] @ x
+        contrib.append((wi * e / wi.sum())[:, None] * G[:, col][None, :])
+        fids.append(fi)
+    fids = np.concatenate(fids)
+    contrib = np.concatenate(contrib)
+    uniq, inv = np.unique(fids, return_inverse=True)
+    S = np.zeros((len(uniq), G.shape[0]))
+    np.add.at(S, inv, contrib)
+    F = len(uniq)
+    return np.einsum("fi,fi->i", S, S) * (F / max(F - 1, 1))
 
 
 def _per_radar(pairs, R, candidates, reference):
@@ -130,8 +196,10 @@ def _per_radar(pairs, R, candidates, reference):
     resid = d[sel] - A @ x
     dof = len(sel) - (m - 1)
     scale = max(float(np.sum(w * resid ** 2) / dof), 1.0) if dof > 0 else 1.0
+    var_model = np.clip(np.diag(Ni), 0, None) * scale
+    var_cluster = _cluster_variance(pairs, sel, A, w, Ni, x)
     offset[members] = x
-    sigma[members] = np.sqrt(np.clip(np.diag(Ni), 0, None) * scale)
+    sigma[members] = np.sqrt(np.maximum(var_model, var_cluster))
     est = np.zeros(R, bool)
     est[members] = True
     return offset, sigma, n_pairs, est, reason
@@ -153,7 +221,7 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable) -> TimeRes
         rows = con.sql(sqlfiles.load("timing/pair_fragments")).fetchnumpy()
     finally:
         con.unregister("track_points")
-    pairs = _pool_pairs(rows, settings.min_time_plots)
+    pairs = _pool_pairs(rows, al, R, settings.min_time_plots)
     offset, sigma, n_pairs, est, reason = _per_radar(pairs, R, bias_estimable, reference)
     arr = (lambda i, dt_: np.array([p[i] for p in pairs], dtype=dt_))
     return TimeResult(arr(0, np.int64), arr(1, np.int64), arr(2, float), arr(3, float), arr(4, np.int64),

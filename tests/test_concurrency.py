@@ -205,9 +205,9 @@ def test_failed_run_keeps_earlier_results(db):
     before = results_of(db, 1)
     res = cli("run", "--db", db, "--from", "2030-01-01", "--to", "2030-01-02")
     assert res.returncode == 1
-    assert "Error: no fragment" in res.stderr and "Traceback" not in res.stderr
+    assert "Error: no plots between" in res.stderr and "Traceback" not in res.stderr
     status, message = query(db, "SELECT status, message FROM runs WHERE run_id = 2")[0]
-    assert status == "failed" and "nothing to align" in message
+    assert status == "failed" and "nothing to calibrate" in message
     assert results_of(db, 1) == before
     res = cli("export", "--db", db, "--out", db.parent / "exp")      # the latest *successful* run
     assert res.returncode == 0 and (db.parent / "exp" / "run1_radar_bias.csv").is_file()
