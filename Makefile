@@ -23,6 +23,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_ingest.py
 	$(PY) benchmarks/bench_alignment.py
 	$(PY) benchmarks/bench_run.py
+	$(PY) benchmarks/bench_asterix.py
+	$(PY) benchmarks/coverage.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) *.egg-info build dist

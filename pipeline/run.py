@@ -143,9 +143,13 @@ def calibrate(con, network: Network, settings: RunSettings,
         if step_az < settings.tol_azimuth_deg and step_r < settings.tol_range_m:
             converged = True
             break
-    # Final alignment with the final biases: the tables and the clock offsets use it.
-    al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model,
-                         progress=bar("final alignment"))
+    if not converged:
+        # The last increment was not negligible: align once more with the final
+        # biases for the tables and the clock offsets.  When converged, the last
+        # alignment differs from that by less than the tolerances, and one pass
+        # over the plots is saved.
+        al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model,
+                             progress=bar("final alignment"))
     tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
