@@ -73,14 +73,14 @@ def _model(network: Network, biases: Biases, al, sel, k: int):
         p = np.stack(network.frames.polar_to_ecef(ridx, r_new, az_c - d_az, h_c), -1)
         return y + np.einsum("gi,gi->g", p - p0, n_ecef)
 
-    def jac(d_az, d_r, d_g):
+    def jac(d_az, d_r, d_g, e0):
+        # Forward differences from the value already computed: the model is
+        # smooth, and its second-order term over these steps is below 1e-6 m.
         cols = []
         for step, which in ((AZ_STEP_DEG, 0), (RANGE_STEP_M, 1), (GAIN_STEP, 2))[:k]:
-            args_p = [d_az, d_r, d_g]
-            args_m = [d_az, d_r, d_g]
-            args_p[which] = args_p[which] + step
-            args_m[which] = args_m[which] - step
-            cols.append((e(*args_p) - e(*args_m)) / (2 * step))
+            args = [d_az, d_r, d_g]
+            args[which] = args[which] + step
+            cols.append((e(*args) - e0) / step)
         return np.stack(cols, -1)      # (G, k)
 
     return ridx, e, jac
@@ -126,10 +126,14 @@ def _solve_robust(network, biases, al, sel, k, settings, active_params):
     rw = np.ones(len(sel))
     mask = np.zeros(P, dtype=bool)
     mask[active_params] = True
+    J = None
+    big_step = True
     for it in range(30):
         args = _param_vectors(delta, ridx, k)
         e = e_fun(*args)
-        J = jac_fun(*args)
+        if big_step or J is None:
+            # The model is nearly linear once the step is small: keep the Jacobian then.
+            J = jac_fun(*args, e)
         w = w0 * rw
         N, grad, e_t, W_f = _normal_equations(fid_local, ridx, J, e, w, n_frag, P, k)
         # Leverage-adjusted standardised residuals drive the Huber weights.
@@ -144,15 +148,16 @@ def _solve_robust(network, biases, al, sel, k, settings, active_params):
         delta[mask] += step
         scale = np.where(np.arange(P) % k == 0, 1.0 / settings.tol_azimuth_deg,
                          np.where(np.arange(P) % k == 1, 1.0 / settings.tol_range_m, 1e6))
-        converged = np.max(np.abs(step) * scale[mask], initial=0.0) < 0.01 and \
-            np.max(np.abs(rw_new - rw), initial=0.0) < 1e-3
+        step_scaled = np.max(np.abs(step) * scale[mask], initial=0.0)
+        big_step = step_scaled > 1.0
+        converged = step_scaled < 0.05 and np.max(np.abs(rw_new - rw), initial=0.0) < 1e-2
         rw = rw_new
         if converged and it > 0:
             break
     args = _param_vectors(delta, ridx, k)
     e = e_fun(*args)
     w = w0 * rw
-    N, _, e_t, W_f = _normal_equations(fid_local, ridx, jac_fun(*args), e, w, n_frag, P, k)
+    N, _, e_t, W_f = _normal_equations(fid_local, ridx, jac_fun(*args, e), e, w, n_frag, P, k)
     dof = max(len(sel) - n_frag - int(mask.sum()), 1)
     s2 = float(np.sum(w * e_t * e_t) / dof)
     z = np.abs(e_t) * np.sqrt(w0)
@@ -201,7 +206,7 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params, frozen=No
     for _ in range(6):                 # re-linearise the exact model
         args = _param_vectors(delta, ridx, k)
         e = e_fun(*args)
-        J = jac_fun(*args)
+        J = jac_fun(*args, e)
         r = e[ia] - e[ib]
         Jp = np.zeros((len(ia), P))
         np.add.at(Jp, (np.arange(len(ia))[:, None], cols_a), J[ia])
