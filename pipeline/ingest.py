@@ -12,6 +12,7 @@ seconds since 1970-01-01 UTC.
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import glob
 import hashlib
@@ -43,10 +44,14 @@ CONTRACT_COLUMNS = {
 _TIME_EXPRESSIONS = {
     "timestamp": "CAST(time AS TIMESTAMP)",
     "timestamptz": "CAST(time AS TIMESTAMP)",  # the session is UTC
-    "number": "make_timestamp(CAST(round(TRY_CAST(time AS DOUBLE) * 1e6) AS BIGINT))",
-    "text": ("coalesce(CAST(TRY_CAST(time AS TIMESTAMPTZ) AS TIMESTAMP), "
-             "make_timestamp(CAST(round(TRY_CAST(time AS DOUBLE) * 1e6) AS BIGINT)))"),
+    "number": "{seconds_expr}",
+    "text": "coalesce(CAST(TRY_CAST(time AS TIMESTAMPTZ) AS TIMESTAMP), {seconds_expr})",
 }
+# Seconds since 1970 -> TIMESTAMP; NULL (refused as "not a time") for NaN, infinities
+# and values outside years 1..9999, which would otherwise abort the whole file.
+_SECONDS_EXPR = ("CASE WHEN TRY_CAST(time AS DOUBLE) BETWEEN -62135596800.0 AND 253402300799.0 "
+                 "THEN make_timestamp(TRY_CAST(round(TRY_CAST(time AS DOUBLE) * 1e6) AS BIGINT)) END")
+_TIME_EXPRESSIONS = {k: v.replace("{seconds_expr}", _SECONDS_EXPR) for k, v in _TIME_EXPRESSIONS.items()}
 
 @dataclass
 class FileResult:
@@ -133,10 +138,11 @@ def _open_tabular(con: duckdb.DuckDBPyConnection, path: Path, fmt: str) -> duckd
     try:
         if fmt == "parquet":
             return con.read_parquet(str(path), file_row_number=True)
-        # Identifiers must stay text: "012345" is an aircraft, not the number 12345.
-        header = con.read_csv(str(path), header=True).columns
-        dtypes = {c: "VARCHAR" for c in ("radar_id", "aircraft_id") if c in header}
-        return con.read_csv(str(path), header=True, dtype=dtypes)
+        # Every column is read as text and converted row by row in canonical.sql:
+        # identifiers stay text ("012345" is an aircraft, not the number 12345), and
+        # a bad value far down the file (beyond what the type sniffer samples) is a
+        # refused row, not a conversion error that aborts the whole file.
+        return con.read_csv(str(path), header=True, all_varchar=True)
     except duckdb.Error as exc:
         raise InputError(f"{path}: cannot read as {fmt}: {str(exc).splitlines()[0]}") from exc
 
@@ -229,6 +235,21 @@ def _register_udfs(con: duckdb.DuckDBPyConnection) -> None:
                         side_effects=False)
 
 
+def _may_repeat_keys(con: duckdb.DuckDBPyConnection) -> bool:
+    """Whether two good rows of the file could share a plot key (radar, aircraft, time).
+
+    Sorting the keys' 64-bit hashes in numpy is an order of magnitude faster than
+    DuckDB's exact GROUP BY over millions of distinct keys; equal keys have equal
+    hashes, so False is certain, and True (a repeat, a hash collision, or a refused
+    row sharing a key) sends the file to the exact search (dup_keys_in_file.sql).
+    """
+    h = con.execute(sqlfiles.load("ingest/key_hashes")).fetchnumpy()["h"]
+    if len(h) < 2:
+        return False
+    h = np.sort(np.asarray(h))
+    return bool(np.any(h[1:] == h[:-1]))
+
+
 def _load_one(con: duckdb.DuckDBPyConnection, path: Path, fmt: str, source, time_kind: str,
               digest: str, notes: dict[str, int]) -> FileResult:
     """Load one prepared source in the caller's transaction."""
@@ -239,26 +260,40 @@ def _load_one(con: duckdb.DuckDBPyConnection, path: Path, fmt: str, source, time
         rows_read, rows_good, tmin, tmax, complete = con.execute(sqlfiles.load("ingest/summary")).fetchall()[0]
         far = dt.datetime(1, 1, 1)
         con.execute(sqlfiles.load("ingest/dup_keys"), {"tmin": tmin or far, "tmax": tmax or far})
-        con.execute(sqlfiles.load("ingest/final"))
+        if _may_repeat_keys(con):
+            con.execute(sqlfiles.load("ingest/dup_keys_in_file"))
+        has_dups = con.execute("SELECT count(*) FROM dup_keys").fetchall()[0][0] > 0
+        # Without duplicates src_final needs no join, keeps the file's row order, and
+        # the plots go in without a sort.
+        con.execute(sqlfiles.load("ingest/final" if has_dups else "ingest/final_clean"))
+        order_by = "ORDER BY row_number" if has_dups else ""
         file_id = con.execute("SELECT nextval('file_id_seq')").fetchall()[0][0]
-        con.execute(sqlfiles.load("ingest/insert_rejected"), {"file_id": file_id})
-        if complete:
-            con.execute(sqlfiles.load("ingest/insert_complete"), {"file_id": file_id})
-        else:
-            con.execute(sqlfiles.load("ingest/insert_geometry"), {"file_id": file_id})
+        any_rejected = has_dups or rows_good < rows_read
+        if any_rejected:
+            con.execute(sqlfiles.load("ingest/insert_rejected"), {"file_id": file_id})
+        insert = "ingest/insert_complete" if complete else "ingest/insert_geometry"
+        con.execute(sqlfiles.load(insert).replace("{order_by}", order_by), {"file_id": file_id})
         reasons = dict(con.execute(
             "SELECT reason, count(*) FROM rejected_plots WHERE file_id = ? GROUP BY reason ORDER BY 2 DESC",
-            [file_id]).fetchall())
+            [file_id]).fetchall()) if any_rejected else {}
         rejected = sum(reasons.values())
         stored = rows_read - rejected
         con.execute("INSERT INTO ingested_files VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     [file_id, str(path), path.stat().st_size, digest, fmt, rows_read, stored,
                      rejected, utcnow()])
+    except (duckdb.ConversionException, duckdb.InvalidInputException, duckdb.IOException) as exc:
+        # The file's data, not its header, is unreadable (e.g. a damaged page).
+        raise InputError(f"{path}: cannot read as {fmt}: {str(exc).splitlines()[0]}") from exc
     finally:
-        for name in ("src_final", "src_checked", "src_canon"):
-            con.execute(f"DROP VIEW IF EXISTS {name}")
-        con.execute("DROP TABLE IF EXISTS dup_keys")
-        con.unregister("src_raw")
+        # After a failed statement the transaction is aborted and these fail too;
+        # the caller rolls back (which drops the temp objects), and the original
+        # error must not be masked by theirs.
+        for stmt in ("DROP VIEW IF EXISTS src_final", "DROP VIEW IF EXISTS src_checked",
+                     "DROP VIEW IF EXISTS src_canon", "DROP TABLE IF EXISTS dup_keys"):
+            with contextlib.suppress(duckdb.Error):
+                con.execute(stmt)
+        with contextlib.suppress(Exception):
+            con.unregister("src_raw")
     return FileResult(str(path), "loaded", fmt, file_id, rows_read, stored, rejected, reasons, notes)
 
 
@@ -271,7 +306,7 @@ def _prepare(con, path: Path, fmt: str, date: dt.date | None):
         try:
             result = asterix.read_asterix(path, site_table, date)
         except asterix.AsterixError as exc:
-            raise InputError(f"{path}: {exc}") from exc
+            raise InputError(str(exc)) from exc   # the message names the file already
         table = result.table
         table = table.append_column("row_number", pa.array(np.arange(1, table.num_rows + 1)))
         notes = dict(result.skipped)
@@ -302,15 +337,16 @@ def ingest(db_path: str | Path, patterns: list[str], sites_path: str | Path | No
     try:
         _register_udfs(con)
         with interruptible(con):
+            # Check every file first: nothing (not even the sites) is written if any
+            # cannot be read.
+            for path, fmt in zip(paths, formats):
+                if fmt != "asterix":
+                    _prepare(con, path, fmt, date)
             n_sites = 0
             if site_rows is not None:
                 n_sites = sites_mod.store_sites(con, site_rows, Path(sites_path), update=update_sites)
             if con.execute("SELECT count(*) FROM sites").fetchall()[0][0] == 0:
                 raise InputError("no radar sites are stored yet: give --sites SITES")
-            # Check every file first: nothing is written if any cannot be read.
-            for path, fmt in zip(paths, formats):
-                if fmt != "asterix":
-                    _prepare(con, path, fmt, date)
             results = []
             for path, fmt in zip(paths, formats):
                 digest = sha256_of(path)

@@ -39,7 +39,9 @@ def read_sites(path: Path) -> list[Site]:
         if name.endswith((".parquet", ".pq")):
             rel = con.read_parquet(str(path))
         elif name.endswith((".csv", ".csv.gz")):
-            rel = con.read_csv(str(path), header=True, dtype={"radar_id": "VARCHAR"})
+            # All text: ids stay as written ("012"), numbers are parsed below with a
+            # message naming the row; a missing column is reported as such.
+            rel = con.read_csv(str(path), header=True, all_varchar=True)
         else:
             raise InputError(f"{path}: unknown sites file type (expected .csv or .parquet)")
         for col in REQUIRED:
@@ -71,14 +73,25 @@ def read_sites(path: Path) -> list[Site]:
             if not math.isfinite(v) or not lo <= v <= hi:
                 raise InputError(f"{path}: row {i}: column '{col}' value {rec[col]!r} is outside [{lo}, {hi}]")
             vals[col] = v
-        sac = rec.get("sac")
-        sic = rec.get("sic")
+        ids = {col: _byte_id(path, i, col, rec.get(col)) for col in ("sac", "sic")}
         sites.append(Site(rid, vals["lat_deg"], vals["lon_deg"], vals["height_m"],
-                          rec.get("name"),
-                          None if sac is None else int(sac), None if sic is None else int(sic)))
+                          rec.get("name"), ids["sac"], ids["sic"]))
     if not sites:
         raise InputError(f"{path}: the sites file has no rows")
     return sites
+
+
+def _byte_id(path: Path, row: int, col: str, value) -> int | None:
+    """An ASTERIX SAC or SIC (an integer 0..255), or None when absent."""
+    if value is None or (isinstance(value, str) and value.strip() == ""):
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (math.isfinite(v) and v == int(v) and 0 <= v <= 255):
+        raise InputError(f"{path}: row {row}: column '{col}' value {value!r} is not an integer in [0, 255]")
+    return int(v)
 
 
 def store_sites(con: duckdb.DuckDBPyConnection, sites: list[Site], path: Path, *, update: bool = False) -> int:

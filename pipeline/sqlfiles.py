@@ -15,10 +15,19 @@ _CHECKOUT_SQL = Path(__file__).resolve().parent.parent / "sql"
 
 
 def sql_root() -> Path:
-    """The folder holding the SQL files (checkout first, then package data)."""
-    if _CHECKOUT_SQL.is_dir():
+    """The folder holding the SQL files: the installed package data, else the checkout's.
+
+    The package data is looked at first: next to an installed ``pipeline`` the
+    parent folder is ``site-packages``, whose ``sql`` (if any) belongs to some
+    other distribution.
+    """
+    packaged = Path(str(resources.files("pipeline") / "sql"))
+    if (packaged / "schema").is_dir():
+        return packaged
+    if (_CHECKOUT_SQL / "schema").is_dir():
         return _CHECKOUT_SQL
-    return Path(str(resources.files("pipeline") / "sql"))
+    raise FileNotFoundError(f"radalign's SQL files are missing: neither {packaged} nor {_CHECKOUT_SQL} "
+                            f"has a schema/ folder")
 
 
 @lru_cache(maxsize=None)

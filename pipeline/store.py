@@ -67,11 +67,18 @@ def connect(db_path: str | Path = DEFAULT_DB, *, read_only: bool = False,
                 ) from exc
             time.sleep(delay)
             delay = min(delay * 2, 0.5)
-    con.execute("SET TimeZone = 'UTC'")
-    if not read_only:
-        migrate(con)
-    else:
-        check_version(con, db_path)
+    try:
+        con.execute("SET TimeZone = 'UTC'")
+        if not read_only:
+            if schema_version(con) > SCHEMA_VERSION:
+                check_version(con, db_path)      # raises, naming the file
+            migrate(con)
+        else:
+            check_version(con, db_path)
+    except BaseException:
+        # Do not leave the file open (and locked) behind a refused open.
+        con.close()
+        raise
     return con
 
 

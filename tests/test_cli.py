@@ -197,7 +197,7 @@ def test_run_prints_plain_progress_when_not_a_terminal(db):
     res = cli("run", "--db", db, "--date", "2026-01-15")
     assert res.returncode == 0, res.stderr
     assert "iteration 1: alignment: done (" in res.stderr
-    assert "final alignment: done (" in res.stderr
+    assert "clock offsets:" in res.stderr
     assert "\x1b[" not in res.stderr                          # no terminal control codes
     assert res.stdout.startswith("run 2: success")
     assert query(db, "SELECT time_from, time_to FROM runs WHERE run_id = 2")[0] == (
@@ -225,7 +225,7 @@ def test_run_shows_progress_bars_on_a_terminal(db):
     err = b"".join(chunks).decode("utf-8", "replace")
     assert proc.returncode == 0, err
     assert "\x1b[" in err and "━" in err                       # rich bars
-    assert "final alignment" in err and "plots" in err
+    assert "iteration 1: alignment" in err and "plots" in err
     assert "run 2 finished" in err                             # log lines still shown
     assert out.startswith("run 2: success")
 

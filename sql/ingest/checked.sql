@@ -1,23 +1,30 @@
--- Produces: the view src_checked: src_canon joined to its radar's site, with
+-- Produces: the view src_checked: src_canon with its radar's site, with
 -- `reason` = why the row is refused (NULL for a good row) and `use_polar` =
 -- whether the polar form places it.  Duplicates are judged later (dup_keys).
 -- The first failing rule names the reason.  (A flat CASE: DuckDB 2.0 mis-evaluated
 -- isnan() inside a nested CASE here.)
+-- The site is looked up in maps held in session variables (radar_id -> site
+-- latitude, longitude, height), not joined: a query without a join keeps the
+-- file's row order, so the plots can be inserted in file order without a sort.
+-- (Maps of plain doubles: DuckDB looks a dictionary-encoded radar_id up once per
+-- distinct value; a map of structs would cost a lookup per row.)
+SET VARIABLE radalign_site_lat = (SELECT map(list(radar_id), list(lat_deg)) FROM sites);
+SET VARIABLE radalign_site_lon = (SELECT map(list(radar_id), list(lon_deg)) FROM sites);
+SET VARIABLE radalign_site_height = (SELECT map(list(radar_id), list(height_m)) FROM sites);
+
 CREATE OR REPLACE TEMP VIEW src_checked AS
 WITH j AS (
     SELECT c.*,
-           s.radar_id AS site_radar_id,
-           s.lat_deg  AS site_lat_deg,
-           s.lon_deg  AS site_lon_deg,
-           s.height_m AS site_height_m,
+           getvariable('radalign_site_lat')[c.radar_id]    AS site_lat_deg,
+           getvariable('radalign_site_lon')[c.radar_id]    AS site_lon_deg,
+           getvariable('radalign_site_height')[c.radar_id] AS site_height_m,
            (c.range_m IS NOT NULL OR c.azimuth_deg IS NOT NULL OR c.range_bad OR c.azimuth_bad) AS use_polar
     FROM src_canon c
-    LEFT JOIN sites s ON s.radar_id = c.radar_id
 )
-SELECT * EXCLUDE (site_radar_id),
+SELECT *,
     CASE
         WHEN radar_id IS NULL THEN 'radar_id is null'
-        WHEN site_radar_id IS NULL THEN 'radar_id not in sites'
+        WHEN site_height_m IS NULL THEN 'radar_id not in sites'
         WHEN aircraft_id IS NULL AND associable THEN 'aircraft_id is null'
         WHEN time IS NULL THEN 'time is null or not a time'
         WHEN altitude_bad THEN 'altitude_m is not a number'

@@ -1,5 +1,7 @@
 -- Produces: the view src_final: src_checked with duplicates judged, i.e.
--- final_reason = the row's reason, or why it duplicates another plot.
+-- final_reason = the row's reason, or why it duplicates another plot.  Used
+-- when dup_keys has rows; otherwise final_clean.sql gives the same view
+-- without the join.
 CREATE OR REPLACE TEMP VIEW src_final AS
 SELECT c.*,
        coalesce(c.reason, CASE

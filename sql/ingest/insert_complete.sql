@@ -1,8 +1,10 @@
 -- Produces: rows in plots for the good rows of the file ($file_id) that carry
--- both position forms already (no geometry to compute).
+-- both position forms already (no geometry to compute), in file order.
+-- {order_by} is "ORDER BY row_number" when src_final joins (final.sql), and
+-- empty when it keeps the file's order by itself (final_clean.sql).
 INSERT INTO plots
 SELECT radar_id, aircraft_id, time, range_m, azimuth_deg, altitude_m, lat_deg, lon_deg,
        associable, mode_3a, track_number, report_type, $file_id
 FROM src_final
 WHERE final_reason IS NULL
-ORDER BY row_number;
+{order_by};

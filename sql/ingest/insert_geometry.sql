@@ -1,6 +1,7 @@
 -- Produces: rows in plots for the good rows of the file ($file_id) that lack
--- one position form; radalign_fill_position (a vectorised Python function,
--- pipeline/ingest.py) computes it on WGS84 from the radar's site.
+-- one position form, in file order; radalign_fill_position (a vectorised
+-- Python function, pipeline/ingest.py) computes it on WGS84 from the radar's
+-- site.  {order_by}: see insert_complete.sql.
 INSERT INTO plots
 SELECT radar_id, aircraft_id, time, g.range_m, g.azimuth_deg, altitude_m, g.lat_deg, g.lon_deg,
        associable, mode_3a, track_number, report_type, $file_id
@@ -10,4 +11,4 @@ FROM (
     FROM src_final
     WHERE final_reason IS NULL
 )
-ORDER BY row_number;
+{order_by};
