@@ -24,6 +24,7 @@ from __future__ import annotations
 import datetime as dt
 import queue
 import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -159,12 +160,28 @@ def stream_plots(con, settings: RunSettings, *, with_time: bool = False):
         worker.join()
 
 
+COMPUTE_THREADS = 2
+
+
 def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups, progress=None):
-    """Per-group sums of corrected ECEF (relative to the group's reference) and time."""
-    sums = np.zeros((10, n_groups))
-    for gid, rng, az, alt in stream_plots(con, settings):
-        if progress is not None:
-            progress(len(gid))
+    """Per-group sums of corrected ECEF (relative to the group's reference) and counts.
+
+    Batches are reduced by a small pool of threads: numpy releases the GIL in
+    its array loops, so the geometry of two batches runs on two cores while
+    DuckDB's scan thread feeds them.  Each thread adds into its own
+    accumulator; they are summed at the end (floating-point sums of the
+    same plots in another order differ only in the last bits).
+    """
+    accumulators = []
+    lock = threading.Lock()
+    local = threading.local()
+
+    def reduce_batch(gid, rng, az, alt):
+        acc = getattr(local, "acc", None)
+        if acc is None:
+            acc = local.acc = np.zeros((10, n_groups))
+            with lock:
+                accumulators.append(acc)
         idx = g_radar[gid]
         x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
         # A correction can leave a plot geometrically impossible (range shorter
@@ -176,8 +193,23 @@ def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups, pro
         y = y - ref_ecef[gid, 1]
         z = z - ref_ecef[gid, 2]
         for k, w in enumerate((x, y, z, x * x, y * y, z * z, x * y, x * z, y * z)):
-            sums[k] += np.bincount(gid, weights=w, minlength=n_groups)
-        sums[9] += np.bincount(gid, minlength=n_groups)
+            acc[k] += np.bincount(gid, weights=w, minlength=n_groups)
+        acc[9] += np.bincount(gid, minlength=n_groups)
+
+    pending: list[Future] = []
+    with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-align") as pool:
+        for batch in stream_plots(con, settings):
+            if progress is not None:
+                progress(len(batch[0]))
+            pending.append(pool.submit(reduce_batch, *batch))
+            # Bounded: at most one batch waiting per thread, so memory stays flat.
+            while len(pending) > COMPUTE_THREADS:
+                pending.pop(0).result()
+        for f in pending:
+            f.result()
+    sums = np.zeros((10, n_groups))
+    for acc in accumulators:
+        sums += acc
     return sums
 
 
