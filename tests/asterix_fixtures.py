@@ -5,8 +5,10 @@ columns radar_id, aircraft_id, time, range_m, azimuth_deg, altitude_m) into a
 recording.  Every record carries I048/010, 140, 020, 040, 090 (when the
 altitude is not null), 161, 220 (when aircraft_id is not null) and, when the
 plots have a ``mode_3a`` column (or ``mode_3a=True``), 070.  The items are
-built and encoded by libasterix; the framing around the data blocks (pcap,
-pcapng, final) is written here.  A block's packet (or final record) time
+built and encoded by libasterix (or, with ``encoder="numpy"``, by a
+vectorised encoder here that writes the same bytes, for scenarios too big
+for libasterix's speed); the framing around the data blocks (pcap, pcapng,
+final) is written here.  A block's packet (or final record) time
 stamp is its last plot's time plus ``latency_s`` (default 0.05 s).
 
 Quantisation, so that tests know what to expect back:
@@ -119,13 +121,25 @@ def encode_blocks(
     block_seconds: float = 1.0,
     mode_3a: bool | None = None,
     edition: str = DEFAULT_EDITION,
+    encoder: str = "libasterix",
 ) -> list[tuple[bytes, float]]:
     """Data blocks (bytes, packet time in seconds since 1970) for the plots.
 
     Plots are sorted by time, gathered per radar in ``block_seconds``
     windows, and packed up to ``max_records`` per block; a block's packet
     time is its last plot's time.
+
+    ``encoder="numpy"`` writes the same bytes without libasterix, vectorised
+    (libasterix builds about 4,000 records/s, too slow for the hundreds of
+    thousands of plots of a simulated hour); see :func:`_encode_blocks_numpy`.
     """
+    if encoder == "numpy":
+        if edition != DEFAULT_EDITION:
+            raise ValueError("the numpy encoder writes one layout; choose an edition with libasterix")
+        return _encode_blocks_numpy(plots, sites, max_records=max_records, block_seconds=block_seconds,
+                                    mode_3a=mode_3a)
+    if encoder != "libasterix":
+        raise ValueError(encoder)
     spec = cat048(edition)
     q = quantise(plots)
     radar = [str(r) for r in plots.column("radar_id").to_pylist()]
@@ -186,6 +200,96 @@ def encode_blocks(
         )
         last_t = float(t_s[i])
     flush()
+    return blocks
+
+
+def _encode_blocks_numpy(
+    plots: pa.Table, sites: pa.Table, *, max_records: int, block_seconds: float, mode_3a: bool | None
+) -> list[tuple[bytes, float]]:
+    """:func:`encode_blocks` (same blocks, same bytes) built with numpy.
+
+    The records carry the items :func:`encode_record` writes, whose layout is
+    the same in CAT048 editions 1.21 to 1.32, in UAP order: FSPEC (2 octets:
+    FRN 1-4 and 11 always, 5 = I048/070, 6 = I048/090, 8 = I048/220), I048/010
+    SAC SIC, I048/140 (3 octets), I048/020 (one octet: TYP << 5, TYP 5 with a
+    Mode S address else 2), I048/040 RHO THETA, I048/070 (12-bit code),
+    I048/090 (14-bit two's complement quarter FL; V, G 0), I048/220
+    (3 octets), I048/161 (12-bit track number).  The tests check it against
+    libasterix byte for byte.
+    """
+    q = quantise(plots)
+    n = plots.num_rows
+    radar = [str(r) for r in plots.column("radar_id").to_pylist()]
+    aircraft = plots.column("aircraft_id").to_pylist()
+    names = set(plots.column_names)
+    squawks = plots.column("mode_3a").to_pylist() if "mode_3a" in names else None
+    tracks = plots.column("track_number").to_pylist() if "track_number" in names else None
+    if mode_3a is None:
+        mode_3a = squawks is not None
+    src = {}
+    for rid, sac, sic in zip(
+        sites.column("radar_id").to_pylist(), sites.column("sac").to_pylist(), sites.column("sic").to_pylist()
+    ):
+        if sac is not None and sic is not None:
+            src[str(rid)] = (int(sac), int(sic))
+
+    t_s = q["t_us"] / 1e6
+    window = np.floor(t_s / block_seconds).astype(np.int64)
+    radar_rank = {r: i for i, r in enumerate(sorted(set(radar)))}
+    rank = np.array([radar_rank[r] for r in radar], dtype=np.int64)
+    order = np.lexsort((q["t_us"], rank, window))
+
+    # per-plot item values, in plot order (-1: item absent)
+    addr_of = {ac: address_of(ac) for ac in set(aircraft)}
+    addr = np.array([-1 if addr_of[ac] is None else addr_of[ac] for ac in aircraft], dtype=np.int64)
+    if tracks is not None:
+        trn = [int(t) if t is not None else track_of(r, ac) for t, r, ac in zip(tracks, radar, aircraft)]
+    else:
+        trn = [track_of(r, ac) for r, ac in zip(radar, aircraft)]
+    trn = np.array(trn, dtype=np.int64)
+    if mode_3a:
+        sq = squawks if squawks is not None else [squawk_of(ac) for ac in aircraft]
+        m3a = np.array([-1 if s is None else int(s, 8) for s in sq], dtype=np.int64)
+    else:
+        m3a = np.full(n, -1, dtype=np.int64)
+    sac = np.array([src[r][0] for r in radar], dtype=np.int64)
+    sic = np.array([src[r][1] for r in radar], dtype=np.int64)
+    has_fl = np.isfinite(q["fl4"])
+    fl = np.where(has_fl, np.nan_to_num(q["fl4"]), 0).astype(np.int64) & 0x3FFF
+    has_addr, has_m3a = addr >= 0, m3a >= 0
+    tod, rho, theta = q["tod128"], q["rho"], q["theta"]
+
+    octets = [
+        0xF1 | np.where(has_m3a, 0x08, 0) | np.where(has_fl, 0x04, 0),  # FSPEC: FX, as FRN 11 follows
+        0x10 | np.where(has_addr, 0x80, 0),
+        sac, sic,
+        tod >> 16, tod >> 8, tod,
+        np.where(has_addr, 5, 2) << 5,
+        rho >> 8, rho, theta >> 8, theta,
+        (m3a >> 8) & 0x0F, m3a,
+        fl >> 8, fl,
+        addr >> 16, addr >> 8, addr,
+        (trn >> 8) & 0x0F, trn,
+    ]  # fmt: skip
+    present = [True] * 12 + [has_m3a] * 2 + [has_fl] * 2 + [has_addr] * 3 + [True] * 2
+    table = (np.stack([np.broadcast_to(o, n) for o in octets], axis=1) & 0xFF).astype(np.uint8)[order]
+    mask = np.stack([np.broadcast_to(m, n) for m in present], axis=1)[order]
+    stream = table[mask].tobytes()  # the records, back to back, in block order
+    offsets = np.concatenate([[0], np.cumsum(mask.sum(axis=1))])
+
+    # a block starts where the (window, radar) key changes or max_records fill
+    w, k = window[order], rank[order]
+    new_key = np.ones(n, dtype=bool)
+    new_key[1:] = (w[1:] != w[:-1]) | (k[1:] != k[:-1])
+    run_start = np.maximum.accumulate(np.where(new_key, np.arange(n), 0))
+    starts = np.flatnonzero(new_key | ((np.arange(n) - run_start) % max_records == 0))
+    ends = np.append(starts[1:], n)
+    t_last = t_s[order]
+    blocks = []
+    for s0, e0 in zip(starts.tolist(), ends.tolist()):
+        body = stream[offsets[s0] : offsets[e0]]
+        ln = 3 + len(body)
+        blocks.append((bytes([48, ln >> 8, ln & 0xFF]) + body, float(t_last[e0 - 1])))
     return blocks
 
 
@@ -290,7 +394,7 @@ def write_cat048(
     """Write the plots as a CAT048 recording in ``framing``; returns the path.
 
     ``options`` go to :func:`encode_blocks` (max_records, block_seconds,
-    mode_3a, edition) and :func:`frame_blocks` (latency_s).
+    mode_3a, edition, encoder) and :func:`frame_blocks` (latency_s).
     """
     frame_opts = {k: options.pop(k) for k in ("latency_s",) if k in options}
     blocks = encode_blocks(plots, sites, **options)

@@ -1,8 +1,11 @@
 """Shared test helpers: small synthetic scenes and simulated databases."""
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
+import duckdb
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
@@ -10,6 +13,22 @@ import pyarrow.parquet as pq
 import pytest
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
+RADALIGN = str(Path(sys.executable).with_name("radalign"))
+
+
+def cli(*args, cwd=None, timeout=120):
+    """Run the installed `radalign` console script; the CompletedProcess (text)."""
+    return subprocess.run([RADALIGN, *map(str, args)], capture_output=True, text=True, cwd=cwd,
+                          timeout=timeout)
+
+
+def query(db, sql, params=None):
+    """Rows of a query on a read-only connection to ``db``."""
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        return con.execute(sql, params or []).fetchall()
+    finally:
+        con.close()
 
 
 def write_inputs(folder: Path, plots: pa.Table, sites: pa.Table, name: str = "plots.parquet"):

@@ -19,22 +19,12 @@ import pytest
 from pipeline import ingest, run as run_mod, simulate
 from pipeline.progress import Progress
 from pipeline.settings import RunSettings
+from conftest import query, cli, RADALIGN
 
-RADALIGN = str(Path(sys.executable).with_name("radalign"))
 SMALL = dict(seed=7, n_radars=5, hours=0.3, n_aircraft_concurrent=60)
 START = dt.datetime(2026, 1, 15, 6, 0)
 
 
-def cli(*args, timeout=60, **kw):
-    return subprocess.run([RADALIGN, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
-
-
-def query(db, sql, params=None):
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        return con.execute(sql, params or []).fetchall()
-    finally:
-        con.close()
 
 
 def sha256(path: Path) -> str:

@@ -22,7 +22,8 @@ import pytest
 from pipeline import ingest, run as run_mod, simulate
 from pipeline.settings import RunSettings
 
-RADALIGN = str(Path(sys.executable).with_name("radalign"))
+from conftest import query, cli, RADALIGN
+
 SMALL = dict(seed=5, n_radars=6, hours=0.3, n_aircraft_concurrent=60)
 
 # Runs the real CLI with a hook: the named stage waits RADALIGN_TEST_SLOW_S seconds
@@ -60,16 +61,6 @@ main()
 '''
 
 
-def cli(*args, timeout=60):
-    return subprocess.run([RADALIGN, *map(str, args)], capture_output=True, text=True, timeout=timeout)
-
-
-def query(db, sql, params=None):
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        return con.execute(sql, params or []).fetchall()
-    finally:
-        con.close()
 
 
 def results_of(db, run_id):

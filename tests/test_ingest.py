@@ -16,6 +16,7 @@ from pipeline import geodesy
 from pipeline.cli import app
 from pipeline.errors import InputError
 from pipeline.ingest import ingest
+from conftest import query
 
 T0 = dt.datetime(2024, 3, 1, 12, 0, 0)
 SITES = {"1": (50.0, 4.0, 100.0), "2": (51.0, 5.5, 50.0), "3": (49.5, 3.0, 800.0)}
@@ -72,13 +73,6 @@ def write_csv(path, header, lines):
     path.write_text(",".join(header) + "\n" + "".join(line + "\n" for line in lines))
     return path
 
-
-def query(db, sql, params=None):
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        return con.execute(sql, params or []).fetchall()
-    finally:
-        con.close()
 
 
 def counts(db):

@@ -16,10 +16,10 @@ import pytest
 from pipeline import alerts, simulate, workflow as wf
 from pipeline.errors import InputError
 from pipeline.settings import RunSettings
+from conftest import query, cli, RADALIGN
 
 ROOT = Path(__file__).resolve().parent.parent
 WORKFLOWS = ROOT / "workflows"
-RADALIGN = str(Path(sys.executable).with_name("radalign"))
 DAY1, DAY2 = dt.date(2026, 1, 15), dt.date(2026, 1, 16)
 # A small network: each "day" is 0.3 h of traffic, a run takes well under a second.
 SMALL = dict(seed=3, n_radars=6, hours=0.3, n_aircraft_concurrent=60)
@@ -38,17 +38,6 @@ def simulate_day(folder: Path, day: dt.date, biases=None):
     return scenario
 
 
-def cli(*args, cwd=None, timeout=120):
-    return subprocess.run([RADALIGN, *map(str, args)], capture_output=True, text=True, cwd=cwd,
-                          timeout=timeout)
-
-
-def query(db, sql, params=None):
-    con = duckdb.connect(str(db), read_only=True)
-    try:
-        return con.execute(sql, params or []).fetchall()
-    finally:
-        con.close()
 
 
 def write(path: Path, text: str) -> Path:
