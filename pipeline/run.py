@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import align as align_mod, results, solve, timing
+from . import align as align_mod, results, solve, sqlfiles, timing
 from .errors import InputError, Interrupted, RadalignError
 from .model import Biases, Network
 from .settings import RunSettings
@@ -49,20 +49,19 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
     con = connect(db_path)
     try:
         with transaction(con):
-            for run_id, pid in con.execute("SELECT run_id, pid FROM runs WHERE status = 'running'").fetchall():
+            for run_id, pid in con.execute(sqlfiles.load("run/running")).fetchall():
                 if not _pid_alive(pid) or pid == os.getpid():
-                    con.execute("UPDATE runs SET status = 'incomplete', message = 'the process ended "
-                                "before the run finished (killed?)' WHERE run_id = ?", [run_id])
+                    con.execute(sqlfiles.load("run/mark_incomplete"), {"run_id": run_id})
                 else:
                     # Two runs at once would compare alerts against each other's half-work.
                     raise RadalignError(f"run {run_id} (process {pid}) is still in progress on {db_path}; "
                                         f"wait for it to finish")
             run_id = con.execute("SELECT nextval('run_id_seq')").fetchall()[0][0]
-            con.execute(
-                "INSERT INTO runs (run_id, started_at, status, time_from, time_to, workflow, settings_json, "
-                "input_files_json, pid) VALUES (?, ?, 'running', ?, ?, ?, ?, ?, ?)",
-                [run_id, utcnow(), settings.time_from, settings.time_to, workflow,
-                 json.dumps(settings.to_dict()), json.dumps(input_files or []), os.getpid()])
+            con.execute(sqlfiles.load("run/insert"), {
+                "run_id": run_id, "started_at": utcnow(), "time_from": settings.time_from,
+                "time_to": settings.time_to, "workflow": workflow,
+                "settings_json": json.dumps(settings.to_dict()),
+                "input_files_json": json.dumps(input_files or []), "pid": os.getpid()})
         return run_id
     finally:
         con.close()
@@ -80,12 +79,10 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
             if output is not None:
                 results.write_results(con, run_id, output)
             stats = stats or {}
-            con.execute("UPDATE runs SET finished_at = ?, status = ?, message = ?, n_plots = ?, "
-                        "n_fragments = ?, n_fragments_used = ?, n_iterations = ?, converged = ? "
-                        "WHERE run_id = ?",
-                        [utcnow(), status, message, stats.get("n_plots"), stats.get("n_fragments"),
-                         stats.get("n_fragments_used"), stats.get("n_iterations"), stats.get("converged"),
-                         run_id])
+            con.execute(sqlfiles.load("run/finish"), {
+                "finished_at": utcnow(), "status": status, "message": message, "run_id": run_id,
+                **{k: stats.get(k) for k in ("n_plots", "n_fragments", "n_fragments_used",
+                                             "n_iterations", "converged")}})
     finally:
         con.close()
 
@@ -103,9 +100,9 @@ def calibrate(con, network: Network, settings: RunSettings,
     """
     R = len(network)
     biases = Biases.zeros(R)
-    n_window = con.execute("SELECT count(*) FROM plots WHERE time >= ? AND time < ?",
-                           [settings.time_from or align_mod.FAR_PAST,
-                            settings.time_to or align_mod.FAR_FUTURE]).fetchall()[0][0]
+    n_window = con.execute(sqlfiles.load("run/count_window"),
+                           {"t_from": settings.time_from or align_mod.FAR_PAST,
+                            "t_to": settings.time_to or align_mod.FAR_FUTURE}).fetchall()[0][0]
     if n_window == 0:
         raise RadalignError(f"no plots between {settings.time_from or 'the first plot'} and "
                             f"{settings.time_to or 'the last plot'}: nothing to calibrate")

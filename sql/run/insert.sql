@@ -1,0 +1,6 @@
+-- Produces: the row of a new run, status running, with its settings, the
+-- input files it was given and the process that runs it.
+INSERT INTO runs (run_id, started_at, status, time_from, time_to, workflow, settings_json,
+                  input_files_json, pid)
+VALUES ($run_id, $started_at, 'running', $time_from, $time_to, $workflow, $settings_json,
+        $input_files_json, $pid);
