@@ -302,7 +302,7 @@ def _prepare(con, path: Path, fmt: str, date: dt.date | None):
     notes: dict[str, int] = {}
     if fmt == "asterix":
         from . import asterix
-        site_table = con.execute("SELECT radar_id, sac, sic FROM sites").to_arrow_table()
+        site_table = con.sql("SELECT radar_id, sac, sic FROM sites").to_arrow_table()
         try:
             result = asterix.read_asterix(path, site_table, date)
         except asterix.AsterixError as exc:
