@@ -111,12 +111,14 @@ def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:
 
 
 def _group_table(con, network: Network):
-    cols = con.sql("SELECT gid, fid, aircraft_id, radar_id, n_plots, t_min, t_max, "
-                   "ref_lat_deg, ref_lon_deg, ref_h_m FROM frag_groups ORDER BY gid").fetchnumpy()
-    index = network.index()
-    radar = np.array([index[r] for r in cols["radar_id"]], dtype=np.int32) if len(cols["gid"]) else \
-        np.zeros(0, np.int32)
-    return cols, radar
+    """Numeric per-group columns of frag_groups (gid order) and the radar index of each."""
+    cols = con.execute(sqlfiles.load("align/group_table"), {"radars": network.radar_ids}).fetchnumpy()
+    return cols, cols["radar_idx"].astype(np.int32)
+
+
+def _fragment_table(con):
+    """Per-fragment aircraft_id, first and last plot time (fid order)."""
+    return con.sql(sqlfiles.load("align/fragment_table")).fetchnumpy()
 
 
 def stream_plots(con, settings: RunSettings, *, with_time: bool = False):
@@ -324,18 +326,10 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     var_heading = var_perp_f / (wsum * np.maximum(s_aa, 1.0))
     g_sigma_y = np.sqrt(exp_cross / np.maximum(g_n, 1) + along ** 2 * var_heading[g_fid])
 
-    t_min = cols["t_min"].astype("datetime64[us]")
-    t_max = cols["t_max"].astype("datetime64[us]")
-    f_t_min = np.full(F, np.datetime64("NaT"), dtype="datetime64[us]")
-    f_t_max = np.full(F, np.datetime64("NaT"), dtype="datetime64[us]")
-    if G:
-        order = np.argsort(g_fid, kind="stable")
-        starts = np.searchsorted(g_fid[order], np.arange(F))
-        f_t_min = np.minimum.reduceat(t_min[order].astype(np.int64), starts).astype("datetime64[us]")
-        f_t_max = np.maximum.reduceat(t_max[order].astype(np.int64), starts).astype("datetime64[us]")
-        f_aircraft = cols["aircraft_id"][order][starts]
-    else:
-        f_aircraft = np.zeros(0, dtype=object)
+    frags = _fragment_table(con)
+    f_aircraft = np.asarray(frags["aircraft_id"], dtype=object)
+    f_t_min = np.asarray(frags["t_min"]).astype("datetime64[us]")
+    f_t_max = np.asarray(frags["t_max"]).astype("datetime64[us]")
 
     return Alignment(
         g_fid=g_fid, g_radar=g_radar, g_n=g_n, g_ecef=g_ecef, g_en=g_en,

@@ -59,7 +59,13 @@ class Biases:
         return rng, az
 
 
+# One Newton step on the elevation leaves a few micrometres of height error
+# (well under a micrometre horizontally): plenty for metre-level calibration,
+# and a third of the hot loop's cost saved.
+HOT_LOOP_ITERATIONS = 1
+
+
 def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, alt_m):
     """ECEF metres of measured plots after subtracting the biases."""
     rng, az = biases.corrected_polar(idx, range_m, azimuth_deg)
-    return network.frames.polar_to_ecef(idx, rng, az, alt_m)
+    return network.frames.polar_to_ecef(idx, rng, az, alt_m, iterations=HOT_LOOP_ITERATIONS)
