@@ -165,14 +165,17 @@ def stream_plots(con, settings: RunSettings, *, with_time: bool = False):
 COMPUTE_THREADS = 2
 
 
-def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups, progress=None):
-    """Per-group sums of corrected ECEF (relative to the group's reference) and counts.
+def _accumulate(con, settings, network, biases, g_radar, n_groups, progress=None):
+    """Per-group sums of corrected ECEF relative to the group's radar site, and counts.
 
-    Batches are reduced by a small pool of threads: numpy releases the GIL in
-    its array loops, so the geometry of two batches runs on two cores while
-    DuckDB's scan thread feeds them.  Each thread adds into its own
-    accumulator; they are summed at the end (floating-point sums of the
-    same plots in another order differ only in the last bits).
+    Site-relative components (at most the coverage radius) keep the second
+    moments exact to ~1e-4 m^2.  Batches are reduced by a small pool of
+    threads: numpy releases the GIL in its array loops, so the geometry of
+    two batches runs on two cores while DuckDB's scan thread feeds them.
+    Each thread adds into its own accumulator; they are summed at the end
+    (sums of the same plots in another order differ only in the last bits).
+    Plots stream in time order and gids are numbered window-major, so a
+    batch touches a narrow gid range: the sums are made over that range only.
     """
     accumulators = []
     lock = threading.Lock()
@@ -185,18 +188,20 @@ def _accumulate(con, settings, network, biases, g_radar, ref_ecef, n_groups, pro
             with lock:
                 accumulators.append(acc)
         idx = g_radar[gid]
-        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
+        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt, relative=True)
         # A correction can leave a plot geometrically impossible (range shorter
         # than the height difference): it drops out of its group.
         ok = np.isfinite(x)
         if not ok.all():
             gid, x, y, z = gid[ok], x[ok], y[ok], z[ok]
-        x = x - ref_ecef[gid, 0]
-        y = y - ref_ecef[gid, 1]
-        z = z - ref_ecef[gid, 2]
+        if gid.size == 0:
+            return
+        lo, hi = int(gid.min()), int(gid.max()) + 1
+        g = gid - lo
+        part = acc[:, lo:hi]
         for k, w in enumerate((x, y, z, x * x, y * y, z * z, x * y, x * z, y * z)):
-            acc[k] += np.bincount(gid, weights=w, minlength=n_groups)
-        acc[9] += np.bincount(gid, minlength=n_groups)
+            part[k] += np.bincount(g, weights=w, minlength=hi - lo)
+        part[9] += np.bincount(g, minlength=hi - lo)
 
     pending: list[Future] = []
     with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-align") as pool:
@@ -229,15 +234,13 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     G = len(g_radar)
     g_fid = cols["fid"].astype(np.int64)
     F = int(g_fid.max()) + 1 if G else 0
-    ref = np.stack(geodesy.geodetic_to_ecef(cols["ref_lat_deg"], cols["ref_lon_deg"], cols["ref_h_m"]), -1) \
-        if G else np.zeros((0, 3))
-
-    s = _accumulate(con, settings, network, biases, g_radar, ref, G, progress)
+    ref = network.frames.ecef[g_radar] if G else np.zeros((0, 3))
+    s = _accumulate(con, settings, network, biases, g_radar, G, progress)
     g_n = s[9].astype(np.int64)
     n = np.maximum(g_n, 1).astype(float)
     mean_rel = s[0:3].T / n[:, None]
     g_ecef = ref + mean_rel
-    # Covariance in ECEF (population), from sums about the group's reference.
+    # Covariance in ECEF (population), from sums about the group's radar site.
     m = mean_rel
     cxx = s[3] / n - m[:, 0] ** 2
     cyy = s[4] / n - m[:, 1] ** 2

@@ -154,11 +154,14 @@ class SiteFrames:
         self.inv_n = np.sqrt(w2) / WGS84_A_M                               # 1 / prime vertical radius
         self.inv_m = (w2 * np.sqrt(w2)) / (WGS84_A_M * (1.0 - WGS84_E2))   # 1 / meridian radius
 
-    def polar_to_ecef(self, idx, range_m, azimuth_deg, alt_m, iterations: int = 2):
+    def polar_to_ecef(self, idx, range_m, azimuth_deg, alt_m, iterations: int = 2, *,
+                      relative: bool = False):
         """ECEF (x, y, z) of plots of radars ``idx`` (see :func:`polar_to_ecef`).
 
         Each Newton iteration multiplies the height error by about 1e-3: one
-        leaves a few micrometres, two leave nanometres.
+        leaves a few micrometres, two leave nanometres.  ``relative``: return
+        ECEF components relative to each plot's own radar site (smaller
+        numbers for sums; add ``self.ecef[idx]`` for absolute ECEF).
         """
         idx = np.asarray(idx)
         r = np.asarray(range_m, dtype=float)
@@ -171,11 +174,11 @@ class SiteFrames:
             counts = np.bincount(idx.ravel(), minlength=n_sites)
             for k in np.flatnonzero(counts):
                 sel = np.flatnonzero(idx == k) if counts[k] < r.size else slice(None)
-                px[sel], py[sel], pz[sel] = self._solve(k, r[sel], az[sel], h[sel], iterations)
+                px[sel], py[sel], pz[sel] = self._solve(k, r[sel], az[sel], h[sel], iterations, relative)
             return px, py, pz
-        return self._solve(idx, r, az, h, iterations)
+        return self._solve(idx, r, az, h, iterations, relative)
 
-    def _solve(self, k, r, az_deg, h, iterations):
+    def _solve(self, k, r, az_deg, h, iterations, relative=False):
         """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int)."""
         az = az_deg * _DEG
         h0 = self.h_m[k]
@@ -204,13 +207,17 @@ class SiteFrames:
         for it in range(iterations + 1):
             c_el = np.sqrt(np.maximum(0.0, 1.0 - sin_el * sin_el))
             rs_el = r * sin_el
-            px = ox + c_el * hx + rs_el * ux
-            py = oy + c_el * hy + rs_el * uy
-            pz = oz + c_el * hz + rs_el * uz
+            dx = c_el * hx + rs_el * ux
+            dy = c_el * hy + rs_el * uy
+            dz = c_el * hz + rs_el * uz
             if it == iterations:
                 break
             # Newton on the exact height; the Euler-sphere start is within metres.
-            sin_el = sin_el - (ellipsoid_height(px, py, pz) - h) * gain
+            sin_el = sin_el - (ellipsoid_height(ox + dx, oy + dy, oz + dz) - h) * gain
+        if relative:
+            px, py, pz = dx, dy, dz
+        else:
+            px, py, pz = ox + dx, oy + dy, oz + dz
         bad = np.abs(h - h0) > r
         if np.any(bad):
             px, py, pz = (np.where(bad, np.nan, v) for v in (px, py, pz))

@@ -65,7 +65,12 @@ class Biases:
 HOT_LOOP_ITERATIONS = 1
 
 
-def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, alt_m):
-    """ECEF metres of measured plots after subtracting the biases."""
+def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, alt_m, *,
+                   relative: bool = False):
+    """ECEF metres of measured plots after subtracting the biases.
+
+    ``relative``: components relative to each plot's radar site.
+    """
     rng, az = biases.corrected_polar(idx, range_m, azimuth_deg)
-    return network.frames.polar_to_ecef(idx, rng, az, alt_m, iterations=HOT_LOOP_ITERATIONS)
+    return network.frames.polar_to_ecef(idx, rng, az, alt_m, iterations=HOT_LOOP_ITERATIONS,
+                                        relative=relative)

@@ -121,7 +121,9 @@ def test_heading_and_offsets_exact(tmp_path, heading):
     # Heading of a line, in [0, 180): compare modulo 180 on the circle.
     diff = (al.f_heading_deg[0] - heading + 90.0) % 180.0 - 90.0
     assert abs(np.radians(diff)) <= 1e-9
-    got, want = pair_d(al), expected_d(SHIFTS3, heading)
+    # D's sign follows the reported heading (a line at 0 deg is also one at 180 deg,
+    # with the opposite normal), so the expectation uses the heading reported.
+    got, want = pair_d(al), expected_d(SHIFTS3, float(al.f_heading_deg[0]))
     assert set(got) == set(want)
     for key in want:
         assert abs(got[key] - want[key]) <= 1e-6, (key, got[key], want[key])

@@ -2,8 +2,7 @@
 -- that the alignment uses: gid (0..G-1, dense), fid (0..F-1, dense fragment
 -- number), aircraft_id, win (fragment window number: floor(time / fragment
 -- length) on a fixed UTC grid, so any time slice cuts the same fragments),
--- radar_id, n_plots, t_min/t_max, and a reference point (mean stored lat/lon/
--- height) that keeps the Python sums well conditioned.
+-- radar_id, n_plots, t_min/t_max.
 -- Kept: radars with >= $min_plots plots in the fragment, fragments with >=
 -- $min_radars such radars.  One aggregate pass over the plots of the slice.
 CREATE OR REPLACE TEMP TABLE frag_groups AS
@@ -13,10 +12,7 @@ WITH g AS (
            radar_id,
            count(*)         AS n_plots,
            min(time)        AS t_min,
-           max(time)        AS t_max,
-           avg(lat_deg)     AS ref_lat_deg,
-           avg(lon_deg)     AS ref_lon_deg,
-           avg(altitude_m)  AS ref_h_m
+           max(time)        AS t_max
     FROM plots
     WHERE associable AND time >= $t_from AND time < $t_to
     GROUP BY ALL
@@ -28,7 +24,9 @@ f AS (
     GROUP BY ALL
     HAVING count(*) >= $min_radars
 )
-SELECT CAST(row_number() OVER (ORDER BY g.aircraft_id, g.win, g.radar_id) - 1 AS INTEGER) AS gid,
-       CAST(dense_rank() OVER (ORDER BY g.aircraft_id, g.win) - 1 AS INTEGER)             AS fid,
+-- Numbered window-major: plots stream in time order, so a batch of them
+-- touches a narrow range of gids (the Python sums stay local in memory).
+SELECT CAST(row_number() OVER (ORDER BY g.win, g.aircraft_id, g.radar_id) - 1 AS INTEGER) AS gid,
+       CAST(dense_rank() OVER (ORDER BY g.win, g.aircraft_id) - 1 AS INTEGER)             AS fid,
        g.*
 FROM g SEMI JOIN f ON f.aircraft_id = g.aircraft_id AND f.win = g.win;
