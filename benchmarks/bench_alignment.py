@@ -1,6 +1,7 @@
 """Alignment-stage benchmark (issue: SQL fragments + PCA on Arrow/numpy batches).
 
-Prints, measured side by side in one run on the same database:
+Prints, measured side by side in one run on the same database (best of three
+runs each, alternating):
   * the floor: one plain DuckDB pass computing per (aircraft, window, radar)
     the count, averages and covariance of the plots;
   * the whole stage: stored plots -> fragment groups (SQL) -> corrected ECEF,
@@ -36,19 +37,22 @@ def measure(db: Path) -> dict:
     con = store.connect(db, read_only=True)
     n = con.sql("SELECT count(*) FROM plots").fetchall()[0][0]
     con.sql(FLOOR_SQL).fetchall()          # warm the buffer pool for both
-    t = time.perf_counter()
-    con.sql(FLOOR_SQL).fetchall()
-    floor_s = time.perf_counter() - t
+    floor_s = stage_s = t_groups = float("inf")
     net = Network(load_sites(con))
     settings = RunSettings()
     # Biases of a few degrees, as in a first iteration: the correction is not free.
     rng = np.random.default_rng(0)
     b = Biases(rng.uniform(-5, 5, len(net)), rng.uniform(-1000, 1000, len(net)), np.zeros(len(net)))
-    t = time.perf_counter()
-    align.form_groups(con, settings)
-    t_groups = time.perf_counter() - t
-    al = align.align(con, net, b, settings)
-    stage_s = time.perf_counter() - t
+    # Best of three each, alternating, so both see the same machine.
+    for _ in range(3):
+        t = time.perf_counter()
+        con.sql(FLOOR_SQL).fetchall()
+        floor_s = min(floor_s, time.perf_counter() - t)
+        t = time.perf_counter()
+        align.form_groups(con, settings)
+        t_groups = min(t_groups, time.perf_counter() - t)
+        al = align.align(con, net, b, settings)
+        stage_s = min(stage_s, time.perf_counter() - t)
     con.close()
     return {"plots": n, "floor_s": floor_s, "stage_s": stage_s, "groups_s": t_groups,
             "fragments": al.n_fragments, "used": int(al.f_used.sum())}

@@ -39,6 +39,11 @@ FAR_PAST = dt.datetime(1, 1, 1)
 FAR_FUTURE = dt.datetime(9999, 12, 31)
 
 
+# Reasons by code (0: used); kept as small integers in the hot path.
+GROUP_REASONS = (None, "not straight", "too few plots after correction", "fragment not used")
+FRAGMENT_REASONS = (None, "not straight (turn or manoeuvre)", "fewer than 2 straight radars")
+
+
 @dataclass
 class Alignment:
     """Per-group (G = fragment x radar) and per-fragment (F) results, numpy arrays."""
@@ -53,7 +58,7 @@ class Alignment:
     g_own_var: np.ndarray      # (G,) variance about the radar's own line, m^2
     g_expected_var: np.ndarray  # (G,) what the noise model predicts for it, m^2
     g_used: np.ndarray         # (G,) bool: passes the gate in a used fragment
-    g_reason: np.ndarray       # (G,) object: why not used
+    g_reason_code: np.ndarray  # (G,) int8 index into GROUP_REASONS: why not used
     g_y: np.ndarray            # (G,) cross-track coordinate <c, n>, m
     g_sigma_y: np.ndarray      # (G,) its modelled standard deviation, m
     g_var_along: np.ndarray    # (G,) modelled per-plot error variance along the track, m^2
@@ -72,9 +77,19 @@ class Alignment:
     f_n_used: np.ndarray       # (F,)
     f_n_plots: np.ndarray      # (F,)
     f_used: np.ndarray         # (F,) bool
-    f_reason: np.ndarray       # (F,) object
+    f_reason_code: np.ndarray  # (F,) int8 index into FRAGMENT_REASONS
     noise_model: noise.NoiseModel
     n_plots: int
+
+    @property
+    def g_reason(self) -> np.ndarray:
+        """(G,) object: why each group is not used (None when used)."""
+        return np.array(GROUP_REASONS, dtype=object)[self.g_reason_code]
+
+    @property
+    def f_reason(self) -> np.ndarray:
+        """(F,) object: why each fragment is not used (None when used)."""
+        return np.array(FRAGMENT_REASONS, dtype=object)[self.f_reason_code]
 
     @property
     def n_groups(self) -> int:
@@ -289,16 +304,13 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     # Straightness gate: chi-square test of the own-line RMS against the noise model.
     crit = noise.chi2_ratio(settings.straightness_p, dof)
     straight = (own_var * g_n / dof <= crit * exp_own) & enough
-    g_reason = np.where(straight, None, np.where(enough, "not straight",
-                                                 "too few plots after correction")).astype(object)
 
     f_n_radars = np.bincount(g_fid, minlength=F)
     f_n_used = np.bincount(g_fid, weights=straight, minlength=F).astype(np.int64)
     f_used = f_n_used >= settings.min_radars
-    f_reason = np.where(f_used, None, np.where(f_n_used == 0, "not straight (turn or manoeuvre)",
-                                               "fewer than 2 straight radars")).astype(object)
+    f_reason_code = np.where(f_used, 0, np.where(f_n_used == 0, 1, 2)).astype(np.int8)
     g_used = straight & f_used[g_fid]
-    g_reason = np.where(~straight, g_reason, np.where(g_used, None, "fragment not used")).astype(object)
+    g_reason_code = np.where(straight, np.where(g_used, 0, 3), np.where(enough, 1, 2)).astype(np.int8)
 
     # Pooled covariance of the radar-centred plots (used groups only).
     w = np.where(g_used, g_n, 0).astype(float)
@@ -336,14 +348,14 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
 
     return Alignment(
         g_fid=g_fid, g_radar=g_radar, g_n=g_n, g_ecef=g_ecef, g_en=g_en,
-        g_cov=g_cov, g_own_var=own_var, g_expected_var=exp_own, g_used=g_used, g_reason=g_reason,
+        g_cov=g_cov, g_own_var=own_var, g_expected_var=exp_own, g_used=g_used, g_reason_code=g_reason_code,
         g_y=g_y, g_sigma_y=g_sigma_y, g_var_along=exp_along, g_polar=g_polar,
         f_aircraft=f_aircraft, f_t_min=f_t_min, f_t_max=f_t_max,
         f_centre=np.stack([f_lat, f_lon, f_h], -1), f_basis=basis,
         f_heading_deg=np.degrees(heading), f_normal_en=normal_en,
         f_cross_rms=np.sqrt(np.maximum(s_cc, 0.0)), f_length=np.sqrt(12.0 * np.maximum(s_aa, 0.0)),
         f_n_radars=f_n_radars, f_n_used=f_n_used, f_n_plots=f_n_plots.astype(np.int64),
-        f_used=f_used, f_reason=f_reason, noise_model=noise_model, n_plots=int(g_n.sum()),
+        f_used=f_used, f_reason_code=f_reason_code, noise_model=noise_model, n_plots=int(g_n.sum()),
     )
 
 
