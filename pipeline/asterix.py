@@ -146,6 +146,34 @@ def _as_date(date) -> _dt.date | None:
     return _dt.date.fromisoformat(str(date))
 
 
+def check_asterix(path: Path, date: _dt.date | None = None) -> str:
+    """The file's framing, or AsterixError for what would make it unreadable.
+
+    Cheap (it reads only as far as the framing detection needs): lets the
+    ingest refuse a bad recording before anything is written.
+    """
+    path = Path(path)
+    date = _as_date(date)
+    try:
+        buf = _open(path)
+    except OSError as exc:
+        raise AsterixError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        try:
+            framing = detect_framing(buf)
+        except AsterixError as exc:
+            raise AsterixError(f"{path}: {exc}") from None
+    finally:
+        if isinstance(buf, mmap.mmap):
+            buf.close()
+    if framing in ("raw", "final", "oradis") and date is None:
+        raise AsterixError(
+            f"{path}: {framing}-format ASTERIX carries no calendar date; "
+            "give the recording date (UTC) with --date YYYY-MM-DD"
+        )
+    return framing
+
+
 def read_asterix(path: Path, sites: pa.Table, date: _dt.date | None = None) -> AsterixResult:
     """Decode the CAT048 target reports of one ASTERIX recording.
 

@@ -297,16 +297,21 @@ def _load_one(con: duckdb.DuckDBPyConnection, path: Path, fmt: str, source, time
     return FileResult(str(path), "loaded", fmt, file_id, rows_read, stored, rejected, reasons, notes)
 
 
-def _prepare(con, path: Path, fmt: str, date: dt.date | None):
-    """Open a file as a relation or Arrow table and check it; nothing is written."""
+def _prepare(con, path: Path, fmt: str, date: dt.date | None, decoded=None):
+    """Open a file as a relation or Arrow table and check it; nothing is written.
+
+    ``decoded``: the ASTERIX file's AsterixResult when already decoded.
+    """
     notes: dict[str, int] = {}
     if fmt == "asterix":
         from . import asterix
-        site_table = con.sql("SELECT radar_id, sac, sic FROM sites").to_arrow_table()
-        try:
-            result = asterix.read_asterix(path, site_table, date)
-        except asterix.AsterixError as exc:
-            raise InputError(str(exc)) from exc   # the message names the file already
+        result = decoded
+        if result is None:
+            site_table = con.sql("SELECT radar_id, sac, sic FROM sites").to_arrow_table()
+            try:
+                result = asterix.read_asterix(path, site_table, date)
+            except asterix.AsterixError as exc:
+                raise InputError(str(exc)) from exc   # the message names the file already
         table = result.table
         table = table.append_column("row_number", pa.array(np.arange(1, table.num_rows + 1)))
         notes = dict(result.skipped)
@@ -320,6 +325,26 @@ def _prepare(con, path: Path, fmt: str, date: dt.date | None):
                              duckdb.SQLExpression("row_number() OVER ()").alias("row_number"))
     kind = check_columns(path, rel.columns, rel.types, asterix=(fmt == "asterix"))
     return _complete_relation(rel, has_rn), kind, notes
+
+
+def _check_asterix(path: Path, date: dt.date | None) -> None:
+    from . import asterix
+    try:
+        asterix.check_asterix(path, date)
+    except asterix.AsterixError as exc:
+        raise InputError(str(exc)) from exc   # the message names the file already
+
+
+def _decode_asterix(con, paths: list[Path], date: dt.date | None) -> dict:
+    """Decode several ASTERIX recordings in parallel processes; {path: AsterixResult}."""
+    if not paths:
+        return {}
+    from . import asterix
+    site_table = con.sql("SELECT radar_id, sac, sic FROM sites").to_arrow_table()
+    try:
+        return dict(zip(paths, asterix.read_many(paths, site_table, date)))
+    except asterix.AsterixError as exc:
+        raise InputError(str(exc)) from exc
 
 
 def ingest(db_path: str | Path, patterns: list[str], sites_path: str | Path | None = None, *,
@@ -342,22 +367,34 @@ def ingest(db_path: str | Path, patterns: list[str], sites_path: str | Path | No
             for path, fmt in zip(paths, formats):
                 if fmt != "asterix":
                     _prepare(con, path, fmt, date)
+                else:
+                    _check_asterix(path, date)
             n_sites = 0
             if site_rows is not None:
                 n_sites = sites_mod.store_sites(con, site_rows, Path(sites_path), update=update_sites)
             if con.execute("SELECT count(*) FROM sites").fetchall()[0][0] == 0:
                 raise InputError("no radar sites are stored yet: give --sites SITES")
             results = []
-            for path, fmt in zip(paths, formats):
-                digest = sha256_of(path)
-                known = con.execute("SELECT file_id FROM ingested_files WHERE content_sha256 = ?",
-                                    [digest]).fetchall()
-                if known:
-                    res = FileResult(str(path), "already ingested", fmt, known[0][0])
+            digests = [sha256_of(p) for p in paths]
+            known: dict[str, int] = {}          # content hash -> file_id, stored or loaded now
+            for digest in set(digests):
+                rows = con.execute("SELECT file_id FROM ingested_files WHERE content_sha256 = ?",
+                                   [digest]).fetchall()
+                if rows:
+                    known[digest] = rows[0][0]
+            first_of = {}
+            for path, fmt, digest in zip(paths, formats, digests):
+                if fmt == "asterix" and digest not in known:
+                    first_of.setdefault(digest, path)
+            decoded = _decode_asterix(con, list(first_of.values()), date)
+            for path, fmt, digest in zip(paths, formats, digests):
+                if digest in known:
+                    res = FileResult(str(path), "already ingested", fmt, known[digest])
                 else:
-                    source, kind, notes = _prepare(con, path, fmt, date)
+                    source, kind, notes = _prepare(con, path, fmt, date, decoded.pop(path, None))
                     with transaction(con):
                         res = _load_one(con, path, fmt, source, kind, digest, notes)
+                    known[digest] = res.file_id
                 results.append(res)
                 if on_file:
                     on_file(res)
