@@ -242,3 +242,41 @@ def test_sql_fragments_hand_checked(tmp_path):
         (2, 1, "AAAAAA", 1, "R1", 8),
         (3, 1, "AAAAAA", 1, "R3", 12),
     ]
+
+
+def test_time_slice_cuts_the_same_fragments(tmp_path):
+    """A slice of the plots aligns its fragments exactly as the whole does (fixed UTC grid)."""
+    from pipeline import simulate
+    case = simulate.simulate_scenario(simulate.ScenarioConfig(seed=8, n_radars=5, hours=0.5,
+                                                              n_aircraft_concurrent=60))
+    db = tmp_path / "s.duckdb"
+    ingest_tables(db, case.plots, case.sites, tmp_path / "in")
+    start = case.config.start_time.astimezone(dt.timezone.utc).replace(tzinfo=None)
+    grid = dt.datetime(start.year, start.month, start.day)          # 150 s divides a day
+    t_from, t_to = grid + dt.timedelta(seconds=150 * 4), grid + dt.timedelta(seconds=150 * 8)
+    con = store.connect(db)
+    try:
+        net = Network(load_sites(con))
+        whole_s = RunSettings()
+        align.form_groups(con, whole_s)
+        whole = align.align(con, net, Biases.zeros(len(net)), whole_s)
+        part_s = RunSettings(time_from=t_from, time_to=t_to)
+        align.form_groups(con, part_s)
+        part = align.align(con, net, Biases.zeros(len(net)), part_s, noise_model=whole.noise_model)
+    finally:
+        con.close()
+
+    def by_key(al):
+        return {(al.f_aircraft[f], al.f_t_min[f]): f for f in range(al.n_fragments)}
+    kw, kp = by_key(whole), by_key(part)
+    assert len(kp) > 50 and set(kp) <= set(kw)
+    for key, fp in kp.items():
+        fw = kw[key]
+        assert part.f_used[fp] == whole.f_used[fw]
+        if part.f_used[fp]:
+            assert abs(part.f_heading_deg[fp] - whole.f_heading_deg[fw]) < 1e-9
+            yp = {int(part.g_radar[g]): part.g_y[g] for g in np.flatnonzero(part.g_fid == fp)}
+            yw = {int(whole.g_radar[g]): whole.g_y[g] for g in np.flatnonzero(whole.g_fid == fw)}
+            assert yp.keys() == yw.keys()
+            for r in yp:
+                assert abs(yp[r] - yw[r]) < 1e-6

@@ -153,3 +153,25 @@ def test_time_reference_gauge(paper_case, paper_run, tmp_path):
     truth = {r["radar_id"]: r["time_offset_s"] for r in paper_case.truth["radars"]}
     err = [t.offset_s[j] - (truth[r] - truth["R03"]) for j, r in enumerate(ids)]
     assert np.sqrt(np.mean(np.square(err))) < 2 * TIME_BOUND_S
+
+
+def test_range_gain_recovered_when_estimated(tmp_path):
+    """With the option on, a range gain (measured = true*(1+gain) + bias) comes out too."""
+    gains = {0: 2e-4, 3: -1.5e-4, 7: 1e-4}          # 60 m, -45 m, 30 m at 300 km
+    case = simulate.simulate_scenario(simulate.ScenarioConfig(
+        seed=2, biases={i: {"range_gain": g} for i, g in gains.items()}))
+    _, res = calibrate(tmp_path, "gain", case.plots, case.sites, RunSettings(estimate_range_gain=True))
+    out = res.output
+    assert out.increment.k == 3 and out.increment.estimable.all()
+    truth = {r["radar_id"]: r for r in case.truth["radars"]}
+    err_g, z = [], []
+    for i, rid in enumerate(out.network.radar_ids):
+        e = out.biases.range_gain[i] - truth[rid]["range_gain"]
+        err_g.append(e)
+        z.append(e / out.increment.sigma(i, 2))
+    # Gain and range bias trade off along the radial: the gain is still found to
+    # well under its size, and its standard error covers the error.
+    assert np.sqrt(np.mean(np.square(err_g))) < 3e-5
+    assert np.sqrt(np.mean(np.square(z))) < 2.0
+    _, _, rms = compare_with_truth(out, case.truth)
+    assert rms["azimuth_deg"] <= AZ_BOUND_DEG and rms["range_m"] <= 3 * RANGE_BOUND_M, rms
