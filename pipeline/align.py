@@ -136,14 +136,13 @@ def _fragment_table(con):
     return con.sql(sqlfiles.load("align/fragment_table")).fetchnumpy()
 
 
-def stream_plots(con, settings: RunSettings, *, with_time: bool = False):
-    """Arrays (gid, range_m, azimuth_deg, altitude_m[, time_s]) per Arrow batch of frag_groups' plots.
+def stream_plots(con, settings: RunSettings):
+    """Arrays (gid, range_m, azimuth_deg, altitude_m, time_s) per Arrow batch of frag_groups' plots.
 
     A background thread pulls the next batch from DuckDB (which releases the
     GIL while it scans and joins) while the caller computes on this one.
     """
-    sql = sqlfiles.load("align/plots_timed" if with_time else "align/plots")
-    reader = con.sql(sql, params=_bind(settings)).to_arrow_reader(settings.batch_rows)
+    reader = con.sql(sqlfiles.load("align/plots"), params=_bind(settings)).to_arrow_reader(settings.batch_rows)
     batches: queue.Queue = queue.Queue(maxsize=2)
     stop = threading.Event()
 
@@ -196,7 +195,7 @@ def _accumulate(con, settings, network, biases, g_radar, n_groups, progress=None
     lock = threading.Lock()
     local = threading.local()
 
-    def reduce_batch(gid, rng, az, alt):
+    def reduce_batch(gid, rng, az, alt, _time_s):
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((10, n_groups))
@@ -413,7 +412,7 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
     out = {"fid": [], "radar": [], "time_s": [], "along_m": []}
-    for gid, rng, az, alt, t_s in stream_plots(con, settings, with_time=True):
+    for gid, rng, az, alt, t_s in stream_plots(con, settings):
         keep = al.g_used[gid]
         gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
         idx = al.g_radar[gid]

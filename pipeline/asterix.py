@@ -70,6 +70,7 @@ raises :class:`AsterixError` (its message names the file).
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import mmap
 import os
@@ -146,46 +147,10 @@ def _as_date(date) -> _dt.date | None:
     return _dt.date.fromisoformat(str(date))
 
 
-def check_asterix(path: Path, date: _dt.date | None = None) -> str:
-    """The file's framing, or AsterixError for what would make it unreadable.
-
-    Cheap (it reads only as far as the framing detection needs): lets the
-    ingest refuse a bad recording before anything is written.
-    """
-    path = Path(path)
-    date = _as_date(date)
-    try:
-        buf = _open(path)
-    except OSError as exc:
-        raise AsterixError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    try:
-        try:
-            framing = detect_framing(buf)
-        except AsterixError as exc:
-            raise AsterixError(f"{path}: {exc}") from None
-    finally:
-        if isinstance(buf, mmap.mmap):
-            buf.close()
-    if framing in ("raw", "final", "oradis") and date is None:
-        raise AsterixError(
-            f"{path}: {framing}-format ASTERIX carries no calendar date; "
-            "give the recording date (UTC) with --date YYYY-MM-DD"
-        )
-    return framing
-
-
-def read_asterix(path: Path, sites: pa.Table, date: _dt.date | None = None) -> AsterixResult:
-    """Decode the CAT048 target reports of one ASTERIX recording.
-
-    ``date`` is the UTC date the recording starts on (required for raw,
-    final and ORADIS files; for captures it overrides the packet dates).
-    Raises AsterixError (message names the file) when the file cannot be
-    read, is not ASTERIX in any framing, is raw/final/ORADIS without
-    ``date``, or the sites table has no sac/sic columns.
-    """
-    path = Path(path)
-    date = _as_date(date)
-    site_of = site_map(sites, path)
+@contextlib.contextmanager
+def _framed(path: Path, date: _dt.date | None):
+    """(buffer, framing) of a recording; AsterixError naming the file when it
+    cannot be read, is not ASTERIX in any framing, or needs a date it lacks."""
     try:
         buf = _open(path)
     except OSError as exc:
@@ -200,13 +165,39 @@ def read_asterix(path: Path, sites: pa.Table, date: _dt.date | None = None) -> A
                 f"{path}: {framing}-format ASTERIX carries no calendar date; "
                 "give the recording date (UTC) with --date YYYY-MM-DD"
             )
+        yield buf, framing
+    finally:
+        if isinstance(buf, mmap.mmap):
+            buf.close()
+
+
+def check_asterix(path: Path, date: _dt.date | None = None) -> str:
+    """The file's framing, or AsterixError for what would make it unreadable.
+
+    Cheap (it reads only as far as the framing detection needs): lets the
+    ingest refuse a bad recording before anything is written.
+    """
+    with _framed(Path(path), _as_date(date)) as (_, framing):
+        return framing
+
+
+def read_asterix(path: Path, sites: pa.Table, date: _dt.date | None = None) -> AsterixResult:
+    """Decode the CAT048 target reports of one ASTERIX recording.
+
+    ``date`` is the UTC date the recording starts on (required for raw,
+    final and ORADIS files; for captures it overrides the packet dates).
+    Raises AsterixError (message names the file) when the file cannot be
+    read, is not ASTERIX in any framing, is raw/final/ORADIS without
+    ``date``, or the sites table has no sac/sic columns.
+    """
+    path = Path(path)
+    date = _as_date(date)
+    site_of = site_map(sites, path)
+    with _framed(path, date) as (buf, framing):
         try:
             return _read(buf, framing, site_of, date)
         except AsterixError as exc:
             raise AsterixError(f"{path}: {exc}") from None
-    finally:
-        if isinstance(buf, mmap.mmap):
-            buf.close()
 
 
 def _read(buf, framing: str, site_of: dict[int, str], date) -> AsterixResult:

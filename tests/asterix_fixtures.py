@@ -113,6 +113,33 @@ def quantise(plots: pa.Table) -> dict[str, np.ndarray]:
     return {"t_us": t_us, "day": day, "tod128": tod128, "rho": rho, "theta": theta, "fl4": fl4}
 
 
+def _encoder_inputs(plots: pa.Table, sites: pa.Table, mode_3a, block_seconds: float):
+    """What both encoders start from: quantised values, per-plot ids, the
+    SAC/SIC of each radar, and the plots' order into blocks (by block window,
+    radar, time)."""
+    q = quantise(plots)
+    radar = [str(r) for r in plots.column("radar_id").to_pylist()]
+    aircraft = plots.column("aircraft_id").to_pylist()
+    names = set(plots.column_names)
+    squawks = plots.column("mode_3a").to_pylist() if "mode_3a" in names else None
+    tracks = plots.column("track_number").to_pylist() if "track_number" in names else None
+    if mode_3a is None:
+        mode_3a = squawks is not None
+    src = {}
+    for rid, sac, sic in zip(
+        sites.column("radar_id").to_pylist(), sites.column("sac").to_pylist(), sites.column("sic").to_pylist()
+    ):
+        if sac is not None and sic is not None:
+            src[str(rid)] = (int(sac), int(sic))
+
+    t_s = q["t_us"] / 1e6
+    window = np.floor(t_s / block_seconds).astype(np.int64)
+    radar_rank = {r: i for i, r in enumerate(sorted(set(radar)))}
+    rank = np.array([radar_rank[r] for r in radar], dtype=np.int64)
+    order = np.lexsort((q["t_us"], rank, window))
+    return q, radar, aircraft, squawks, tracks, mode_3a, src, t_s, window, rank, order
+
+
 def encode_blocks(
     plots: pa.Table,
     sites: pa.Table,
@@ -141,26 +168,8 @@ def encode_blocks(
     if encoder != "libasterix":
         raise ValueError(encoder)
     spec = cat048(edition)
-    q = quantise(plots)
-    radar = [str(r) for r in plots.column("radar_id").to_pylist()]
-    aircraft = plots.column("aircraft_id").to_pylist()
-    names = set(plots.column_names)
-    squawks = plots.column("mode_3a").to_pylist() if "mode_3a" in names else None
-    tracks = plots.column("track_number").to_pylist() if "track_number" in names else None
-    if mode_3a is None:
-        mode_3a = squawks is not None
-    src = {}
-    for rid, sac, sic in zip(
-        sites.column("radar_id").to_pylist(), sites.column("sac").to_pylist(), sites.column("sic").to_pylist()
-    ):
-        if sac is not None and sic is not None:
-            src[str(rid)] = (int(sac), int(sic))
-
-    t_s = q["t_us"] / 1e6
-    window = np.floor(t_s / block_seconds).astype(np.int64)
-    radar_rank = {r: i for i, r in enumerate(sorted(set(radar)))}
-    rank = np.array([radar_rank[r] for r in radar], dtype=np.int64)
-    order = np.lexsort((q["t_us"], rank, window))
+    q, radar, aircraft, squawks, tracks, mode_3a, src, t_s, window, rank, order = _encoder_inputs(
+        plots, sites, mode_3a, block_seconds)
 
     blocks: list[tuple[bytes, float]] = []
     pending: list = []
@@ -217,27 +226,9 @@ def _encode_blocks_numpy(
     (3 octets), I048/161 (12-bit track number).  The tests check it against
     libasterix byte for byte.
     """
-    q = quantise(plots)
+    q, radar, aircraft, squawks, tracks, mode_3a, src, t_s, window, rank, order = _encoder_inputs(
+        plots, sites, mode_3a, block_seconds)
     n = plots.num_rows
-    radar = [str(r) for r in plots.column("radar_id").to_pylist()]
-    aircraft = plots.column("aircraft_id").to_pylist()
-    names = set(plots.column_names)
-    squawks = plots.column("mode_3a").to_pylist() if "mode_3a" in names else None
-    tracks = plots.column("track_number").to_pylist() if "track_number" in names else None
-    if mode_3a is None:
-        mode_3a = squawks is not None
-    src = {}
-    for rid, sac, sic in zip(
-        sites.column("radar_id").to_pylist(), sites.column("sac").to_pylist(), sites.column("sic").to_pylist()
-    ):
-        if sac is not None and sic is not None:
-            src[str(rid)] = (int(sac), int(sic))
-
-    t_s = q["t_us"] / 1e6
-    window = np.floor(t_s / block_seconds).astype(np.int64)
-    radar_rank = {r: i for i, r in enumerate(sorted(set(radar)))}
-    rank = np.array([radar_rank[r] for r in radar], dtype=np.int64)
-    order = np.lexsort((q["t_us"], rank, window))
 
     # per-plot item values, in plot order (-1: item absent)
     addr_of = {ac: address_of(ac) for ac in set(aircraft)}

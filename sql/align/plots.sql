@@ -1,7 +1,9 @@
 -- Produces: the plots of the groups in frag_groups, streamed to the Python
--- alignment stage: gid, range_m, azimuth_deg, altitude_m, as stored
--- (uncorrected).  The join keeps only plots of kept (fragment, radar) groups.
-SELECT g.gid, p.range_m, p.azimuth_deg, p.altitude_m
+-- alignment stage: gid, range_m, azimuth_deg, altitude_m (as stored,
+-- uncorrected) and time_s (seconds since 1970, the radar's own clock; used
+-- by the clock-offset stage).  The join keeps only plots of kept
+-- (fragment, radar) groups.
+SELECT g.gid, p.range_m, p.azimuth_deg, p.altitude_m, epoch_us(p.time) * 1e-6 AS time_s
 FROM plots p
 JOIN frag_groups g
   ON g.aircraft_id = p.aircraft_id

@@ -1,9 +1,0 @@
--- Produces: like align/plots.sql, with each plot's time stamp as time_s
--- (seconds since 1970, the radar's own clock), for the clock-offset stage.
-SELECT g.gid, p.range_m, p.azimuth_deg, p.altitude_m, epoch_us(p.time) * 1e-6 AS time_s
-FROM plots p
-JOIN frag_groups g
-  ON g.aircraft_id = p.aircraft_id
- AND g.radar_id = p.radar_id
- AND g.win = CAST(floor(epoch_us(p.time) / $fragment_us) AS BIGINT)
-WHERE p.associable AND p.time >= $t_from AND p.time < $t_to;
