@@ -40,7 +40,8 @@ FAR_FUTURE = dt.datetime(9999, 12, 31)
 
 
 # Reasons by code (0: used); kept as small integers in the hot path.
-GROUP_REASONS = (None, "not straight", "too few plots after correction", "fragment not used")
+GROUP_REASONS = (None, "not straight", "too few plots after correction", "fragment not used",
+                 "radar not estimable")
 FRAGMENT_REASONS = (None, "not straight (turn or manoeuvre)", "fewer than 2 straight radars")
 
 
@@ -236,13 +237,17 @@ def _accumulate(con, settings, network, biases, g_radar, n_groups, progress=None
 
 def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
           settings: RunSettings, noise_model: noise.NoiseModel | None = None,
-          progress: Callable[[int], None] | None = None) -> Alignment:
-    """Form fragments (if not formed yet) and align them for plots corrected by ``biases``.
+          progress: Callable[[int], None] | None = None,
+          excluded_radars: np.ndarray | None = None) -> Alignment:
+    """Align the fragments of frag_groups for plots corrected by ``biases``.
 
     ``noise_model`` (per-radar range and azimuth noise) drives the
     straightness gate and the weights; when None it is estimated from the
     data, starting from the settings' nominal noise.  ``progress(n)`` is
     called with the number of plots of each batch processed.
+    ``excluded_radars`` (bool per radar): radars whose biases are not
+    estimable; their plots, not corrected, are kept out of the fragments'
+    lines (a radar with an uncorrected 5 deg bias would turn them).
     """
     cols, g_radar = _group_table(con, network)
     G = len(g_radar)
@@ -303,13 +308,21 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     # Straightness gate: chi-square test of the own-line RMS against the noise model.
     crit = noise.chi2_ratio(settings.straightness_p, dof)
     straight = (own_var * g_n / dof <= crit * exp_own) & enough
+    if excluded_radars is not None and excluded_radars.any():
+        out = excluded_radars[g_radar]
+        straight_or_out = straight
+        straight = straight & ~out
+    else:
+        out = np.zeros(G, dtype=bool)
+        straight_or_out = straight
 
     f_n_radars = np.bincount(g_fid, minlength=F)
     f_n_used = np.bincount(g_fid, weights=straight, minlength=F).astype(np.int64)
     f_used = f_n_used >= settings.min_radars
     f_reason_code = np.where(f_used, 0, np.where(f_n_used == 0, 1, 2)).astype(np.int8)
     g_used = straight & f_used[g_fid]
-    g_reason_code = np.where(straight, np.where(g_used, 0, 3), np.where(enough, 1, 2)).astype(np.int8)
+    g_reason_code = np.where(straight, np.where(g_used, 0, 3),
+                             np.where(out & straight_or_out, 4, np.where(enough, 1, 2))).astype(np.int8)
 
     # Pooled covariance of the radar-centred plots (used groups only).
     w = np.where(g_used, g_n, 0).astype(float)

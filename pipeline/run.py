@@ -90,6 +90,12 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
 ProgressFactory = Callable[[str, int], Callable[[int], None]]
 
 
+def _mask(radars: dict[int, str], n: int) -> np.ndarray:
+    out = np.zeros(n, dtype=bool)
+    out[list(radars)] = True
+    return out
+
+
 def calibrate(con, network: Network, settings: RunSettings,
               log: Callable[[str], None] = lambda s: None,
               progress: ProgressFactory | None = None) -> results.RunOutput:
@@ -110,13 +116,15 @@ def calibrate(con, network: Network, settings: RunSettings,
     total = int(con.sql("SELECT coalesce(sum(n_plots), 0) FROM frag_groups").fetchall()[0][0])
     bar = (lambda label: progress(label, total)) if progress else (lambda label: None)
     excluded: dict[int, str] = {}
+    judged = False
     iterations = []
     converged = False
     inc = None
     al = None
     raw_y = None
     for it in range(1, settings.max_iterations + 1):
-        al = align_mod.align(con, network, biases, settings, progress=bar(f"iteration {it}: alignment"))
+        al = align_mod.align(con, network, biases, settings, progress=bar(f"iteration {it}: alignment"),
+                             excluded_radars=_mask(excluded, R))
         if al.n_groups == 0:
             raise RadalignError("no fragment has plots of two radars: nothing to align "
                                 "(check the time window and that aircraft ids match across radars)")
@@ -124,10 +132,18 @@ def calibrate(con, network: Network, settings: RunSettings,
             # The offsets observed on the uncorrected plots, kept for alignment_pair.d_m.
             raw_y = al.g_y.copy()
         inc = solve.solve_increment(network, biases, al, settings, excluded,
-                                    paper_weights=inc.paper_weights if inc is not None else None)
+                                    paper_weights=inc.paper_weights if inc is not None else None,
+                                    judge_geometry=not judged, final=it == settings.max_iterations)
+        newly = [r for r in range(R) if not inc.estimable[r] and r not in excluded]
+        judged = judged or inc.geometry_judged
+        # A verdict stays: lack of overlap does not change with the biases,
+        # and the geometry is judged once, at convergence.
         excluded = {r: inc.reason[r] for r in range(R) if not inc.estimable[r]}
-        biases = Biases(biases.azimuth_deg + inc.delta.azimuth_deg, biases.range_m + inc.delta.range_m,
-                        biases.range_gain + inc.delta.range_gain)
+        keep = ~_mask(excluded, R)
+        # A radar found not estimable is no longer corrected: its estimate is not trusted.
+        biases = Biases(np.where(keep, biases.azimuth_deg + inc.delta.azimuth_deg, 0.0),
+                        np.where(keep, biases.range_m + inc.delta.range_m, 0.0),
+                        np.where(keep, biases.range_gain + inc.delta.range_gain, 0.0))
         step_az = float(np.max(np.abs(inc.delta.azimuth_deg), initial=0.0))
         step_r = float(np.max(np.abs(inc.delta.range_m), initial=0.0))
         iterations.append({"iteration": it, "cost": inc.cost, "residual_rms_m": inc.residual_rms_m,
@@ -137,7 +153,7 @@ def calibrate(con, network: Network, settings: RunSettings,
             f"{inc.n_fragments_used} fragments, residual RMS {inc.residual_rms_m:.1f} m")
         if not inc.estimable.any():
             break
-        if step_az < settings.tol_azimuth_deg and step_r < settings.tol_range_m:
+        if step_az < settings.tol_azimuth_deg and step_r < settings.tol_range_m and not newly:
             converged = True
             break
     if not converged:
@@ -146,7 +162,7 @@ def calibrate(con, network: Network, settings: RunSettings,
         # alignment differs from that by less than the tolerances, and one pass
         # over the plots is saved.
         al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model,
-                             progress=bar("final alignment"))
+                             progress=bar("final alignment"), excluded_radars=_mask(excluded, R))
     tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))

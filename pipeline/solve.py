@@ -33,6 +33,7 @@ from scipy import sparse
 from . import align as align_mod
 from .model import Biases, Network
 
+NO_OVERLAP = "too little overlap"
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
 GAIN_STEP = 1e-6
@@ -53,6 +54,7 @@ class Increment:
     k: int                        # parameters per radar (2, or 3 with range gain)
     g_residual: np.ndarray        # (G,) centred residual after the increment, NaN where unused
     paper_weights: tuple | None = None   # paper estimator: (sorted pair keys, D^2 weights) it froze
+    geometry_judged: bool = False        # the standard errors were held against the limits
 
     def sigma(self, radar: int, param: int) -> float:
         i = radar * self.k + param
@@ -247,15 +249,37 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params, frozen=No
     e_bar = np.bincount(fid_sel, weights=w0 * e, minlength=al.n_fragments) / np.maximum(W_f, 1e-300)
     e_t = e - e_bar[fid_sel]
     cost = float(np.sum(w * r * r))
-    return delta, cov, e_t, cost, mask, weights_used
+    return delta, cov, e_t, cost, mask, weights_used, H
+
+
+def _null_space_radars(N, mask, R, k) -> list[int]:
+    """Radars with a share of a (near-)null direction of the normal matrix."""
+    idx = np.flatnonzero(mask)
+    Nm = N[np.ix_(mask, mask)]
+    if not np.isfinite(Nm).all():
+        return sorted({int(i // k) for i in idx})
+    w, v = np.linalg.eigh(Nm)
+    null = w <= max(w.max(), 1e-300) * 1e-12
+    if not null.any():
+        null = w == w.min()
+    share = (v[:, null] ** 2).sum(axis=1)
+    per_radar = np.zeros(R)
+    np.add.at(per_radar, idx // k, share)
+    return [int(r) for r in np.flatnonzero(per_radar >= 0.1 * per_radar.max())]
 
 
 def solve_increment(network: Network, biases: Biases, al, settings,
-                    excluded: dict[int, str] | None = None, paper_weights=None) -> Increment:
+                    excluded: dict[int, str] | None = None, paper_weights=None, *,
+                    judge_geometry: bool = True, final: bool = False) -> Increment:
     """Solve for the increment of all estimable radars' biases from one alignment.
 
     ``excluded`` maps radar index -> reason for radars already judged not
-    estimable (their fragments are left out).  ``paper_weights``: the paper
+    estimable (their fragments are left out).  With ``judge_geometry`` the
+    standard errors are held against the limits once the solve has
+    converged (its increment below the tolerances) or on the ``final``
+    iteration: the first iterations' errors, before the big biases are
+    corrected, are no verdict.  The verdict is made once, on the solve with
+    every candidate radar (``Increment.geometry_judged`` says it was made).  ``paper_weights``: the paper
     estimator's first-iteration weights (``Increment.paper_weights``).
     """
     R = len(network)
@@ -263,6 +287,7 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     reason = np.full(R, None, dtype=object)
     for r, why in (excluded or {}).items():
         reason[r] = why
+    geometry_judged = False
     while True:
         active = np.array([reason[r] is None for r in range(R)])
         sel = np.flatnonzero(al.g_used & active[al.g_radar])
@@ -273,15 +298,15 @@ def solve_increment(network: Network, biases: Biases, al, settings,
         few = active & (n_frag < settings.min_fragments_per_radar)
         if few.any():
             worst = int(np.argmin(np.where(few, n_frag, np.iinfo(np.int64).max)))
-            reason[worst] = (f"too little overlap: {n_frag[worst]} usable fragments "
+            reason[worst] = (f"{NO_OVERLAP}: {n_frag[worst]} usable fragments "
                              f"(< {settings.min_fragments_per_radar})")
             continue
         if not active.any():
             break
         active_params = np.flatnonzero(np.repeat(active, k))
         if settings.estimator == "paper":
-            delta, cov, e_t, cost, mask, used_w = _solve_paper(network, biases, al, sel, k, settings,
-                                                               active_params, paper_weights)
+            delta, cov, e_t, cost, mask, used_w, N = _solve_paper(network, biases, al, sel, k, settings,
+                                                                  active_params, paper_weights)
             paper_weights = paper_weights if paper_weights is not None else used_w
             s2 = float("nan")
         else:
@@ -294,16 +319,30 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             except np.linalg.LinAlgError:
                 pass
         sig = np.sqrt(np.abs(np.diag(cov))).reshape(R, k)
-        bad_az = ~np.isfinite(sig[:, 0]) | (sig[:, 0] > settings.max_sigma_azimuth_deg)
-        bad_r = ~np.isfinite(sig[:, 1]) | (sig[:, 1] > settings.max_sigma_range_m)
-        bad = active & (bad_az | bad_r)
-        if bad.any():
-            score = np.where(bad, np.nan_to_num(sig[:, 0] / settings.max_sigma_azimuth_deg, nan=1e300)
-                             + np.nan_to_num(sig[:, 1] / settings.max_sigma_range_m, nan=1e300), -1)
-            worst = int(np.argmax(score))
-            reason[worst] = (f"too little variety of geometry: standard errors "
-                             f"{sig[worst, 0]:.3g} deg, {sig[worst, 1]:.3g} m exceed the limits")
+        singular = active & ~np.isfinite(sig).all(axis=1)
+        if singular.any():
+            # The normal matrix is singular: the radars in its null space are
+            # the ones whose biases the geometry cannot separate.
+            for r in _null_space_radars(N, mask, R, k):
+                reason[r] = "too little variety of geometry: its biases cannot be separated"
             continue
+        d_try = delta.reshape(R, k)
+        small = (np.max(np.abs(d_try[active, 0]), initial=0.0) < settings.tol_azimuth_deg
+                 and np.max(np.abs(d_try[active, 1]), initial=0.0) < settings.tol_range_m)
+        if judge_geometry and not geometry_judged and (small or final):
+            # Judged once, on the solve with every candidate radar: leaving a
+            # radar out weakens its neighbours, and re-judging them after each
+            # removal would peel a network apart.
+            geometry_judged = True
+            bad_az = sig[:, 0] > settings.max_sigma_azimuth_deg
+            bad_r = sig[:, 1] > settings.max_sigma_range_m
+            bad = active & (bad_az | bad_r)
+            if bad.any():
+                for r in np.flatnonzero(bad):
+                    reason[r] = (f"too little variety of geometry: standard errors {sig[r, 0]:.3g} deg, "
+                                 f"{sig[r, 1]:.3g} m exceed the limits ({settings.max_sigma_azimuth_deg} deg, "
+                                 f"{settings.max_sigma_range_m} m)")
+                continue
         d = delta.reshape(R, k)
         inc = Biases(np.where(active, d[:, 0], 0.0), np.where(active, d[:, 1], 0.0),
                      np.where(active, d[:, 2], 0.0) if k == 3 else np.zeros(R))
@@ -314,7 +353,8 @@ def solve_increment(network: Network, biases: Biases, al, settings,
         return Increment(inc, cov, active.copy(), reason, n_frag, cost,
                          float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan"),
                          chi2 if settings.estimator == "paper" else s2,
-                         len(sel), int(len(np.unique(al.g_fid[sel]))), k, g_res, paper_weights)
+                         len(sel), int(len(np.unique(al.g_fid[sel]))), k, g_res, paper_weights,
+                         geometry_judged)
     R_k = R * k
     return Increment(Biases.zeros(R), np.full((R_k, R_k), np.nan), np.zeros(R, bool), reason,
                      np.zeros(R, np.int64), float("nan"), float("nan"), float("nan"), 0, 0, k,

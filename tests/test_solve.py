@@ -175,3 +175,34 @@ def test_range_gain_recovered_when_estimated(tmp_path):
     assert np.sqrt(np.mean(np.square(z))) < 2.0
     _, _, rms = compare_with_truth(out, case.truth)
     assert rms["azimuth_deg"] <= AZ_BOUND_DEG and rms["range_m"] <= 3 * RANGE_BOUND_M, rms
+
+
+def test_radar_whose_geometry_is_too_poor_is_not_estimable(paper_case, paper_run, tmp_path):
+    """A radar whose standard error exceeds the limit comes out not estimable; the rest are solved.
+
+    The limit is set just under the worst radar's range sigma.  The verdict is
+    made on the solve with every candidate radar: leaving one out weakens its
+    neighbours a little, which is reported in their sigmas but does not peel
+    them off one after another.
+    """
+    db, base = paper_run
+    inc = base.output.increment
+    sig = np.array([inc.sigma(i, 1) for i in range(12)])
+    worst = int(np.argmax(sig))
+    limit = float(0.99 * sig[worst])
+    res = run_mod.run(db, RunSettings(max_sigma_range_m=limit))
+    out = res.output
+    est = out.increment.estimable
+    assert not est[worst]
+    assert "too little variety of geometry" in out.increment.reason[worst]
+    assert est.sum() == 11
+    assert not out.timing.estimable[worst]        # positions not corrected: no clock offset
+    _, _, rms = compare_with_truth(out, paper_case.truth)
+    assert rms["azimuth_deg"] <= 2 * AZ_BOUND_DEG and rms["range_m"] <= 2 * RANGE_BOUND_M, rms
+    con = store.connect(db, read_only=True)
+    try:
+        row = con.sql("SELECT range_bias_m, estimable, reason FROM radar_bias WHERE run_id = ? AND radar_id = ?",
+                      params=[res.run_id, out.network.radar_ids[worst]]).fetchall()[0]
+    finally:
+        con.close()
+    assert row[0] is None and row[1] is False and row[2].startswith("too little variety of geometry")
