@@ -308,13 +308,9 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     # Straightness gate: chi-square test of the own-line RMS against the noise model.
     crit = noise.chi2_ratio(settings.straightness_p, dof)
     straight = (own_var * g_n / dof <= crit * exp_own) & enough
-    if excluded_radars is not None and excluded_radars.any():
-        out = excluded_radars[g_radar]
-        straight_or_out = straight
-        straight = straight & ~out
-    else:
-        out = np.zeros(G, dtype=bool)
-        straight_or_out = straight
+    passes_gate = straight
+    out = excluded_radars[g_radar] if excluded_radars is not None else np.zeros(G, dtype=bool)
+    straight = passes_gate & ~out
 
     f_n_radars = np.bincount(g_fid, minlength=F)
     f_n_used = np.bincount(g_fid, weights=straight, minlength=F).astype(np.int64)
@@ -322,7 +318,7 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     f_reason_code = np.where(f_used, 0, np.where(f_n_used == 0, 1, 2)).astype(np.int8)
     g_used = straight & f_used[g_fid]
     g_reason_code = np.where(straight, np.where(g_used, 0, 3),
-                             np.where(out & straight_or_out, 4, np.where(enough, 1, 2))).astype(np.int8)
+                             np.where(out & passes_gate, 4, np.where(enough, 1, 2))).astype(np.int8)
 
     # Pooled covariance of the radar-centred plots (used groups only).
     w = np.where(g_used, g_n, 0).astype(float)

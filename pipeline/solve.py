@@ -279,8 +279,9 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     converged (its increment below the tolerances) or on the ``final``
     iteration: the first iterations' errors, before the big biases are
     corrected, are no verdict.  The verdict is made once, on the solve with
-    every candidate radar (``Increment.geometry_judged`` says it was made).  ``paper_weights``: the paper
-    estimator's first-iteration weights (``Increment.paper_weights``).
+    every candidate radar (``Increment.geometry_judged`` says it was made).
+    ``paper_weights``: the paper estimator's first-iteration weights
+    (``Increment.paper_weights``).
     """
     R = len(network)
     k = 3 if settings.estimate_range_gain else 2
@@ -326,9 +327,9 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             for r in _null_space_radars(N, mask, R, k):
                 reason[r] = "too little variety of geometry: its biases cannot be separated"
             continue
-        d_try = delta.reshape(R, k)
-        small = (np.max(np.abs(d_try[active, 0]), initial=0.0) < settings.tol_azimuth_deg
-                 and np.max(np.abs(d_try[active, 1]), initial=0.0) < settings.tol_range_m)
+        d = delta.reshape(R, k)
+        small = (np.max(np.abs(d[active, 0]), initial=0.0) < settings.tol_azimuth_deg
+                 and np.max(np.abs(d[active, 1]), initial=0.0) < settings.tol_range_m)
         if judge_geometry and not geometry_judged and (small or final):
             # Judged once, on the solve with every candidate radar: leaving a
             # radar out weakens its neighbours, and re-judging them after each
@@ -343,7 +344,6 @@ def solve_increment(network: Network, biases: Biases, al, settings,
                                  f"{sig[r, 1]:.3g} m exceed the limits ({settings.max_sigma_azimuth_deg} deg, "
                                  f"{settings.max_sigma_range_m} m)")
                 continue
-        d = delta.reshape(R, k)
         inc = Biases(np.where(active, d[:, 0], 0.0), np.where(active, d[:, 1], 0.0),
                      np.where(active, d[:, 2], 0.0) if k == 3 else np.zeros(R))
         g_res = np.full(al.n_groups, np.nan)
