@@ -64,26 +64,23 @@ class Packets:
             return d
         if link in (_LINK_NULL, _LINK_LOOP):
             return d[4:]
-        if link == _LINK_SLL:
-            if n < 16:
-                self.skipped["truncated packet"] += 1
-                return None
-            et = (d[14] << 8) | d[15]
-            if et not in (0x0800, 0x86DD):
-                self.skipped["non-IP packet"] += 1
-                return None
-            return d[16:]
-        if link == _LINK_SLL2:
-            if n < 20:
-                self.skipped["truncated packet"] += 1
-                return None
-            et = (d[0] << 8) | d[1]
-            if et not in (0x0800, 0x86DD):
-                self.skipped["non-IP packet"] += 1
-                return None
-            return d[20:]
+        if link == _LINK_SLL:           # Linux cooked v1: 16-byte header, protocol at 14
+            return self._cooked(d, 16, 14)
+        if link == _LINK_SLL2:          # Linux cooked v2: 20-byte header, protocol at 0
+            return self._cooked(d, 20, 0)
         self.skipped["unsupported link type"] += 1
         return None
+
+    def _cooked(self, d, header: int, proto_at: int):
+        """The IP packet behind a Linux cooked-capture header, or None (counted)."""
+        if len(d) < header:
+            self.skipped["truncated packet"] += 1
+            return None
+        et = (d[proto_at] << 8) | d[proto_at + 1]
+        if et not in (0x0800, 0x86DD):
+            self.skipped["non-IP packet"] += 1
+            return None
+        return d[header:]
 
     def _udp_of(self, ip):
         n = len(ip)
