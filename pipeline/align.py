@@ -111,12 +111,13 @@ class Alignment:
         return np.stack([np.sin(a), np.cos(a)], axis=-1)
 
 
+def window(settings: RunSettings) -> dict:
+    """The run's time slice as bound parameters $t_from, $t_to (open ends made finite)."""
+    return {"t_from": settings.time_from or FAR_PAST, "t_to": settings.time_to or FAR_FUTURE}
+
+
 def _bind(settings: RunSettings) -> dict:
-    return {
-        "fragment_us": int(round(settings.fragment_s * 1e6)),
-        "t_from": settings.time_from or FAR_PAST,
-        "t_to": settings.time_to or FAR_FUTURE,
-    }
+    return {"fragment_us": int(round(settings.fragment_s * 1e6)), **window(settings)}
 
 
 def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:

@@ -106,9 +106,7 @@ def calibrate(con, network: Network, settings: RunSettings,
     """
     R = len(network)
     biases = Biases.zeros(R)
-    n_window = con.execute(sqlfiles.load("run/count_window"),
-                           {"t_from": settings.time_from or align_mod.FAR_PAST,
-                            "t_to": settings.time_to or align_mod.FAR_FUTURE}).fetchall()[0][0]
+    n_window = con.execute(sqlfiles.load("run/count_window"), align_mod.window(settings)).fetchall()[0][0]
     if n_window == 0:
         raise RadalignError(f"no plots between {settings.time_from or 'the first plot'} and "
                             f"{settings.time_to or 'the last plot'}: nothing to calibrate")
