@@ -10,7 +10,8 @@ CACHE = Path(os.environ.get("RADALIGN_BENCH_CACHE", "/tmp/radalign-bench"))
 
 def simulated_db(hours: float, seed: int = 7) -> Path:
     """A database holding ``hours`` of the default 12-radar scenario (simulated, ingested)."""
-    from pipeline import ingest, simulate
+    from pipeline.store import ingest
+    from pipeline import sim as simulate
     folder = CACHE / f"sim-{hours:g}h-seed{seed}"
     db = folder / "radalign.duckdb"
     if db.exists():

@@ -30,10 +30,11 @@ FROM plots GROUP BY ALL
 
 def measure(db: Path) -> dict:
     import numpy as np
-    from pipeline import align, store
-    from pipeline.model import Biases, Network
+    from pipeline.estimate import align
+    from pipeline.store import db as store
+    from pipeline.estimate.model import Biases, Network
     from pipeline.settings import RunSettings
-    from pipeline.sites import load_sites
+    from pipeline.store.sites import load_sites
     con = store.connect(db, read_only=True)
     n = con.sql("SELECT count(*) FROM plots").fetchall()[0][0]
     con.sql(FLOOR_SQL).fetchall()          # warm the buffer pool for both

@@ -9,7 +9,7 @@ encoder) into 4 pcap files, then prints records/s for
 and, to back the choice of decoder, records/s of the two candidate
 libraries on the same records (and on the real sample's records when
 /work/shared/samples/asterix is present): libasterix, pyasteryx with its
-bundled specification, and pipeline.asterix end to end.
+bundled specification, and pipeline.asterix.reader end to end.
 
     python benchmarks/bench_asterix.py [--records 200000] [--files 4] [--workers 2] [--keep DIR]
 """
@@ -117,7 +117,7 @@ def _cat048_blocks_of(path: Path) -> list[bytes]:
     """The CAT048 data blocks of a pcap written by frame_blocks / a real one."""
     from collections import Counter
 
-    from pipeline.asterix_framing import iter_blocks, iter_chunks, oradis_blocks
+    from pipeline.asterix.framing import iter_blocks, iter_chunks, oradis_blocks
 
     data = path.read_bytes()
     out = []
@@ -142,7 +142,7 @@ def compare_libraries(name: str, blocks: list[bytes], sites: pa.Table, tmp: Path
     t0 = time.perf_counter()
     r = read_asterix(raw, sites, dt.date(2024, 1, 1))
     s = time.perf_counter() - t0
-    print(f"  pipeline.asterix.read_asterix      {_rate(r.stats['CAT048 records'], s)}  -> {r.table.num_rows:,} rows")
+    print(f"  pipeline.asterix.reader.read_asterix      {_rate(r.stats['CAT048 records'], s)}  -> {r.table.num_rows:,} rows")
 
 
 def main() -> None:

@@ -1,4 +1,4 @@
-"""Benchmark of `pipeline.ingest.ingest` (a script, not a test).
+"""Benchmark of `pipeline.store.ingest.ingest` (a script, not a test).
 
 Writes a plot archive of realistic valid plots (12 radars, ~2000 aircraft, one
 day, both position forms) as Parquet, then ingests it into a fresh database in
@@ -91,7 +91,7 @@ def write_plots(path: Path, n: int, sites, seed: int, *, geographic: bool, chunk
 
 def child(db: str, plots: str, sites: str) -> None:
     """Ingest only, then report (run in its own process: its peak RSS is the ingest's)."""
-    from pipeline.ingest import ingest
+    from pipeline.store.ingest import ingest
     t = time.perf_counter()
     summary = ingest(db, [plots], sites)
     elapsed = time.perf_counter() - t

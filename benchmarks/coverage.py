@@ -16,7 +16,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main() -> None:
-    from pipeline import ingest, run as run_mod, simulate
+    from pipeline.store import ingest
+    from pipeline import run as run_mod
+    from pipeline import sim as simulate
     from pipeline.demo import compare_with_truth
     from pipeline.settings import RunSettings
     ap = argparse.ArgumentParser()

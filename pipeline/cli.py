@@ -13,8 +13,8 @@ from typing import List, Optional
 
 import typer
 
-from .errors import RadalignError
-from .store import DEFAULT_DB
+from pipeline.errors import RadalignError
+from pipeline.store.db import DEFAULT_DB
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Calibrate surveillance radars against each other: biases and clock offsets.")
@@ -47,7 +47,7 @@ def _log(msg: str) -> None:
 def _parse_date(text: Optional[str]) -> Optional[dt.date]:
     if text is None:
         return None
-    from .settings import parse_time
+    from pipeline.settings import parse_time
     return parse_time(text, "--date").date()
 
 
@@ -63,7 +63,7 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
                  None, help="Fraction of plots carrying another aircraft's id."),
              db: str = DbOption):
     """Simulate a radar network and its traffic (seeded, deterministic)."""
-    from . import simulate as sim
+    from pipeline import sim
     kwargs = {"seed": seed, "n_radars": radars, "hours": hours}
     if aircraft is not None:
         kwargs["n_aircraft_concurrent"] = aircraft
@@ -85,7 +85,7 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
            update_sites: bool = typer.Option(False, "--update-sites", help="Replace stored sites that differ."),
            db: str = DbOption):
     """Load plot archives and radar sites into the database (idempotent per file)."""
-    from . import ingest as ing
+    from pipeline.store import ingest as ing
 
     def report(res):
         if res.status == "already ingested":
@@ -127,9 +127,9 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     With --workflow: ingest the inputs, run, check the alerts, write the outputs.
     Command-line options win over the workflow file, which wins over the defaults.
     """
-    from . import workflow as wf
-    from .progress import terminal_progress
-    from .settings import parse_time
+    from pipeline.jobs import workflow as wf
+    from pipeline.progress import terminal_progress
+    from pipeline.settings import parse_time
     overrides = {k: v for k, v in {
         "time_from": parse_time(time_from, "--from") if time_from is not None else None,
         "time_to": parse_time(time_to, "--to") if time_to is not None else None,
@@ -138,7 +138,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     with terminal_progress() as prog:
         outcome = wf.run_job(workflow, db=db, date=date, overrides=overrides, log=prog.log, progress=prog,
                              fail_on_alert=fail_on_alert)
-    from .report_text import bias_summary
+    from pipeline.results import bias_summary
     typer.echo(bias_summary(outcome.db_path, outcome.run_id))
     for alert in outcome.alerts:
         typer.echo(f"ALERT {alert}")
@@ -153,7 +153,7 @@ def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/C
            run_id: Optional[int] = typer.Option(None, "--run", help="Run to export (default: latest)."),
            db: str = DbOption):
     """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>."""
-    from . import export as exp
+    from pipeline.jobs import export as exp
     for path in exp.export_run(db, out, run_id):
         typer.echo(str(path))
 
@@ -165,7 +165,7 @@ def sql(query: str = typer.Argument(..., help="SQL to run (read-only)."),
         wait: float = typer.Option(10.0, "--wait", help="Seconds to retry while a writer holds the database."),
         db: str = DbOption):
     """Run a read-only ad-hoc query and print the result (answered while a run is in progress)."""
-    from .query import check_format, format_rows, run_query
+    from pipeline.store.query import check_format, format_rows, run_query
     check_format(format)
     cols, rows = run_query(db, query, wait_s=wait)
     sys.stdout.write(format_rows(cols, rows, format))
@@ -177,8 +177,8 @@ def history(radar: Optional[str] = typer.Option(None, "--radar", help="Only this
             format: str = typer.Option("table", "--format", help="table, csv or json."),
             db: str = DbOption):
     """Each radar's biases and clock offset, run by run (with the change since the previous run)."""
-    from . import history as hist
-    from .query import check_format, format_rows
+    from pipeline.jobs import history as hist
+    from pipeline.store.query import check_format, format_rows
     check_format(format)
     cols, rows = hist.bias_history(db, radar)
     sys.stdout.write(format_rows(cols, rows, format))
@@ -190,7 +190,7 @@ def report(out: Path = typer.Option(..., "--out", help="HTML file to write."),
            run_id: Optional[int] = typer.Option(None, "--run", help="Run to report (default: latest)."),
            db: str = DbOption):
     """Write a self-contained HTML page for a run."""
-    from . import report as rep
+    from pipeline import report as rep
     path = rep.write_report(db, out, run_id)
     typer.echo(f"wrote {path}")
 
@@ -200,7 +200,7 @@ def report(out: Path = typer.Option(..., "--out", help="HTML file to write."),
 def demo(out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for the demo's files."),
          seed: int = typer.Option(1, help="Random seed.")):
     """Simulate the paper's case (12 radars, 1 hour), run everything, compare with the truth."""
-    from . import demo as dm
+    from pipeline import demo as dm
     typer.echo(dm.run_demo(out, seed=seed, log=_log))
 
 

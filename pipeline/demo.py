@@ -7,9 +7,11 @@ from typing import Callable
 
 import numpy as np
 
-from . import ingest, run as run_mod, simulate
-from .query import format_rows
-from .settings import RunSettings
+from pipeline.store import ingest
+from pipeline import run as run_mod
+from pipeline import sim as simulate
+from pipeline.store.query import format_rows
+from pipeline.settings import RunSettings
 
 
 def compare_with_truth(output, truth: dict) -> tuple[list[str], list[tuple], dict]:
@@ -65,7 +67,7 @@ def run_demo(outdir: Path, *, seed: int = 1, log: Callable[[str], None] = print)
     text += (f"RMS error over estimable radars: azimuth {rms['azimuth_deg']:.5f} deg, "
              f"range {rms['range_m']:.2f} m, clock offset {rms['time_offset_s'] * 1000:.1f} ms\n")
     try:
-        from . import report
+        from pipeline import report
         path = report.write_report(db, outdir / "report.html", result.run_id)
         text += f"report: {path}\n"
     except ImportError:

@@ -23,3 +23,11 @@ class Interrupted(RadalignError):
     """The user pressed Ctrl-C (exit code 130)."""
 
     exit_code = 130
+
+
+class AsterixError(Exception):
+    """An ASTERIX file cannot be read at all (message names the file).
+
+    Raised by every layer of :mod:`pipeline.asterix`; ingest turns it into an
+    :class:`InputError` naming the file.
+    """

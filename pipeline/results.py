@@ -1,7 +1,8 @@
 """Result tables of one run: built as Arrow tables, written in one transaction.
 
-Entry point: :func:`write_results`.  Column meanings are those of
-``sql/schema/001_init.sql`` (and the README).
+Entry points: :func:`write_results`; :func:`bias_summary` reads a stored run
+back as the terminal summary.  Column meanings are those of
+``sql/store/schema/001_init.sql`` (and the README).
 """
 from __future__ import annotations
 
@@ -11,8 +12,10 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 
-from . import align as align_mod
-from .store import transaction
+from pipeline.estimate import align as align_mod
+from pipeline.store import sqlfiles
+from pipeline.store.db import connect, transaction
+from pipeline.store.query import format_rows
 
 
 @dataclass
@@ -184,3 +187,18 @@ def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -
             con.execute(f"INSERT INTO {name} BY NAME SELECT * FROM result_rows")
         finally:
             con.unregister("result_rows")
+
+
+def bias_summary(db_path, run_id: int) -> str:
+    """The run's biases and clock offsets as a text table."""
+    con = connect(db_path, read_only=True)
+    try:
+        rel = con.execute(sqlfiles.load("run/summary"), {"run_id": run_id})
+        cols = [d[0] for d in rel.description]
+        rows = rel.fetchall()
+        status = con.execute(sqlfiles.load("run/status"), {"run_id": run_id}).fetchall()[0]
+    finally:
+        con.close()
+    head = (f"run {run_id}: {status[0]}, {status[1]} iterations, "
+            f"{'converged' if status[2] else 'NOT converged'}, {status[3]} fragments used, {status[4]} plots\n")
+    return head + format_rows(cols, rows)

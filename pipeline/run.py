@@ -17,12 +17,16 @@ from typing import Callable
 
 import numpy as np
 
-from . import align as align_mod, results, solve, sqlfiles, timing
-from .errors import InputError, Interrupted, RadalignError
-from .model import Biases, Network
-from .settings import RunSettings
-from .sites import load_sites
-from .store import connect, interruptible, transaction, utcnow
+from pipeline.estimate import align as align_mod
+from pipeline import results
+from pipeline.estimate import solve
+from pipeline.store import sqlfiles
+from pipeline.estimate import timing
+from pipeline.errors import InputError, Interrupted, RadalignError
+from pipeline.estimate.model import Biases, Network
+from pipeline.settings import RunSettings
+from pipeline.store.sites import load_sites
+from pipeline.store.db import connect, interruptible, transaction, utcnow
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Run settings: every knob of fragments, alignment, solver and clock offsets.
 
 Defaults come from this dataclass; a workflow file overrides them; the command
-line overrides the workflow (see :mod:`pipeline.workflow`).
+line overrides the workflow (see :mod:`pipeline.jobs.workflow`).
 """
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import dataclasses
 import datetime as dt
 from dataclasses import dataclass, field
 
-from .errors import InputError
+from pipeline.errors import InputError
 
 ESTIMATORS = ("robust", "paper")
 

@@ -40,7 +40,7 @@ def write_inputs(folder: Path, plots: pa.Table, sites: pa.Table, name: str = "pl
 
 
 def ingest_tables(db: Path, plots: pa.Table, sites: pa.Table, folder: Path):
-    from pipeline import ingest
+    from pipeline.store import ingest
     p, s = write_inputs(folder, plots, sites)
     return ingest.ingest(db, [str(p)], s)
 

@@ -16,7 +16,9 @@ import duckdb
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import ingest, run as run_mod, simulate
+from pipeline.store import ingest
+from pipeline import run as run_mod
+from pipeline import sim as simulate
 from pipeline.progress import Progress
 from pipeline.settings import RunSettings
 from conftest import query, cli, RADALIGN

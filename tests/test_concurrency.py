@@ -19,7 +19,9 @@ from pathlib import Path
 import duckdb
 import pytest
 
-from pipeline import ingest, run as run_mod, simulate
+from pipeline.store import ingest
+from pipeline import run as run_mod
+from pipeline import sim as simulate
 from pipeline.settings import RunSettings
 
 from conftest import query, cli, RADALIGN
@@ -50,7 +52,7 @@ def slowed(real):
     return wrapper
 
 if stage == "align":
-    import pipeline.align as mod
+    import pipeline.estimate.align as mod
     mod.align = slowed(mod.align)
 else:
     import pipeline.results as mod

@@ -1,0 +1,8 @@
+"""The embedded DuckDB store: everything that opens, fills or reads the database file.
+
+Entry points: :func:`pipeline.store.db.connect` (open, migrate, lock, Ctrl-C),
+:func:`pipeline.store.ingest.ingest` (plot archives and sites in, all checked
+before anything is written), :func:`pipeline.store.query.run_query`
+(read-only ad-hoc SQL).  ``sites`` reads and writes the radar sites;
+``sqlfiles`` loads the named SQL files under ``sql/``.
+"""
