@@ -6,6 +6,8 @@ The stages, in the order a run calls them:
   exact WGS84 geometry of a corrected plot;
 * ``align``: fragments (SQL windows) aligned by the principal axis of the
   pooled plots; entry point :func:`pipeline.estimate.align.align`;
+  ``lines`` holds its geometry (frames, own lines, mean lines, cross-track
+  coordinates) as plain numpy;
 * ``noise``: each radar's plot noise, fitted from the alignment residuals;
 * ``solve``: the bias increment from the fragments' cross-track offsets
   (robust GLS, or the paper's D^2-weighted estimator); entry point

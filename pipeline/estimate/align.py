@@ -9,12 +9,12 @@ Entry point: :func:`align`.  Data flow:
    corrected by the current biases, placed in ECEF on WGS84, and reduced with
    ``np.bincount`` into per-(fragment, radar) sums.  No per-row or
    per-fragment Python loop: memory is bounded by the batch size.
-3. From the sums: each fragment's east-north-up frame at the mean point of its
-   plots, each radar's centroid and 2x2 covariance in that frame, each radar's
-   own line (straightness gate), the pooled covariance of the radar-centred
-   plots, the heading ``A = 0.5*atan2(2 s_ne, s_nn - s_ee)`` (clockwise from
-   north), the normal ``n = (sin A, -cos A)`` in (north, east) and every
-   radar's cross-track coordinate ``y = <c, n>``, so ``D_ij = y_i - y_j``.
+3. From the sums, :mod:`pipeline.estimate.lines` forms each fragment's frame,
+   each radar's own line and the fragment's mean line (the PCA of method
+   stage 2) and every radar's cross-track coordinate ``y``, so that
+   ``D_ij = y_i - y_j``; :func:`_judge` decides which radars and fragments
+   are used (straightness gate, estimable radars, ``min_radars``) and why
+   the others are not.
 
 The stage runs on plots corrected by any set of biases without rewriting the
 stored plots, and on any time slice.
@@ -32,7 +32,7 @@ import duckdb
 import numpy as np
 
 from pipeline import geodesy
-from pipeline.estimate import noise
+from pipeline.estimate import lines, noise
 from pipeline.store import sqlfiles
 from pipeline.estimate.model import Biases, Network, corrected_ecef
 from pipeline.settings import RunSettings
@@ -238,6 +238,17 @@ def _accumulate(con, settings, network, biases, g_radar, n_groups, progress=None
     return sums
 
 
+@dataclass
+class _Verdict:
+    """Which groups and fragments are used, and the reason codes of the others."""
+
+    g_used: np.ndarray
+    g_reason_code: np.ndarray
+    f_n_usable: np.ndarray
+    f_used: np.ndarray
+    f_reason_code: np.ndarray
+
+
 def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
           settings: RunSettings, noise_model: noise.NoiseModel | None = None,
           progress: Callable[[int], None] | None = None,
@@ -253,134 +264,70 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     lines (a radar with an uncorrected 5 deg bias would turn them).
     """
     cols, g_radar = _group_table(con, network)
-    G = len(g_radar)
     g_fid = cols["fid"].astype(np.int64)
-    F = int(g_fid.max()) + 1 if G else 0
-    ref = network.frames.ecef[g_radar] if G else np.zeros((0, 3))
-    s = _accumulate(con, settings, network, biases, g_radar, G, progress)
-    g_n = s[9].astype(np.int64)
-    n = np.maximum(g_n, 1).astype(float)
-    mean_rel = s[0:3].T / n[:, None]
-    g_ecef = ref + mean_rel
-    # Covariance in ECEF (population), from sums about the group's radar site.
-    m = mean_rel
-    cxx = s[3] / n - m[:, 0] ** 2
-    cyy = s[4] / n - m[:, 1] ** 2
-    czz = s[5] / n - m[:, 2] ** 2
-    cxy = s[6] / n - m[:, 0] * m[:, 1]
-    cxz = s[7] / n - m[:, 0] * m[:, 2]
-    cyz = s[8] / n - m[:, 1] * m[:, 2]
-    cov3 = np.stack([np.stack([cxx, cxy, cxz], -1), np.stack([cxy, cyy, cyz], -1),
-                     np.stack([cxz, cyz, czz], -1)], -2)
-
-    # Fragment frame: ENU at the mean point of all its plots.
-    f_n_plots = np.bincount(g_fid, weights=g_n, minlength=F)
-    f_ecef = np.stack([np.bincount(g_fid, weights=g_ecef[:, k] * g_n, minlength=F) for k in range(3)], -1) \
-        / np.maximum(f_n_plots, 1)[:, None]
-    f_lat, f_lon, f_h = geodesy.ecef_to_geodetic(f_ecef[:, 0], f_ecef[:, 1], f_ecef[:, 2])
-    east, north, up = geodesy.enu_basis(f_lat, f_lon)
-    basis = np.stack([east, north, up], axis=1)            # (F, 3, 3)
-    B2 = basis[:, :2, :]                                   # (F, 2, 3): east, north rows
-    Bg = B2[g_fid]
-    g_en = np.einsum("gij,gj->gi", Bg, g_ecef - f_ecef[g_fid])
-    g_cov = np.einsum("gij,gjk,glk->gil", Bg, cov3, Bg)    # (G, 2, 2) east-north
-
-    # Each radar's own line: smallest eigenvalue and its eigenvector.
-    a, b, c = g_cov[:, 0, 0], g_cov[:, 0, 1], g_cov[:, 1, 1]
-    half_tr = 0.5 * (a + c)
-    rad = np.sqrt(np.maximum(0.25 * (a - c) ** 2 + b * b, 0.0))
-    own_var = np.maximum(half_tr - rad, 0.0)
-    theta = 0.5 * np.arctan2(2.0 * b, a - c)               # major axis angle from east
-    own_normal = np.stack([-np.sin(theta), np.cos(theta)], -1)
-
-    # Radial direction from the radar to the centroid, in the fragment frame.
-    site_en = np.einsum("gij,gj->gi", Bg, network.frames.ecef[g_radar] - f_ecef[g_fid])
-    radial = g_en - site_en
-    ground = np.linalg.norm(radial, axis=1)
-    radial = radial / np.maximum(ground, 1.0)[:, None]
-    g_polar = np.stack(_polar_of(network, g_radar, g_ecef), -1) if G else np.zeros((0, 3))
-    slant = g_polar[:, 0]
-
-    dof = np.maximum(g_n - 2, 1)
-    enough = g_n >= settings.min_plots_per_radar
+    n_frag = int(g_fid.max()) + 1 if len(g_radar) else 0
+    sums = _accumulate(con, settings, network, biases, g_radar, len(g_radar), progress)
+    g_n, g_ecef, g_cov_ecef = lines.group_moments(network, g_radar, sums)
+    frames = lines.fragment_frames(g_fid, g_n, g_ecef, n_frag)
+    groups = lines.group_geometry(network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames)
     if noise_model is None:
-        f = enough
-        noise_model = noise.fit(g_radar[f], (own_var * g_n / dof)[f], own_normal[f], radial[f], slant[f],
-                                len(network), settings, dof[f])
-    exp_own = noise_model.variance_along(g_radar, own_normal, radial, slant)
-    # Straightness gate: chi-square test of the own-line RMS against the noise model.
-    crit = noise.chi2_ratio(settings.straightness_p, dof)
-    straight = (own_var * g_n / dof <= crit * exp_own) & enough
-    passes_gate = straight
-    out = excluded_radars[g_radar] if excluded_radars is not None else np.zeros(G, dtype=bool)
-    straight = passes_gate & ~out
-
-    f_n_radars = np.bincount(g_fid, minlength=F)
-    f_n_used = np.bincount(g_fid, weights=straight, minlength=F).astype(np.int64)
-    f_used = f_n_used >= settings.min_radars
-    f_reason_code = np.where(f_used, 0, np.where(f_n_used == 0, 1, 2)).astype(np.int8)
-    g_used = straight & f_used[g_fid]
-    g_reason_code = np.where(straight, np.where(g_used, 0, 3),
-                             np.where(out & passes_gate, 4, np.where(enough, 1, 2))).astype(np.int8)
-
-    # Pooled covariance of the radar-centred plots (used groups only).
-    w = np.where(g_used, g_n, 0).astype(float)
-    wsum = np.maximum(np.bincount(g_fid, weights=w, minlength=F), 1e-300)
-    s_ee = np.bincount(g_fid, weights=w * g_cov[:, 0, 0], minlength=F) / wsum
-    s_nn = np.bincount(g_fid, weights=w * g_cov[:, 1, 1], minlength=F) / wsum
-    s_ne = np.bincount(g_fid, weights=w * g_cov[:, 0, 1], minlength=F) / wsum
-    # Heading of the line in [0, pi): the normal follows the reported heading, so the
-    # sign of D is defined by it (n = (sin A, -cos A) in (north, east)).
-    heading = np.mod(0.5 * np.arctan2(2.0 * s_ne, s_nn - s_ee), np.pi)
-    normal_en = np.stack([-np.cos(heading), np.sin(heading)], -1)   # (east, north)
-    direction_en = np.stack([np.sin(heading), np.cos(heading)], -1)
-    s_aa = (direction_en[:, 0] ** 2 * s_ee + direction_en[:, 1] ** 2 * s_nn
-            + 2 * direction_en[:, 0] * direction_en[:, 1] * s_ne)
-    s_cc = (normal_en[:, 0] ** 2 * s_ee + normal_en[:, 1] ** 2 * s_nn
-            + 2 * normal_en[:, 0] * normal_en[:, 1] * s_ne)
-
-    nf = normal_en[g_fid]
-    g_y = np.einsum("gi,gi->g", g_en, nf)
-    # Variance of y: the centroid's noise across the line, plus the heading's
-    # uncertainty times the centroid's along-track distance from the pooled centre.
-    exp_cross = noise_model.variance_along(g_radar, nf, radial, slant)
-    exp_along = noise_model.variance_along(g_radar, direction_en[g_fid], radial, slant)
-    c_bar = np.stack([np.bincount(g_fid, weights=w * g_en[:, k], minlength=F) for k in range(2)], -1) \
-        / wsum[:, None]
-    along = np.einsum("gi,gi->g", g_en - c_bar[g_fid], direction_en[g_fid])
-    var_perp_f = np.bincount(g_fid, weights=w * exp_cross, minlength=F) / wsum
-    var_heading = var_perp_f / (wsum * np.maximum(s_aa, 1.0))
-    g_sigma_y = np.sqrt(exp_cross / np.maximum(g_n, 1) + along ** 2 * var_heading[g_fid])
-
+        noise_model = _fit_noise(groups, len(network), settings)
+    expected_own_var = noise_model.variance_along(groups.radar, groups.own_normal, groups.radial,
+                                                  groups.polar[:, 0])
+    verdict = _judge(groups, expected_own_var, n_frag, settings, excluded_radars)
+    mean = lines.mean_lines(groups, verdict.g_used, n_frag)
+    g_y, g_sigma_y, var_along = lines.cross_track(groups, mean, noise_model)
     frags = _fragment_table(con)
-    f_aircraft = np.asarray(frags["aircraft_id"], dtype=object)
-    f_t_min = np.asarray(frags["t_min"]).astype("datetime64[us]")
-    f_t_max = np.asarray(frags["t_max"]).astype("datetime64[us]")
-
     return Alignment(
-        g_fid=g_fid, g_radar=g_radar, g_n=g_n, g_ecef=g_ecef, g_en=g_en,
-        g_cov=g_cov, g_own_var=own_var, g_expected_var=exp_own, g_used=g_used, g_reason_code=g_reason_code,
-        g_y=g_y, g_sigma_y=g_sigma_y, g_var_along=exp_along, g_polar=g_polar,
-        f_aircraft=f_aircraft, f_t_min=f_t_min, f_t_max=f_t_max,
-        f_centre=np.stack([f_lat, f_lon, f_h], -1), f_basis=basis,
-        f_heading_deg=np.degrees(heading), f_normal_en=normal_en,
-        f_cross_rms=np.sqrt(np.maximum(s_cc, 0.0)), f_length=np.sqrt(12.0 * np.maximum(s_aa, 0.0)),
-        f_n_radars=f_n_radars, f_n_used=f_n_used, f_n_plots=f_n_plots.astype(np.int64),
-        f_used=f_used, f_reason_code=f_reason_code, noise_model=noise_model, n_plots=int(g_n.sum()),
+        g_fid=g_fid, g_radar=g_radar, g_n=groups.n, g_ecef=groups.ecef, g_en=groups.en,
+        g_cov=groups.cov, g_own_var=groups.own_var, g_expected_var=expected_own_var,
+        g_used=verdict.g_used, g_reason_code=verdict.g_reason_code,
+        g_y=g_y, g_sigma_y=g_sigma_y, g_var_along=var_along, g_polar=groups.polar,
+        f_aircraft=np.asarray(frags["aircraft_id"], dtype=object),
+        f_t_min=np.asarray(frags["t_min"]).astype("datetime64[us]"),
+        f_t_max=np.asarray(frags["t_max"]).astype("datetime64[us]"),
+        f_centre=frames.lla, f_basis=frames.basis,
+        f_heading_deg=np.degrees(mean.heading), f_normal_en=mean.normal_en,
+        f_cross_rms=np.sqrt(np.maximum(mean.var_cross, 0.0)),
+        f_length=np.sqrt(12.0 * np.maximum(mean.var_along, 0.0)),
+        f_n_radars=np.bincount(g_fid, minlength=n_frag), f_n_used=verdict.f_n_usable,
+        f_n_plots=frames.n_plots.astype(np.int64),
+        f_used=verdict.f_used, f_reason_code=verdict.f_reason_code, noise_model=noise_model,
+        n_plots=int(groups.n.sum()),
     )
 
 
-def _polar_of(network: Network, idx, ecef):
-    """(range_m, azimuth_deg, h_m) of ECEF points as seen by radars ``idx``."""
-    o = network.frames.ecef[idx]
-    d = ecef - o
-    e, n, u = network.frames.east[idx], network.frames.north[idx], network.frames.up[idx]
-    de = np.einsum("gi,gi->g", d, e)
-    dn = np.einsum("gi,gi->g", d, n)
-    rng = np.linalg.norm(d, axis=1)
-    az = np.mod(np.degrees(np.arctan2(de, dn)), 360.0)
-    h = geodesy.ellipsoid_height(ecef[:, 0], ecef[:, 1], ecef[:, 2])
-    return rng, az, h
+def _fit_noise(groups: lines.Groups, n_radars: int, settings: RunSettings) -> noise.NoiseModel:
+    """Each radar's noise from the scatter about its own line, over the groups with enough plots."""
+    f = groups.n >= settings.min_plots_per_radar
+    return noise.fit(groups.radar[f], groups.scatter_var[f], groups.own_normal[f], groups.radial[f],
+                     groups.polar[f, 0], n_radars, settings, groups.dof[f])
+
+
+def _judge(groups: lines.Groups, expected_own_var, n_frag: int, settings: RunSettings,
+           excluded_radars) -> _Verdict:
+    """Which groups count in their fragment's line, which fragments are used, and why not.
+
+    A group is usable with enough plots left after correction, passing the
+    straightness gate (chi-square test of its scatter about its own line
+    against the noise model) and of a radar whose biases are estimable; a
+    fragment is used with at least ``min_radars`` usable groups.
+    """
+    dof = groups.dof
+    enough_plots = groups.n >= settings.min_plots_per_radar
+    critical = noise.chi2_ratio(settings.straightness_p, dof)
+    straight = (groups.scatter_var <= critical * expected_own_var) & enough_plots
+    excluded = (excluded_radars[groups.radar] if excluded_radars is not None
+                else np.zeros(len(groups.radar), dtype=bool))
+    usable = straight & ~excluded
+    f_n_usable = np.bincount(groups.fid, weights=usable, minlength=n_frag).astype(np.int64)
+    f_used = f_n_usable >= settings.min_radars
+    g_used = usable & f_used[groups.fid]
+    g_reason_code = np.where(usable, np.where(g_used, 0, 3),
+                             np.where(excluded & straight, 4, np.where(enough_plots, 1, 2))).astype(np.int8)
+    f_reason_code = np.where(f_used, 0, np.where(f_n_usable == 0, 1, 2)).astype(np.int8)
+    return _Verdict(g_used=g_used, g_reason_code=g_reason_code, f_n_usable=f_n_usable, f_used=f_used,
+                    f_reason_code=f_reason_code)
 
 
 def pairs(al: Alignment):
