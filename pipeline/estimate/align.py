@@ -42,9 +42,20 @@ FAR_FUTURE = dt.datetime(9999, 12, 31)
 
 
 # Reasons by code (0: used); kept as small integers in the hot path.
+# A group (one radar's plots in one fragment) is judged in this order:
 GROUP_REASONS = (None, "not straight", "too few plots after correction", "fragment not used",
                  "radar not estimable")
-FRAGMENT_REASONS = (None, "not straight (turn or manoeuvre)", "fewer than 2 straight radars")
+G_USED, G_NOT_STRAIGHT, G_TOO_FEW_PLOTS, G_FRAGMENT_NOT_USED, G_RADAR_NOT_ESTIMABLE = range(5)
+# A fragment is not used when fewer than min_radars of its groups are usable;
+# its reason is what cost it the others: the first of these causes that any of
+# its groups has.  A bend comes first: a radar that sees one sees the aircraft
+# turn.  The last reason is left for groups formed with a smaller min_radars
+# than the alignment's.
+FRAGMENT_REASONS = (None, "not straight (turn or manoeuvre)", "radar not estimable",
+                    "too few plots after correction", "too few radars")
+F_USED, F_NOT_STRAIGHT, F_RADAR_NOT_ESTIMABLE, F_TOO_FEW_PLOTS, F_TOO_FEW_RADARS = range(5)
+_FRAGMENT_CAUSES = ((G_NOT_STRAIGHT, F_NOT_STRAIGHT), (G_RADAR_NOT_ESTIMABLE, F_RADAR_NOT_ESTIMABLE),
+                    (G_TOO_FEW_PLOTS, F_TOO_FEW_PLOTS))
 
 
 @dataclass
@@ -323,11 +334,22 @@ def _judge(groups: lines.Groups, expected_own_var, n_frag: int, settings: RunSet
     f_n_usable = np.bincount(groups.fid, weights=usable, minlength=n_frag).astype(np.int64)
     f_used = f_n_usable >= settings.min_radars
     g_used = usable & f_used[groups.fid]
-    g_reason_code = np.where(usable, np.where(g_used, 0, 3),
-                             np.where(excluded & straight, 4, np.where(enough_plots, 1, 2))).astype(np.int8)
-    f_reason_code = np.where(f_used, 0, np.where(f_n_usable == 0, 1, 2)).astype(np.int8)
+    g_reason_code = np.select([~enough_plots, ~straight, excluded, ~g_used],
+                              [G_TOO_FEW_PLOTS, G_NOT_STRAIGHT, G_RADAR_NOT_ESTIMABLE, G_FRAGMENT_NOT_USED],
+                              G_USED).astype(np.int8)
+    f_reason_code = _fragment_reasons(groups.fid, g_reason_code, f_used)
     return _Verdict(g_used=g_used, g_reason_code=g_reason_code, f_n_usable=f_n_usable, f_used=f_used,
                     f_reason_code=f_reason_code)
+
+
+def _fragment_reasons(g_fid, g_reason_code, f_used) -> np.ndarray:
+    """(F,) int8 code into FRAGMENT_REASONS: the first cause in _FRAGMENT_CAUSES among its groups."""
+    n_frag = len(f_used)
+
+    def has(code):
+        return np.bincount(g_fid, weights=g_reason_code == code, minlength=n_frag) > 0
+    return np.select([f_used] + [has(g) for g, _ in _FRAGMENT_CAUSES],
+                     [F_USED] + [f for _, f in _FRAGMENT_CAUSES], F_TOO_FEW_RADARS).astype(np.int8)
 
 
 def pairs(al: Alignment):

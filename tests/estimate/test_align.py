@@ -1,6 +1,7 @@
 """Alignment stage: SQL fragments, exact PCA heading and cross-track offsets, the gate."""
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 
 import numpy as np
@@ -206,6 +207,63 @@ def test_gate_rejects_turn_keeps_straight_biased(tmp_path):
     assert al.f_used[0] and al.g_used.all()
     # The 5 deg bias shifts radar 1's track by kilometres: the offset sees it.
     assert abs(pair_d(al)[(0, 1)]) > 1000.0
+
+
+
+def test_each_cause_has_its_own_reason(tmp_path):
+    """Fragments lost to a turn, to a radar not estimable and to plots lost in correction say so."""
+    settings = RunSettings(nominal_range_noise_m=50.0, nominal_azimuth_noise_deg=0.08)
+    sites4 = SITES3 + [(-90e3, 140e3)]
+    zero = [(0, 0)] * 4
+
+    def seen_by(plots, aircraft, radars):
+        keep = np.isin(np.array(plots.column("radar_id").to_pylist()), radars)
+        part = plots.filter(pa.array(keep))
+        return part.set_column(part.schema.get_field_index("aircraft_id"), "aircraft_id",
+                               pa.array([aircraft] * part.num_rows))
+    straight, sites = scene(40.0, zero, sites4, noise=(50.0, 0.08), seed=6)
+    turning, _ = scene(40.0, zero, sites4, noise=(50.0, 0.08), turn_rate_deg_s=1.0, seed=5)
+    plots = pa.concat_tables([seen_by(turning, "TURN01", ["R1", "R2"]),     # 1 deg/s turn
+                              seen_by(straight, "EXCL01", ["R1", "R3"]),    # R3: not estimable
+                              seen_by(straight, "LOST01", ["R1", "R4"]),    # R4: plots lost in correction
+                              seen_by(straight, "GOOD01", ["R1", "R2"])])
+    db = tmp_path / "causes.duckdb"
+    ingest_tables(db, plots, sites, tmp_path / "in")
+    con = store.connect(db)
+    try:
+        net = Network(load_sites(con))
+        r3, r4 = net.radar_ids.index("R3"), net.radar_ids.index("R4")
+        biases = Biases.zeros(len(net))
+        # A range gain of 99 puts R4's corrected plots at ~2 km: below the aircraft, no elevation reaches them.
+        biases.range_gain[r4] = 99.0
+        excluded = np.zeros(len(net), dtype=bool)
+        excluded[r3] = True
+        align.form_groups(con, settings)
+        al = align.align(con, net, biases, settings, excluded_radars=excluded)
+        # Groups formed for two radars, aligned asking for three: nothing else is wrong with GOOD01.
+        strict = dataclasses.replace(settings, min_radars=3)
+        al3 = align.align(con, net, biases, strict, excluded_radars=excluded)
+    finally:
+        con.close()
+
+    def reasons(a):
+        ids = np.array(net.radar_ids)
+        frag = {a.f_aircraft[f]: a.f_reason[f] for f in range(a.n_fragments)}
+        group = {(a.f_aircraft[a.g_fid[g]], ids[a.g_radar[g]]): a.g_reason[g] for g in range(a.n_groups)}
+        return frag, group
+    frag, group = reasons(al)
+    assert frag == {"TURN01": "not straight (turn or manoeuvre)", "EXCL01": "radar not estimable",
+                    "LOST01": "too few plots after correction", "GOOD01": None}
+    assert group == {("TURN01", "R1"): "not straight", ("TURN01", "R2"): "not straight",
+                     ("EXCL01", "R1"): "fragment not used", ("EXCL01", "R3"): "radar not estimable",
+                     ("LOST01", "R1"): "fragment not used", ("LOST01", "R4"): "too few plots after correction",
+                     ("GOOD01", "R1"): None, ("GOOD01", "R2"): None}
+    assert dict(zip(al.f_aircraft, al.f_n_used)) == {"TURN01": 0, "EXCL01": 1, "LOST01": 1, "GOOD01": 2}
+    lost = [g for g in range(al.n_groups) if (al.f_aircraft[al.g_fid[g]], al.g_radar[g]) == ("LOST01", r4)]
+    assert al.g_n[lost].tolist() == [0]
+    frag3, group3 = reasons(al3)
+    assert frag3 == {**frag, "GOOD01": "too few radars"}
+    assert group3 == {**group, ("GOOD01", "R1"): "fragment not used", ("GOOD01", "R2"): "fragment not used"}
 
 
 def test_sql_fragments_hand_checked(tmp_path):
