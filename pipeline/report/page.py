@@ -381,15 +381,3 @@ def write_report(db_path, out_path, run_id: int | None = None) -> Path:
     os.replace(tmp, out)
     return out
 
-
-def offset_field_png(db_path, run_id: int | None = None) -> bytes:
-    """The offset-field figure alone (PNG bytes), e.g. for the README."""
-    con = connect(db_path, read_only=True)
-    try:
-        data = gather(con, resolve_run(con, run_id))
-    finally:
-        con.close()
-    if data.pair is None:
-        raise ValueError("no radar pair shares a used fragment in this run")
-    colours = figs.radar_colours([r["radar_id"] for r in data.radars])
-    return figs.offset_field(data.pair, data.sites, colours)
