@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 MIN_GROUPS = 20
 # A group whose scatter exceeds the fit beyond this chi-square quantile is left
@@ -65,10 +65,15 @@ def _nnls2(x1, x2, y):
 
 
 def chi2_ratio(q: float, dof) -> np.ndarray:
-    """``chi2.ppf(q, dof) / dof`` for integer dof arrays, computed once per distinct dof."""
+    """``chi2.ppf(q, dof) / dof`` for integer dof arrays, computed once per distinct dof.
+
+    The chi-square quantile is ``2 * gammaincinv(dof / 2, q)``, which is how
+    scipy.stats computes it (same bits), without importing scipy.stats (about
+    a second at start-up).
+    """
     dof = np.asarray(dof)
     values, inverse = np.unique(dof, return_inverse=True)
-    return (chi2.ppf(q, values) / values)[inverse].reshape(dof.shape)
+    return (2.0 * gammaincinv(values / 2, q) / values)[inverse].reshape(dof.shape)
 
 
 def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, dof=None) -> NoiseModel:

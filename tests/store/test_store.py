@@ -214,3 +214,33 @@ def test_sql_files_found_from_an_installed_wheel(tmp_path):
     assert Path(got["root"]).resolve().is_relative_to(target.resolve())
     assert got["init"] and got["canonical"]
     assert got["migrations"] == [v for v, _ in sqlfiles.migrations()]
+
+
+# What `radalign --help`, `sql`, `ingest`, `history`, `export` and `run` import before any work.
+START_UP = [("cli", ["pipeline.cli"]),
+            ("sql", ["pipeline.store.query"]),
+            ("ingest", ["pipeline.store.ingest", "pipeline.store.sites", "pipeline.asterix"]),
+            ("history/export", ["pipeline.jobs.history", "pipeline.jobs.export"]),
+            ("run", ["pipeline.jobs.workflow", "pipeline.progress", "pipeline.results"])]
+HEAVY = ["scipy.stats", "matplotlib"]
+
+
+def test_start_up_does_not_import_scipy_stats_or_matplotlib(tmp_path):
+    """scipy.stats (~1 s) and matplotlib are imported only where used (the report's figures)."""
+    probe = textwrap.dedent(f"""
+        import importlib, json, sys
+        found = {{}}
+        for command, modules in {START_UP!r}:
+            for m in modules:
+                importlib.import_module(m)
+            found[command] = [h for h in {HEAVY!r} if h in sys.modules]
+        importlib.import_module("pipeline.report.figures")
+        found["report"] = [h for h in {HEAVY!r} if h in sys.modules]
+        print(json.dumps(found))
+    """)
+    run = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    found = json.loads(run.stdout.strip().splitlines()[-1])
+    assert found == {"cli": [], "sql": [], "ingest": [], "history/export": [], "run": [],
+                     "report": ["matplotlib"]}
