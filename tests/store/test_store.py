@@ -216,6 +216,32 @@ def test_sql_files_found_from_an_installed_wheel(tmp_path):
     assert got["migrations"] == [v for v, _ in sqlfiles.migrations()]
 
 
+def _tree_packages() -> set[str]:
+    """Dotted names of every folder of pipeline/ and of sql/ (shipped as pipeline.sql.*)."""
+    def folders(root: Path, prefix: str) -> set[str]:
+        return {".".join((prefix, *d.relative_to(root).parts)) for d in [root, *root.rglob("*")]
+                if d.is_dir() and d.name != "__pycache__"}
+    return folders(REPO / "pipeline", "pipeline") | folders(REPO / "sql", "pipeline.sql")
+
+
+def test_pyproject_packages_list_the_tree():
+    """[tool.setuptools] packages names every folder of the tree, and nothing else (no wheel warnings)."""
+    import tomllib
+    config = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]
+    listed = config["packages"]
+    assert len(listed) == len(set(listed))
+    tree = _tree_packages()
+    assert {"pipeline", "pipeline.estimate", "pipeline.sql", "pipeline.sql.store.schema"} <= tree
+    assert sorted(tree - set(listed)) == []          # a folder the list lacks
+    assert sorted(set(listed) - tree) == []          # a listed package that does not exist
+    assert config["package-dir"] == {"pipeline.sql": "sql"}
+    # Code folders are regular packages; SQL folders are data only.
+    for name in tree:
+        folder = REPO / "sql" / Path(*name.split(".")[2:]) if name.startswith("pipeline.sql") \
+            else REPO / Path(*name.split("."))
+        assert (folder / "__init__.py").is_file() != name.startswith("pipeline.sql"), name
+
+
 # What `radalign --help`, `sql`, `ingest`, `history`, `export` and `run` import before any work.
 START_UP = [("cli", ["pipeline.cli"]),
             ("sql", ["pipeline.store.query"]),
