@@ -1,7 +1,9 @@
 """The `radalign` command line: parses options and calls library functions.
 
 Library errors become ``Error: ...`` on stderr and an exit code: 1 the work
-failed, 2 bad usage or input, 130 interrupted.
+failed, 2 bad usage or input, 130 interrupted.  Each command imports the
+library modules it calls when it runs, so that start-up (and ``--help``)
+loads none of DuckDB, scipy or matplotlib.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from typing import List, Optional
 import typer
 
 from pipeline.errors import RadalignError
-from pipeline.store.db import DEFAULT_DB
+from pipeline.store import DEFAULT_DB
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Calibrate surveillance radars against each other: biases and clock offsets.")
@@ -129,6 +131,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     """
     from pipeline.jobs import workflow as wf
     from pipeline.progress import terminal_progress
+    from pipeline.results import bias_summary
     from pipeline.settings import parse_time
     overrides = {k: v for k, v in {
         "time_from": parse_time(time_from, "--from") if time_from is not None else None,
@@ -138,7 +141,6 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     with terminal_progress() as prog:
         outcome = wf.run_job(workflow, db=db, date=date, overrides=overrides, log=prog.log, progress=prog,
                              fail_on_alert=fail_on_alert)
-    from pipeline.results import bias_summary
     typer.echo(bias_summary(outcome.db_path, outcome.run_id))
     for alert in outcome.alerts:
         typer.echo(f"ALERT {alert}")

@@ -6,3 +6,6 @@ before anything is written), :func:`pipeline.store.query.run_query`
 (read-only ad-hoc SQL).  ``sites`` reads and writes the radar sites;
 ``sqlfiles`` loads the named SQL files under ``sql/``.
 """
+
+# Here, not in ``db``, so that the command line can show it without importing DuckDB.
+DEFAULT_DB = "radalign.duckdb"

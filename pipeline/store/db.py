@@ -16,10 +16,9 @@ from pathlib import Path
 
 import duckdb
 
-from pipeline.store import sqlfiles
+from pipeline.store import DEFAULT_DB, sqlfiles
 from pipeline.errors import InputError, StoreBusyError
 
-DEFAULT_DB = "radalign.duckdb"
 SCHEMA_VERSION = 1
 
 

@@ -248,11 +248,12 @@ START_UP = [("cli", ["pipeline.cli"]),
             ("ingest", ["pipeline.store.ingest", "pipeline.store.sites", "pipeline.asterix"]),
             ("history/export", ["pipeline.jobs.history", "pipeline.jobs.export"]),
             ("run", ["pipeline.jobs.workflow", "pipeline.progress", "pipeline.results"])]
-HEAVY = ["scipy.stats", "matplotlib"]
+HEAVY = ["scipy.stats", "matplotlib", "duckdb"]
 
 
 def test_start_up_does_not_import_scipy_stats_or_matplotlib(tmp_path):
-    """scipy.stats (~1 s) and matplotlib are imported only where used (the report's figures)."""
+    """scipy.stats (~1 s) and matplotlib are imported only where used (the report's figures),
+    DuckDB (~0.6 s) not before a command that opens the store."""
     probe = textwrap.dedent(f"""
         import importlib, json, sys
         found = {{}}
@@ -268,5 +269,5 @@ def test_start_up_does_not_import_scipy_stats_or_matplotlib(tmp_path):
                          timeout=300)
     assert run.returncode == 0, run.stderr
     found = json.loads(run.stdout.strip().splitlines()[-1])
-    assert found == {"cli": [], "sql": [], "ingest": [], "history/export": [], "run": [],
-                     "report": ["matplotlib"]}
+    assert found == {"cli": [], "sql": ["duckdb"], "ingest": ["duckdb"], "history/export": ["duckdb"],
+                     "run": ["duckdb"], "report": ["matplotlib", "duckdb"]}
