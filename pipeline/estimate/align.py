@@ -253,6 +253,7 @@ def _accumulate(con, settings, network, biases, g_radar, n_groups, progress=None
 class _Verdict:
     """Which groups and fragments are used, and the reason codes of the others."""
 
+    g_usable: np.ndarray       # enough plots, straight, radar estimable (used if its fragment is)
     g_used: np.ndarray
     g_reason_code: np.ndarray
     f_n_usable: np.ndarray
@@ -286,7 +287,9 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     expected_own_var = noise_model.variance_along(groups.radar, groups.own_normal, groups.radial,
                                                   groups.polar[:, 0])
     verdict = _judge(groups, expected_own_var, n_frag, settings, excluded_radars)
-    mean = lines.mean_lines(groups, verdict.g_used, n_frag)
+    # Over the usable groups: the same as the used ones in a used fragment, and a
+    # fragment left with one usable radar still gets that radar's line (stored).
+    mean = lines.mean_lines(groups, verdict.g_usable, n_frag)
     g_y, g_sigma_y, var_along = lines.cross_track(groups, mean, noise_model)
     frags = _fragment_table(con)
     return Alignment(
@@ -338,8 +341,8 @@ def _judge(groups: lines.Groups, expected_own_var, n_frag: int, settings: RunSet
                               [G_TOO_FEW_PLOTS, G_NOT_STRAIGHT, G_RADAR_NOT_ESTIMABLE, G_FRAGMENT_NOT_USED],
                               G_USED).astype(np.int8)
     f_reason_code = _fragment_reasons(groups.fid, g_reason_code, f_used)
-    return _Verdict(g_used=g_used, g_reason_code=g_reason_code, f_n_usable=f_n_usable, f_used=f_used,
-                    f_reason_code=f_reason_code)
+    return _Verdict(g_usable=usable, g_used=g_used, g_reason_code=g_reason_code, f_n_usable=f_n_usable,
+                    f_used=f_used, f_reason_code=f_reason_code)
 
 
 def _fragment_reasons(g_fid, g_reason_code, f_used) -> np.ndarray:

@@ -58,9 +58,9 @@ class Frames:
 
 @dataclass
 class Lines:
-    """Each fragment's mean line, from the pooled covariance of its used radar-centred plots."""
+    """Each fragment's mean line, from the pooled covariance of its radar-centred plots."""
 
-    weight: np.ndarray         # (G,) plots of each used group (0: not used)
+    weight: np.ndarray         # (G,) plots of each group pooled (0: not pooled)
     weight_sum: np.ndarray     # (F,) their sum (tiny, not 0, when none)
     heading: np.ndarray        # (F,) rad, [0, pi), clockwise from north
     normal_en: np.ndarray      # (F, 2) (east, north) of n = (sin A, -cos A) in (north, east)
@@ -141,14 +141,16 @@ def polar_of(network: Network, idx, ecef):
     return rng, az, h
 
 
-def mean_lines(groups: Groups, g_used, n_frag: int) -> Lines:
-    """Heading of each fragment's line from the pooled covariance of its used radar-centred plots.
+def mean_lines(groups: Groups, g_pooled, n_frag: int) -> Lines:
+    """Heading of each fragment's line from the pooled covariance of its radar-centred plots.
+
+    ``g_pooled`` (bool per group): the groups that make the line.
 
     The heading is in [0, pi); the normal follows it, so the sign of D is
     defined by the reported heading (n = (sin A, -cos A) in (north, east)).
     """
     fid, cov = groups.fid, groups.cov
-    w = np.where(g_used, groups.n, 0).astype(float)
+    w = np.where(g_pooled, groups.n, 0).astype(float)
     wsum = np.maximum(np.bincount(fid, weights=w, minlength=n_frag), 1e-300)
     s_ee = np.bincount(fid, weights=w * cov[:, 0, 0], minlength=n_frag) / wsum
     s_nn = np.bincount(fid, weights=w * cov[:, 1, 1], minlength=n_frag) / wsum

@@ -261,6 +261,11 @@ def test_each_cause_has_its_own_reason(tmp_path):
     assert dict(zip(al.f_aircraft, al.f_n_used)) == {"TURN01": 0, "EXCL01": 1, "LOST01": 1, "GOOD01": 2}
     lost = [g for g in range(al.n_groups) if (al.f_aircraft[al.g_fid[g]], al.g_radar[g]) == ("LOST01", r4)]
     assert al.g_n[lost].tolist() == [0]
+    # A fragment left with one usable radar has that radar's line (the track is at 40 deg), not 0 deg.
+    # One radar's line: ~210 m across-track noise at 150 km over 21 plots on 18 km, sigma ~0.5 deg.
+    heading = dict(zip(al.f_aircraft, al.f_heading_deg))
+    for aircraft in ("EXCL01", "LOST01", "GOOD01"):
+        assert abs(heading[aircraft] - 40.0) < 2.0, (aircraft, heading[aircraft])
     frag3, group3 = reasons(al3)
     assert frag3 == {**frag, "GOOD01": "too few radars"}
     assert group3 == {**group, ("GOOD01", "R1"): "fragment not used", ("GOOD01", "R2"): "fragment not used"}
