@@ -26,6 +26,9 @@ class ScenarioConfig:
     range biases, gains and clock offsets; ``noise_free`` zeroes Gaussian noise
     and outliers.  ``altitude_quantum_m=0`` reports the unquantised height.
     ``truth_columns`` adds the true position etc. to every plot (extra columns).
+    ``speed_change_fraction`` (e.g. 0.04): each aircraft's ground speed varies
+    about its nominal speed by a seeded amplitude up to that fraction, with a
+    period of 2-10 min (:mod:`pipeline.sim.traffic`); 0 keeps speeds constant.
     """
 
     seed: int = 1
@@ -46,6 +49,7 @@ class ScenarioConfig:
     horizon_elevation_deg: float = 0.0
     cone_of_silence_deg: float = 40.0
     truth_columns: bool = False
+    speed_change_fraction: float = 0.0   # >0: ground speeds vary by up to +- this fraction over minutes (off: 0)
     chunk_s: int = 600                   # true-time seconds per generated chunk (memory bound)
 
     def __post_init__(self):

@@ -68,7 +68,8 @@ class Scenario:
                                n_concurrent=config.n_aircraft_concurrent,
                                centre_lat_deg=config.centre_lat_deg,
                                centre_lon_deg=config.centre_lon_deg,
-                               zone_radius_m=0.5 * config.zone_km * 1e3)
+                               zone_radius_m=0.5 * config.zone_km * 1e3,
+                               speed_change_fraction=config.speed_change_fraction)
         self.counts: dict[str, int] | None = None
         self._plots: pa.Table | None = None
         self._chunk_rows: list[int] | None = None
@@ -113,6 +114,7 @@ class Scenario:
             "altitude_quantum_m": c.altitude_quantum_m,
             "horizon_elevation_deg": c.horizon_elevation_deg,
             "cone_of_silence_deg": c.cone_of_silence_deg, "chunk_s": c.chunk_s,
+            "speed_change_fraction": c.speed_change_fraction,
             "conventions": {
                 "azimuth": "azimuth_meas = azimuth_true + azimuth_bias_deg + noise, wrapped to [0, 360)",
                 "range": "range_meas = range_true * (1 + range_gain) + range_bias_m + noise",

@@ -8,8 +8,14 @@ clockwise from true north; speeds in m/s (ground speed along the ellipsoid).
 How a trajectory is defined (this definition *is* the truth, exactly):
 
 * vertices every 1 s; between vertex k and k+1 the aircraft flies one geodesic
-  piece (``pyproj.Geod.fwd``) at its constant ground speed, starting with
-  azimuth ``piece_az_deg[k]``; its height varies linearly in time;
+  piece (``pyproj.Geod.fwd``) at the constant ground speed
+  ``piece_speed_ms[k]``, starting with azimuth ``piece_az_deg[k]``; its height
+  varies linearly in time;
+* the ground speed is the flight's nominal ``speed_ms``, or, with speed
+  changes on (``speed_change_fraction > 0``), the nominal speed times
+  ``1 + a sin(2 pi (t - start) / period + phase)`` taken at each piece's
+  midpoint: a seeded amplitude ``a`` up to the fraction (e.g. 0.04 for
+  +-4 %) and a period of a few minutes per flight;
 * on a straight leg the piece azimuth is the previous piece's forward azimuth
   at its end point, so the whole leg is one exact geodesic (no stair steps);
 * in a turn the piece azimuth additionally steps by ``rate * 1 s`` at every
@@ -39,6 +45,7 @@ TURN_CHANGE_DEG = (20.0, 120.0)
 LEVEL_S = (180, 900)
 VERTICAL_RATE_MS = (5.0, 15.0)
 ALTITUDE_M = (3000.0, 12500.0)
+SPEED_CHANGE_PERIOD_S = (120.0, 600.0)   # ground-speed changes, when on: over minutes
 RETURN_FRACTION = 0.8              # beyond 0.8 zone radius, outbound aircraft turn back in
 
 
@@ -78,8 +85,9 @@ class TrafficChunk:
     lon_deg: np.ndarray         # (S+1, F)
     h_m: np.ndarray             # (S+1, F) ellipsoidal height
     piece_az_deg: np.ndarray    # (S, F) geodesic azimuth flown from vertex k
-    speed_ms: np.ndarray        # (F,)
+    speed_ms: np.ndarray        # (F,) nominal ground speed, m/s
     alive: np.ndarray           # (S+1, F) bool: airborne at the vertex
+    piece_speed_ms: np.ndarray  # (S, F) ground speed flown on the piece from vertex k, m/s
 
     @property
     def n_steps(self) -> int:
@@ -93,7 +101,7 @@ class TrafficChunk:
         """Exact (lat_deg, lon_deg, h_m) at true time ``t0_s + k + dt_s``, 0 <= dt_s <= 1."""
         dt_s = np.asarray(dt_s, dtype=float)
         lon, lat, _ = GEOD.fwd(self.lon_deg[k, j], self.lat_deg[k, j],
-                               self.piece_az_deg[k, j], self.speed_ms[j] * dt_s)
+                               self.piece_az_deg[k, j], self.piece_speed_ms[k, j] * dt_s)
         h0 = self.h_m[k, j]
         h = h0 + (self.h_m[k + 1, j] - h0) * dt_s
         return np.asarray(lat), np.asarray(lon), h
@@ -106,11 +114,16 @@ class Traffic:
     of 20-90 min, at a rate that keeps ``n_concurrent`` airborne on average;
     flights begun before the scenario start are already airborne at t = 0.  A
     flight appears at a random point of the zone heading for another random
-    point, then follows its leg and altitude schedules.
+    point, then follows its leg and altitude schedules.  With
+    ``speed_change_fraction > 0`` each flight's ground speed varies about its
+    nominal speed by up to that fraction (see the module docstring); the
+    random numbers for it are drawn after all others, so the rest of the
+    traffic is the same with the option on or off.
     """
 
     def __init__(self, rng: np.random.Generator, *, duration_s: float, n_concurrent: float,
-                 centre_lat_deg: float, centre_lon_deg: float, zone_radius_m: float):
+                 centre_lat_deg: float, centre_lon_deg: float, zone_radius_m: float,
+                 speed_change_fraction: float = 0.0):
         self.duration_s = float(duration_s)
         self.centre = (float(centre_lat_deg), float(centre_lon_deg))
         self.zone_radius_m = float(zone_radius_m)
@@ -151,6 +164,7 @@ class Traffic:
         lat1, lon1 = self._random_points(rng, n)
         az0 = np.asarray(GEOD.inv(lon0, lat0, lon1, lat1)[0]) % 360.0
         ids = rng.choice((1 << 24) - 1, size=n, replace=False) + 1
+        amp, period, phase = self._speed_changes(rng, n, speed_change_fraction)
         # Keep the flights airborne at some vertex of [0, end_s].
         keep = (nominal + dur >= 0) & (start <= end_s)
         self.start_s, self.end_s = start[keep], (nominal + dur)[keep]
@@ -160,6 +174,24 @@ class Traffic:
         self.v_breaks, self.v_heights = self.v_breaks[keep], self.v_heights[keep]
         self.init_lat, self.init_lon, self.init_az = lat0[keep], lon0[keep], az0[keep]
         self.aircraft_ids = np.char.mod("%06X", ids[keep])
+        self.speed_amp, self.speed_period_s, self.speed_phase = amp[keep], period[keep], phase[keep]
+
+    @staticmethod
+    def _speed_changes(rng, n, fraction):
+        """Per flight (amplitude, period_s, phase_rad) of the ground-speed variation."""
+        if not fraction > 0:
+            return np.zeros(n), np.ones(n), np.zeros(n)
+        return (rng.uniform(0.0, fraction, n), rng.uniform(*SPEED_CHANGE_PERIOD_S, n),
+                rng.uniform(0.0, 2.0 * np.pi, n))
+
+    def piece_speeds(self, cols: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+        """(S, F) ground speed, m/s, of flights ``cols`` on the pieces from integer times ``t_s``."""
+        nominal = np.broadcast_to(self.speed_ms[cols], (len(t_s), len(cols)))
+        if not self.speed_amp[cols].any():
+            return nominal.copy()        # exactly the nominal speed: unchanged scenarios
+        since = t_s[:, None] + 0.5 - self.start_s[cols][None, :]
+        wave = np.sin(2.0 * np.pi * since / self.speed_period_s[cols] + self.speed_phase[cols])
+        return nominal * (1.0 + self.speed_amp[cols] * wave)
 
     @property
     def n_flights(self) -> int:
@@ -198,7 +230,7 @@ class Traffic:
             t = np.arange(c0 - 1, c1 + 1, dtype=np.int64)   # one vertex before, to spot leg changes
             if not len(cols):
                 e = np.zeros((len(t) - 1, 0))
-                yield TrafficChunk(c0, cols, e, e, e, e[1:], e[0], e.astype(bool))
+                yield TrafficChunk(c0, cols, e, e, e, e[1:], e[0], e.astype(bool), e[1:])
                 continue
             leg = _segment_index(self.leg_breaks[cols], t)
             c = np.arange(len(cols))[None, :]
@@ -210,7 +242,7 @@ class Traffic:
             rec_lat, rec_lon = np.empty((n_v, n_c)), np.empty((n_v, n_c))
             rec_az = np.empty((n_v - 1, n_c))
             la, lo, ba, sg = lat[cols], lon[cols], base[cols], sign[cols]
-            sp = self.speed_ms[cols]
+            sp = self.piece_speeds(cols, t[:-1])
             for k in range(n_v):
                 fresh = start_c == t[k]
                 if fresh.any():
@@ -231,8 +263,9 @@ class Traffic:
                     sg[ts] = np.where(out, np.sign(off), sg[ts])
                 piece = (ba + sg * mag[k]) % 360.0
                 rec_az[k] = piece
-                lo, la, back = GEOD.fwd(lo, la, piece, sp)
+                lo, la, back = GEOD.fwd(lo, la, piece, sp[k])
                 ba = (np.asarray(back) + 180.0) % 360.0
             lat[cols], lon[cols], base[cols], sign[cols] = la, lo, ba, sg
             alive = (t[:, None] >= start_c) & (t[:, None] <= self.end_s[cols])
-            yield TrafficChunk(c0, cols, rec_lat, rec_lon, self.heights(cols, t), rec_az, sp, alive)
+            yield TrafficChunk(c0, cols, rec_lat, rec_lon, self.heights(cols, t), rec_az,
+                               self.speed_ms[cols], alive, sp)
