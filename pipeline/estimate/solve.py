@@ -88,6 +88,12 @@ def _model(network: Network, biases: Biases, al, sel, k: int):
     return ridx, e, jac
 
 
+def _base_weights(al, sel) -> np.ndarray:
+    """1/m^2: inverse modelled variance of each selected group's cross-track coordinate."""
+    # The 1 mm floor keeps a zero modelled sigma (noise-free data) from an infinite weight.
+    return 1.0 / np.maximum(al.g_sigma_y[sel], 1e-3) ** 2
+
+
 def _param_vectors(delta_p, ridx, k):
     d = delta_p.reshape(-1, k)[ridx]
     return d[:, 0], d[:, 1], (d[:, 2] if k == 3 else np.zeros(len(ridx)))
@@ -123,7 +129,7 @@ def _solve_robust(network, biases, al, sel, k, settings, active_params):
     _, fid_local = np.unique(fid, return_inverse=True)
     n_frag = int(fid_local.max()) + 1 if len(fid_local) else 0
     ridx, e_fun, jac_fun = _model(network, biases, al, sel, k)
-    w0 = 1.0 / np.maximum(al.g_sigma_y[sel], 1e-3) ** 2
+    w0 = _base_weights(al, sel)
     delta = np.zeros(P)
     rw = np.ones(len(sel))
     mask = np.zeros(P, dtype=bool)
@@ -244,7 +250,7 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params, frozen=No
         pass
     e_t = np.full(len(sel), np.nan)
     fid_sel = al.g_fid[sel]
-    w0 = 1.0 / np.maximum(al.g_sigma_y[sel], 1e-3) ** 2
+    w0 = _base_weights(al, sel)
     W_f = np.bincount(fid_sel, weights=w0, minlength=al.n_fragments)
     e_bar = np.bincount(fid_sel, weights=w0 * e, minlength=al.n_fragments) / np.maximum(W_f, 1e-300)
     e_t = e - e_bar[fid_sel]
@@ -348,7 +354,7 @@ def solve_increment(network: Network, biases: Biases, al, settings,
                      np.where(active, d[:, 2], 0.0) if k == 3 else np.zeros(R))
         g_res = np.full(al.n_groups, np.nan)
         g_res[sel] = e_t
-        w0 = 1.0 / np.maximum(al.g_sigma_y[sel], 1e-3) ** 2
+        w0 = _base_weights(al, sel)
         chi2 = float(np.sum(w0 * e_t ** 2) / max(len(sel) - len(np.unique(al.g_fid[sel])) - len(active_params), 1))
         return Increment(inc, cov, active.copy(), reason, n_frag, cost,
                          float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan"),
