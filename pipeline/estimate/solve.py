@@ -99,12 +99,21 @@ def _param_vectors(delta_p, ridx, k):
     return d[:, 0], d[:, 1], (d[:, 2] if k == 3 else np.zeros(len(ridx)))
 
 
+def _centre_in_fragments(fid, w, e, n_frag):
+    """(e minus its w-weighted mean within each fragment, the fragments' total weights).
+
+    The weighted mean is the least-squares line position mu_f: subtracting it
+    eliminates the nuisance parameter of every fragment.
+    """
+    W_f = np.bincount(fid, weights=w, minlength=n_frag)
+    e_bar = np.bincount(fid, weights=w * e, minlength=n_frag) / np.maximum(W_f, 1e-300)
+    return e - e_bar[fid], W_f
+
+
 def _normal_equations(fid_local, ridx, J, e, w, n_frag, n_params, k):
     """N and gradient of the centred weighted problem; centred residuals."""
     G = len(ridx)
-    W_f = np.bincount(fid_local, weights=w, minlength=n_frag)
-    e_bar = np.bincount(fid_local, weights=w * e, minlength=n_frag) / np.maximum(W_f, 1e-300)
-    e_t = e - e_bar[fid_local]
+    e_t, W_f = _centre_in_fragments(fid_local, w, e, n_frag)
     rows = np.repeat(np.arange(G), k)
     cols = (ridx[:, None] * k + np.arange(k)[None, :]).ravel()
     Js = sparse.csr_matrix((J.ravel(), (rows, cols)), shape=(G, n_params))
@@ -249,11 +258,7 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params, frozen=No
     except np.linalg.LinAlgError:
         pass
     e_t = np.full(len(sel), np.nan)
-    fid_sel = al.g_fid[sel]
-    w0 = _base_weights(al, sel)
-    W_f = np.bincount(fid_sel, weights=w0, minlength=al.n_fragments)
-    e_bar = np.bincount(fid_sel, weights=w0 * e, minlength=al.n_fragments) / np.maximum(W_f, 1e-300)
-    e_t = e - e_bar[fid_sel]
+    e_t, _ = _centre_in_fragments(al.g_fid[sel], _base_weights(al, sel), e, al.n_fragments)
     cost = float(np.sum(w * r * r))
     return delta, cov, e_t, cost, mask, weights_used, H
 
