@@ -257,7 +257,6 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params, frozen=No
         cov[np.ix_(mask, mask)] = Hi @ meat[np.ix_(mask, mask)] @ Hi
     except np.linalg.LinAlgError:
         pass
-    e_t = np.full(len(sel), np.nan)
     e_t, _ = _centre_in_fragments(al.g_fid[sel], _base_weights(al, sel), e, al.n_fragments)
     cost = float(np.sum(w * r * r))
     return delta, cov, e_t, cost, mask, weights_used, H
