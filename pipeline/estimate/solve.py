@@ -48,7 +48,9 @@ class Increment:
     n_fragments: np.ndarray       # (R,) fragments the radar's estimate uses
     cost: float
     residual_rms_m: float         # RMS of the centred cross-track residuals
-    chi2_per_dof: float
+    variance_factor: float        # robust: weighted residual variance per degree of freedom, the factor
+                                  # that scales the inverse normal matrix into `cov`; NaN for "paper"
+    chi2_per_dof: float           # both: sum of (centred residual / modelled sigma)^2 per degree of freedom
     n_groups_used: int
     n_fragments_used: int
     k: int                        # parameters per radar (2, or 3 with range gain)
@@ -361,11 +363,10 @@ def solve_increment(network: Network, biases: Biases, al, settings,
         w0 = _base_weights(al, sel)
         chi2 = float(np.sum(w0 * e_t ** 2) / max(len(sel) - len(np.unique(al.g_fid[sel])) - len(active_params), 1))
         return Increment(inc, cov, active.copy(), reason, n_frag, cost,
-                         float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan"),
-                         chi2 if settings.estimator == "paper" else s2,
+                         float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan"), s2, chi2,
                          len(sel), int(len(np.unique(al.g_fid[sel]))), k, g_res, paper_weights,
                          geometry_judged)
     R_k = R * k
     return Increment(Biases.zeros(R), np.full((R_k, R_k), np.nan), np.zeros(R, bool), reason,
-                     np.zeros(R, np.int64), float("nan"), float("nan"), float("nan"), 0, 0, k,
+                     np.zeros(R, np.int64), float("nan"), float("nan"), float("nan"), float("nan"), 0, 0, k,
                      np.full(al.n_groups, np.nan))
