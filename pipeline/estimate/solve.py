@@ -31,9 +31,9 @@ import numpy as np
 from scipy import sparse
 
 from pipeline.estimate import align as align_mod
+from pipeline.estimate import observability as obs
 from pipeline.estimate.model import Biases, Network
 
-NO_OVERLAP = "too little overlap"
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
 GAIN_STEP = 1e-6
@@ -264,20 +264,23 @@ def _solve_paper(network, biases, al, sel, k, settings, active_params, frozen=No
     return delta, cov, e_t, cost, mask, weights_used, H
 
 
-def _null_space_radars(N, mask, R, k) -> list[int]:
-    """Radars with a share of a (near-)null direction of the normal matrix."""
-    idx = np.flatnonzero(mask)
+def _fit(network, biases, al, sel, k, settings, active_params, paper_weights):
+    """One estimator's solve: (delta, cov, normal matrix, e_t, cost, mask, variance factor, paper weights)."""
+    R = len(network)
+    if settings.estimator == "paper":
+        delta, cov, e_t, cost, mask, used_w, N = _solve_paper(network, biases, al, sel, k, settings,
+                                                              active_params, paper_weights)
+        return delta, cov, N, e_t, cost, mask, float("nan"), (paper_weights if paper_weights is not None
+                                                               else used_w)
+    delta, N, e_t, s2, cost, mask = _solve_robust(network, biases, al, sel, k, settings, active_params)
+    cov = np.full((R * k, R * k), np.nan)
     Nm = N[np.ix_(mask, mask)]
-    if not np.isfinite(Nm).all():
-        return sorted({int(i // k) for i in idx})
-    w, v = np.linalg.eigh(Nm)
-    null = w <= max(w.max(), 1e-300) * 1e-12
-    if not null.any():
-        null = w == w.min()
-    share = (v[:, null] ** 2).sum(axis=1)
-    per_radar = np.zeros(R)
-    np.add.at(per_radar, idx // k, share)
-    return [int(r) for r in np.flatnonzero(per_radar >= 0.1 * per_radar.max())]
+    try:
+        cond_ok = np.linalg.cond(Nm) < 1e14
+        cov[np.ix_(mask, mask)] = np.linalg.inv(Nm) * max(s2, 1e-12) if cond_ok else np.nan
+    except np.linalg.LinAlgError:
+        pass
+    return delta, cov, N, e_t, cost, mask, s2, paper_weights
 
 
 def solve_increment(network: Network, biases: Biases, al, settings,
@@ -294,6 +297,10 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     every candidate radar (``Increment.geometry_judged`` says it was made).
     ``paper_weights``: the paper estimator's first-iteration weights
     (``Increment.paper_weights``).
+
+    The judging is a loop of named steps (:mod:`pipeline.estimate.observability`):
+    each pass either accepts its solve or rules out at least one radar and
+    solves again without it.
     """
     R = len(network)
     k = 3 if settings.estimate_range_gain else 2
@@ -301,72 +308,53 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     for r, why in (excluded or {}).items():
         reason[r] = why
     geometry_judged = False
-    while True:
-        active = np.array([reason[r] is None for r in range(R)])
-        sel = np.flatnonzero(al.g_used & active[al.g_radar])
-        # A fragment counts only while it still has two active radars.
-        cnt = np.bincount(al.g_fid[sel], minlength=al.n_fragments)
-        sel = sel[cnt[al.g_fid[sel]] >= 2]
-        n_frag = np.bincount(al.g_radar[sel], minlength=R)
-        few = active & (n_frag < settings.min_fragments_per_radar)
-        if few.any():
-            worst = int(np.argmin(np.where(few, n_frag, np.iinfo(np.int64).max)))
-            reason[worst] = (f"{NO_OVERLAP}: {n_frag[worst]} usable fragments "
-                             f"(< {settings.min_fragments_per_radar})")
-            continue
+    for _pass in range(R + 1):           # each pass that does not return rules out a radar
+        active = np.array([why is None for why in reason])
+        groups = obs.usable_groups(al, active)
         if not active.any():
             break
-        active_params = np.flatnonzero(np.repeat(active, k))
-        if settings.estimator == "paper":
-            delta, cov, e_t, cost, mask, used_w, N = _solve_paper(network, biases, al, sel, k, settings,
-                                                                  active_params, paper_weights)
-            paper_weights = paper_weights if paper_weights is not None else used_w
-            s2 = float("nan")
-        else:
-            delta, N, e_t, s2, cost, mask = _solve_robust(network, biases, al, sel, k, settings, active_params)
-            cov = np.full((R * k, R * k), np.nan)
-            Nm = N[np.ix_(mask, mask)]
-            try:
-                cond_ok = np.linalg.cond(Nm) < 1e14
-                cov[np.ix_(mask, mask)] = np.linalg.inv(Nm) * max(s2, 1e-12) if cond_ok else np.nan
-            except np.linalg.LinAlgError:
-                pass
-        sig = np.sqrt(np.abs(np.diag(cov))).reshape(R, k)
-        singular = active & ~np.isfinite(sig).all(axis=1)
-        if singular.any():
-            # The normal matrix is singular: the radars in its null space are
-            # the ones whose biases the geometry cannot separate.
-            for r in _null_space_radars(N, mask, R, k):
-                reason[r] = "too little variety of geometry: its biases cannot be separated"
-            continue
-        d = delta.reshape(R, k)
-        small = (np.max(np.abs(d[active, 0]), initial=0.0) < settings.tol_azimuth_deg
-                 and np.max(np.abs(d[active, 1]), initial=0.0) < settings.tol_range_m)
-        if judge_geometry and not geometry_judged and (small or final):
+        ruled_out = obs.judge_overlap(groups, active, settings)
+        if not ruled_out:
+            active_params = np.flatnonzero(np.repeat(active, k))
+            delta, cov, N, e_t, cost, mask, s2, paper_weights = _fit(
+                network, biases, al, groups.sel, k, settings, active_params, paper_weights)
+            sig = np.sqrt(np.abs(np.diag(cov))).reshape(R, k)
+            ruled_out = obs.judge_separable(sig, N, mask, active, k)
+        if not ruled_out and judge_geometry and not geometry_judged and (
+                final or _negligible(delta.reshape(R, k), active, settings)):
             # Judged once, on the solve with every candidate radar: leaving a
             # radar out weakens its neighbours, and re-judging them after each
             # removal would peel a network apart.
             geometry_judged = True
-            bad_az = sig[:, 0] > settings.max_sigma_azimuth_deg
-            bad_r = sig[:, 1] > settings.max_sigma_range_m
-            bad = active & (bad_az | bad_r)
-            if bad.any():
-                for r in np.flatnonzero(bad):
-                    reason[r] = (f"too little variety of geometry: standard errors {sig[r, 0]:.3g} deg, "
-                                 f"{sig[r, 1]:.3g} m exceed the limits ({settings.max_sigma_azimuth_deg} deg, "
-                                 f"{settings.max_sigma_range_m} m)")
-                continue
-        inc = Biases(np.where(active, d[:, 0], 0.0), np.where(active, d[:, 1], 0.0),
-                     np.where(active, d[:, 2], 0.0) if k == 3 else np.zeros(R))
-        g_res = np.full(al.n_groups, np.nan)
-        g_res[sel] = e_t
-        w0 = _base_weights(al, sel)
-        chi2 = float(np.sum(w0 * e_t ** 2) / max(len(sel) - len(np.unique(al.g_fid[sel])) - len(active_params), 1))
-        return Increment(inc, cov, active.copy(), reason, n_frag, cost,
-                         float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan"), s2, chi2,
-                         len(sel), int(len(np.unique(al.g_fid[sel]))), k, g_res, paper_weights,
-                         geometry_judged)
+            ruled_out = obs.judge_geometry(sig, active, settings)
+        if not ruled_out:
+            return _increment(al, groups, active, reason, delta.reshape(R, k), cov, e_t, cost, s2,
+                              k, paper_weights, geometry_judged)
+        for r, why in ruled_out.items():
+            reason[r] = why
     R_k = R * k
     return Increment(Biases.zeros(R), np.full((R_k, R_k), np.nan), np.zeros(R, bool), reason,
                      np.zeros(R, np.int64), float("nan"), float("nan"), float("nan"), float("nan"), 0, 0, k,
                      np.full(al.n_groups, np.nan))
+
+
+def _negligible(d: np.ndarray, active: np.ndarray, settings) -> bool:
+    """The active radars' increments (R, k) are below both tolerances: the solve has converged."""
+    return bool(np.max(np.abs(d[active, 0]), initial=0.0) < settings.tol_azimuth_deg
+                and np.max(np.abs(d[active, 1]), initial=0.0) < settings.tol_range_m)
+
+
+def _increment(al, groups, active, reason, d, cov, e_t, cost, s2, k, paper_weights, geometry_judged):
+    """The accepted solve as an Increment (zero increment for radars not estimable)."""
+    R = len(active)
+    sel = groups.sel
+    inc = Biases(np.where(active, d[:, 0], 0.0), np.where(active, d[:, 1], 0.0),
+                 np.where(active, d[:, 2], 0.0) if k == 3 else np.zeros(R))
+    g_res = np.full(al.n_groups, np.nan)
+    g_res[sel] = e_t
+    n_frag_used = int(len(np.unique(al.g_fid[sel])))
+    dof = max(len(sel) - n_frag_used - int(active.sum()) * k, 1)
+    chi2 = float(np.sum(_base_weights(al, sel) * e_t ** 2) / dof)
+    rms = float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan")
+    return Increment(inc, cov, active.copy(), reason, groups.n_fragments, cost, rms, s2, chi2,
+                     len(sel), n_frag_used, k, g_res, paper_weights, geometry_judged)
