@@ -9,7 +9,9 @@ The stages, in the order a run calls them:
 * ``noise``: each radar's plot noise, fitted from the alignment residuals;
 * ``solve``: the bias increment from the fragments' cross-track offsets
   (robust GLS, or the paper's D^2-weighted estimator); entry point
-  :func:`pipeline.estimate.solve.solve_increment`;
+  :func:`pipeline.estimate.solve.solve_increment`, on the estimator interface
+  of ``solve_base`` with its variants ``solve_robust`` and ``solve_paper``,
+  and the verdicts of ``observability``;
 * ``timing``: clock offsets from along-track matching; entry point
   :func:`pipeline.estimate.timing.clock_offsets`.
 
