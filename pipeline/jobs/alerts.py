@@ -11,12 +11,19 @@ alert when
 * it was estimable in the previous run and is not any more (``not_estimable``
   for the biases, ``time_offset_not_estimable`` for the clock).
 
+Clock offsets are compared gauge-free: radars alone fix only differences, and
+with the mean-zero gauge one radar dropping out shifts every other radar's
+offset.  The current run's offsets are put in the previous run's gauge by the
+median change over the radars whose clock is estimable in both (values,
+changes and messages use the re-gauged current offsets).
+
 Alerts are stored in the ``alerts`` table under the new run's id (one short
 write transaction) and returned.  The first run has nothing to compare with.
 """
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass, fields
 from typing import Callable
 
@@ -107,10 +114,29 @@ def _finite(value) -> bool:
     return value is not None and not (isinstance(value, float) and math.isnan(value))
 
 
+def regauge_time_offsets(rows: list[dict]) -> tuple[list[dict], int]:
+    """(rows with the current clock offsets in the previous run's gauge, number of common radars).
+
+    The current offsets are shifted by the median change over the radars whose
+    clock is estimable in both runs.  Only differences between radars are
+    determined by radars alone, and any shift common to all radars cancels in
+    this; the median (not the mean) leaves a single radar's clock jump on that
+    radar instead of sharing it out among the others.
+    """
+    common = [r for r in rows if r["prev_time_estimable"] and r["cur_time_estimable"]
+              and _finite(r["prev_time_offset_s"]) and _finite(r["cur_time_offset_s"])]
+    if not common:
+        return rows, 0
+    shift = statistics.median(r["cur_time_offset_s"] - r["prev_time_offset_s"] for r in common)
+    return [{**r, "cur_time_offset_s": r["cur_time_offset_s"] - shift} if _finite(r["cur_time_offset_s"]) else r
+            for r in rows], len(common)
+
+
 def compare(run_id: int, previous_run_id: int, rows: list[dict], thresholds: Thresholds) -> list[Alert]:
-    """Alerts from the rows of ``sql/jobs/alert_inputs.sql``."""
+    """Alerts from the rows of ``sql/jobs/alert_inputs.sql`` (clock offsets compared gauge-free)."""
     out: list[Alert] = []
     since = f"since run {previous_run_id}"
+    rows, n_common = regauge_time_offsets(rows)
     for r in rows:
         rid = r["radar_id"]
         if r["prev_estimable"] is None:
@@ -129,8 +155,10 @@ def compare(run_id: int, previous_run_id: int, rows: list[dict], thresholds: Thr
                 out.append(Alert(run_id, rid, "time_offset_not_estimable", r["prev_time_offset_s"], None, None,
                                  None, f"{rid}: clock offset became not estimable {since}"
                                  + (f" ({why})" if why else "")))
-        elif r["prev_time_estimable"] and r["cur_time_estimable"]:
-            out.extend(_moved(run_id, rid, "time_offset", r, thresholds, since))
+        elif r["prev_time_estimable"] and r["cur_time_estimable"] and n_common >= 3:
+            # With fewer than three common radars no single clock can be told to have moved.
+            out.extend(_moved(run_id, rid, "time_offset", r, thresholds,
+                              f"{since}, in its gauge over the {n_common} radars with clock offsets in both"))
     return out
 
 

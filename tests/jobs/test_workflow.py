@@ -366,7 +366,9 @@ def _row(**kw):
 def test_alert_rules():
     th = alerts.Thresholds()
     assert alerts.compare(2, 1, [_row()], th) == []
-    found = alerts.compare(2, 1, [_row(cur_range_bias_m=25.0, cur_time_offset_s=0.05)], th)
+    # Clock offsets are compared between radars: two steady companions fix the gauge.
+    steady = [_row(radar_id="R02"), _row(radar_id="R03")]
+    found = alerts.compare(2, 1, [_row(cur_range_bias_m=25.0, cur_time_offset_s=0.05), *steady], th)
     assert [(a.kind, a.change, a.threshold) for a in found] == [("range_bias", 15.0, 10.0),
                                                                  ("time_offset", pytest.approx(-0.05), 0.02)]
     found = alerts.compare(2, 1, [_row(cur_estimable=False, cur_reason="too few fragments",
