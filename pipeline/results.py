@@ -170,6 +170,8 @@ def iteration_table(run_id: int, out: RunOutput) -> pa.Table:
         "max_range_step_m": pa.array([i["max_range_step_m"] for i in its], pa.float64()),
         "fragments_used": pa.array([i["fragments_used"] for i in its], pa.int64()),
         "fragment_radars_used": pa.array([i["fragment_radars_used"] for i in its], pa.int64()),
+        "groups_not_finite": pa.array([i.get("groups_not_finite", 0) for i in its], pa.int64()),
+        "damped_steps": pa.array([i.get("damped_steps", 0) for i in its], pa.int64()),
     })
 
 

@@ -150,9 +150,11 @@ def calibrate(con, network: Network, settings: RunSettings,
         step_r = float(np.max(np.abs(inc.delta.range_m), initial=0.0))
         iterations.append({"iteration": it, "cost": inc.cost, "residual_rms_m": inc.residual_rms_m,
                            "max_azimuth_step_deg": step_az, "max_range_step_m": step_r,
-                           "fragments_used": inc.n_fragments_used, "fragment_radars_used": inc.n_groups_used})
+                           "fragments_used": inc.n_fragments_used, "fragment_radars_used": inc.n_groups_used,
+                           "groups_not_finite": inc.groups_not_finite, "damped_steps": inc.damped_steps})
         log(f"iteration {it}: max step {step_az:.2e} deg, {step_r:.3g} m; "
-            f"{inc.n_fragments_used} fragments, residual RMS {inc.residual_rms_m:.1f} m")
+            f"{inc.n_fragments_used} fragments, residual RMS {inc.residual_rms_m:.1f} m"
+            + (f"; {inc.groups_not_finite} groups left out (model not finite)" if inc.groups_not_finite else ""))
         if not inc.estimable.any():
             break
         if step_az < settings.tol_azimuth_deg and step_r < settings.tol_range_m and not newly:

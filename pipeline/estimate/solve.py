@@ -43,6 +43,9 @@ class Increment:
     g_residual: np.ndarray        # (G,) centred residual after the increment, NaN where unused
     paper_weights: tuple | None = None   # paper estimator: (sorted pair keys, D^2 weights) it froze
     geometry_judged: bool = False        # the standard errors were held against the limits
+    groups_not_finite: int = 0           # groups left out of some step of the accepted fit: their model
+                                         # was not finite there (see solve_robust)
+    damped_steps: int = 0                # trial steps the accepted fit rejected and damped
 
     def sigma(self, radar: int, param: int) -> float:
         i = radar * self.k + param
@@ -131,7 +134,8 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
     g_res[sel] = e_t
     n_frag_used = int(len(np.unique(al.g_fid[sel])))
     dof = max(len(sel) - n_frag_used - int(active.sum()) * k, 1)
-    chi2 = float(np.sum(problem.base_weights() * e_t ** 2) / dof)
-    rms = float(np.sqrt(np.mean(e_t ** 2))) if len(e_t) else float("nan")
+    chi2 = float(np.nansum(problem.base_weights() * e_t ** 2) / dof)
+    rms = float(np.sqrt(np.nanmean(e_t ** 2))) if np.isfinite(e_t).any() else float("nan")
     return Increment(inc, fit.cov, active.copy(), reason, groups.n_fragments, fit.cost, rms,
-                     fit.variance_factor, chi2, len(sel), n_frag_used, k, g_res, paper_weights, geometry_judged)
+                     fit.variance_factor, chi2, len(sel), n_frag_used, k, g_res, paper_weights, geometry_judged,
+                     fit.groups_not_finite, fit.damped_steps)

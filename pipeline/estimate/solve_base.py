@@ -69,6 +69,13 @@ class Fit:
     e_t: np.ndarray               # (G,) residuals after the increment, centred within each fragment, m
     cost: float                   # the estimator's own objective at delta
     variance_factor: float        # robust: weighted residual variance per dof; NaN for "paper"
+    groups_not_finite: int = 0    # groups left out of some step: the model was not finite there
+                                  # (e.g. a corrected slant range below the height difference)
+    damped_steps: int = 0         # trial steps rejected (cost not lower, or groups not finite) and damped
+
+
+class SolverBug(RuntimeError):
+    """An internal error of the solver (e.g. a non-finite normal matrix): a bug, not bad input."""
 
 
 class Estimator(Protocol):

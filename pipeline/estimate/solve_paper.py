@@ -4,6 +4,8 @@ Minimised by coordinate descent, as Bedin, Ivanov & Fedotov (2014) do, on the
 exact model re-linearised a few times; sandwich covariance.  It weights a
 pair by the square of its observed offset, so fragments with small offsets
 count for almost nothing: kept to reproduce the paper, not as the default.
+A pair with a group whose model is not finite at the current point is left
+out of that linearisation and counted (``Fit.groups_not_finite``).
 """
 from __future__ import annotations
 
@@ -57,15 +59,16 @@ class PaperD2:
         pos[sel] = np.arange(len(sel))
         ia, ib = pos[ga], pos[gb]
         ridx, e_fun, jac_fun = model(problem)
-        w = self._weights(al, ga, gb, R)
+        w_d2 = self._weights(al, ga, gb, R)
         delta = np.zeros(P)
+        left_out = np.zeros(len(sel), dtype=bool)
         cols_a = ridx[ia][:, None] * k + np.arange(k)
         cols_b = ridx[ib][:, None] * k + np.arange(k)
         for _ in range(6):                 # re-linearise the exact model
             args = param_vectors(delta, ridx, k)
             e = e_fun(*args)
             J = jac_fun(*args, e)
-            r = e[ia] - e[ib]
+            w, r, J = self._finite_part(e, J, ia, ib, w_d2, left_out)
             Jp = np.zeros((len(ia), P))
             np.add.at(Jp, (np.arange(len(ia))[:, None], cols_a), J[ia])
             np.add.at(Jp, (np.arange(len(ib))[:, None], cols_b), -J[ib])
@@ -89,7 +92,7 @@ class PaperD2:
                 break
         args = param_vectors(delta, ridx, k)
         e = e_fun(*args)
-        r = e[ia] - e[ib]
+        w, r, _ = self._finite_part(e, J, ia, ib, w_d2, left_out)
         H = (Jp * w[:, None]).T @ Jp
         meat = (Jp * (w * r)[:, None]).T @ (Jp * (w * r)[:, None])
         Hm = H[np.ix_(mask, mask)]
@@ -99,5 +102,17 @@ class PaperD2:
             cov[np.ix_(mask, mask)] = Hi @ meat[np.ix_(mask, mask)] @ Hi
         except np.linalg.LinAlgError:
             pass
-        e_t, _ = centre_in_fragments(al.g_fid[sel], problem.base_weights(), e, al.n_fragments)
-        return Fit(delta, cov, H, e_t, float(np.sum(w * r * r)), float("nan"))
+        ok = np.isfinite(e)
+        w0 = np.where(ok, problem.base_weights(), 0.0)
+        e_t, _ = centre_in_fragments(al.g_fid[sel], w0, np.where(ok, e, 0.0), al.n_fragments)
+        return Fit(delta, cov, H, np.where(ok, e_t, np.nan), float(np.sum(w * r * r)), float("nan"),
+                   int(left_out.sum()))
+
+    @staticmethod
+    def _finite_part(e, J, ia, ib, w_d2, left_out):
+        """(pair weights, pair residuals, Jacobian) with pairs of non-finite groups zeroed; counts them."""
+        ok = np.isfinite(e) & np.isfinite(J).all(axis=1)
+        left_out |= ~ok
+        pair_ok = ok[ia] & ok[ib]
+        r = np.where(pair_ok, e[ia] - e[ib], 0.0)
+        return np.where(pair_ok, w_d2, 0.0), r, np.where(ok[:, None], J, 0.0)
