@@ -6,7 +6,7 @@ back as the terminal summary.  Column meanings are those of
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import duckdb
 import numpy as np
@@ -30,6 +30,7 @@ class RunOutput:
     iterations: list[dict]
     converged: bool
     raw_y: np.ndarray | None = None   # (G,) cross-track coordinates on the uncorrected plots
+    warnings: list[str] = field(default_factory=list)   # what the run did otherwise than asked (runs.warnings)
 
 
 def _none_if_nan(values):

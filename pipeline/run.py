@@ -9,6 +9,7 @@ interrupted or killed leaves earlier runs intact; a killed run's row stays
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -77,6 +78,7 @@ FINISH_WAIT_S = 900.0
 
 
 def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None) -> None:
+    """Record the run's final status, message, counts and warnings (and its results, if any)."""
     con = connect(db_path, wait_s=FINISH_WAIT_S)
     try:
         with transaction(con):
@@ -85,6 +87,7 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
             stats = stats or {}
             con.execute(sqlfiles.load("run/finish"), {
                 "finished_at": utcnow(), "status": status, "message": message, "run_id": run_id,
+                "warnings": json.dumps(output.warnings) if output is not None and output.warnings else None,
                 **{k: stats.get(k) for k in ("n_plots", "n_fragments", "n_fragments_used",
                                              "n_iterations", "converged")}})
     finally:
@@ -167,10 +170,43 @@ def calibrate(con, network: Network, settings: RunSettings,
         # over the plots is saved.
         al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model,
                              progress=bar("final alignment"), excluded_radars=_mask(excluded, R))
-    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
+    _require_two_estimable(network, inc)
+    time_settings, warnings = _time_gauge(network, settings, inc.estimable)
+    for text in warnings:
+        log(f"warning: {text}")
+    tres = timing.clock_offsets(con, network, biases, al, time_settings, inc.estimable)
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
-    return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y)
+    return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings)
+
+
+def _require_two_estimable(network: Network, inc) -> None:
+    """Fewer than two estimable radars calibrate nothing: the run fails, saying why."""
+    n = int(inc.estimable.sum())
+    if n >= 2:
+        return
+    why: dict[str, list[str]] = {}
+    for r in np.flatnonzero(~inc.estimable):
+        why.setdefault(str(inc.reason[r] or "no reason recorded"), []).append(network.radar_ids[r])
+    detail = "; ".join(f"{', '.join(ids)}: {text}" for text, ids in why.items())
+    raise RadalignError(f"only {n} of {len(network)} radars are estimable, at least two are needed "
+                        f"(check the time window, the radars' overlap and the fragment settings): {detail}")
+
+
+def _time_gauge(network: Network, settings: RunSettings, estimable: np.ndarray) -> tuple[RunSettings, list[str]]:
+    """(settings for the clock offsets, warnings): a time reference that is not estimable falls back.
+
+    A nightly job pinned to one radar should not lose the whole night when that
+    radar has a bad one: its offsets then average zero over the estimable
+    radars, and the run says so.  An unknown radar stays an input error (timing).
+    """
+    ref = settings.time_reference
+    idx = network.index()
+    if ref is None or ref not in idx or estimable[idx[ref]]:
+        return settings, []
+    text = (f"--time-reference {ref}: its biases are not estimable in this run, so clock offsets "
+            f"are given with the mean-zero gauge (the estimable radars' offsets average zero) instead")
+    return dataclasses.replace(settings, time_reference=None), [text]
 
 
 def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import base64
 import datetime as dt
 import html
+import json
 import math
 import os
 import time
@@ -130,6 +131,7 @@ def warnings(d: ReportData) -> list[str]:
         out.append(f"Alert, radar {a['radar_id']} ({a['kind']}): {a['message']}")
     if run["message"] and run["converged"]:
         out.append(f"Run message: {run['message']}")
+    out.extend(f"Run warning: {text}" for text in json.loads(run.get("warnings") or "[]"))
     return out
 
 
