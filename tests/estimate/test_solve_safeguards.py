@@ -10,8 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import ingest_tables
+from conftest import ingest_tables, query
+from pipeline import run as run_mod
 from pipeline import sim
+from pipeline.demo import compare_with_truth
 from pipeline.estimate import align as align_mod
 from pipeline.estimate import solve
 from pipeline.estimate.model import Biases, Network
@@ -24,12 +26,19 @@ VICTIM = 0            # a radar with a +1 km range bias: the first step lowers i
 
 
 @pytest.fixture(scope="module")
-def first_alignment(tmp_path_factory):
-    """The first iteration's alignment (zero biases) of a small network."""
+def stored_case(tmp_path_factory):
+    """A small network with speed changes, the victim's range bias +1 km, ingested."""
     tmp = tmp_path_factory.mktemp("safe")
     case = sim.simulate_scenario(sim.ScenarioConfig(seed=2, n_radars=6, hours=0.3, speed_change_fraction=0.04,
                                                     biases={VICTIM: {"range_bias_m": 1000.0}}))
     ingest_tables(tmp / "s.duckdb", case.plots, case.sites, tmp)
+    return case, tmp
+
+
+@pytest.fixture(scope="module")
+def first_alignment(stored_case):
+    """The first iteration's alignment (zero biases) of a small network."""
+    case, tmp = stored_case
     settings = RunSettings()
     con = connect(tmp / "s.duckdb", read_only=True)
     try:
@@ -86,3 +95,30 @@ def test_a_non_finite_normal_matrix_is_a_bug_not_a_verdict(first_alignment):
     broken = align_mod.Alignment(**{**al.__dict__, "g_sigma_y": sigma})
     with pytest.raises(SolverBug, match="normal matrix is not finite"):
         solve.solve_increment(network, Biases.zeros(len(network)), broken, settings)
+
+
+def test_poisoned_first_iteration_still_recovers_the_biases(stored_case, monkeypatch):
+    """End to end: the first alignment has three groups without a position after the first step.
+
+    Before: the run was stored as success with every radar "cannot be separated"
+    and 0 fragments used.  Now they are left out of that step (counted in
+    run_iterations), and the biases come out as on the clean data.
+    """
+    case, tmp = stored_case
+    real = align_mod.align
+    calls = []
+
+    def first_one_poisoned(con, network, biases, settings, **kw):
+        al = real(con, network, biases, settings, **kw)
+        calls.append(1)
+        return _close_to_the_radar(network, al, 3)[0] if len(calls) == 1 else al
+    monkeypatch.setattr(align_mod, "align", first_one_poisoned)
+    res = run_mod.run(tmp / "s.duckdb", RunSettings())
+    out = res.output
+    assert res.status == "success" and out.increment.estimable.all(), out.increment.reason
+    _, _, rms = compare_with_truth(out, case.truth)
+    # The accuracy of this small network's clean run (0.0012 deg, 2.5 m, 5.6 ms), with margin.
+    assert rms["azimuth_deg"] < 0.002 and rms["range_m"] < 4.0 and rms["time_offset_s"] < 0.010, rms
+    counts = query(tmp / "s.duckdb", "SELECT iteration, groups_not_finite FROM run_iterations "
+                                     "WHERE run_id = ? ORDER BY iteration", [res.run_id])
+    assert counts[0] == (1, 3) and all(g == 0 for _, g in counts[1:])
