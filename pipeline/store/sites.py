@@ -7,13 +7,14 @@ A sites file (CSV or Parquet) has ``radar_id, lat_deg, lon_deg, height_m``
 from __future__ import annotations
 
 import math
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 
 import duckdb
 
 from pipeline.errors import InputError
-from pipeline.store.db import transaction, utcnow
+from pipeline.store.db import utcnow
 
 REQUIRED = ("radar_id", "lat_deg", "lon_deg", "height_m")
 
@@ -57,10 +58,9 @@ def read_sites(path: Path) -> list[Site]:
     sites, seen = [], set()
     for i, row in enumerate(rows, start=1):
         rec = dict(zip(cols, row))
-        rid = rec["radar_id"]
-        if rid is None or str(rid).strip() == "":
+        rid = normalise_id(rec["radar_id"])
+        if rid is None:
             raise InputError(f"{path}: row {i}: column 'radar_id' is empty")
-        rid = str(rid)
         if rid in seen:
             raise InputError(f"{path}: row {i}: radar_id '{rid}' appears twice")
         seen.add(rid)
@@ -81,6 +81,18 @@ def read_sites(path: Path) -> list[Site]:
     return sites
 
 
+def normalise_id(value) -> str | None:
+    """An identifier as stored: text, Unicode NFC, trimmed of white space; None when empty.
+
+    Plot archives get the same treatment in SQL (sql/store/ingest/canonical.sql),
+    so "Ré" typed composed or with a combining accent is one radar.
+    """
+    if value is None:
+        return None
+    text = unicodedata.normalize("NFC", str(value)).strip()
+    return text or None
+
+
 def _byte_id(path: Path, row: int, col: str, value) -> int | None:
     """An ASTERIX SAC or SIC (an integer 0..255), or None when absent."""
     if value is None or (isinstance(value, str) and value.strip() == ""):
@@ -94,27 +106,33 @@ def _byte_id(path: Path, row: int, col: str, value) -> int | None:
     return int(v)
 
 
-def store_sites(con: duckdb.DuckDBPyConnection, sites: list[Site], path: Path, *, update: bool = False) -> int:
-    """Insert new sites; a changed site is refused unless ``update`` (stored plots used the old one)."""
+def store_sites(con: duckdb.DuckDBPyConnection, sites: list[Site], path: Path, *,
+                update: bool = False) -> tuple[int, list[str]]:
+    """Insert new sites, in the caller's transaction; (sites written, radar_ids that moved).
+
+    A changed site is refused unless ``update``: stored plots were placed with
+    the old one, and the caller must place them again (ingest_geometry).
+    """
     stored = {r[0]: r[1:] for r in con.execute(
         "SELECT radar_id, lat_deg, lon_deg, height_m FROM sites").fetchall()}
-    n = 0
-    with transaction(con):
-        for s in sites:
-            old = stored.get(s.radar_id)
-            if old is not None:
-                moved = (abs(old[0] - s.lat_deg) > 1e-9 or abs(old[1] - s.lon_deg) > 1e-9
-                         or abs(old[2] - s.height_m) > 1e-3)
-                if moved and not update:
-                    raise InputError(
-                        f"{path}: radar '{s.radar_id}' site ({s.lat_deg}, {s.lon_deg}, {s.height_m} m) "
-                        f"differs from the stored one ({old[0]}, {old[1]}, {old[2]} m); stored plots were "
-                        f"placed with the stored site: use --update-sites to replace it")
-                con.execute("DELETE FROM sites WHERE radar_id = ?", [s.radar_id])
-            con.execute("INSERT INTO sites VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                        [s.radar_id, s.lat_deg, s.lon_deg, s.height_m, s.name, s.sac, s.sic, utcnow()])
-            n += 1
-    return n
+    n, moved_ids = 0, []
+    for s in sites:
+        old = stored.get(s.radar_id)
+        if old is not None:
+            moved = (abs(old[0] - s.lat_deg) > 1e-9 or abs(old[1] - s.lon_deg) > 1e-9
+                     or abs(old[2] - s.height_m) > 1e-3)
+            if moved and not update:
+                raise InputError(
+                    f"{path}: radar '{s.radar_id}' site ({s.lat_deg}, {s.lon_deg}, {s.height_m} m) "
+                    f"differs from the stored one ({old[0]}, {old[1]}, {old[2]} m); stored plots were "
+                    f"placed with the stored site: use --update-sites to replace it")
+            if moved:
+                moved_ids.append(s.radar_id)
+            con.execute("DELETE FROM sites WHERE radar_id = ?", [s.radar_id])
+        con.execute("INSERT INTO sites VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    [s.radar_id, s.lat_deg, s.lon_deg, s.height_m, s.name, s.sac, s.sic, utcnow()])
+        n += 1
+    return n, moved_ids
 
 
 def load_sites(con: duckdb.DuckDBPyConnection) -> list[Site]:

@@ -90,11 +90,11 @@ def rejected(db):
 # ----------------------------------------------------------------------------------------
 # validation rules, one real bad row each
 
-R_NULL_RADAR = "radar_id is null"
+R_NULL_RADAR = "radar_id is null or empty"
 R_NO_SITE = "radar_id not in sites"
-R_NULL_AIRCRAFT = "aircraft_id is null"
+R_NULL_AIRCRAFT = "aircraft_id is null or empty"
 R_TIME = "time is null or not a time"
-R_ALT = "altitude_m is null or NaN"
+R_ALT = "no height: altitude_m and pressure_altitude_ft are null or NaN"
 R_RANGE = "range_m is null or NaN"
 R_RANGE_LE0 = "range_m <= 0"
 R_AZ = "azimuth_deg is null or NaN"
@@ -339,18 +339,15 @@ def test_bad_file_in_a_fresh_store_writes_nothing(tmp_path, db, sites_csv):
     assert counts(db) == {"plots": 0, "rejected_plots": 0, "ingested_files": 0, "sites": 0}
 
 
-def test_data_error_inside_a_file_is_an_input_error_and_rolls_back(tmp_path, db, sites_csv):
-    # 'maybe' is no boolean: the conversion fails mid-load, after the file passed its checks.
+def test_value_that_is_no_boolean_is_a_rejected_row(tmp_path, db, sites_csv):
+    # 'maybe' is no boolean: refused with its reason, never silently taken as true.
     header = ["radar_id", "aircraft_id", "time", "range_m", "azimuth_deg", "altitude_m", "associable"]
     path = write_csv(tmp_path / "assoc.csv", header, ["1,A,2024-03-01T12:00:00Z,1000,1,100,true",
                                                       "1,B,2024-03-01T12:00:01Z,1000,1,100,maybe"])
     first = write_parquet(tmp_path / "first.parquet", good_rows(3))
-    with pytest.raises(InputError, match="assoc.csv"):
-        ingest(db, [str(first), str(path)], sites_csv)
-    # Each file is its own transaction: the first one is in, nothing of the second.
-    assert counts(db)["plots"] == 3
-    assert query(db, "SELECT path FROM ingested_files") == [(str(first),)]
-    assert query(db, "SELECT count(*) FROM rejected_plots") == [(0,)]
+    ingest(db, [str(first), str(path)], sites_csv)
+    assert counts(db)["plots"] == 4
+    assert rejected(db) == {2: "associable is not a boolean"}
 
 
 def test_literal_missing_file_and_empty_glob(tmp_path, db, sites_csv):

@@ -1,13 +1,19 @@
 -- Produces: rows in plots for the good rows of the file ($file_id) that lack
 -- one position form, in file order; radalign_fill_position (a vectorised
--- Python function, pipeline/ingest.py) computes it on WGS84 from the radar's
--- site.  {order_by}: see insert_complete.sql.
-INSERT INTO plots
-SELECT radar_id, aircraft_id, time, g.range_m, g.azimuth_deg, altitude_m, g.lat_deg, g.lon_deg,
-       associable, mode_3a, track_number, report_type, $file_id
+-- Python function, pipeline/store/ingest_geometry.py) computes it on WGS84
+-- from the radar's site at height_m (see checked.sql: a pressure-only plot is
+-- placed at its ISA height, and height_source says so).  {order_by}: see
+-- insert_complete.sql.
+INSERT INTO plots (radar_id, aircraft_id, time, range_m, azimuth_deg, altitude_m, lat_deg, lon_deg,
+                   associable, mode_3a, track_number, report_type, file_id,
+                   pressure_altitude_ft, height_source, input_form)
+SELECT radar_id, aircraft_id, time, g.range_m, g.azimuth_deg, alt_m, g.lat_deg, g.lon_deg,
+       associable, mode_3a, track_number, report_type, $file_id,
+       pressure_ft, CASE WHEN alt_m IS NULL THEN 'pressure (ISA)' ELSE 'geometric' END,
+       CASE WHEN use_polar THEN 'polar' ELSE 'geographic' END
 FROM (
     SELECT *, radalign_fill_position(use_polar, site_lat_deg, site_lon_deg, site_height_m,
-                                     range_m, azimuth_deg, altitude_m, lat_deg, lon_deg) AS g
+                                     range_m, azimuth_deg, height_m, lat_deg, lon_deg) AS g
     FROM src_final
     WHERE final_reason IS NULL
 )
