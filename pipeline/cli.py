@@ -90,6 +90,8 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
     def report(res):
         if res.status == "already ingested":
             typer.echo(f"{res.path}: already ingested (file {res.file_id}), nothing added")
+        elif res.warning:
+            _echo_err(f"Warning: {res.warning}")
         else:
             typer.echo(f"{res.path}: {res.rows_stored} plots stored, {res.rows_rejected} rejected")
             for reason, n in res.reasons.items():

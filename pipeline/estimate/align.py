@@ -141,7 +141,7 @@ def _fragment_table(con):
 
 
 def stream_plots(con, settings: RunSettings):
-    """Arrays (gid, range_m, azimuth_deg, altitude_m, time_s) per Arrow batch of frag_groups' plots.
+    """Arrays (gid, range_m, azimuth_deg, height_m, time_s) per Arrow batch of frag_groups' plots.
 
     A background thread pulls the next batch from DuckDB (which releases the
     GIL while it scans and joins) while the caller computes on this one.

@@ -330,6 +330,8 @@ def _ingest(db_path: Path, files: list[Path], sites: Path | None, date: dt.date 
     def report(res):
         if res.status == "already ingested":
             log(f"{res.path}: already ingested (file {res.file_id})")
+        elif res.warning:
+            log(f"Warning: {res.warning}")
         else:
             log(f"{res.path}: {res.rows_stored} plots stored, {res.rows_rejected} rejected")
 

@@ -98,9 +98,9 @@ def _biases(network: Network, radars: list[dict]) -> tuple[Biases, set[str]]:
 def _enu(network: Network, biases: Biases | None, idx, p: dict):
     """East, north (m) of plots at their fragment centre; corrected when biases is given."""
     if biases is None:
-        x, y, z = network.frames.polar_to_ecef(idx, p["range_m"], p["azimuth_deg"], p["altitude_m"])
+        x, y, z = network.frames.polar_to_ecef(idx, p["range_m"], p["azimuth_deg"], p["height_m"])
     else:
-        x, y, z = corrected_ecef(network, biases, idx, p["range_m"], p["azimuth_deg"], p["altitude_m"])
+        x, y, z = corrected_ecef(network, biases, idx, p["range_m"], p["azimuth_deg"], p["height_m"])
     e, n, _ = geodesy.ecef_to_enu(x, y, z, p["centre_lat_deg"], p["centre_lon_deg"], p["centre_h_m"])
     return e, n
 

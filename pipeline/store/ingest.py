@@ -53,6 +53,13 @@ class FileResult:
     reasons: dict[str, int] = field(default_factory=dict)
     notes: dict[str, int] = field(default_factory=dict)   # e.g. skipped ASTERIX blocks
 
+    @property
+    def warning(self) -> str | None:
+        """A line to show the user about this file, if any."""
+        if self.status == "empty":
+            return f"{self.path}: the file has no rows; nothing loaded"
+        return None
+
 
 @dataclass
 class IngestSummary:

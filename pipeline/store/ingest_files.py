@@ -97,7 +97,11 @@ def open_tabular(con: duckdb.DuckDBPyConnection, path: Path, fmt: str) -> duckdb
 
 def _first_line(exc: BaseException) -> str:
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[0] if lines else type(exc).__name__
+    if not lines:
+        return type(exc).__name__
+    # DuckDB's CSV errors say what was wrong on a later line (the line itself is not repeated).
+    detail = [ln for ln in lines[1:4] if ln.startswith("Expected")]
+    return "; ".join([lines[0].rstrip(": ")] + detail)
 
 
 def _time_kind(dtype: str) -> str:

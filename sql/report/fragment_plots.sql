@@ -2,11 +2,11 @@
 -- fragments $fragment_ids of run $run_id, for each fragment's used radars
 -- (restricted to the radars $radars unless that is NULL), with the fragment's
 -- centre: fragment_id, radar_id, time_s (s since 1970), range_m, azimuth_deg,
--- altitude_m, centre_lat_deg, centre_lon_deg, centre_h_m.  A fragment's plots
+-- height_m (plot_height_m: the height the run places it at), centre_lat_deg, centre_lon_deg, centre_h_m.  A fragment's plots
 -- are its aircraft's plots of those radars in [start_time, end_time].
 SELECT f.fragment_id, fr.radar_id,
        epoch_us(p.time) * 1e-6 AS time_s,
-       p.range_m, p.azimuth_deg, p.altitude_m,
+       p.range_m, p.azimuth_deg, plot_height_m(p.altitude_m, p.pressure_altitude_ft) AS height_m,
        f.centre_lat_deg, f.centre_lon_deg, f.centre_h_m
 FROM fragment f
 JOIN fragment_radar fr
