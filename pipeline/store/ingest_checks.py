@@ -79,6 +79,11 @@ def _g(x: float) -> str:
 def set_rules(con: duckdb.DuckDBPyConnection, bounds: IngestBounds, now_utc: dt.datetime) -> None:
     """Bind the bounds (and the reason texts naming them) as session variables for checked.sql."""
     b = bounds.validate()
+    # Parquet writers leave NaN out of a column's min/max statistics, and DuckDB
+    # (2.0.1) trusts them: isnan(x) and x > bound fold to false before a row is
+    # read, so a NaN among finite values would pass every rule.  The rules must
+    # look at each value.
+    con.execute("SET disabled_optimizers = 'statistics_propagation'")
     max_time = now_utc + dt.timedelta(seconds=b.max_future_s)
     values = {
         "radalign_blank": BLANK_CHARACTERS,
