@@ -262,3 +262,15 @@ def test_update_sites_that_cannot_place_a_plot_changes_nothing(tmp_path, db, sit
     with pytest.raises(InputError, match="radar '1': 1 stored plots cannot be placed"):
         ingest(db, [], moved, update_sites=True)
     assert state(db) == before
+
+
+@pytest.mark.parametrize("column, values, words", [
+    ("range_m", pa.array([[1.0], [2.0]]), "column 'range_m' has type DOUBLE[]: expected a number"),
+    ("radar_id", pa.array([b"1", b"2"], pa.binary()), "column 'radar_id' has type BLOB: expected text"),
+])
+def test_column_of_a_type_no_value_can_be_read_from_is_refused(tmp_path, db, sites_csv, column, values, words):
+    path = tmp_path / "types.parquet"
+    pq.write_table(plots_table(2, **{column: values}), path)
+    result = CliRunner().invoke(app, ["ingest", str(path), "--sites", str(sites_csv), "--db", str(db)])
+    assert result.exit_code == 2
+    assert "types.parquet" in result.output and words in result.output

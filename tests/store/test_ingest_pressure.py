@@ -20,22 +20,11 @@ from pipeline.store import db as store
 from pipeline.store import sqlfiles
 from pipeline.store.ingest import ingest
 from conftest import query
+from test_ingest_hardening import db, sites_csv  # noqa: F401  (fixtures)
 
 T0 = dt.datetime(2024, 3, 1, 12, 0, 0)
 SITE = (50.0, 4.0, 100.0)
 FT_M = 0.3048
-
-
-@pytest.fixture
-def sites_csv(tmp_path):
-    path = tmp_path / "sites.csv"
-    path.write_text("radar_id,lat_deg,lon_deg,height_m\n1,50.0,4.0,100.0\n")
-    return path
-
-
-@pytest.fixture
-def db(tmp_path):
-    return tmp_path / "store.duckdb"
 
 
 def table(n, **cols):
