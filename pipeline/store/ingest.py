@@ -30,7 +30,7 @@ from pipeline.errors import InputError, RadalignError
 from pipeline.store import sites as sites_mod
 from pipeline.store import sqlfiles
 from pipeline.store.db import connect, interruptible, transaction, utcnow
-from pipeline.store.ingest_checks import TIME_EXPRESSIONS, IngestBounds, set_rules
+from pipeline.store.ingest_checks import TIME_EXPRESSIONS, IngestBounds, id_expressions, set_rules
 from pipeline.store.ingest_files import (check_columns, complete_relation, expand_paths, file_format,
                                          is_empty_file, open_tabular, sha256_of, unreadable_error)
 from pipeline.store.ingest_geometry import register_udfs, replace_at_moved_sites
@@ -126,7 +126,10 @@ def _load_one(con: duckdb.DuckDBPyConnection, path: Path, fmt: str, source, time
 
 def _insert_checked(con, path: Path, fmt: str, time_kind: str, digest: str, notes: dict[str, int]) -> FileResult:
     """Judge every row of src_raw, then insert the good ones into plots and the others into rejected_plots."""
-    con.execute(sqlfiles.load("store/ingest/canonical").replace("{time_expr}", TIME_EXPRESSIONS[time_kind]))
+    canonical = sqlfiles.load("store/ingest/canonical").replace("{time_expr}", TIME_EXPRESSIONS[time_kind])
+    for name, expr in id_expressions(con, fmt).items():
+        canonical = canonical.replace("{" + name + "}", expr)
+    con.execute(canonical)
     con.execute(sqlfiles.load("store/ingest/checked"))
     rows_read, rows_good, tmin, tmax, complete = con.execute(sqlfiles.load("store/ingest/summary")).fetchall()[0]
     if rows_read == 0:

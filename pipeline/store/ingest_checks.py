@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import duckdb
 
 from pipeline.errors import InputError
+from pipeline.store import sqlfiles
 
 FT_M = 0.3048                     # metres per foot (exact, international foot)
 
@@ -64,6 +65,28 @@ _TIME_EXPRESSIONS = {
 _SECONDS_EXPR = ("CASE WHEN TRY_CAST(time AS DOUBLE) BETWEEN -62135596800.0 AND 253402300799.0 "
                  "THEN make_timestamp(TRY_CAST(round(TRY_CAST(time AS DOUBLE) * 1e6) AS BIGINT)) END")
 TIME_EXPRESSIONS = {k: v.replace("{seconds_expr}", _SECONDS_EXPR) for k, v in _TIME_EXPRESSIONS.items()}
+
+# The only expressions that may stand for {radar_id_expr}/{aircraft_id_expr} in canonical.sql.
+_ID_AS_GIVEN = "CAST({col} AS VARCHAR)"
+_ID_NORMALISED = "nullif(trim(nfc_normalize(CAST({col} AS VARCHAR)), getvariable('radalign_blank')), '')"
+
+
+def id_expressions(con: duckdb.DuckDBPyConnection, fmt: str) -> dict[str, str]:
+    """{'radar_id_expr': ..., 'aircraft_id_expr': ...} for canonical.sql, reading src_raw.
+
+    Identifiers are stored Unicode-normalised (NFC) and trimmed, so that one
+    radar typed two ways is one radar.  For a Parquet or Arrow source the
+    distinct values are looked at first (cheap: the columns are dictionary
+    encoded) and a column already normal is kept as it is; a CSV source is
+    normalised row by row (a second pass over the text would cost more).
+    """
+    if fmt == "csv":
+        normal = (False, False)
+    else:
+        normal = con.execute(sqlfiles.load("store/ingest/ids_normal")).fetchall()[0]
+    return {f"{col}_expr": (_ID_AS_GIVEN if ok else _ID_NORMALISED).replace("{col}", col)
+            for col, ok in zip(("radar_id", "aircraft_id"), normal)}
+
 
 # What str.strip() removes: identifiers are trimmed alike in SQL (plots) and in
 # Python (sites), so a radar typed with a trailing blank is the same radar.

@@ -6,15 +6,14 @@
 -- ingest code makes from the file with every contract column present (absent
 -- ones as typed NULLs).  {time_expr} is one of the fixed expressions in
 -- pipeline/store/ingest_checks.py (TIME_EXPRESSIONS), chosen by the source
--- column's type.  The variable radalign_blank holds the white-space
--- characters trimmed from identifiers (set by ingest_checks.set_rules).
+-- column's type; {radar_id_expr} and {aircraft_id_expr} are fixed ones too
+-- (ingest_checks.id_expressions): the plain text, or its normalised form when
+-- any value of the file needs it (ids_normal.sql).
 CREATE OR REPLACE TEMP VIEW src_canon AS
 SELECT
     row_number,
-    -- One radar typed two ways ("Ré" composed or with a combining accent, a
-    -- trailing blank) is one radar.
-    nullif(trim(nfc_normalize(CAST(radar_id AS VARCHAR)), getvariable('radalign_blank')), '')    AS radar_id,
-    nullif(trim(nfc_normalize(CAST(aircraft_id AS VARCHAR)), getvariable('radalign_blank')), '') AS aircraft_id,
+    {radar_id_expr}                                    AS radar_id,
+    {aircraft_id_expr}                                 AS aircraft_id,
     {time_expr}                                        AS time,
     CAST(time AS VARCHAR)                              AS time_text,
     TRY_CAST(range_m AS DOUBLE)                        AS range_m,
