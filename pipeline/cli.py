@@ -13,7 +13,7 @@ from typing import List, Optional
 
 import typer
 
-from pipeline.errors import RadalignError
+from pipeline.errors import InputError, RadalignError
 from pipeline.store.db import DEFAULT_DB
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -85,7 +85,7 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
            update_sites: bool = typer.Option(False, "--update-sites", help="Replace stored sites that differ."),
            db: str = DbOption):
     """Load plot archives and radar sites into the database (idempotent per file)."""
-    from pipeline.store import ingest as ing
+    from pipeline import api
 
     def report(res):
         if res.status == "already ingested":
@@ -97,7 +97,7 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
             for note, n in res.notes.items():
                 typer.echo(f"    skipped  {n:>8}  {note}")
 
-    summary = ing.ingest(db, paths, sites, date=_parse_date(date), update_sites=update_sites, on_file=report)
+    summary = api.ingest(db, paths, sites, date=_parse_date(date), update_sites=update_sites, on_file=report)
     typer.echo(f"total: {summary.rows_stored} plots stored, {summary.rows_rejected} rejected, "
                f"{len(summary.files)} files")
 
@@ -127,7 +127,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     With --workflow: ingest the inputs, run, check the alerts, write the outputs.
     Command-line options win over the workflow file, which wins over the defaults.
     """
-    from pipeline.jobs import workflow as wf
+    from pipeline import api
     from pipeline.progress import terminal_progress
     from pipeline.settings import parse_time
     overrides = {k: v for k, v in {
@@ -136,8 +136,8 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
         "estimator": estimator, "time_reference": time_reference,
         "estimate_range_gain": range_gain, "max_iterations": max_iterations}.items() if v is not None}
     with terminal_progress() as prog:
-        outcome = wf.run_job(workflow, db=db, date=date, overrides=overrides, log=prog.log, progress=prog,
-                             fail_on_alert=fail_on_alert)
+        outcome = api.run(db, workflow=workflow, date=date, log=prog.log, progress=prog,
+                          fail_on_alert=fail_on_alert, **overrides)
     from pipeline.results import bias_summary
     typer.echo(bias_summary(outcome.db_path, outcome.run_id))
     for alert in outcome.alerts:
@@ -153,35 +153,59 @@ def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/C
            run_id: Optional[int] = typer.Option(None, "--run", help="Run to export (default: latest)."),
            db: str = DbOption):
     """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>."""
-    from pipeline.jobs import export as exp
-    for path in exp.export_run(db, out, run_id):
+    from pipeline import api
+    for path in api.export(db, out, run_id):
         typer.echo(str(path))
 
 
 @app.command()
 @handle_errors
-def sql(query: str = typer.Argument(..., help="SQL to run (read-only)."),
-        format: str = typer.Option("table", "--format", help="table, csv or json."),
+def sql(query: str = typer.Argument(..., help="One reading statement: SELECT, WITH ... SELECT, VALUES, TABLE, "
+                                    "DESCRIBE, SHOW, SUMMARIZE, EXPLAIN (without ANALYZE)."),
+        format: str = typer.Option("table", "--format", help="table, csv or json (csv and json stream "
+                                   "every row)."),
+        limit: int = typer.Option(1000, "--limit", help="Rows the table format prints (it says how many "
+                                  "were left out)."),
         wait: float = typer.Option(10.0, "--wait", help="Seconds to retry while a writer holds the database."),
         db: str = DbOption):
     """Run a read-only ad-hoc query and print the result (answered while a run is in progress)."""
-    from pipeline.store.query import check_format, format_rows, run_query
+    from pipeline import api
+    from pipeline.store.query import check_format
     check_format(format)
-    cols, rows = run_query(db, query, wait_s=wait)
-    sys.stdout.write(format_rows(cols, rows, format))
+    api.write_sql(db, query, sys.stdout.buffer, format=format, limit=limit, wait_s=wait)
+    sys.stdout.buffer.flush()
 
 
 @app.command()
 @handle_errors
 def history(radar: Optional[str] = typer.Option(None, "--radar", help="Only this radar."),
             format: str = typer.Option("table", "--format", help="table, csv or json."),
+            limit: int = typer.Option(1000, "--limit", help="Rows the table format prints."),
             db: str = DbOption):
     """Each radar's biases and clock offset, run by run (with the change since the previous run)."""
-    from pipeline.jobs import history as hist
-    from pipeline.store.query import check_format, format_rows
+    from pipeline import api
+    from pipeline.store.query import check_format, write_batches
     check_format(format)
-    cols, rows = hist.bias_history(db, radar)
-    sys.stdout.write(format_rows(cols, rows, format))
+    table = api.history(db, radar)
+    write_batches(table.to_reader(), sys.stdout.buffer, fmt=format, limit=limit)
+    sys.stdout.buffer.flush()
+
+
+@app.command()
+@handle_errors
+def info(format: str = typer.Option("table", "--format", help="table or json."),
+         db: str = DbOption):
+    """The store's schema version, storage format (which DuckDB opens it), counts and latest run."""
+    import json
+    from pipeline import api
+    from pipeline.store.info import format_info
+    if format not in ("table", "json"):
+        raise InputError(f"unknown --format {format!r}: expected table or json")
+    facts = api.info(db)
+    if format == "json":
+        typer.echo(json.dumps(facts.as_dict(), default=str, indent=1))
+    else:
+        typer.echo(format_info(facts), nl=False)
 
 
 @app.command()

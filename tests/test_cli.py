@@ -75,8 +75,8 @@ def test_sql_table_csv_json(db):
     res = cli("sql", "--db", db, "SELECT started_at, NULL AS nothing FROM runs", "--format", "json")
     row = json.loads(res.stdout)[0]
     assert dt.datetime.fromisoformat(row["started_at"]) and row["nothing"] is None
-    # several statements: the last one's rows; DESCRIBE/SHOW are queries too
-    res = cli("sql", "--db", db, "SET threads = 1; SELECT 42 AS answer", "--format", "csv")
+    # one statement per call (tests/store/test_query.py); DESCRIBE/SHOW are queries too
+    res = cli("sql", "--db", db, "SELECT 42 AS answer;", "--format", "csv")
     assert res.returncode == 0 and res.stdout.splitlines() == ["answer", "42"]
     res = cli("sql", "--db", db, "SHOW TABLES", "--format", "csv")
     assert "radar_bias" in res.stdout.splitlines()

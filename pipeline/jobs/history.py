@@ -1,12 +1,14 @@
 """Each radar's biases and clock offset over the successful runs."""
 from __future__ import annotations
 
+import pyarrow as pa
+
 from pipeline.store import sqlfiles
 from pipeline.errors import InputError
 from pipeline.store.db import connect
 
 
-def bias_history(db_path, radar: str | None = None) -> tuple[list[str], list[tuple]]:
+def bias_history(db_path, radar: str | None = None) -> pa.Table:
     """Rows of the radar_bias_history view (plus changes since the radar's previous
     run), optionally for one radar; grouped by radar, oldest run first.
 
@@ -19,7 +21,6 @@ def bias_history(db_path, radar: str | None = None) -> tuple[list[str], list[tup
             if radar not in known:
                 raise InputError(f"--radar {radar}: no such radar in {db_path} "
                                  f"(radars: {', '.join(known) or 'none'})")
-        rel = con.execute(sqlfiles.load("jobs/history"), {"radar": radar})
-        return [d[0] for d in rel.description], rel.fetchall()
+        return con.sql(sqlfiles.load("jobs/history"), params={"radar": radar}).to_arrow_table()
     finally:
         con.close()

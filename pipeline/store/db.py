@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import os
 import signal
 import threading
 import time
@@ -35,17 +36,22 @@ def _is_lock_error(exc: Exception) -> bool:
 
 def connect(db_path: str | Path = DEFAULT_DB, *, read_only: bool = False,
             wait_s: float = 10.0, memory_limit: str | None = None,
-            temp_directory: str | Path | None = None) -> duckdb.DuckDBPyConnection:
+            temp_directory: str | Path | None = None,
+            config: dict | None = None) -> duckdb.DuckDBPyConnection:
     """Open the store, retrying while another process holds a conflicting lock.
 
-    A read-write open creates the file and applies pending migrations.  A
-    read-only open of a file that does not exist is an :class:`InputError`.
-    Sessions always run in UTC.
+    A read-write open creates the file (in the storage format of
+    :func:`storage_version`) and applies pending migrations.  A read-only open
+    of a file that does not exist is an :class:`InputError`.  Sessions always
+    run in UTC.  ``config`` adds DuckDB options set when the database opens.
     """
     db_path = Path(db_path)
     if read_only and not db_path.exists():
         raise InputError(f"database {db_path} does not exist (run `radalign ingest` first)")
-    config = {}
+    config = dict(config or {})
+    if not read_only and not db_path.exists():
+        # Only a new file takes it: an existing file keeps the format it has.
+        config["storage_compatibility_version"] = storage_version()
     if memory_limit:
         config["memory_limit"] = memory_limit
     if temp_directory:
@@ -159,3 +165,69 @@ def interruptible(con: duckdb.DuckDBPyConnection):
         yield con
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+# ---------------------------------------------------------------- storage format
+
+# New stores are written in the storage format of the oldest DuckDB that reads
+# every table and view radalign creates: DuckDB 1.4 LTS, what most clients
+# (DuckDB CLI, DBeaver, R, Java) ship.  "latest" writes the running DuckDB's
+# own format, which older clients cannot open.  benchmarks/check_duckdb14.py
+# proves a store opens in 1.4.
+DEFAULT_STORAGE_VERSION = "v1.4.0"
+STORAGE_VERSION_ENV = "RADALIGN_STORAGE_VERSION"
+
+# The storage version number in a file's header, and the DuckDB release line
+# that introduced it (DuckDB 1.4 reads 64-67); larger numbers need a newer DuckDB.
+STORAGE_NUMBERS = {64: "v1.0", 65: "v1.2", 66: "v1.3", 67: "v1.4"}
+
+
+def storage_version() -> str:
+    """The storage format new stores are created in: $RADALIGN_STORAGE_VERSION, else v1.4.0."""
+    value = os.environ.get(STORAGE_VERSION_ENV, "").strip() or DEFAULT_STORAGE_VERSION
+    parts = value[1:].split(".") if value.startswith("v") else []
+    if value != "latest" and not (len(parts) == 3 and all(p.isdigit() for p in parts)):
+        raise InputError(f"{STORAGE_VERSION_ENV}={value!r}: expected a DuckDB version such as "
+                         f"v1.4.0, or latest")
+    return value
+
+
+class StorageFormat:
+    """What a DuckDB file's header says: its storage version number and the library that created it."""
+
+    def __init__(self, version_number: int, created_by: str):
+        self.version_number = version_number
+        self.created_by = created_by
+
+    @property
+    def readable_by(self) -> str:
+        """The oldest DuckDB release line that opens the file, e.g. "v1.4" (or "newer than v1.4")."""
+        if self.version_number in STORAGE_NUMBERS:
+            return STORAGE_NUMBERS[self.version_number]
+        newest = max(STORAGE_NUMBERS)
+        if self.version_number > newest:
+            return f"newer than {STORAGE_NUMBERS[newest]} ({self.created_by} or later)"
+        return f"older than {STORAGE_NUMBERS[min(STORAGE_NUMBERS)]}"
+
+    def __str__(self) -> str:
+        return (f"storage version {self.version_number} (readable by DuckDB {self.readable_by} and later; "
+                f"file created by DuckDB {self.created_by})")
+
+
+def storage_format(db_path: str | Path) -> StorageFormat:
+    """Read the storage version from a DuckDB file's main header (works while another process has it open).
+
+    Layout: 8-byte checksum, magic ``DUCK``, the version number (uint64, little
+    endian), four uint64 flags, then the creating library's version text (32 bytes).
+    """
+    db_path = Path(db_path)
+    try:
+        with open(db_path, "rb") as fh:
+            head = fh.read(84)
+    except OSError as exc:
+        raise InputError(f"cannot read {db_path}: {exc.strerror}") from None
+    if len(head) < 84 or head[8:12] != b"DUCK":
+        raise InputError(f"{db_path} is not a DuckDB database file")
+    number = int.from_bytes(head[12:20], "little")
+    created_by = head[52:84].split(b"\0", 1)[0].decode("ascii", "replace") or "unknown"
+    return StorageFormat(number, created_by)
