@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 DEMO   := demo-out
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean check-duckdb14
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_run.py
 	$(PY) benchmarks/bench_asterix.py
 	$(PY) benchmarks/coverage.py
+
+# Opens a store in DuckDB 1.4 LTS (installs duckdb<1.5 into a temporary venv):
+# not part of `make test`.  DB=demo-out/radalign.duckdb checks the demo's store.
+check-duckdb14: $(STAMP)
+	$(PY) benchmarks/check_duckdb14.py $(if $(DB),--db $(DB))
 
 clean:
 	rm -rf $(VENV) $(DEMO) *.egg-info build dist

@@ -54,8 +54,8 @@ def store(rows: int) -> Path:
     return db
 
 
-def measure(db: Path, fmt: str) -> tuple[float, float, int]:
-    """(seconds, child peak RSS in MiB, bytes written) of one `radalign sql` run."""
+def measure(db: Path, fmt: str) -> tuple[float, float, float, int]:
+    """(wall seconds, CPU seconds, child peak RSS in MiB, bytes written) of one `radalign sql` run."""
     out_path = CACHE / f"sql-out.{fmt}"
     with open(out_path, "wb") as out:
         t = time.perf_counter()
@@ -67,7 +67,7 @@ def measure(db: Path, fmt: str) -> tuple[float, float, int]:
         raise SystemExit(f"radalign sql --format {fmt} failed: {proc.stderr.read().decode()}")
     size = out_path.stat().st_size
     out_path.unlink()
-    return took, usage.ru_maxrss / 1024.0, size
+    return took, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, size
 
 
 def main() -> None:
@@ -77,10 +77,13 @@ def main() -> None:
     args = ap.parse_args()
     db = store(args.rows)
     print(f"radalign sql 'SELECT * FROM plots' on {args.rows:,} plots ({db.stat().st_size / 2**20:.0f} MiB store)")
-    print(f"{'format':<6}  {'seconds':>8}  {'rows/s':>10}  {'peak RSS MiB':>12}  {'output MiB':>10}")
+    # CPU seconds as well as wall time: on a shared machine the wall time says more about the neighbours.
+    print(f"{'format':<6}  {'wall s':>7}  {'rows/s':>10}  {'CPU s':>7}  {'rows/CPU-s':>10}  "
+          f"{'peak RSS MiB':>12}  {'output MiB':>10}")
     for fmt in args.formats.split(","):
-        took, rss, size = measure(db, fmt)
-        print(f"{fmt:<6}  {took:8.1f}  {args.rows / took:10,.0f}  {rss:12.0f}  {size / 2**20:10.0f}", flush=True)
+        took, cpu, rss, size = measure(db, fmt)
+        print(f"{fmt:<6}  {took:7.1f}  {args.rows / took:10,.0f}  {cpu:7.1f}  {args.rows / cpu:10,.0f}  "
+              f"{rss:12.0f}  {size / 2**20:10.0f}", flush=True)
 
 
 if __name__ == "__main__":
