@@ -56,23 +56,7 @@ def connect(db_path: str | Path = DEFAULT_DB, *, read_only: bool = False,
         config["memory_limit"] = memory_limit
     if temp_directory:
         config["temp_directory"] = str(temp_directory)
-    deadline = time.monotonic() + wait_s
-    delay = 0.05
-    while True:
-        try:
-            con = duckdb.connect(str(db_path), read_only=read_only, config=config)
-            break
-        except duckdb.Error as exc:
-            if not _is_lock_error(exc):
-                raise InputError(f"cannot open database {db_path}: {exc}") from exc
-            if time.monotonic() >= deadline:
-                mode = "read" if read_only else "write"
-                raise StoreBusyError(
-                    f"database {db_path} is locked by another process; could not open it "
-                    f"for {mode} within {wait_s:.0f} s (a run or ingest is writing; try again)"
-                ) from exc
-            time.sleep(delay)
-            delay = min(delay * 2, 0.5)
+    con = _open_retrying(db_path, read_only, config, wait_s)
     try:
         con.execute("SET TimeZone = 'UTC'")
         if not read_only:
@@ -86,6 +70,69 @@ def connect(db_path: str | Path = DEFAULT_DB, *, read_only: bool = False,
         con.close()
         raise
     return con
+
+
+# A writer that finds the file held announces itself with a file beside the
+# store; radalign readers do not open while one is there.  Without it, a few
+# readers polling in a loop (scripts, `watch radalign sql ...`) always have one
+# of them holding the file, and a run could never write its results.
+WRITER_WAITING = ".writer-waiting."
+_STALE_INTENT_S = 600.0
+
+
+def _writer_waiting(db_path: Path) -> bool:
+    """Whether a live radalign process is waiting to open ``db_path`` for writing."""
+    for path in db_path.parent.glob(f"{db_path.name}{WRITER_WAITING}*"):
+        pid = path.name.rsplit(".", 1)[-1]
+        try:
+            fresh = time.time() - path.stat().st_mtime < _STALE_INTENT_S
+            os.kill(int(pid), 0)
+        except PermissionError:
+            pass                 # alive, another user's
+        except (OSError, ValueError):
+            fresh = False        # its process is gone (or the file went away meanwhile)
+        if fresh:
+            return True
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return False
+
+
+def _open_retrying(db_path: Path, read_only: bool, config: dict, wait_s: float) -> duckdb.DuckDBPyConnection:
+    """duckdb.connect, retried for ``wait_s`` seconds while another process holds a conflicting lock.
+
+    Readers give way to a waiting writer (see WRITER_WAITING).
+    """
+    deadline = time.monotonic() + wait_s
+    delay = 0.05
+    intent: Path | None = None
+    try:
+        while True:
+            if read_only and _writer_waiting(db_path):
+                error = None
+            else:
+                try:
+                    return duckdb.connect(str(db_path), read_only=read_only, config=config)
+                except duckdb.Error as exc:
+                    if not _is_lock_error(exc):
+                        raise InputError(f"cannot open database {db_path}: {exc}") from exc
+                    error = exc
+            if time.monotonic() >= deadline:
+                mode = "read" if read_only else "write"
+                raise StoreBusyError(
+                    f"database {db_path} is locked by another process; could not open it "
+                    f"for {mode} within {wait_s:.0f} s (a run or ingest is writing; try again)"
+                ) from error
+            if not read_only:
+                if intent is None:
+                    intent = db_path.parent / f"{db_path.name}{WRITER_WAITING}{os.getpid()}"
+                intent.touch()       # also keeps it fresh through a long wait
+            time.sleep(delay)
+            delay = min(delay * 2, 0.5 if read_only else 0.1)
+    finally:
+        if intent is not None:
+            with contextlib.suppress(OSError):
+                intent.unlink()
 
 
 def schema_version(con: duckdb.DuckDBPyConnection) -> int:
