@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import datetime as dt
 import functools
+import os
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -38,6 +39,18 @@ def handle_errors(fn):
             _echo_err("Error: interrupted")
             raise typer.Exit(130)
     return wrapper
+
+
+def _write_out(write) -> None:
+    """Run ``write(stdout_bytes)``; a reader that stops early (``| head``) ends the command quietly, exit 0."""
+    try:
+        write(sys.stdout.buffer)
+        sys.stdout.buffer.flush()
+    except BrokenPipeError:
+        # Python ignores SIGPIPE: without this, the flush at exit would fail once more.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        raise typer.Exit(0)
 
 
 def _log(msg: str) -> None:
@@ -172,8 +185,7 @@ def sql(query: str = typer.Argument(..., help="One reading statement: SELECT, WI
     from pipeline import api
     from pipeline.store.query import check_format
     check_format(format)
-    api.write_sql(db, query, sys.stdout.buffer, format=format, limit=limit, wait_s=wait)
-    sys.stdout.buffer.flush()
+    _write_out(lambda out: api.write_sql(db, query, out, format=format, limit=limit, wait_s=wait))
 
 
 @app.command()
@@ -187,8 +199,7 @@ def history(radar: Optional[str] = typer.Option(None, "--radar", help="Only this
     from pipeline.store.query import check_format, write_batches
     check_format(format)
     table = api.history(db, radar)
-    write_batches(table.to_reader(), sys.stdout.buffer, fmt=format, limit=limit)
-    sys.stdout.buffer.flush()
+    _write_out(lambda out: write_batches(table.to_reader(), out, fmt=format, limit=limit))
 
 
 @app.command()

@@ -193,3 +193,15 @@ def test_table_format_stops_at_limit_and_says_so(db):
 def test_sql_errors_while_reading_are_input_errors(db):
     with pytest.raises(InputError, match="SQL error"):
         query_mod.read_query(db, "SELECT CAST('x' || radar_id AS INTEGER) FROM plots")
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly(db):
+    """`radalign sql ... --format csv | head -1`: exit 0, no traceback (before: exit 1)."""
+    import subprocess
+    from conftest import RADALIGN
+    proc = subprocess.Popen([RADALIGN, "sql", "--db", str(db), "SELECT * FROM plots, range(20)", "--format", "csv"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout.readline().startswith(b"radar_id,")
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0 and "Traceback" not in err and "Error" not in err, err
