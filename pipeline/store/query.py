@@ -24,6 +24,7 @@ from typing import BinaryIO, Iterator
 
 import duckdb
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
 from pipeline.errors import InputError
@@ -210,17 +211,39 @@ def _jsonable(value):
     return value
 
 
+def _json_ready(column: pa.Array) -> tuple[pa.Array, bool]:
+    """(column, whether its Python values still need _jsonable): the common types are made
+    JSON-ready in Arrow, so that only nested and rare types go value by value through Python."""
+    typ = column.type
+    if pa.types.is_floating(typ):
+        return pc.if_else(pc.is_finite(column), column, None), False      # NaN, inf -> null
+    if pa.types.is_decimal(typ):
+        return pc.cast(column, pa.float64()), False
+    if pa.types.is_timestamp(typ) or pa.types.is_date(typ):
+        # ISO 8601 text; no time zone: the store keeps naive UTC
+        if pa.types.is_date(typ):
+            return pc.strftime(column, format="%Y-%m-%d"), False
+        text = pc.strftime(column, format="%Y-%m-%dT%H:%M:%S")        # %S carries the fraction
+        return pc.replace_substring_regex(text, r"\.0+$", ""), False   # as datetime.isoformat()
+    if pa.types.is_string(typ) or pa.types.is_large_string(typ) or pa.types.is_integer(typ) \
+            or pa.types.is_boolean(typ) or pa.types.is_null(typ):
+        return column, False
+    return column, True
+
+
 def _write_json(reader, out: BinaryIO) -> int:
     """A JSON array of objects, one object per line."""
     names = reader.schema.names
     out.write(b"[")
     n = 0
     for batch in reader:
-        columns = [c.to_pylist() for c in batch.columns]
-        lines = []
-        for i in range(batch.num_rows):
-            row = {name: _jsonable(col[i]) for name, col in zip(names, columns)}
-            lines.append(json.dumps(row, default=str))
+        ready = [_json_ready(c) for c in batch.columns]
+        columns = [c.to_pylist() for c, _ in ready]
+        slow = [i for i, (_, needs) in enumerate(ready) if needs]
+        for i in slow:
+            columns[i] = [_jsonable(v) for v in columns[i]]
+        dumps = json.dumps
+        lines = [dumps(dict(zip(names, row)), default=str) for row in zip(*columns)]
         if lines:
             out.write((("\n" if n == 0 else ",\n") + ",\n".join(lines)).encode())
         n += batch.num_rows

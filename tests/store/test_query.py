@@ -205,3 +205,17 @@ def test_a_reader_that_stops_early_ends_the_command_quietly(db):
     proc.stdout.close()
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 0 and "Traceback" not in err and "Error" not in err, err
+
+
+def test_json_values_are_json():
+    import datetime as dt
+    import decimal
+    table = pa.table({"t": pa.array([dt.datetime(2026, 1, 15, 6, 0, 0, 250000), dt.datetime(2026, 1, 15), None]),
+                      "x": [float("nan"), float("inf"), 1.5], "d": pa.array([decimal.Decimal("1.25"), None, None]),
+                      "xs": [[1, 2], None, []], "s": ["a", None, "é"]})
+    out = io.BytesIO()
+    assert query_mod.write_batches(table.to_reader(max_chunksize=2), out, fmt="json") == 3
+    assert json.loads(out.getvalue()) == [
+        {"t": "2026-01-15T06:00:00.250000", "x": None, "d": 1.25, "xs": [1, 2], "s": "a"},
+        {"t": "2026-01-15T00:00:00", "x": None, "d": None, "xs": None, "s": None},
+        {"t": None, "x": 1.5, "d": None, "xs": [], "s": "é"}]
