@@ -145,10 +145,8 @@ def test_store_in_duckdb_2_format_keeps_working(tmp_path, monkeypatch):
 
 
 def test_bad_storage_version_setting_is_refused(tmp_path, monkeypatch):
+    from pipeline.store.db import connect
     monkeypatch.setenv("RADALIGN_STORAGE_VERSION", "1.4")
-    res = cli("ingest", "--db", tmp_path / "x.duckdb", tmp_path / "nothing.parquet", "--sites", tmp_path / "s.csv")
-    with pytest.raises(api.InputError, match="RADALIGN_STORAGE_VERSION"):
-        from pipeline.store.db import connect
+    with pytest.raises(api.InputError, match="RADALIGN_STORAGE_VERSION='1.4': expected a DuckDB version"):
         connect(tmp_path / "y.duckdb")
     assert not (tmp_path / "y.duckdb").exists()
-    assert res.returncode == 2

@@ -99,24 +99,29 @@ def _kind_name(statement, text: str) -> str:
     return first if first == kind or not first.isalpha() else f"{first} ({kind})"
 
 
-def _tokens(text: str) -> list[str]:
-    """The statement's tokens as text (DuckDB's tokenizer: comments and strings handled)."""
+def _tokens(text: str) -> list[tuple[int, str]]:
+    """(offset, text) of the statement's tokens, comments left out (DuckDB's tokenizer)."""
     toks = duckdb.tokenize(text)
     ends = [start for start, _ in toks[1:]] + [len(text)]
-    return [text[start:end].strip() for (start, _), end in zip(toks, ends)]
+    return [(start, text[start:end].strip()) for (start, kind), end in zip(toks, ends)
+            if "comment" not in str(kind)]
+
+
+# Words that open a statement: "EXPLAIN (SELECT 1)" explains a query, "EXPLAIN (FORMAT json) ..." has options.
+_STATEMENT_WORDS = {"SELECT", "WITH", "VALUES", "FROM", "TABLE", "DESCRIBE", "SHOW", "SUMMARIZE", "("}
 
 
 def _explained(text: str) -> str:
     """The statement an EXPLAIN explains; refuses EXPLAIN ANALYZE, which executes it."""
-    toks = duckdb.tokenize(text)
-    words = _tokens(text)
+    toks = _tokens(text)
+    words = [w.upper() for _, w in toks]
     i = 1                                   # the token after EXPLAIN
-    if i < len(words) and words[i].upper() in ("ANALYZE", "ANALYSE"):
+    if i < len(words) and words[i] in ("ANALYZE", "ANALYSE"):
         raise _refuse("an EXPLAIN ANALYZE statement", " (it executes the statement it explains)")
-    if i < len(words) and words[i] == "(":
+    if i + 1 < len(words) and words[i] == "(" and words[i + 1] not in _STATEMENT_WORDS:
         depth = 0
         for j in range(i, len(words)):
-            if words[j].upper() in ("ANALYZE", "ANALYSE"):
+            if words[j] in ("ANALYZE", "ANALYSE"):
                 raise _refuse("an EXPLAIN (ANALYZE) statement", " (it executes the statement it explains)")
             depth += words[j] == "("
             depth -= words[j] == ")"

@@ -53,6 +53,8 @@ WRITERS = [
     ("EXPLAIN ANALYZE COPY (SELECT 1) TO '{out}/x.csv'", "x.csv", "EXPLAIN ANALYZE"),
     ("EXPLAIN ANALYZE COPY plots TO '{out}/p.parquet' (FORMAT parquet)", "p.parquet", "EXPLAIN ANALYZE"),
     ("explain analyse copy (select 1) to '{out}/x.csv'", "x.csv", "EXPLAIN ANALYZE"),
+    ("EXPLAIN /* c */ ANALYZE COPY (SELECT 1) TO '{out}/x.csv'", "x.csv", "EXPLAIN ANALYZE"),
+    ("/* c */\nEXPLAIN\nANALYZE COPY (SELECT 1) TO '{out}/x.csv'", "x.csv", "EXPLAIN ANALYZE"),
     ("EXPLAIN (ANALYZE, FORMAT json) COPY (SELECT 1) TO '{out}/x.csv'", "x.csv", "EXPLAIN (ANALYZE)"),
     ("SET log_query_path='{out}/l.txt'; SELECT 1", "l.txt", "more than one statement"),
     ("SET log_query_path='{out}/l.txt'", "l.txt", "SET statement"),
@@ -127,6 +129,7 @@ def test_configuration_is_locked(db):
     "SELECT radar_id FROM latest_radar_bias", "WITH x AS (SELECT 1 AS a) SELECT * FROM x",
     "VALUES (1), (2)", "TABLE sites", "FROM sites SELECT radar_id", "DESCRIBE plots", "SHOW TABLES",
     "SUMMARIZE sites", "EXPLAIN SELECT * FROM plots", "EXPLAIN (FORMAT json) SELECT 1",
+    "EXPLAIN (SELECT 1)", "EXPLAIN /* a */ (FORMAT json) SELECT 1",
     "SELECT * FROM duckdb_settings() WHERE name = 'threads'", "SELECT 1;",
 ])
 def test_reading_statements_run(db, statement):
