@@ -75,11 +75,12 @@ def test_no_false_clock_alerts_and_the_real_jump_alerts(two_runs):
 
 def test_history_clock_changes_are_gauge_free(two_runs):
     db, r1, r2, gone = two_runs
-    cols, rows = history.bias_history(db)
+    table = history.bias_history(db)
+    cols, rows = table.column_names, list(zip(*table.to_pydict().values()))
     rid, run, change = cols.index("radar_id"), cols.index("run_id"), cols.index("time_offset_change_s")
     changes = {r[rid]: r[change] for r in rows if r[run] == r2.run_id}
     assert changes[JUMPER] == pytest.approx(JUMP_S, abs=0.02)
     assert all(abs(v) < 0.02 for r, v in changes.items() if r not in (gone, JUMPER)), changes
     # One radar's history gives the same change as the whole table's.
-    cols1, rows1 = history.bias_history(db, JUMPER)
+    rows1 = list(zip(*history.bias_history(db, JUMPER).to_pydict().values()))
     assert [r for r in rows1 if r[run] == r2.run_id][0][change] == changes[JUMPER]
