@@ -149,6 +149,42 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
 
 @app.command()
 @handle_errors
+def backfill(date_from: str = typer.Option(..., "--from", help="First day (UTC), YYYY-MM-DD."),
+             date_to: str = typer.Option(..., "--to", help="Day after the last one (exclusive, as in run)."),
+             plots: str = typer.Option(..., "--plots", help="Glob of the archive's Parquet files, in "
+                                       "date=YYYY-MM-DD folders, e.g. 'archive/date=*/*.parquet'."),
+             sites: Optional[Path] = typer.Option(None, "--sites", help="Radar sites (CSV or Parquet)."),
+             scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler to use, "
+                                                     "tcp://HOST:PORT (default: a local cluster)."),
+             workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes of the local "
+                                                   "cluster (default: one per core)."),
+             force: bool = typer.Option(False, "--force", help="Redo days already backfilled with the "
+                                        "same settings and files."),
+             db: str = DbOption):
+    """One run per day of a date-partitioned Parquet archive, the days computed on Dask.
+
+    Exit 0 when every day succeeded (or was already done), 1 when some day failed.
+    """
+    from pipeline.jobs import backfill as bf
+    from pipeline.progress import terminal_progress
+    from pipeline.store.query import format_rows
+    with terminal_progress() as prog:
+        summary = bf.backfill(db, _parse_day(date_from, "--from"), _parse_day(date_to, "--to"), plots, sites,
+                              scheduler=scheduler, n_workers=workers, force=force, log=prog.log, progress=prog)
+    rows = [(d.day.isoformat(), d.run_id, d.status, d.n_plots, d.message) for d in summary.days]
+    typer.echo(format_rows(["day", "run_id", "status", "n_plots", "message"], rows), nl=False)
+    if not summary.ok:
+        _echo_err(f"Error: {len(summary.failed)} of {len(summary.days)} days failed")
+        raise typer.Exit(1)
+
+
+def _parse_day(text: str, what: str) -> dt.date:
+    from pipeline.jobs.workflow import resolve_date
+    return resolve_date(text, what)
+
+
+@app.command()
+@handle_errors
 def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/CSV files."),
            run_id: Optional[int] = typer.Option(None, "--run", help="Run to export (default: latest)."),
            db: str = DbOption):

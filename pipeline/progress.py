@@ -51,7 +51,7 @@ class Progress:
                                    TimeElapsedColumn, TimeRemainingColumn)
         console = Console(file=self.stream, force_terminal=True)
         self._bars = RichProgress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                  TextColumn("plots"), TimeElapsedColumn(), TimeRemainingColumn(),
+                                  TextColumn("{task.fields[unit]}"), TimeElapsedColumn(), TimeRemainingColumn(),
                                   console=console, redirect_stdout=False, redirect_stderr=False)
         self._bars.start()
         return self._bars
@@ -65,20 +65,21 @@ class Progress:
             self.stream.write(message + "\n")
             self.stream.flush()
 
-    def __call__(self, label: str, total: int) -> Callable[[int], None]:
+    def __call__(self, label: str, total: int, unit: str = "plots") -> Callable[[int], None]:
+        """``advance(n)`` of a stage of ``total`` ``unit``s (plots, or e.g. days of a backfill)."""
         total = max(int(total), 0)
         if self.interactive:
             bars = self._bars or self._start_bars()
-            task = bars.add_task(label, total=total or None)
+            task = bars.add_task(label, total=total or None, unit=unit)
             return lambda n: bars.advance(task, n)
-        return _PlainStage(self, label, total)
+        return _PlainStage(self, label, total, unit)
 
 
 class _PlainStage:
     """``advance(n)`` of one stage in plain mode: a line every interval and at the end."""
 
-    def __init__(self, owner: Progress, label: str, total: int):
-        self.owner, self.label, self.total = owner, label, total
+    def __init__(self, owner: Progress, label: str, total: int, unit: str = "plots"):
+        self.owner, self.label, self.total, self.unit = owner, label, total, unit
         self.done = 0
         self.started = self.last = owner.clock()
         self.finished = False
@@ -91,12 +92,12 @@ class _PlainStage:
         elapsed = now - self.started
         if self.total and self.done >= self.total:
             self.finished = True
-            self.owner.log(f"{self.label}: done ({self.total:,} plots, {elapsed:.1f} s)")
+            self.owner.log(f"{self.label}: done ({self.total:,} {self.unit}, {elapsed:.1f} s)")
         elif now - self.last >= self.owner.interval_s:
             self.last = now
             pct = f"{100.0 * self.done / self.total:.0f}% " if self.total else ""
             of = f"/{self.total:,}" if self.total else ""
-            self.owner.log(f"{self.label}: {pct}({self.done:,}{of} plots, {elapsed:.0f} s)")
+            self.owner.log(f"{self.label}: {pct}({self.done:,}{of} {self.unit}, {elapsed:.0f} s)")
 
 
 def terminal_progress(stream: TextIO | None = None) -> Progress:

@@ -1,6 +1,7 @@
 """Result tables of one run: built as Arrow tables, written in one transaction.
 
-Entry points: :func:`write_results`; :func:`bias_summary` reads a stored run
+Entry points: :func:`write_results` (or :func:`result_tables` then
+:func:`insert_result_tables`, when computed elsewhere); :func:`bias_summary` reads a stored run
 back as the terminal summary.  Column meanings are those of
 ``sql/store/schema/001_init.sql`` (and the README).
 """
@@ -173,20 +174,40 @@ def iteration_table(run_id: int, out: RunOutput) -> pa.Table:
     })
 
 
-def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -> None:
-    """Insert every result table of the run (the caller holds the transaction)."""
+def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
+    """Every result table of the run by table name, in insertion order.
+
+    Arrow tables pickle, so a Dask worker can compute them and the client
+    (the store's one writer) insert them with :func:`insert_result_tables`.
+    """
     frag, fr, pairs = fragment_tables(run_id, out)
     radar_t, pair_t = time_tables(run_id, out)
-    for name, table in (("radar_bias", bias_table(run_id, out)), ("radar_noise", noise_table(run_id, out)),
-                        ("radar_time_offset", radar_t), ("pair_time_offset", pair_t),
-                        ("fragment", frag), ("fragment_radar", fr), ("alignment_pair", pairs),
-                        ("run_iterations", iteration_table(run_id, out))):
+    return {"radar_bias": bias_table(run_id, out), "radar_noise": noise_table(run_id, out),
+            "radar_time_offset": radar_t, "pair_time_offset": pair_t,
+            "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
+            "run_iterations": iteration_table(run_id, out)}
+
+
+# The only tables insert_result_tables writes to (names are never taken from input).
+RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset",
+                 "fragment", "fragment_radar", "alignment_pair", "run_iterations")
+
+
+def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table]) -> None:
+    """Insert result tables built by :func:`result_tables` (the caller holds the transaction)."""
+    for name, table in tables.items():
+        if name not in RESULT_TABLES:
+            raise ValueError(f"{name!r} is not a result table")
         con.register("result_rows", table)
         try:
-            # Table names come from the fixed list above, never from input.
             con.execute(f"INSERT INTO {name} BY NAME SELECT * FROM result_rows")
         finally:
             con.unregister("result_rows")
+
+
+def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -> None:
+    """Insert every result table of the run (the caller holds the transaction)."""
+    insert_result_tables(con, result_tables(run_id, out))
 
 
 def bias_summary(db_path, run_id: int) -> str:

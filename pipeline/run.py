@@ -49,11 +49,14 @@ def _pid_alive(pid) -> bool:
     return True
 
 
-def _start(db_path, settings: RunSettings, workflow: str | None, input_files: list[str] | None) -> int:
+def _start(db_path, settings: RunSettings, workflow: str | None, input_files: list[str] | None,
+           keep_running=()) -> int:
     con = connect(db_path)
     try:
         with transaction(con):
             for run_id, pid in con.execute(sqlfiles.load("run/running")).fetchall():
+                if run_id in keep_running:
+                    continue
                 if not _pid_alive(pid) or pid == os.getpid():
                     con.execute(sqlfiles.load("run/mark_incomplete"), {"run_id": run_id})
                 else:
@@ -76,12 +79,15 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
 FINISH_WAIT_S = 900.0
 
 
-def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None) -> None:
+def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None,
+            tables=None) -> None:
     con = connect(db_path, wait_s=FINISH_WAIT_S)
     try:
         with transaction(con):
             if output is not None:
                 results.write_results(con, run_id, output)
+            if tables is not None:
+                results.insert_result_tables(con, tables)
             stats = stats or {}
             con.execute(sqlfiles.load("run/finish"), {
                 "finished_at": utcnow(), "status": status, "message": message, "run_id": run_id,
@@ -89,6 +95,23 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
                                              "n_iterations", "converged")}})
     finally:
         con.close()
+
+
+def start_run(db_path, settings: RunSettings, *, workflow: str | None = None,
+              input_files: list[str] | None = None, keep_running=()) -> int:
+    """Record a new run as ``running`` (the first transaction of :func:`run`); its run_id.
+
+    ``keep_running``: run ids this process has in progress itself (a backfill's
+    other days), left running instead of being marked incomplete.
+    """
+    return _start(db_path, settings, workflow, input_files, keep_running)
+
+
+def finish_run(db_path, run_id: int, status: str, message: str | None = None, *,
+               tables: dict | None = None, stats: dict | None = None) -> None:
+    """Record a run's result tables (:func:`pipeline.results.result_tables`, with
+    this run_id) and its final status in one transaction, as :func:`run` does."""
+    _finish(db_path, run_id, status, message, stats=stats, tables=tables)
 
 
 ProgressFactory = Callable[[str, int], Callable[[int], None]]
