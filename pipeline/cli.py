@@ -57,6 +57,8 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
              seed: int = typer.Option(1, help="Random seed (same seed, same data)."),
              radars: int = typer.Option(12, help="Number of radars."),
              hours: float = typer.Option(1.0, help="Hours of traffic."),
+             zone_km: Optional[float] = typer.Option(None, "--zone-km", help="Diameter of the area the radars "
+                                                     "and traffic cover, km (default 1000)."),
              aircraft: Optional[int] = typer.Option(None, help="Aircraft airborne at any time."),
              outlier_fraction: Optional[float] = typer.Option(None, help="Fraction of gross outlier plots."),
              misassociation_fraction: Optional[float] = typer.Option(
@@ -65,6 +67,11 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
     """Simulate a radar network and its traffic (seeded, deterministic)."""
     from pipeline import sim
     kwargs = {"seed": seed, "n_radars": radars, "hours": hours}
+    if zone_km is not None:
+        if not zone_km > 0:
+            from pipeline.errors import InputError
+            raise InputError(f"--zone-km must be > 0, got {zone_km}")
+        kwargs["zone_km"] = zone_km
     if aircraft is not None:
         kwargs["n_aircraft_concurrent"] = aircraft
     if outlier_fraction is not None:

@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import datetime as dt
 import json
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -94,6 +95,8 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
     if n_workers is not None and n_workers < 1:
         raise InputError(f"--workers must be >= 1, got {n_workers}")
     days = day_range(date_from, date_to)
+    if sites_path is None and not Path(db_path).exists():
+        raise InputError(f"database {db_path} does not exist: give --sites SITES to create it")
     files = files_by_day(plots)
     base = (settings or RunSettings()).validate()
     sites = _store_sites(db_path, sites_path)
@@ -107,7 +110,9 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
     advance = progress("backfill", len(days), "days") if progress else (lambda n: None)
     advance(len(done))
     if pending:
-        with _cluster(scheduler, n_workers or os.cpu_count() or 1, processes, log) as client:
+        # No more local workers than days to compute: each costs a process start.
+        n_local = min(n_workers or os.cpu_count() or 1, len(pending))
+        with _cluster(scheduler, n_local, processes, log) as client:
             driver = _Driver(db_path, client, sites, todo, files, summary, log, advance)
             driver.run(pending)
     summary.days.sort(key=lambda r: r.day)
@@ -165,10 +170,12 @@ def _cluster(scheduler: str | None, n_workers: int, processes: bool, log):
                 raise RadalignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from exc
             log(f"backfill on the Dask scheduler {scheduler} ({_threads(client)} worker threads)")
         else:
-            # Loopback only (threads talk in-process), no dashboard: a local cluster serves nobody else.
+            # Loopback only (threads talk in-process), and the scheduler's HTTP server on a
+            # free loopback port: a local cluster serves nobody else.  Dask's own
+            # warnings (e.g. on cancelled tasks) would drown the day lines.
             where = {"host": "127.0.0.1"} if processes else {}
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                                   dashboard_address=None, **where)
+                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, **where)
             client = Client(cluster, set_as_default=False)
             log(f"backfill on a local Dask cluster of {n_workers} worker{'s' * (n_workers > 1)}")
     except BaseException:

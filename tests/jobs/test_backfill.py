@@ -132,9 +132,8 @@ def test_failed_days_are_recorded_and_the_others_go_on(archive, tmp_path):
     assert rows[3][2] == "no plot files for this day"
     # Failed days are not "done": a second backfill retries them only.
     corrupt.unlink()
-    r = cli("backfill", "--from", DAY1, "--to", END, "--plots", bad / "date=*" / "*.parquet",
-            "--workers", "1", "--db", db, timeout=300)
-    assert r.returncode == 0, r.stderr
+    again = bf.backfill(db, DAY1, END, str(bad / "date=*" / "*.parquet"), n_workers=1, processes=False)
+    assert [d.status for d in again.days] == ["skipped", "success", "skipped"]
     rows = query(db, "SELECT time_from, status FROM runs WHERE run_id > 4 ORDER BY run_id")
     assert rows == [(dt.datetime(DAYS[1].year, DAYS[1].month, DAYS[1].day), "success")]
 
