@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import json
 import math
 import shutil
 
@@ -103,9 +104,13 @@ def test_runs_record_the_backfill_and_its_day(backfilled, single_day_runs):
 def test_done_days_are_skipped_unless_forced(backfilled, archive, tmp_path):
     db = tmp_path / "again.duckdb"
     shutil.copy(backfilled[0], db)
-    again = _backfill(db, archive)
-    assert again.ok and [d.status for d in again.days] == ["skipped"] * 3
-    assert [d.run_id for d in again.days] == [d.run_id for d in backfilled[1].days]
+    # Through the CLI: nothing to compute, no cluster started, exit 0.
+    r = cli("backfill", "--from", DAY1, "--to", END, "--plots", archive / "date=*" / "*.parquet",
+            "--sites", archive / "sites.csv", "--db", db)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count(" skipped ") == 3 and "Dask" not in r.stderr
+    for d in backfilled[1].days:
+        assert f"{d.day}: skipped (run {d.run_id} did it with the same settings and files" in r.stderr
     assert query(db, "SELECT count(*) FROM runs")[0][0] == 3
     forced = _backfill(db, archive, force=True, n_workers=1)
     assert [d.status for d in forced.days] == ["success"] * 3
@@ -181,3 +186,12 @@ def test_archive_layout_and_usage_errors(archive, tmp_path):
     r = cli("backfill", "--from", DAY1, "--to", END, "--plots", archive / "date=*" / "*.parquet",
             "--scheduler", "tcp://127.0.0.1:1", "--workers", "2", "--db", tmp_path / "u.duckdb")
     assert r.returncode == 2 and "Error: give --scheduler or --workers, not both" in r.stderr
+
+
+def test_simulate_zone_km(tmp_path):
+    """The national-network benchmark's option: the zone's diameter in km."""
+    r = cli("simulate", tmp_path / "s", "--radars", "3", "--hours", "0.02", "--zone-km", "600")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "s" / "truth.json").read_text())["zone_km"] == 600.0
+    r = cli("simulate", tmp_path / "t", "--zone-km", "0")
+    assert r.returncode == 2 and "Error: --zone-km must be > 0, got 0.0" in r.stderr
