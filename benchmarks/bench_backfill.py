@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import sys
 import time
 from pathlib import Path
@@ -65,12 +66,13 @@ def main() -> None:
                               n_workers=n)
         walls[n] = time.perf_counter() - t
         assert summary.ok, [d.message for d in summary.failed]
-        worker_s = sum(d.compute_s for d in summary.days)
-        print(f"  backfill, {n} worker{'s' * (n > 1)}: {walls[n]:.1f} s wall; days took {worker_s:.1f} s "
-              f"on the workers", flush=True)
+        per_day = ", ".join(f"{d.compute_s:.1f}" for d in summary.days)
+        print(f"  backfill, {n} worker{'s' * (n > 1)}: {walls[n]:.1f} s wall; the days took {per_day} s "
+              f"on the workers (the first task of a worker process includes its imports)", flush=True)
         db.unlink()
 
-    print(f"\n{args.days} days x {args.hours:g} h, {args.radars} radars (2 cores, shared machine)")
+    print(f"\n{args.days} days x {args.hours:g} h, {args.radars} radars; {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f}")
     print(f"{'':28}{'wall s':>8}{'per day s':>11}{'overhead/day s':>16}{'speed-up':>10}")
     print(f"{'plain, one day after another':28}{total_plain:>8.1f}{total_plain / args.days:>11.1f}"
           f"{'-':>16}{1.0:>10.2f}")
