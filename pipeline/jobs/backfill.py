@@ -160,6 +160,7 @@ def _done_days(db_path, todo: dict, files: dict) -> dict[dt.date, int]:
 @contextlib.contextmanager
 def _cluster(scheduler: str | None, n_workers: int, processes: bool, log):
     """A Dask client: of the scheduler at ``scheduler``, or of a LocalCluster started here."""
+    import dask
     from distributed import Client, LocalCluster
     cluster = None
     try:
@@ -174,8 +175,9 @@ def _cluster(scheduler: str | None, n_workers: int, processes: bool, log):
             # free loopback port: a local cluster serves nobody else.  Dask's own
             # warnings (e.g. on cancelled tasks) would drown the day lines.
             where = {"host": "127.0.0.1"} if processes else {}
-            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, **where)
+            with dask.config.set(_blas_threads(n_workers)):
+                cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
+                                       dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, **where)
             client = Client(cluster, set_as_default=False)
             log(f"backfill on a local Dask cluster of {n_workers} worker{'s' * (n_workers > 1)}")
     except BaseException:
@@ -188,6 +190,18 @@ def _cluster(scheduler: str | None, n_workers: int, processes: bool, log):
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _blas_threads(n_workers: int) -> dict:
+    """Dask config giving each local worker process its share of the cores for numpy's BLAS.
+
+    Dask starts worker processes with one BLAS thread each (right for one
+    worker per core); with fewer workers than cores the solver's matrix
+    products would leave cores idle.
+    """
+    share = str(max(1, (os.cpu_count() or 1) // max(n_workers, 1)))
+    return {f"distributed.nanny.pre-spawn-environ.{name}": share
+            for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
 
 
 def _threads(client) -> int:
