@@ -82,8 +82,11 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
              sites_path: str | Path | None = None, *, scheduler: str | None = None,
              n_workers: int | None = None, force: bool = False, settings: RunSettings | None = None,
              processes: bool = True, log: Callable[[str], None] = lambda s: None,
-             progress: run_mod.ProgressFactory | None = None) -> BackfillSummary:
+             progress: Callable[[str, int, str], Callable[[int], None]] | None = None) -> BackfillSummary:
     """One run per day of [date_from, date_to) on the plots matching ``plots``.
+
+    ``progress(label, total, unit)`` (a :class:`pipeline.progress.Progress`)
+    returns a callback advanced by one per day done, skipped or failed.
 
     ``scheduler``: address of a running Dask scheduler (tcp://HOST:PORT);
     otherwise a LocalCluster of ``n_workers`` worker processes (threads if not
