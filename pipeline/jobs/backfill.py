@@ -270,7 +270,7 @@ class _Driver:
                    "tables": None, "stats": None, "compute_s": None}
         tables = with_run_id(res["tables"], run_id) if res["tables"] is not None else None
         run_mod.finish_run(self.db_path, run_id, res["status"], res["message"], tables=tables,
-                           stats=res["stats"])
+                           stats=res["stats"], warnings=res.get("warnings"))
         n_plots = (res["stats"] or {}).get("n_plots")
         self.summary.days.append(DayResult(day, res["status"], run_id, res["message"], n_plots,
                                            res["compute_s"]))

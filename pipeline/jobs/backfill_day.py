@@ -32,7 +32,7 @@ def compute_day(files: list[str], sites: list, settings) -> dict:
     record, so that the client records it and the other days go on.
     """
     t0 = time.perf_counter()
-    out = {"status": "failed", "message": None, "tables": None, "stats": None,
+    out = {"status": "failed", "message": None, "tables": None, "stats": None, "warnings": None,
            "host": socket.gethostname(), "compute_s": None}
     try:
         out.update(_calibrate_files(files, sites, settings))
@@ -76,6 +76,7 @@ def _calibrate_files(files: list[str], sites: list, settings) -> dict:
     return {
         "message": None if output.converged else "did not converge within max_iterations",
         "tables": results.result_tables(PLACEHOLDER_RUN_ID, output),
+        "warnings": list(output.warnings),
         "stats": {"n_plots": al.n_plots, "n_fragments": al.n_fragments,
                   "n_fragments_used": int(al.f_used.sum()), "n_iterations": len(output.iterations),
                   "converged": output.converged},

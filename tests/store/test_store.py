@@ -39,8 +39,8 @@ def test_schema_created_on_first_use(tmp_path):
         assert TABLES <= _tables(con, "BASE TABLE")
         assert VIEWS <= _tables(con, "VIEW")
         rows = con.execute("SELECT version, applied_at FROM schema_version").fetchall()
-        assert [r[0] for r in rows] == [1] == [store.SCHEMA_VERSION]
-        assert store.schema_version(con) == 1
+        assert [r[0] for r in rows] == [v for v, _ in sqlfiles.migrations()]
+        assert rows[-1][0] == store.schema_version(con) == store.SCHEMA_VERSION
         assert con.execute("SELECT current_setting('TimeZone')").fetchall()[0][0] == "UTC"
     finally:
         con.close()
@@ -59,8 +59,8 @@ def test_reopening_does_not_reapply(tmp_path, monkeypatch):
     try:
         assert con.execute("SELECT version, applied_at FROM schema_version").fetchall() == first
         assert con.execute("SELECT radar_id FROM sites").fetchall() == [("R1",)]
-        assert store.migrate(con) == 1
-        assert con.execute("SELECT count(*) FROM schema_version").fetchall() == [(1,)]
+        assert store.migrate(con) == store.SCHEMA_VERSION
+        assert con.execute("SELECT count(*) FROM schema_version").fetchall() == [(len(real()),)]
     finally:
         con.close()
     assert applied                      # the migrations were looked at, and none applied
@@ -71,7 +71,7 @@ def test_read_only_open(tmp_path):
     store.connect(path).close()
     con = store.connect(path, read_only=True)
     try:
-        assert con.execute("SELECT max(version) FROM schema_version").fetchall() == [(1,)]
+        assert con.execute("SELECT max(version) FROM schema_version").fetchall() == [(store.SCHEMA_VERSION,)]
         with pytest.raises(duckdb.Error):
             con.execute("INSERT INTO schema_version VALUES (9, now())")
     finally:
@@ -112,10 +112,11 @@ def test_newer_schema_version_is_refused(tmp_path):
         with pytest.raises(InputError) as err:
             store.connect(path, read_only=read_only)
         msg = str(err.value)
-        assert "future.duckdb" in msg and "schema version 2" in msg and "upgrade" in msg
+        assert "future.duckdb" in msg and f"schema version {store.SCHEMA_VERSION + 1}" in msg and "upgrade" in msg
     # Nothing was applied, and the refused open did not keep the file open (locked).
     con = duckdb.connect(str(path), read_only=True)
-    assert con.execute("SELECT version FROM schema_version ORDER BY 1").fetchall() == [(1,), (2,)]
+    assert con.execute("SELECT version FROM schema_version ORDER BY 1").fetchall() == \
+        [(v,) for v, _ in sqlfiles.migrations()] + [(store.SCHEMA_VERSION + 1,)]
     con.close()
     assert _other_process_can_write(path)
 
@@ -214,3 +215,60 @@ def test_sql_files_found_from_an_installed_wheel(tmp_path):
     assert Path(got["root"]).resolve().is_relative_to(target.resolve())
     assert got["init"] and got["canonical"]
     assert got["migrations"] == [v for v, _ in sqlfiles.migrations()]
+
+
+def _tree_packages() -> set[str]:
+    """Dotted names of every folder of pipeline/ and of sql/ (shipped as pipeline.sql.*)."""
+    def folders(root: Path, prefix: str) -> set[str]:
+        return {".".join((prefix, *d.relative_to(root).parts)) for d in [root, *root.rglob("*")]
+                if d.is_dir() and d.name != "__pycache__"}
+    return folders(REPO / "pipeline", "pipeline") | folders(REPO / "sql", "pipeline.sql")
+
+
+def test_pyproject_packages_list_the_tree():
+    """[tool.setuptools] packages names every folder of the tree, and nothing else (no wheel warnings)."""
+    import tomllib
+    config = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]
+    listed = config["packages"]
+    assert len(listed) == len(set(listed))
+    tree = _tree_packages()
+    assert {"pipeline", "pipeline.estimate", "pipeline.sql", "pipeline.sql.store.schema"} <= tree
+    assert sorted(tree - set(listed)) == []          # a folder the list lacks
+    assert sorted(set(listed) - tree) == []          # a listed package that does not exist
+    assert config["package-dir"] == {"pipeline.sql": "sql"}
+    # Code folders are regular packages; SQL folders are data only.
+    for name in tree:
+        folder = REPO / "sql" / Path(*name.split(".")[2:]) if name.startswith("pipeline.sql") \
+            else REPO / Path(*name.split("."))
+        assert (folder / "__init__.py").is_file() != name.startswith("pipeline.sql"), name
+
+
+# What `radalign --help`, `sql`, `ingest`, `history`, `export` and `run` import before any work.
+START_UP = [("cli", ["pipeline.cli"]),
+            ("sql", ["pipeline.store.query"]),
+            ("ingest", ["pipeline.store.ingest", "pipeline.store.sites", "pipeline.asterix"]),
+            ("history/export", ["pipeline.jobs.history", "pipeline.jobs.export"]),
+            ("run", ["pipeline.jobs.workflow", "pipeline.progress", "pipeline.results"])]
+HEAVY = ["scipy.stats", "matplotlib", "duckdb"]
+
+
+def test_start_up_does_not_import_scipy_stats_or_matplotlib(tmp_path):
+    """scipy.stats (~1 s) and matplotlib are imported only where used (the report's figures),
+    DuckDB (~0.6 s) not before a command that opens the store."""
+    probe = textwrap.dedent(f"""
+        import importlib, json, sys
+        found = {{}}
+        for command, modules in {START_UP!r}:
+            for m in modules:
+                importlib.import_module(m)
+            found[command] = [h for h in {HEAVY!r} if h in sys.modules]
+        importlib.import_module("pipeline.report.figures")
+        found["report"] = [h for h in {HEAVY!r} if h in sys.modules]
+        print(json.dumps(found))
+    """)
+    run = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    found = json.loads(run.stdout.strip().splitlines()[-1])
+    assert found == {"cli": [], "sql": ["duckdb"], "ingest": ["duckdb"], "history/export": ["duckdb"],
+                     "run": ["duckdb"], "report": ["matplotlib", "duckdb"]}
