@@ -72,6 +72,8 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
              seed: int = typer.Option(1, help="Random seed (same seed, same data)."),
              radars: int = typer.Option(12, help="Number of radars."),
              hours: float = typer.Option(1.0, help="Hours of traffic."),
+             zone_km: Optional[float] = typer.Option(None, "--zone-km", help="Diameter of the area the radars "
+                                                     "and traffic cover, km (default 1000)."),
              aircraft: Optional[int] = typer.Option(None, help="Aircraft airborne at any time."),
              outlier_fraction: Optional[float] = typer.Option(None, help="Fraction of gross outlier plots."),
              misassociation_fraction: Optional[float] = typer.Option(
@@ -80,6 +82,11 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
     """Simulate a radar network and its traffic (seeded, deterministic)."""
     from pipeline import sim
     kwargs = {"seed": seed, "n_radars": radars, "hours": hours}
+    if zone_km is not None:
+        if not zone_km > 0:
+            from pipeline.errors import InputError
+            raise InputError(f"--zone-km must be > 0, got {zone_km}")
+        kwargs["zone_km"] = zone_km
     if aircraft is not None:
         kwargs["n_aircraft_concurrent"] = aircraft
     if outlier_fraction is not None:
@@ -162,6 +169,42 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     if outcome.fail_on_alert and outcome.alerts:
         _echo_err(f"Error: {len(outcome.alerts)} alert(s) raised by run {outcome.run_id}")
         raise typer.Exit(1)
+
+
+@app.command()
+@handle_errors
+def backfill(date_from: str = typer.Option(..., "--from", help="First day (UTC), YYYY-MM-DD."),
+             date_to: str = typer.Option(..., "--to", help="Day after the last one (exclusive, as in run)."),
+             plots: str = typer.Option(..., "--plots", help="Glob of the archive's Parquet files, in "
+                                       "date=YYYY-MM-DD folders, e.g. 'archive/date=*/*.parquet'."),
+             sites: Optional[Path] = typer.Option(None, "--sites", help="Radar sites (CSV or Parquet)."),
+             scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler to use, "
+                                                     "tcp://HOST:PORT (default: a local cluster)."),
+             workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes of the local "
+                                                   "cluster (default: one per core)."),
+             force: bool = typer.Option(False, "--force", help="Redo days already backfilled with the "
+                                        "same settings and files."),
+             db: str = DbOption):
+    """One run per day of a date-partitioned Parquet archive, the days computed on Dask.
+
+    Exit 0 when every day succeeded (or was already done), 1 when some day failed.
+    """
+    from pipeline.jobs import backfill as bf
+    from pipeline.progress import terminal_progress
+    from pipeline.store.query import format_rows
+    with terminal_progress() as prog:
+        summary = bf.backfill(db, _parse_day(date_from, "--from"), _parse_day(date_to, "--to"), plots, sites,
+                              scheduler=scheduler, n_workers=workers, force=force, log=prog.log, progress=prog)
+    rows = [(d.day.isoformat(), d.run_id, d.status, d.n_plots, d.message) for d in summary.days]
+    typer.echo(format_rows(["day", "run_id", "status", "n_plots", "message"], rows), nl=False)
+    if not summary.ok:
+        _echo_err(f"Error: {len(summary.failed)} of {len(summary.days)} days failed")
+        raise typer.Exit(1)
+
+
+def _parse_day(text: str, what: str) -> dt.date:
+    from pipeline.jobs.workflow import resolve_date
+    return resolve_date(text, what)
 
 
 @app.command()
