@@ -110,7 +110,7 @@ def start_slow_run(db: Path, tmp_path: Path, *, stage="align", slow_s=60.0, args
 
 def test_query_answered_during_a_run(db, tmp_path):
     before = results_of(db, 1)
-    proc, _ = start_slow_run(db, tmp_path, slow_s=3.0)
+    proc, _ = start_slow_run(db, tmp_path, slow_s=10.0)  # long enough for three CLI calls on a loaded machine
     try:
         t0 = time.monotonic()
         res = cli("sql", "--db", db, "SELECT run_id, status FROM runs ORDER BY run_id", "--format", "csv")
