@@ -1,0 +1,71 @@
+"""Tropospheric range excess on WGS84, against an independent integration along the chord."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import geodesy
+from pipeline.estimate import refraction as rf
+
+SITE = (55.0, 37.0, 200.0)
+
+
+def excess_by_exact_heights(chord_m, azimuth_deg, target_h_m, n0=315.0, h_scale=7350.0):
+    """1e-6 * integral of N along the straight chord, heights from exact WGS84 (20 001 points)."""
+    o = np.array(geodesy.geodetic_to_ecef(*SITE))
+    p = np.array(geodesy.polar_to_ecef(*SITE, chord_m, azimuth_deg, target_h_m))
+    u = np.linspace(0.0, 1.0, 20001)
+    pts = o[:, None] * (1.0 - u) + p[:, None] * u
+    h = geodesy.ecef_to_geodetic(*pts)[2]
+    return 1e-6 * n0 * chord_m * np.trapezoid(np.exp(-h / h_scale), u)
+
+
+CASES = [(20e3, 30.0, 10000.0), (100e3, 0.0, 10000.0), (200e3, 120.0, 8000.0),
+         (250e3, 90.0, 9000.0), (300e3, 45.0, 11000.0), (300e3, 200.0, 3000.0)]
+
+
+@pytest.mark.parametrize("chord, az, h", CASES)
+def test_excess_matches_independent_wgs84_integration(chord, az, h):
+    model = rf.slant_excess_m(chord, SITE[2], h, rf.euler_radius_m(SITE[0], az))
+    assert model == pytest.approx(excess_by_exact_heights(chord, az, h), abs=0.005)
+
+
+def test_excess_sizes():
+    steep = rf.slant_excess_m(12e3, 200.0, 10000.0, 6.38e6)      # ~56 deg up
+    assert 2.0 < steep < 5.0                                     # a few metres
+    low = rf.slant_excess_m(np.array([200e3, 250e3, 300e3]), 200.0, np.array([6000.0, 9000.0, 11000.0]),
+                            rf.euler_radius_m(SITE[0], 0.0))
+    assert np.all((low > 30.0) & (low < 70.0))
+    # Proportional to N0; zero refractivity, no excess.
+    assert rf.slant_excess_m(250e3, 200.0, 9000.0, 6.38e6, n0=330.0) == pytest.approx(
+        rf.slant_excess_m(250e3, 200.0, 9000.0, 6.38e6) * 330.0 / 315.0, rel=1e-12)
+
+
+def test_straight_up_is_analytic():
+    # Vertical from h0 to h1: integral = N0 H (exp(-h0/H) - exp(-h1/H)).
+    h0, h1, H = 100.0, 10100.0, 7350.0
+    expected = 1e-6 * 315.0 * H * (np.exp(-h0 / H) - np.exp(-h1 / H))
+    assert rf.slant_excess_m(h1 - h0, h0, h1, 6.37e6) == pytest.approx(expected, rel=1e-9)
+
+
+def test_inverse_round_trip_below_a_millimetre():
+    rng = np.random.default_rng(3)
+    chord = rng.uniform(5e3, 400e3, 5000)
+    h1 = rng.uniform(300.0, 12500.0, 5000)
+    radius = rf.euler_radius_m(SITE[0], rng.uniform(0.0, 360.0, 5000))
+    ok = np.abs(h1 - SITE[2]) < chord
+    chord, h1, radius = chord[ok], h1[ok], radius[ok]
+    slant = chord + rf.slant_excess_m(chord, SITE[2], h1, radius)
+    back = rf.chord_from_slant_m(slant, SITE[2], h1, radius)
+    assert np.max(np.abs(back - chord)) < 1e-3
+
+
+def test_refraction_on_site_frames_round_trip():
+    frames = geodesy.SiteFrames([55.0, 56.0], [37.0, 39.0], [200.0, 80.0])
+    model = rf.Refraction()
+    idx = np.array([0, 1, 1])
+    chord, az, h = np.array([150e3, 280e3, 60e3]), np.array([10.0, 250.0, 90.0]), np.array([9e3, 11e3, 4e3])
+    slant = model.slant_m(frames, idx, chord, az, h)
+    assert np.all(slant - chord > 5.0)
+    np.testing.assert_allclose(model.chord_m(frames, idx, slant, az, h), chord, atol=1e-3)
+    assert np.all(rf.Refraction(n0=0.0).chord_m(frames, idx, slant, az, h) == slant)
