@@ -61,10 +61,25 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
              outlier_fraction: Optional[float] = typer.Option(None, help="Fraction of gross outlier plots."),
              misassociation_fraction: Optional[float] = typer.Option(
                  None, help="Fraction of plots carrying another aircraft's id."),
+             realistic: bool = typer.Option(False, "--realistic", help=(
+                 "Every real-world effect: pressure altitude in a warm, high-QNH atmosphere with "
+                 "gradients, refraction, transponder delays (each option below overrides).")),
+             pressure_altitude: Optional[bool] = typer.Option(
+                 None, "--pressure-altitude/--geometric-altitude",
+                 help="Plots carry pressure_altitude_ft (altitude_m NULL) instead of the height."),
+             qnh_hpa: Optional[float] = typer.Option(None, help="Sea-level pressure of the atmosphere, hPa."),
+             isa_deviation_k: Optional[float] = typer.Option(None, help="Temperature deviation from ISA, K."),
+             refraction_n0: Optional[float] = typer.Option(
+                 None, help="Surface refractivity, N-units (0: straight rays; --realistic: 315)."),
+             transponder_sigma_m: Optional[float] = typer.Option(
+                 None, help="Per-aircraft transponder range offset sigma, m (clipped to +-75 m)."),
              db: str = DbOption):
     """Simulate a radar network and its traffic (seeded, deterministic)."""
     from pipeline import sim
-    kwargs = {"seed": seed, "n_radars": radars, "hours": hours}
+    kwargs = {"seed": seed, "n_radars": radars, "hours": hours, "realistic": realistic,
+              "pressure_altitude": pressure_altitude, "refraction_n0": refraction_n0,
+              "transponder_delay_sigma_m": transponder_sigma_m}
+    kwargs["atmosphere"] = sim.atmosphere_of(realistic, qnh_hpa=qnh_hpa, isa_deviation_k=isa_deviation_k)
     if aircraft is not None:
         kwargs["n_aircraft_concurrent"] = aircraft
     if outlier_fraction is not None:

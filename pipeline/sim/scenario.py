@@ -24,6 +24,18 @@ Measurement model per radar (signs as in the contract, bias = measured - true):
   altitude with :func:`pipeline.geodesy.polar_to_geodetic`, as a radar
   processor would.
 
+Real-world effects (``ScenarioConfig``; off by default):
+
+* ``pressure_altitude``: the plot carries ``pressure_altitude_ft``, what the
+  aircraft's altimeter reports at its true height in the scenario's atmosphere
+  (:class:`pipeline.estimate.heights.HeightModel`), quantised, and a NULL
+  ``altitude_m``; lat/lon are placed with FL x 100 ft taken as height, as a
+  processor without a height model does;
+* refraction: ``range_true`` above is the straight chord plus the tropospheric
+  excess (:mod:`pipeline.estimate.refraction`, ``refraction_n0``);
+* transponder: each aircraft's reply-delay error adds its range offset
+  c * (delay - 3 us) / 2 to every radar's range of it (before gain, bias, noise).
+
 Plots are generated in chunks of true time (``chunk_s``), so a 24-hour run is
 written in bounded memory by :func:`write_scenario`.
 """
@@ -38,7 +50,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import geodesy
-from pipeline.sim.config import SAC, ScenarioConfig, _STREAM_PLOTS, _STREAM_TRAFFIC, _rng
+from pipeline.estimate.heights import HeightModel
+from pipeline.estimate.refraction import Refraction
+from pipeline.sim.config import (FT_M, SAC, ScenarioConfig, _STREAM_AIRCRAFT, _STREAM_PLOTS,
+                                 _STREAM_TRAFFIC, _rng)
 from pipeline.sim.radars import make_radars
 from pipeline.sim.traffic import Traffic, _wrap180
 
@@ -55,7 +70,9 @@ TRUTH_SCHEMA = pa.schema([
     ("true_height_m", pa.float64()), ("true_range_m", pa.float64()),
     ("true_azimuth_deg", pa.float64()), ("true_elevation_deg", pa.float64()),
     ("is_outlier", pa.bool_()), ("is_misassociated", pa.bool_()),
+    ("true_range_excess_m", pa.float64()), ("true_transponder_offset_m", pa.float64()),
 ])
+PRESSURE_FIELD = pa.field("pressure_altitude_ft", pa.float64())
 
 
 class Scenario:
@@ -69,10 +86,37 @@ class Scenario:
                                centre_lat_deg=config.centre_lat_deg,
                                centre_lon_deg=config.centre_lon_deg,
                                zone_radius_m=0.5 * config.zone_km * 1e3)
+        self.height_model = HeightModel(**(config.atmosphere or {}), ref_lat_deg=config.centre_lat_deg,
+                                        ref_lon_deg=config.centre_lon_deg, ref_time_s=0.0)
+        self.refraction = Refraction(config.refraction_n0, config.refraction_scale_height_m)
+        self.transponder_offset_m = self._transponder_offsets()
         self.counts: dict[str, int] | None = None
         self._plots: pa.Table | None = None
         self._chunk_rows: list[int] | None = None
         self._plots_path: Path | None = None
+
+    def _transponder_offsets(self) -> np.ndarray:
+        """Per flight: range offset (m) of its reply-delay error, clipped to the tolerance."""
+        c = self.config
+        draw = _rng(c.seed, _STREAM_AIRCRAFT).standard_normal(self.traffic.n_flights)
+        lim = c.max_transponder_offset_m
+        return np.clip(draw * c.transponder_delay_sigma_m, -lim, lim)
+
+    @property
+    def effects(self) -> dict:
+        """True parameters of the real-world effects (for truth.json)."""
+        c = self.config
+        off = self.transponder_offset_m
+        return {
+            "pressure_altitude": c.pressure_altitude,
+            "atmosphere": self.height_model.to_dict() | {"ref_time": "start_time"},
+            "refraction": {"n0": c.refraction_n0, "scale_height_m": c.refraction_scale_height_m},
+            "transponder": {"sigma_m": c.transponder_delay_sigma_m,
+                            "max_offset_m": c.max_transponder_offset_m,
+                            "range_offset_m": ({a: float(o) for a, o in
+                                                zip(self.traffic.aircraft_ids.tolist(), off)}
+                                               if c.transponder_delay_sigma_m > 0 else {})},
+        }
 
     @property
     def plots(self) -> pa.Table:
@@ -119,15 +163,19 @@ class Scenario:
                 "time": "time stamp = true time + time_offset_s; position at the true time",
                 "scan": "beam azimuth at true time t (s since start_time) = "
                         "360 * (t - scan_phase_s) / scan_period_s mod 360",
-                "altitude": "altitude_m = true ellipsoidal height rounded to altitude_quantum_m",
+                "altitude": "altitude_m = true ellipsoidal height rounded to altitude_quantum_m; with "
+                            "pressure_altitude: pressure_altitude_ft = the atmosphere's pressure altitude "
+                            "of the true height, rounded to altitude_quantum_m, and altitude_m NULL",
+                "refraction": "range_true = chord + 1e-6 * integral of N0 exp(-z/H) along the chord",
+                "transponder": "range_true += the aircraft's transponder range_offset_m (c*(delay-3us)/2)",
             },
+            "effects": self.effects,
             "radars": [asdict(r) for r in self.radars],
         }
 
     def _schema(self) -> pa.Schema:
-        if self.config.truth_columns:
-            return pa.schema(list(PLOT_SCHEMA) + list(TRUTH_SCHEMA))
-        return PLOT_SCHEMA
+        base = list(PLOT_SCHEMA) + ([PRESSURE_FIELD] if self.config.pressure_altitude else [])
+        return pa.schema(base + (list(TRUTH_SCHEMA) if self.config.truth_columns else []))
 
     def iter_plot_chunks(self) -> Iterator[pa.Table]:
         """Plots as tables in time order, one per chunk of true time (bounded memory).
@@ -164,10 +212,14 @@ class Scenario:
         data = [text(c["radar"], radar_ids), text(c["label"], aircraft_ids),
                 pa.array(c["time_us"], ts), c["range_m"], c["azimuth_deg"],
                 c["altitude_m"], c["lat_deg"], c["lon_deg"]]
+        if self.config.pressure_altitude:
+            data[5] = pa.nulls(len(c["altitude_m"]), pa.float64())
+            data.append(c["pressure_altitude_ft"])
         if self.config.truth_columns:
             data += [pa.array(c["true_us"], ts), text(c["flight"], aircraft_ids),
                      c["true_lat"], c["true_lon"], c["true_h"], c["true_range"],
-                     c["true_az"], c["true_el"], c["outlier"], c["misassociated"]]
+                     c["true_az"], c["true_el"], c["outlier"], c["misassociated"],
+                     c["excess"], c["transponder"]]
         return pa.Table.from_arrays(data, schema=self._schema())
 
 
@@ -222,15 +274,16 @@ def _measure_chunk(sc: Scenario, chunk, rng: np.random.Generator, start_us: int)
                                                   rng.uniform(0.5, 2.0, n))
     noise_r += np.where(outlier & in_range, gross, 0.0)
     noise_a += np.where(outlier & ~in_range, gross, 0.0)
-    range_m = p["true_range"] * (1.0 + par("range_gain")) + par("range_bias_m") + noise_r
+    flight = chunk.cols[p["j"]]
+    excess, transponder = _propagation(sc, p, flight)
+    range_m = ((p["true_range"] + excess + transponder) * (1.0 + par("range_gain"))
+               + par("range_bias_m") + noise_r)
     az_m = np.mod(p["true_az"] + par("azimuth_bias_deg") + noise_a, 360.0)
     az_m = np.where(az_m >= 360.0, 0.0, az_m)
-    q = cfg.altitude_quantum_m
-    alt_m = np.round(p["true_h"] / q) * q if q > 0 else p["true_h"].copy()
+    alt_m, pressure_ft = _reported_altitude(sc, p)
     lat_m, lon_m, _ = geodesy.polar_to_geodetic(par("lat_deg"), par("lon_deg"), par("height_m"),
                                                 range_m, az_m, alt_m)
     # Misassociation: the label of another aircraft airborne at that moment.
-    flight = chunk.cols[p["j"]]
     mis = rng.random(n) < cfg.misassociation_fraction
     label = flight.copy()
     if mis.any():
@@ -248,7 +301,37 @@ def _measure_chunk(sc: Scenario, chunk, rng: np.random.Generator, start_us: int)
                 true_us=to_us(p["t"]), range_m=range_m, azimuth_deg=az_m, altitude_m=alt_m,
                 lat_deg=lat_m, lon_deg=lon_m, true_lat=p["true_lat"], true_lon=p["true_lon"],
                 true_h=p["true_h"], true_range=p["true_range"], true_az=p["true_az"],
-                true_el=p["true_el"], outlier=outlier, misassociated=mis)
+                true_el=p["true_el"], outlier=outlier, misassociated=mis,
+                pressure_altitude_ft=pressure_ft, excess=excess, transponder=transponder)
+
+
+def _propagation(sc: Scenario, p: dict, flight: np.ndarray):
+    """Per plot: tropospheric range excess (m) and the aircraft's transponder offset (m)."""
+    if sc.config.refraction_n0 > 0:
+        frames = geodesy.SiteFrames([r.lat_deg for r in sc.radars], [r.lon_deg for r in sc.radars],
+                                    [r.height_m for r in sc.radars])
+        excess = sc.refraction.slant_m(frames, p["radar"], p["true_range"], p["true_az"],
+                                       p["true_h"]) - p["true_range"]
+    else:
+        excess = np.zeros(len(p["t"]))
+    return excess, sc.transponder_offset_m[flight]
+
+
+def _reported_altitude(sc: Scenario, p: dict):
+    """(altitude_m used to place lat/lon, pressure_altitude_ft or NaN), both quantised.
+
+    With pressure altitude, a processor without a height model places the plot
+    with FL x 100 ft as height; that is what lat/lon then carry.
+    """
+    q = sc.config.altitude_quantum_m
+    rnd = (lambda v: np.round(v / q) * q) if q > 0 else (lambda v: v.copy())
+    if not sc.config.pressure_altitude:
+        return rnd(p["true_h"]), np.full(len(p["t"]), np.nan)
+    ft = sc.height_model.pressure_altitude_ft(p["true_h"], p["true_lat"], p["true_lon"], p["t"])
+    if q > 0:                 # whole feet (25 ft for Mode S, 100 ft for Mode C)
+        q_ft = round(q / FT_M, 6)
+        ft = np.round(ft / q_ft) * q_ft
+    return ft * FT_M, ft
 
 
 def simulate_scenario(config: ScenarioConfig) -> Scenario:
