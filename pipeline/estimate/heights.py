@@ -83,6 +83,16 @@ class HeightModel:
         return atmosphere.height_to_pressure_altitude_ft(height_m, qnh, dt_k, self.geoid_offset_m)
 
 
+def register_sql(con) -> None:
+    """Define the temp macro ``pressure_height_m`` (``sql/estimate/heights/macro.sql``) on ``con``.
+
+    The uniform model in SQL, so the run's plot query places pressure-only plots
+    in the scan itself (a Python UDF costs ten times the alignment).
+    """
+    from pipeline.store import sqlfiles
+    con.execute(sqlfiles.load("estimate/heights/macro"))
+
+
 def plot_heights_m(model: HeightModel, altitude_m, pressure_altitude_ft, lat_deg=None,
                    lon_deg=None, time_s=None):
     """Heights used to place plots: ``altitude_m`` where given, else the model's height.

@@ -98,3 +98,16 @@ def test_plot_heights_bypass_given_geometric_heights():
     out = plot_heights_m(m, alt, np.array([0.0, 35000.0, 0.0]))
     assert out[0] == 5000.0 and out[2] == 7000.0
     assert out[1] == pytest.approx(atm.pressure_altitude_to_height_m(35000.0, isa_deviation_k=10.0))
+
+
+def test_sql_macro_equals_the_python():
+    import duckdb
+    from pipeline.estimate.heights import register_sql
+    con = duckdb.connect()
+    register_sql(con)
+    ft = np.linspace(-1000.0, 47000.0, 97)
+    for qnh, dt_k, geoid in ((1013.25, 0.0, 0.0), (1031.0, 14.0, 22.0), (985.0, -15.0, -8.0)):
+        got = np.array([r[0] for r in con.execute(
+            "SELECT pressure_height_m(ft, ?, ?, ?) FROM unnest(?::DOUBLE[]) t(ft)",
+            [qnh, dt_k, geoid, ft.tolist()]).fetchall()])
+        np.testing.assert_allclose(got, atm.pressure_altitude_to_height_m(ft, qnh, dt_k, geoid), atol=1e-6)

@@ -1,0 +1,23 @@
+-- Produces: the temp macro pressure_height_m(pressure_altitude_ft, qnh_hpa,
+-- isa_deviation_k, geoid_offset_m): the WGS84 ellipsoidal height (m) of an
+-- aircraft reporting that pressure altitude in a uniform atmosphere, exactly
+-- pipeline.estimate.atmosphere.pressure_altitude_to_height_m (ICAO Doc 7488:
+-- ISA pressure of the pressure level, its geopotential height with QNH and
+-- dT, tropopause at 11 km geopotential, geometric height with r0 = 6356766 m,
+-- plus the geoid offset).  Constants: T0 288.15 K, L 0.0065 K/m,
+-- g0/(R L) = 9.80665 / (287.05287 * 0.0065), p11 = 226.32 hPa (derived), R
+-- 287.05287 J/(kg K).  A test holds it equal to the Python to 1e-6 m.
+CREATE OR REPLACE TEMP MACRO isa_pressure_hpa(ft) AS
+    CASE WHEN ft * 0.3048 <= 11000.0
+         THEN 1013.25 * pow(1.0 - 0.0065 * ft * 0.3048 / 288.15, 9.80665 / (287.05287 * 0.0065))
+         ELSE 1013.25 * pow(216.65 / 288.15, 9.80665 / (287.05287 * 0.0065))
+              * exp(-9.80665 * (ft * 0.3048 - 11000.0) / (287.05287 * 216.65)) END;
+CREATE OR REPLACE TEMP MACRO level_geopotential_m(p, qnh, t_sea) AS
+    CASE WHEN p >= qnh * pow(1.0 - 0.0065 * 11000.0 / t_sea, 9.80665 / (287.05287 * 0.0065))
+         THEN t_sea / 0.0065 * (1.0 - pow(p / qnh, 287.05287 * 0.0065 / 9.80665))
+         ELSE 11000.0 + 287.05287 * (t_sea - 0.0065 * 11000.0) / 9.80665
+              * ln(qnh * pow(1.0 - 0.0065 * 11000.0 / t_sea, 9.80665 / (287.05287 * 0.0065)) / p) END;
+CREATE OR REPLACE TEMP MACRO pressure_height_m(ft, qnh_hpa, isa_deviation_k, geoid_offset_m) AS
+    6356766.0 * level_geopotential_m(isa_pressure_hpa(ft), qnh_hpa, 288.15 + isa_deviation_k)
+    / (6356766.0 - level_geopotential_m(isa_pressure_hpa(ft), qnh_hpa, 288.15 + isa_deviation_k))
+    + geoid_offset_m;
