@@ -12,6 +12,7 @@ from pipeline import run as run_mod
 from pipeline import sim as simulate
 from pipeline.store.query import format_rows
 from pipeline.settings import RunSettings
+from pipeline.estimate import measurement
 
 
 def compare_with_truth(output, truth: dict) -> tuple[list[str], list[tuple], dict]:
@@ -60,8 +61,9 @@ def run_demo(outdir: Path, *, seed: int = 1, log: Callable[[str], None] = print)
     simulate.simulate(outdir / "sim", seed=seed)
     summary = ingest.ingest(db, [str(outdir / "sim" / "plots.parquet")], outdir / "sim" / "sites.csv")
     log(f"ingested {summary.rows_stored} plots ({summary.rows_rejected} rejected)")
-    result = run_mod.run(db, RunSettings(), log=log)
     truth = json.loads((outdir / "sim" / "truth.json").read_text())
+    # The paper's world has straight rays: the run is told so (known refractivity 0).
+    result = run_mod.run(db, measurement.known_from_truth(truth, RunSettings()), log=log)
     cols, rows, rms = compare_with_truth(result.output, truth)
     text = format_rows(cols, rows)
     text += (f"RMS error over estimable radars: azimuth {rms['azimuth_deg']:.5f} deg, "

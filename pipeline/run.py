@@ -21,7 +21,7 @@ from pipeline.estimate import align as align_mod
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import timing
+from pipeline.estimate import measurement, timing
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
 from pipeline.settings import RunSettings
@@ -188,7 +188,7 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
                 sites = load_sites(con)
                 if len(sites) < 2:
                     raise InputError("fewer than two radar sites are stored")
-                network = Network(sites)
+                network = Network(sites, refraction=measurement.refraction_of(settings))
                 output = calibrate(con, network, settings, log, progress)
         finally:
             con.close()

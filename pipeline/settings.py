@@ -24,6 +24,12 @@ class RunSettings:
     straightness_p: float = 0.999        # chi-square quantile of the own-line RMS test
     nominal_range_noise_m: float = 60.0  # noise assumed before it is estimated from the data
     nominal_azimuth_noise_deg: float = 0.1
+    # Measurement model (pipeline.estimate.heights, .refraction): known values
+    qnh_hpa: float = 1013.25             # sea-level pressure placing pressure-altitude plots, hPa
+    isa_deviation_k: float = 0.0         # temperature deviation from ISA, K
+    geoid_offset_m: float = 0.0          # geoid undulation (geoid above the WGS84 ellipsoid), m
+    refractivity_n0: float = 315.0       # surface refractivity, N-units (0: straight rays)
+    refractivity_scale_height_m: float = 7350.0
     # Stage 3: biases
     estimator: str = "robust"            # "robust" (weighted, Huber) or "paper" (D^2-weighted, coordinate descent)
     estimate_range_gain: bool = False
@@ -55,6 +61,13 @@ class RunSettings:
             raise InputError(f"min_plots_per_radar must be >= 3, got {self.min_plots_per_radar}")
         if not 0.5 < self.straightness_p < 1:
             raise InputError(f"straightness_p must be in (0.5, 1), got {self.straightness_p}")
+        if not 800.0 <= self.qnh_hpa <= 1100.0:
+            raise InputError(f"qnh_hpa must be in [800, 1100] hPa, got {self.qnh_hpa}")
+        if not -60.0 <= self.isa_deviation_k <= 60.0:
+            raise InputError(f"isa_deviation_k must be in [-60, 60] K, got {self.isa_deviation_k}")
+        if not 0.0 <= self.refractivity_n0 <= 500.0 or not self.refractivity_scale_height_m > 0:
+            raise InputError(f"refractivity_n0 must be in [0, 500] N-units and the scale height > 0, "
+                             f"got {self.refractivity_n0}, {self.refractivity_scale_height_m}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations}")
         if self.time_from and self.time_to and self.time_from >= self.time_to:

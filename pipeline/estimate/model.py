@@ -3,7 +3,11 @@
 ``azimuth_meas = azimuth_true + azimuth_bias_deg``;
 ``range_meas = range_true * (1 + range_gain) + range_bias_m``.
 Correcting a plot inverts this in the radar's own polar coordinates and
-re-places the plot on WGS84 with its altitude.
+re-places the plot on WGS84 with its altitude.  The range so corrected is the
+radar's slant range of the aircraft: with a ``refraction`` model the
+tropospheric excess is then removed to give the straight chord (so the range
+bias stays the radar's, not the atmosphere's): ``range_meas = (chord +
+excess(chord)) * (1 + range_gain) + range_bias_m``.
 """
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.estimate.refraction import Refraction
 from pipeline.geodesy import SiteFrames
 from pipeline.store.sites import Site
 
@@ -20,6 +25,7 @@ class Network:
     """The radars of a run, indexed 0..R-1 in radar_id order."""
 
     sites: list[Site]
+    refraction: Refraction | None = None       # None: straight rays (slant range = chord)
     frames: SiteFrames = field(init=False)
 
     def __post_init__(self):
@@ -72,5 +78,7 @@ def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, 
     ``relative``: components relative to each plot's radar site.
     """
     rng, az = biases.corrected_polar(idx, range_m, azimuth_deg)
+    if network.refraction is not None:
+        rng = network.refraction.chord_m(network.frames, idx, rng, az, alt_m)
     return network.frames.polar_to_ecef(idx, rng, az, alt_m, iterations=HOT_LOOP_ITERATIONS,
                                         relative=relative)

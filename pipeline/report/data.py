@@ -28,6 +28,7 @@ import numpy as np
 from pipeline import geodesy
 from pipeline.store import sqlfiles
 from pipeline.estimate.model import Biases, Network, corrected_ecef
+from pipeline.estimate.refraction import Refraction
 from pipeline.store.sites import Site
 
 N_SAMPLE_FRAGMENTS = 3
@@ -96,11 +97,13 @@ def _biases(network: Network, radars: list[dict]) -> tuple[Biases, set[str]]:
 
 
 def _enu(network: Network, biases: Biases | None, idx, p: dict):
-    """East, north (m) of plots at their fragment centre; corrected when biases is given."""
-    if biases is None:
-        x, y, z = network.frames.polar_to_ecef(idx, p["range_m"], p["azimuth_deg"], p["altitude_m"])
-    else:
-        x, y, z = corrected_ecef(network, biases, idx, p["range_m"], p["azimuth_deg"], p["altitude_m"])
+    """East, north (m) of plots at their fragment centre; corrected when biases is given.
+
+    Uncorrected plots are placed as the run placed them before any bias: through
+    its measurement model (refraction), with zero biases.
+    """
+    biases = Biases.zeros(len(network)) if biases is None else biases
+    x, y, z = corrected_ecef(network, biases, idx, p["range_m"], p["azimuth_deg"], p["altitude_m"])
     e, n, _ = geodesy.ecef_to_enu(x, y, z, p["centre_lat_deg"], p["centre_lon_deg"], p["centre_h_m"])
     return e, n
 
@@ -224,7 +227,10 @@ def gather(con, run_id: int) -> ReportData:
         centres=columns(con, "fragment_centres", run_id=run_id),
         history=rows(con, "history", run_id=run_id),
     )
-    network = Network(sites)
+    # Place plots as the run did (runs from before refraction was modelled lack the key).
+    n0 = float(settings.get("refractivity_n0", 0.0) or 0.0)
+    network = Network(sites, refraction=Refraction(
+        n0, float(settings.get("refractivity_scale_height_m", 7350.0))) if n0 > 0 else None)
     known = network.index()
     if all(r["radar_id"] in known for r in radars):
         biases, corrected = _biases(network, radars)

@@ -15,6 +15,8 @@ from pipeline.store import db as store
 from pipeline.demo import compare_with_truth
 from pipeline.settings import RunSettings
 
+# The simulated worlds here have straight rays: the run is told so (known refractivity 0).
+
 # The bounds on the default simulated hour (RMS over radars).
 AZ_BOUND_DEG = 0.001
 RANGE_BOUND_M = 3.0
@@ -24,7 +26,7 @@ TIME_BOUND_S = 0.010
 def calibrate(tmp_path, name, plots, sites, settings=None):
     db = tmp_path / f"{name}.duckdb"
     ingest_tables(db, plots, sites, tmp_path / name)
-    res = run_mod.run(db, settings or RunSettings())
+    res = run_mod.run(db, settings or RunSettings(refractivity_n0=0.0))
     return db, res
 
 
@@ -102,7 +104,7 @@ def test_robust_to_outliers_and_misassociation(tmp_path):
 
 def test_paper_estimator_reproduces_paper_accuracy(paper_case, tmp_path):
     _, res = calibrate(tmp_path, "paper", paper_case.plots, paper_case.sites,
-                       RunSettings(estimator="paper"))
+                       RunSettings(refractivity_n0=0.0, estimator="paper"))
     _, _, rms = compare_with_truth(res.output, paper_case.truth)
     # The paper reached 0.01 deg and 30 m with it.
     assert rms["azimuth_deg"] <= 0.01, rms
@@ -143,7 +145,7 @@ def test_radar_with_little_overlap_is_not_estimable(paper_case, tmp_path):
 
 def test_time_reference_gauge(paper_case, paper_run, tmp_path):
     db, base = paper_run
-    res = run_mod.run(db, RunSettings(time_reference="R03"))
+    res = run_mod.run(db, RunSettings(refractivity_n0=0.0, time_reference="R03"))
     t = res.output.timing
     ids = res.output.network.radar_ids
     i = ids.index("R03")
@@ -162,7 +164,7 @@ def test_range_gain_recovered_when_estimated(tmp_path):
     gains = {0: 2e-4, 3: -1.5e-4, 7: 1e-4}          # 60 m, -45 m, 30 m at 300 km
     case = simulate.simulate_scenario(simulate.ScenarioConfig(
         seed=2, biases={i: {"range_gain": g} for i, g in gains.items()}))
-    _, res = calibrate(tmp_path, "gain", case.plots, case.sites, RunSettings(estimate_range_gain=True))
+    _, res = calibrate(tmp_path, "gain", case.plots, case.sites, RunSettings(refractivity_n0=0.0, estimate_range_gain=True))
     out = res.output
     assert out.increment.k == 3 and out.increment.estimable.all()
     truth = {r["radar_id"]: r for r in case.truth["radars"]}
@@ -192,7 +194,7 @@ def test_radar_whose_geometry_is_too_poor_is_not_estimable(paper_case, paper_run
     sig = np.array([inc.sigma(i, 1) for i in range(12)])
     worst = int(np.argmax(sig))
     limit = float(0.99 * sig[worst])
-    res = run_mod.run(db, RunSettings(max_sigma_range_m=limit))
+    res = run_mod.run(db, RunSettings(refractivity_n0=0.0, max_sigma_range_m=limit))
     out = res.output
     est = out.increment.estimable
     assert not est[worst]
