@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -88,7 +89,7 @@ def main() -> None:
     ap.add_argument("--settings", default="straight,model")
     args = ap.parse_args()
     print(f"{'world':24s} {'settings':9s} {'az RMS deg':>10s} {'range RMS m':>11s} "
-          f"{'range err/sig':>13s} {'clock RMS ms':>12s}", flush=True)
+          f"{'range err/sig':>13s} {'clock RMS ms':>12s} {'run s':>7s}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for world in args.worlds.split(","):
             folder = Path(tmp) / world
@@ -99,10 +100,12 @@ def main() -> None:
                 settings = settings_for(name, truth)
                 db = folder / f"{name}.duckdb"
                 ingest.ingest(db, [str(placed_plots(folder, name, settings))], folder / "sites.csv")
+                t0 = time.perf_counter()
                 out = run_mod.run(db, settings).output
+                run_s = time.perf_counter() - t0
                 f = figures(out, truth)
                 print(f"{world:24s} {name:9s} {f['azimuth_deg']:10.5f} {f['range_m']:11.2f} "
-                      f"{f['range_z_rms']:13.2f} {f['time_offset_s'] * 1e3:12.1f}", flush=True)
+                      f"{f['range_z_rms']:13.2f} {f['time_offset_s'] * 1e3:12.1f} {run_s:7.1f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from pipeline.estimate import align as align_mod
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import measurement, timing
+from pipeline.estimate import heights, measurement, timing
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
 from pipeline.settings import RunSettings
@@ -185,6 +185,8 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
                       temp_directory=settings.temp_directory)
         try:
             with interruptible(con):
+                # Pressure-only plots are placed through the run's height model.
+                heights.register_sql(con, measurement.height_model_of(settings))
                 sites = load_sites(con)
                 if len(sites) < 2:
                     raise InputError("fewer than two radar sites are stored")

@@ -83,13 +83,22 @@ class HeightModel:
         return atmosphere.height_to_pressure_altitude_ft(height_m, qnh, dt_k, self.geoid_offset_m)
 
 
-def register_sql(con) -> None:
-    """Define the temp macro ``pressure_height_m`` (``sql/estimate/heights/macro.sql``) on ``con``.
+def register_sql(con, model: HeightModel | None = None) -> None:
+    """Define the height macros (``sql/estimate/heights/``) on ``con`` for a uniform ``model``.
 
-    The uniform model in SQL, so the run's plot query places pressure-only plots
-    in the scan itself (a Python UDF costs ten times the alignment).
+    ``pressure_height_m(ft, qnh, dT, geoid)`` and the temp ``plot_height_m(altitude_m,
+    pressure_altitude_ft)`` that every plot query of the run places plots with:
+    the model in SQL, so pressure-only plots are placed in the scan itself (a
+    Python UDF costs ten times the alignment).  Temp objects: the read-only
+    run connection only; the store's provisional macro is left as it is.
     """
     from pipeline.store import sqlfiles
+    model = model or HeightModel()
+    if not model.is_uniform():
+        raise ValueError("the SQL height model is uniform: gradients and rates need the Python model")
+    con.execute(sqlfiles.load("estimate/heights/params"),
+                {"qnh_hpa": model.qnh_hpa, "isa_deviation_k": model.isa_deviation_k,
+                 "geoid_offset_m": model.geoid_offset_m})
     con.execute(sqlfiles.load("estimate/heights/macro"))
 
 

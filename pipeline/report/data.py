@@ -28,6 +28,8 @@ import numpy as np
 from pipeline import geodesy
 from pipeline.store import sqlfiles
 from pipeline.estimate.model import Biases, Network, corrected_ecef
+from pipeline.estimate import heights
+from pipeline.estimate.heights import HeightModel
 from pipeline.estimate.refraction import Refraction
 from pipeline.store.sites import Site
 
@@ -227,7 +229,11 @@ def gather(con, run_id: int) -> ReportData:
         centres=columns(con, "fragment_centres", run_id=run_id),
         history=rows(con, "history", run_id=run_id),
     )
-    # Place plots as the run did (runs from before refraction was modelled lack the key).
+    # Place plots as the run did (runs from before refraction was modelled lack the keys).
+    heights.register_sql(con, HeightModel(
+        qnh_hpa=float(settings.get("qnh_hpa", 1013.25)),
+        isa_deviation_k=float(settings.get("isa_deviation_k", 0.0)),
+        geoid_offset_m=float(settings.get("geoid_offset_m", 0.0))))
     n0 = float(settings.get("refractivity_n0", 0.0) or 0.0)
     network = Network(sites, refraction=Refraction(
         n0, float(settings.get("refractivity_scale_height_m", 7350.0))) if n0 > 0 else None)

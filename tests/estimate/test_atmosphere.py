@@ -111,3 +111,23 @@ def test_sql_macro_equals_the_python():
             "SELECT pressure_height_m(ft, ?, ?, ?) FROM unnest(?::DOUBLE[]) t(ft)",
             [qnh, dt_k, geoid, ft.tolist()]).fetchall()])
         np.testing.assert_allclose(got, atm.pressure_altitude_to_height_m(ft, qnh, dt_k, geoid), atol=1e-6)
+
+
+def test_run_macro_replaces_the_stores_provisional_height(tmp_path):
+    import duckdb
+    from pipeline.estimate.heights import register_sql
+    db = tmp_path / "s.duckdb"
+    con = duckdb.connect(str(db))
+    con.execute("CREATE TABLE plots AS SELECT * FROM (VALUES (NULL::DOUBLE, 35000.0), (5000.0, 10000.0)) "
+                "t(altitude_m, pressure_altitude_ft)")
+    # The store's provisional macro (schema 2): FL x 100 ft taken as height.
+    con.execute("CREATE MACRO plot_height_m(altitude_m, pressure_altitude_ft) AS "
+                "coalesce(altitude_m, pressure_altitude_ft * 0.3048)")
+    con.close()
+    con = duckdb.connect(str(db), read_only=True)
+    register_sql(con, HeightModel(qnh_hpa=1023.0, isa_deviation_k=10.0, geoid_offset_m=15.0))
+    got = [r[0] for r in con.execute("SELECT plot_height_m(altitude_m, pressure_altitude_ft) FROM plots").fetchall()]
+    assert got[0] == pytest.approx(atm.pressure_altitude_to_height_m(35000.0, 1023.0, 10.0, 15.0), abs=1e-6)
+    assert got[1] == 5000.0                                   # a geometric height bypasses the model
+    with pytest.raises(ValueError):
+        register_sql(con, HeightModel(qnh_rate_hpa_per_h=1.0))

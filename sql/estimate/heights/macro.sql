@@ -21,3 +21,12 @@ CREATE OR REPLACE TEMP MACRO pressure_height_m(ft, qnh_hpa, isa_deviation_k, geo
     6356766.0 * level_geopotential_m(isa_pressure_hpa(ft), qnh_hpa, 288.15 + isa_deviation_k)
     / (6356766.0 - level_geopotential_m(isa_pressure_hpa(ft), qnh_hpa, 288.15 + isa_deviation_k))
     + geoid_offset_m;
+-- The run's height of a plot: its geometric height when given, else the height
+-- model's (uniform: the one row of the temp table height_model_params, made
+-- by estimate/heights/params).  On the run's connection this temp macro takes
+-- the place of the store's provisional plot_height_m (FL x 100 ft as height).
+CREATE OR REPLACE TEMP MACRO plot_height_m(altitude_m, pressure_altitude_ft) AS
+    coalesce(altitude_m, pressure_height_m(CAST(pressure_altitude_ft AS DOUBLE),
+                                           (SELECT qnh_hpa FROM height_model_params),
+                                           (SELECT isa_deviation_k FROM height_model_params),
+                                           (SELECT geoid_offset_m FROM height_model_params)));
