@@ -173,6 +173,23 @@ def iteration_table(run_id: int, out: RunOutput) -> pa.Table:
     })
 
 
+def height_model_table(run_id: int, out: RunOutput) -> pa.Table:
+    """The measurement model that placed the plots, one row per parameter (all known values)."""
+    net = out.network
+    hm, refr = getattr(net, "height_model", None), getattr(net, "refraction", None)
+    rows = []
+    if hm is not None:
+        rows += [("qnh_hpa", hm.qnh_hpa, "hPa"), ("isa_deviation_k", hm.isa_deviation_k, "K"),
+                 ("geoid_offset_m", hm.geoid_offset_m, "m")]
+    rows += [("refractivity_n0", refr.n0 if refr else 0.0, "N-units"),
+             ("refractivity_scale_height_m", refr.scale_height_m if refr else None, "m")]
+    return pa.table({
+        "run_id": pa.array([run_id] * len(rows), pa.int32()),
+        "parameter": [r[0] for r in rows], "value": pa.array([r[1] for r in rows], pa.float64()),
+        "sigma": pa.nulls(len(rows), pa.float64()), "unit": [r[2] for r in rows],
+        "source": ["setting"] * len(rows)})
+
+
 def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -> None:
     """Insert every result table of the run (the caller holds the transaction)."""
     frag, fr, pairs = fragment_tables(run_id, out)
@@ -180,7 +197,8 @@ def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -
     for name, table in (("radar_bias", bias_table(run_id, out)), ("radar_noise", noise_table(run_id, out)),
                         ("radar_time_offset", radar_t), ("pair_time_offset", pair_t),
                         ("fragment", frag), ("fragment_radar", fr), ("alignment_pair", pairs),
-                        ("run_iterations", iteration_table(run_id, out))):
+                        ("run_iterations", iteration_table(run_id, out)),
+                        ("height_model", height_model_table(run_id, out))):
         con.register("result_rows", table)
         try:
             # Table names come from the fixed list above, never from input.

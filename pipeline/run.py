@@ -186,11 +186,13 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
         try:
             with interruptible(con):
                 # Pressure-only plots are placed through the run's height model.
-                heights.register_sql(con, measurement.height_model_of(settings))
+                height_model = measurement.height_model_of(settings)
+                heights.register_sql(con, height_model)
                 sites = load_sites(con)
                 if len(sites) < 2:
                     raise InputError("fewer than two radar sites are stored")
-                network = Network(sites, refraction=measurement.refraction_of(settings))
+                network = Network(sites, refraction=measurement.refraction_of(settings),
+                                  height_model=height_model)
                 output = calibrate(con, network, settings, log, progress)
         finally:
             con.close()

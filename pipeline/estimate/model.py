@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.estimate.heights import HeightModel
 from pipeline.estimate.refraction import Refraction
 from pipeline.geodesy import SiteFrames
 from pipeline.store.sites import Site
@@ -26,6 +27,7 @@ class Network:
 
     sites: list[Site]
     refraction: Refraction | None = None       # None: straight rays (slant range = chord)
+    height_model: HeightModel | None = None    # places pressure-only plots (in SQL: plot_height_m)
     frames: SiteFrames = field(init=False)
 
     def __post_init__(self):

@@ -19,7 +19,7 @@ import duckdb
 from pipeline.store import DEFAULT_DB, sqlfiles
 from pipeline.errors import InputError, StoreBusyError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 5
 
 
 def utcnow() -> dt.datetime:
