@@ -92,7 +92,8 @@ def runs(scenario, tmp_path_factory):
     pq.write_table(scenario.plots, parquet)
     db_pq = tmp / "parquet.duckdb"
     ingest.ingest(db_pq, [str(parquet)], sites_csv)
-    run_pq = run.run(db_pq, RunSettings())
+    # The simulated world has straight rays: the run is told so (known refractivity 0).
+    run_pq = run.run(db_pq, RunSettings(refractivity_n0=0.0))
 
     pcaps, raw = _write_recordings(scenario, tmp)
     db_ast = tmp / "asterix.duckdb"
@@ -100,7 +101,7 @@ def runs(scenario, tmp_path_factory):
     summaries = [ingest.ingest(db_ast, pcaps, sites_csv)]
     for date, paths in sorted(raw.items()):
         summaries.append(ingest.ingest(db_ast, paths, None, date=date))
-    run_ast = run.run(db_ast, RunSettings())
+    run_ast = run.run(db_ast, RunSettings(refractivity_n0=0.0))
     return SimpleNamespace(db_pq=db_pq, db_ast=db_ast, run_pq=run_pq, run_ast=run_ast, summaries=summaries,
                            raw_dates=sorted(raw))
 
