@@ -6,7 +6,7 @@ back as the terminal summary.  Column meanings are those of
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import duckdb
 import numpy as np
@@ -30,6 +30,7 @@ class RunOutput:
     iterations: list[dict]
     converged: bool
     raw_y: np.ndarray | None = None   # (G,) cross-track coordinates on the uncorrected plots
+    warnings: list[str] = field(default_factory=list)   # what the run did otherwise than asked (runs.warnings)
 
 
 def _none_if_nan(values):
@@ -170,6 +171,8 @@ def iteration_table(run_id: int, out: RunOutput) -> pa.Table:
         "max_range_step_m": pa.array([i["max_range_step_m"] for i in its], pa.float64()),
         "fragments_used": pa.array([i["fragments_used"] for i in its], pa.int64()),
         "fragment_radars_used": pa.array([i["fragment_radars_used"] for i in its], pa.int64()),
+        "groups_not_finite": pa.array([i.get("groups_not_finite", 0) for i in its], pa.int64()),
+        "damped_steps": pa.array([i.get("damped_steps", 0) for i in its], pa.int64()),
     })
 
 

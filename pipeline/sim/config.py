@@ -26,7 +26,8 @@ REALISTIC_ATMOSPHERE = {
     "qnh_gradient_east_hpa_per_100km": 0.8, "qnh_gradient_north_hpa_per_100km": -0.5,
     "qnh_rate_hpa_per_h": -0.6, "isa_deviation_gradient_east_k_per_100km": -0.4,
     "isa_deviation_gradient_north_k_per_100km": 0.6, "isa_deviation_rate_k_per_h": 0.5}
-REALISTIC = {"pressure_altitude": True, "refraction_n0": 315.0, "transponder_delay_sigma_m": 25.0}
+REALISTIC = {"pressure_altitude": True, "refraction_n0": 315.0, "transponder_delay_sigma_m": 25.0,
+             "speed_change_fraction": 0.04}
 
 @dataclass
 class ScenarioConfig:
@@ -51,6 +52,9 @@ class ScenarioConfig:
     excess; ``transponder_delay_sigma_m``: each aircraft's reply-delay error as
     a range offset c*d/2, Gaussian with this sigma, clipped to the +-0.5 us
     tolerance (+-75 m), the same for every radar.
+    ``speed_change_fraction`` (e.g. 0.04): each aircraft's ground speed varies
+    about its nominal speed by a seeded amplitude up to that fraction, with a
+    period of 2-10 min (:mod:`pipeline.sim.traffic`); 0 keeps speeds constant.
     """
 
     seed: int = 1
@@ -71,6 +75,7 @@ class ScenarioConfig:
     horizon_elevation_deg: float = 0.0
     cone_of_silence_deg: float = 40.0
     truth_columns: bool = False
+    speed_change_fraction: float | None = None   # >0: speeds vary by up to +- this fraction (off: 0; realistic: 0.04)
     chunk_s: int = 600                   # true-time seconds per generated chunk (memory bound)
     realistic: bool = False
     pressure_altitude: bool | None = None

@@ -91,6 +91,7 @@ def test_cli_realistic_switch_and_single_options(tmp_path):
     eff = truth["effects"]
     assert eff["pressure_altitude"] and eff["refraction"]["n0"] == 315.0
     assert eff["transponder"]["sigma_m"] == 25.0 and eff["atmosphere"]["isa_deviation_k"] == 10.0
+    assert truth["speed_change_fraction"] == 0.04
     assert "pressure_altitude_ft" in pq.read_schema(tmp_path / "a" / "plots.parquet").names
     r = cli("simulate", tmp_path / "b", "--radars", "4", "--hours", "0.05", "--aircraft", "40",
             "--refraction-n0", "300", "--pressure-altitude", "--qnh-hpa", "1000")

@@ -40,7 +40,7 @@ def test_schema_created_on_first_use(tmp_path):
         assert VIEWS <= _tables(con, "VIEW")
         rows = con.execute("SELECT version, applied_at FROM schema_version").fetchall()
         assert [r[0] for r in rows] == [v for v, _ in sqlfiles.migrations()]
-        assert rows[-1][0] == store.SCHEMA_VERSION == store.schema_version(con)
+        assert rows[-1][0] == store.schema_version(con) == store.SCHEMA_VERSION
         assert con.execute("SELECT current_setting('TimeZone')").fetchall()[0][0] == "UTC"
     finally:
         con.close()
@@ -112,8 +112,7 @@ def test_newer_schema_version_is_refused(tmp_path):
         with pytest.raises(InputError) as err:
             store.connect(path, read_only=read_only)
         msg = str(err.value)
-        assert ("future.duckdb" in msg and f"schema version {store.SCHEMA_VERSION + 1}" in msg
-                and "upgrade" in msg)
+        assert "future.duckdb" in msg and f"schema version {store.SCHEMA_VERSION + 1}" in msg and "upgrade" in msg
     # Nothing was applied, and the refused open did not keep the file open (locked).
     con = duckdb.connect(str(path), read_only=True)
     assert con.execute("SELECT version FROM schema_version ORDER BY 1").fetchall() == \
