@@ -44,8 +44,8 @@ def two_runs(tmp_path_factory):
     ingest_tables(db, first.plots, first.sites, tmp / "d1")
     ingest_tables(db, plots2, second.sites, tmp / "d2")
     window = lambda d: dict(time_from=dt.datetime(2026, 1, d, 6), time_to=dt.datetime(2026, 1, d, 7))
-    r1 = run_mod.run(db, RunSettings(**window(15)))
-    r2 = run_mod.run(db, RunSettings(**window(16)))
+    r1 = run_mod.run(db, RunSettings(refractivity_n0=0.0, **window(15)))
+    r2 = run_mod.run(db, RunSettings(refractivity_n0=0.0, **window(16)))
     return db, r1, r2, gone
 
 
