@@ -177,6 +177,23 @@ def iteration_table(run_id: int, out: RunOutput) -> pa.Table:
     })
 
 
+def height_model_table(run_id: int, out: RunOutput) -> pa.Table:
+    """The measurement model that placed the plots, one row per parameter (all known values)."""
+    net = out.network
+    hm, refr = getattr(net, "height_model", None), getattr(net, "refraction", None)
+    rows = []
+    if hm is not None:
+        rows += [("qnh_hpa", hm.qnh_hpa, "hPa"), ("isa_deviation_k", hm.isa_deviation_k, "K"),
+                 ("geoid_offset_m", hm.geoid_offset_m, "m")]
+    rows += [("refractivity_n0", refr.n0 if refr else 0.0, "N-units"),
+             ("refractivity_scale_height_m", refr.scale_height_m if refr else None, "m")]
+    return pa.table({
+        "run_id": pa.array([run_id] * len(rows), pa.int32()),
+        "parameter": [r[0] for r in rows], "value": pa.array([r[1] for r in rows], pa.float64()),
+        "sigma": pa.nulls(len(rows), pa.float64()), "unit": [r[2] for r in rows],
+        "source": ["setting"] * len(rows)})
+
+
 def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
     """Every result table of the run by table name, in insertion order.
 
@@ -188,12 +205,13 @@ def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
     return {"radar_bias": bias_table(run_id, out), "radar_noise": noise_table(run_id, out),
             "radar_time_offset": radar_t, "pair_time_offset": pair_t,
             "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
-            "run_iterations": iteration_table(run_id, out)}
+            "run_iterations": iteration_table(run_id, out),
+            "height_model": height_model_table(run_id, out)}
 
 
 # The only tables insert_result_tables writes to (names are never taken from input).
 RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset",
-                 "fragment", "fragment_radar", "alignment_pair", "run_iterations")
+                 "fragment", "fragment_radar", "alignment_pair", "run_iterations", "height_model")
 
 
 def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table]) -> None:

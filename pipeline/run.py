@@ -22,7 +22,7 @@ from pipeline.estimate import align as align_mod
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import timing
+from pipeline.estimate import heights, measurement, timing
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
 from pipeline.settings import RunSettings
@@ -252,10 +252,14 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
                       temp_directory=settings.temp_directory)
         try:
             with interruptible(con):
+                # Pressure-only plots are placed through the run's height model.
+                height_model = measurement.height_model_of(settings)
+                heights.register_sql(con, height_model)
                 sites = load_sites(con)
                 if len(sites) < 2:
                     raise InputError("fewer than two radar sites are stored")
-                network = Network(sites)
+                network = Network(sites, refraction=measurement.refraction_of(settings),
+                                  height_model=height_model)
                 output = calibrate(con, network, settings, log, progress)
         finally:
             con.close()

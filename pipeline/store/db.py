@@ -20,7 +20,7 @@ import duckdb
 from pipeline.store import DEFAULT_DB, sqlfiles
 from pipeline.errors import InputError, StoreBusyError
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 5
 
 
 def utcnow() -> dt.datetime:
