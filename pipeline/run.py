@@ -132,6 +132,21 @@ def _mask(radars: dict[int, str], n: int) -> np.ndarray:
     return out
 
 
+def measured_network(con, settings: RunSettings) -> Network:
+    """The stored radar network with the run's measurement model (refraction, heights).
+
+    Also registers, on ``con``, the SQL height of pressure-only plots from the
+    same height model, so that every caller of :func:`calibrate` (a run, a
+    backfilled day) places plots the same way.
+    """
+    height_model = measurement.height_model_of(settings)
+    heights.register_sql(con, height_model)
+    sites = load_sites(con)
+    if len(sites) < 2:
+        raise InputError("fewer than two radar sites are stored")
+    return Network(sites, refraction=measurement.refraction_of(settings), height_model=height_model)
+
+
 def calibrate(con, network: Network, settings: RunSettings,
               log: Callable[[str], None] = lambda s: None,
               progress: ProgressFactory | None = None) -> results.RunOutput:
@@ -252,15 +267,7 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
                       temp_directory=settings.temp_directory)
         try:
             with interruptible(con):
-                # Pressure-only plots are placed through the run's height model.
-                height_model = measurement.height_model_of(settings)
-                heights.register_sql(con, height_model)
-                sites = load_sites(con)
-                if len(sites) < 2:
-                    raise InputError("fewer than two radar sites are stored")
-                network = Network(sites, refraction=measurement.refraction_of(settings),
-                                  height_model=height_model)
-                output = calibrate(con, network, settings, log, progress)
+                output = calibrate(con, measured_network(con, settings), settings, log, progress)
         finally:
             con.close()
     except KeyboardInterrupt:

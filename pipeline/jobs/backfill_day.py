@@ -47,11 +47,10 @@ def compute_day(files: list[str], sites: list, settings) -> dict:
 
 def _calibrate_files(files: list[str], sites: list, settings) -> dict:
     from pipeline import results
-    from pipeline.estimate.model import Network
-    from pipeline.run import calibrate
+    from pipeline.run import calibrate, measured_network
     from pipeline.store import ingest
     from pipeline.store.db import connect
-    from pipeline.store.sites import load_sites, store_sites
+    from pipeline.store.sites import store_sites
 
     if not files:
         raise InputError("no plot files for this day")
@@ -69,7 +68,7 @@ def _calibrate_files(files: list[str], sites: list, settings) -> dict:
         con = connect(db, read_only=True, memory_limit=settings.memory_limit,
                       temp_directory=settings.temp_directory)
         try:
-            output = calibrate(con, Network(load_sites(con)), settings)
+            output = calibrate(con, measured_network(con, settings), settings)
         finally:
             con.close()
     al = output.alignment
