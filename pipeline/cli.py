@@ -151,10 +151,16 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
 @handle_errors
 def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/CSV files."),
            run_id: Optional[int] = typer.Option(None, "--run", help="Run to export (default: latest)."),
+           format: str = typer.Option("parquet", "--format",
+                                      help="parquet (every result table) or cat063 (ASTERIX sensor status reports)."),
+           cat063_sac: Optional[int] = typer.Option(None, "--cat063-sac", help="I063/010 SAC (default: the run's setting)."),
+           cat063_sic: Optional[int] = typer.Option(None, "--cat063-sic", help="I063/010 SIC (default: the run's setting)."),
            db: str = DbOption):
-    """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>."""
+    """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>;
+    or its biases as CAT063, run<ID>_cat063.ast."""
     from pipeline.jobs import export as exp
-    for path in exp.export_run(db, out, run_id):
+    for path in exp.export_run(db, out, run_id, format=format, on_warning=lambda t: _echo_err(f"Warning: {t}"),
+                               cat063_sac=cat063_sac, cat063_sic=cat063_sic):
         typer.echo(str(path))
 
 

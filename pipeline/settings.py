@@ -43,6 +43,10 @@ class RunSettings:
     memory_limit: str | None = None
     temp_directory: str | None = None
     batch_rows: int = 524_288            # plots per Arrow batch: small enough to stay in cache
+    # CAT063 export: the calibrator's own data source (I063/010) and service (I063/015)
+    cat063_sac: int = 0
+    cat063_sic: int = 0
+    cat063_service_id: int = 1
 
     def validate(self) -> "RunSettings":
         if self.estimator not in ESTIMATORS:
@@ -57,6 +61,9 @@ class RunSettings:
             raise InputError(f"straightness_p must be in (0.5, 1), got {self.straightness_p}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        for key in ("cat063_sac", "cat063_sic", "cat063_service_id"):
+            if not 0 <= getattr(self, key) <= 255:
+                raise InputError(f"{key} must be in 0..255, got {getattr(self, key)}")
         if self.time_from and self.time_to and self.time_from >= self.time_to:
             raise InputError(f"time_from {self.time_from} is not before time_to {self.time_to}")
         return self

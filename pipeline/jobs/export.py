@@ -1,4 +1,5 @@
-"""Export a run's result tables as files: Parquet for every table, CSV for the biases."""
+"""Export a run's result tables as files: Parquet for every table, CSV for the biases;
+or, with ``format="cat063"``, the biases as ASTERIX CAT063 (:mod:`pipeline.jobs.cat063`)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,6 +10,7 @@ import pyarrow.parquet as pq
 from pipeline.errors import InputError
 from pipeline.store.db import connect
 
+FORMATS = ("parquet", "cat063")
 RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset", "fragment",
                  "fragment_radar", "alignment_pair", "run_iterations", "alerts")
 
@@ -28,9 +30,21 @@ def resolve_run(con, run_id: int | None) -> int:
     return run_id
 
 
-def export_run(db_path, outdir: Path, run_id: int | None = None) -> list[Path]:
-    """Write ``run<ID>_<table>.parquet`` for every result table and ``run<ID>_radar_bias.csv``."""
+def export_run(db_path, outdir: Path, run_id: int | None = None, *, format: str = "parquet",
+               on_warning=None, cat063_sac: int | None = None, cat063_sic: int | None = None) -> list[Path]:
+    """Write ``run<ID>_<table>.parquet`` for every result table and ``run<ID>_radar_bias.csv``;
+    with ``format="cat063"``, ``run<ID>_cat063.ast`` (see :func:`export_cat063`)."""
+    if format not in FORMATS:
+        raise InputError(f"--format {format!r}: expected one of {', '.join(FORMATS)}")
     outdir = Path(outdir)
+    if format == "cat063":
+        con = connect(db_path, read_only=True)
+        try:
+            run_id = resolve_run(con, run_id)
+        finally:
+            con.close()
+        return [export_cat063(db_path, outdir / f"run{run_id}_cat063.ast", run_id, on_warning=on_warning,
+                              sac=cat063_sac, sic=cat063_sic)]
     con = connect(db_path, read_only=True)
     try:
         run_id = resolve_run(con, run_id)
@@ -51,3 +65,24 @@ def export_run(db_path, outdir: Path, run_id: int | None = None) -> list[Path]:
         return written
     finally:
         con.close()
+
+
+def export_cat063(db_path, path: Path, run_id: int | None = None, *, on_warning=None,
+                  sac: int | None = None, sic: int | None = None) -> Path:
+    """Write the run's (default: latest successful) CAT063 sensor status reports to ``path``.
+
+    ``on_warning(text)`` receives each warning (a radar left out for want of
+    SAC/SIC, a value clamped to its item's range); ``sac``/``sic`` override
+    the run's ``cat063_sac``/``cat063_sic`` settings.
+    """
+    from pipeline.jobs.cat063 import write_cat063
+    con = connect(db_path, read_only=True)
+    try:
+        run_id = resolve_run(con, run_id)
+        result = write_cat063(con, Path(path), run_id, sac=sac, sic=sic)
+    finally:
+        con.close()
+    for text in result.warnings:
+        if on_warning:
+            on_warning(text)
+    return result.path

@@ -17,6 +17,7 @@ e.g. every night on the previous day's archives::
 
     [outputs]
     export_dir = "exports/{date}"
+    cat063 = "exports/{date}.ast"         # the biases as ASTERIX CAT063
     report = "reports/{date}.html"
 
     [alerts]
@@ -53,7 +54,7 @@ from pipeline.store.db import DEFAULT_DB
 SECTIONS = ("job", "inputs", "settings", "outputs", "alerts")
 JOB_KEYS = ("name", "description", "database")
 INPUT_KEYS = ("plots", "sites", "date", "update_sites")
-OUTPUT_KEYS = ("export_dir", "report")
+OUTPUT_KEYS = ("export_dir", "cat063", "report")
 
 _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 
@@ -72,6 +73,7 @@ class Workflow:
     update_sites: bool = False
     settings: dict = field(default_factory=dict)
     export_dir: str | None = None
+    cat063: str | None = None
     report: str | None = None
     alerts: alerts_mod.Thresholds = field(default_factory=alerts_mod.Thresholds)
 
@@ -176,7 +178,8 @@ def load_workflow(path: str | Path) -> Workflow:
     # Placeholders: only {date}; check their spelling now, not at 2 a.m.
     texts = [("[inputs] plots", p) for p in wf.plots]
     texts += [(f"[{s}] {k}", getattr(wf, k)) for s, k in
-              (("inputs", "sites"), ("job", "database"), ("outputs", "export_dir"), ("outputs", "report"))
+              (("inputs", "sites"), ("job", "database"), ("outputs", "export_dir"), ("outputs", "cat063"),
+               ("outputs", "report"))
               if getattr(wf, k)]
     for key, text in texts:
         expand_placeholders(text, dt.date(2000, 1, 1), f"{path}: {key}")
@@ -311,6 +314,12 @@ def run_job(workflow: str | Path | Workflow | None, *, db: str | Path | None = N
         outdir = wf.resolve(wf.export_dir, the_date, "[outputs] export_dir")
         outcome.exported = export_mod.export_run(db_path, outdir, result.run_id)
         log(f"exported run {result.run_id} to {outdir} ({len(outcome.exported)} files)")
+    if wf is not None and wf.cat063:
+        from pipeline.jobs import export as export_mod
+        target = wf.resolve(wf.cat063, the_date, "[outputs] cat063")
+        outcome.exported.append(export_mod.export_cat063(db_path, target, result.run_id,
+                                                         on_warning=lambda t: log(f"CAT063: {t}")))
+        log(f"wrote CAT063 sensor status reports {target}")
     if wf is not None and wf.report:
         target = wf.resolve(wf.report, the_date, "[outputs] report")
         if importlib.util.find_spec("pipeline.report.page") is None:
