@@ -1,4 +1,4 @@
-"""Benchmark ASTERIX CAT048 decoding.
+"""Benchmark ASTERIX CAT048 and CAT021 decoding.
 
 Encodes ~200k simulated CAT048 records with libasterix (the test fixtures'
 encoder) into 4 pcap files, then prints records/s for
@@ -11,7 +11,13 @@ libraries on the same records (and on the real sample's records when
 /work/shared/samples/asterix is present): libasterix, pyasteryx with its
 bundled specification, and pipeline.asterix.reader end to end.
 
+and CAT021 (ADS-B) records/s of read_asterix end to end on a raw file of
+libasterix-encoded records (edition 2.6: 010, 040, 080, 071, 131, 140, 145,
+090, 210: what an ADS-B ground station sends, less the velocity items),
+beside pyasteryx with its bundled 2.6 specification.
+
     python benchmarks/bench_asterix.py [--records 200000] [--files 4] [--workers 2] [--keep DIR]
+    python benchmarks/bench_asterix.py --cat021-only [--cat021-records 200000]
 """
 
 from __future__ import annotations
@@ -145,12 +151,50 @@ def compare_libraries(name: str, blocks: list[bytes], sites: pa.Table, tmp: Path
     print(f"  pipeline.asterix.reader.read_asterix      {_rate(r.stats['CAT048 records'], s)}  -> {r.table.num_rows:,} rows")
 
 
+def bench_cat021(n_records: int, tmp: Path) -> None:
+    """CAT021: libasterix encodes 20,000 distinct records (it is slow), repeated to n_records."""
+    import datetime as dt
+
+    from adsb_fixtures import encode_cat021_blocks, simulate_reports
+    from pyasteryx import Decoder
+
+    distinct = min(n_records, 20_000)
+    path = tmp / f"cat021_{distinct}.raw"
+    if not path.exists():
+        t0 = time.perf_counter()
+        blocks = encode_cat021_blocks(simulate_reports(distinct, seed=5), max_records=30)
+        path.write_bytes(b"".join(b for b, _ in blocks))
+        print(f"encoded {distinct:,} CAT021 records with libasterix in {time.perf_counter() - t0:.1f} s")
+    one = path.read_bytes()
+    repeat = max(1, n_records // distinct)
+    big = tmp / f"cat021_x{repeat}.raw"
+    big.write_bytes(one * repeat)
+    print(f"\nCAT021, {distinct * repeat:,} records ({big.stat().st_size / 1e6:.1f} MB raw), one process:")
+    best = best_cpu = None
+    for _ in range(3):
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = read_asterix(big, pa.table({"radar_id": ["A"], "sac": [1], "sic": [1]}), dt.date(2026, 1, 15))
+        s, c = time.perf_counter() - t0, time.process_time() - c0
+        best = s if best is None else min(best, s)
+        best_cpu = c if best_cpu is None else min(best_cpu, c)
+    print(f"  pipeline.asterix read_asterix (best of 3)  {_rate(r.stats['CAT021 records'], best)}"
+          f"  -> {r.adsb.num_rows:,} ADS-B rows")
+    # on a shared machine wall time also counts other processes' turns; CPU time does not
+    print(f"  ... per CPU-second of this process        {_rate(r.stats['CAT021 records'], best_cpu)}")
+    dec = Decoder()
+    t0 = time.perf_counter()
+    n = sum(1 for _ in dec.iter_messages(one))
+    print(f"  pyasteryx 0.3.0 (bundled 2.6 spec)        {_rate(n, time.perf_counter() - t0)}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--records", type=int, default=200_000)
     ap.add_argument("--files", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--keep", type=Path, help="directory to keep (and reuse) the encoded files in")
+    ap.add_argument("--cat021-records", type=int, default=200_000)
+    ap.add_argument("--cat021-only", action="store_true", help="only the CAT021 benchmark")
     args = ap.parse_args()
 
     tmp_ctx = None
@@ -160,6 +204,11 @@ def main() -> None:
     else:
         tmp_ctx = tempfile.TemporaryDirectory(prefix="bench_asterix_")
         tmp = Path(tmp_ctx.name)
+    if args.cat021_only:
+        bench_cat021(args.cat021_records, tmp)
+        if tmp_ctx is not None:
+            tmp_ctx.cleanup()
+        return
     per_file = args.records // args.files
     jobs = [(str(tmp / f"cat048_{i}_{per_file}.pcap"), per_file, i) for i in range(args.files)]
     todo = [j for j in jobs if not Path(j[0]).exists()]
@@ -195,6 +244,7 @@ def main() -> None:
         )
         print(f"\nlibraries on the real sample's CAT048 records (~15 items each, x200 = {len(blocks):,} blocks):")
         compare_libraries("sample", blocks, sample_sites, tmp)
+    bench_cat021(args.cat021_records, tmp)
     if tmp_ctx is not None:
         tmp_ctx.cleanup()
 

@@ -83,6 +83,8 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
            date: Optional[str] = typer.Option(None, "--date", help="Recording date (UTC) for ASTERIX files "
                                                "whose framing carries none, YYYY-MM-DD."),
            update_sites: bool = typer.Option(False, "--update-sites", help="Replace stored sites that differ."),
+           adsb: bool = typer.Option(False, "--adsb", help="The files are ADS-B reports (Parquet, CSV) for "
+                                     "adsb_reports, not plots."),
            db: str = DbOption):
     """Load plot archives and radar sites into the database (idempotent per file)."""
     from pipeline.store import ingest as ing
@@ -96,6 +98,30 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
                 typer.echo(f"    rejected {n:>8}  {reason}")
             for note, n in res.notes.items():
                 typer.echo(f"    skipped  {n:>8}  {note}")
+            if res.adsb_stored or res.adsb_reasons:
+                typer.echo(f"    ADS-B (CAT021): {res.adsb_stored} reports stored, "
+                           f"{sum(res.adsb_reasons.values())} rejected")
+                for reason, n in res.adsb_reasons.items():
+                    typer.echo(f"    rejected {n:>8}  {reason}")
+
+    if adsb:
+        from pipeline.errors import InputError
+        from pipeline.store import adsb as adsb_mod
+        if sites is not None:
+            raise InputError("--adsb files need no --sites: load the sites with the plots")
+
+        def report_adsb(res):
+            if res.status == "already ingested":
+                typer.echo(f"{res.path}: already ingested (file {res.file_id}), nothing added")
+                return
+            typer.echo(f"{res.path}: {res.rows_stored} ADS-B reports stored, {res.rows_rejected} rejected")
+            for reason, n in res.reasons.items():
+                typer.echo(f"    rejected {n:>8}  {reason}")
+
+        summary = adsb_mod.ingest_adsb(db, paths, on_file=report_adsb)
+        typer.echo(f"total: {summary.rows_stored} ADS-B reports stored, {summary.rows_rejected} rejected, "
+                   f"{len(summary.files)} files")
+        return
 
     summary = ing.ingest(db, paths, sites, date=_parse_date(date), update_sites=update_sites, on_file=report)
     typer.echo(f"total: {summary.rows_stored} plots stored, {summary.rows_rejected} rejected, "

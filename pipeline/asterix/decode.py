@@ -27,7 +27,7 @@ from pipeline.errors import AsterixError
 from pipeline.asterix.framing import iter_blocks, iter_chunks, oradis_blocks
 from pipeline.asterix.spec import cat048_spec
 
-__all__ = ["NO_020", "RawRecords", "decode_records"]
+__all__ = ["NO_020", "RawRecords", "decode_records", "parse_block"]
 
 # I048/020 is kept as one code, TYP | SIM << 3 | RAB << 4 | TST << 5 (0..63);
 # this code marks a record without I048/020.
@@ -64,8 +64,29 @@ class RawRecords:
     first_stamp: float = float("nan")  # time stamp of a capture's first packet, s since 1970
 
 
-def decode_records(buf, framing: str, skipped: Counter) -> tuple[RawRecords, dict[str, int]]:
+def parse_block(spec, payload, s: int, e: int) -> list[dict] | None:
+    """The item dicts of the records of the data block ``payload[s:e]`` (its
+    3-octet header skipped), or None when the block does not decode."""
+    from pyasteryx import DecodeError
+    from pyasteryx.parser import parse_record
+
+    messages = []
+    pos = s + 3
+    try:
+        while pos < e:
+            m, pos = parse_record(spec, payload, pos, e)
+            messages.append(m.items)
+    except DecodeError:
+        return None
+    return messages
+
+
+def decode_records(buf, framing: str, skipped: Counter, adsb=None) -> tuple[RawRecords, dict[str, int]]:
     """Decode the CAT048 records of a recording already framed as ``framing``.
+
+    With ``adsb`` (a :class:`pipeline.asterix.cat021.RawAdsb`), CAT021 blocks
+    are decoded into it (:func:`pipeline.asterix.cat021.decode_block`) instead
+    of being skipped as an unknown category.
 
     Returns the raw values and the counts seen (``"data blocks"``,
     ``"CAT048 blocks"``, ``"CAT048 records"``, and ``"UDP payloads"``,
@@ -74,10 +95,13 @@ def decode_records(buf, framing: str, skipped: Counter) -> tuple[RawRecords, dic
     name) when a capture holds no ASTERIX at all, or another framing no data
     block.
     """
-    from pyasteryx import DecodeError
-    from pyasteryx.parser import parse_record
-
     spec = cat048_spec()
+    spec21 = None
+    if adsb is not None:
+        from pipeline.asterix.cat021 import decode_block
+        from pipeline.asterix.cat021_spec import cat021_spec
+        spec21 = cat021_spec()
+    n_cat021_blocks = 0
     raw = RawRecords()
     # local names, not attribute look-ups: the loop below runs once per record
     src_a, tod_a, rho_a, theta_a = raw.src, raw.tod, raw.rho, raw.theta
@@ -110,16 +134,16 @@ def decode_records(buf, framing: str, skipped: Counter) -> tuple[RawRecords, dic
             any_block = True
             n_blocks += 1
             if cat != 48:
+                if cat == 21 and spec21 is not None:
+                    n_cat021_blocks += 1
+                    if not decode_block(spec21, payload, s, e, ref, adsb, skipped):
+                        skipped["bad length" if suspect else "undecodable CAT021 block"] += 1
+                    continue
                 skipped[f"unknown category {cat}"] += 1
                 continue
             n_cat048_blocks += 1
-            messages = []
-            pos = s + 3
-            try:
-                while pos < e:
-                    m, pos = parse_record(spec, payload, pos, e)
-                    messages.append(m.items)
-            except DecodeError:
+            messages = parse_block(spec, payload, s, e)
+            if messages is None:
                 skipped["bad length" if suspect else "undecodable CAT048 block"] += 1
                 continue
             for it in messages:
@@ -171,6 +195,9 @@ def decode_records(buf, framing: str, skipped: Counter) -> tuple[RawRecords, dic
         "CAT048 blocks": n_cat048_blocks,
         "CAT048 records": n_records,
     }
+    if n_cat021_blocks:
+        stats["CAT021 blocks"] = n_cat021_blocks
+        stats["CAT021 records"] = adsb.records
     if packets:
         stats["UDP payloads"] = n_chunks
         if n_oradis:

@@ -108,6 +108,8 @@ class AsterixResult:
     skipped: dict[str, int]  # reason -> count of skipped blocks / records (bytes for "garbage bytes")
     framing: str  # "raw", "pcap", "pcapng", "final" (or "oradis")
     stats: dict[str, int] = field(default_factory=dict)  # blocks and records seen
+    # one row per CAT021 ADS-B report, pipeline.asterix.cat021.ADSB_SCHEMA (empty without CAT021)
+    adsb: pa.Table | None = None
 
 
 def is_asterix_path(path) -> bool:
@@ -201,12 +203,18 @@ def read_asterix(path: Path, sites: pa.Table, date: _dt.date | None = None) -> A
 
 def _read(buf, framing: str, site_of: dict[int, str], date) -> AsterixResult:
     """Decode, then build the table, of a buffer already framed as ``framing``."""
+    from pipeline.asterix import cat021
+
     skipped: Counter = Counter()
-    raw, stats = decode_records(buf, framing, skipped)
+    raw_adsb = cat021.RawAdsb()
+    raw, stats = decode_records(buf, framing, skipped, adsb=raw_adsb)
     table = build_table(raw, framing, site_of, date, skipped, stats)
+    adsb = cat021.build_table(raw_adsb, framing, date, skipped, stats, raw.first_stamp)
     stats["rows"] = table.num_rows
+    if adsb.num_rows:
+        stats["ADS-B rows"] = adsb.num_rows
     skipped = {k: v for k, v in sorted(skipped.items()) if v}
-    return AsterixResult(table=table, skipped=skipped, framing=framing, stats=stats)
+    return AsterixResult(table=table, skipped=skipped, framing=framing, stats=stats, adsb=adsb)
 
 
 # --------------------------------------------------------------------------

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["cat048_decoder", "cat048_spec"]
+__all__ = ["bare_item", "cat048_decoder", "cat048_spec", "raw_item"]
 
 # item -> fields read, as raw integers
 _USED_FIELDS = {
@@ -53,6 +53,32 @@ _USED_FIELDS = {
 }
 _LEAN_EDITION = "1.21-radalign"
 _lean_spec = None
+
+
+def bare_item(item):
+    """``item`` without field definitions: its lengths and structure, all the
+    record walk needs, and nothing decoded."""
+    return dataclasses.replace(
+        item,
+        fields=(),
+        parts=tuple(dataclasses.replace(p, fields=()) for p in item.parts),
+        subfields=tuple(bare_item(s) for s in item.subfields),
+    )
+
+
+def raw_item(item, names, category: str):
+    """Fixed-length ``item`` reduced to the fields ``names``, each read as a raw
+    integer (no scale, no hex/octal text); RuntimeError if pyasteryx's bundled
+    specification no longer has them."""
+    by_name = {f.name: f for f in item.fields}
+    missing = [n for n in names if n not in by_name]
+    if missing or item.fmt != "fixed":
+        raise RuntimeError(
+            f"pyasteryx's {category} specification changed ({item.item_id} {missing}); "
+            "this code was written for pyasteryx 0.3"
+        )
+    fields = tuple(dataclasses.replace(by_name[n], scale=None, encode=None) for n in names)
+    return dataclasses.replace(item, fields=fields)
 
 
 def cat048_decoder():
@@ -73,28 +99,9 @@ def cat048_spec():
 
     base = SpecRegistry.with_bundled().get(48, "1.21")
 
-    def bare(item):
-        return dataclasses.replace(
-            item,
-            fields=(),
-            parts=tuple(dataclasses.replace(p, fields=()) for p in item.parts),
-            subfields=tuple(bare(s) for s in item.subfields),
-        )
-
-    def raw(item, names):
-        by_name = {f.name: f for f in item.fields}
-        missing = [n for n in names if n not in by_name]
-        if missing or item.fmt != "fixed":
-            raise RuntimeError(
-                f"pyasteryx's CAT048 specification changed ({item.item_id} {missing}); "
-                "this code was written for pyasteryx 0.3"
-            )
-        fields = tuple(dataclasses.replace(by_name[n], scale=None, encode=None) for n in names)
-        return dataclasses.replace(item, fields=fields)
-
     items = {}
     for iid, item in base.items.items():
-        items[iid] = raw(item, _USED_FIELDS[iid]) if iid in _USED_FIELDS else bare(item)
+        items[iid] = raw_item(item, _USED_FIELDS[iid], "CAT048") if iid in _USED_FIELDS else bare_item(item)
     # I048/020: TYP, SIM, RAB from the first extent, TST from the second, and
     # any further extent (later editions) read as nothing.
     i020 = base.items["I048/020"]

@@ -20,7 +20,7 @@ from pipeline.store import sqlfiles
 from pipeline.errors import InputError, StoreBusyError
 
 DEFAULT_DB = "radalign.duckdb"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 4
 
 
 def utcnow() -> dt.datetime:

@@ -68,6 +68,8 @@ class FileResult:
     rows_rejected: int = 0
     reasons: dict[str, int] = field(default_factory=dict)
     notes: dict[str, int] = field(default_factory=dict)   # e.g. skipped ASTERIX blocks
+    adsb_stored: int = 0                                  # CAT021 reports of a recording stored in adsb_reports
+    adsb_reasons: dict[str, int] = field(default_factory=dict)  # ... and refused, by reason
 
 
 @dataclass
@@ -393,9 +395,15 @@ def ingest(db_path: str | Path, patterns: list[str], sites_path: str | Path | No
                 if digest in known:
                     res = FileResult(str(path), "already ingested", fmt, known[digest])
                 else:
-                    source, kind, notes = _prepare(con, path, fmt, date, decoded.pop(path, None))
+                    result = decoded.pop(path, None)
+                    source, kind, notes = _prepare(con, path, fmt, date, result)
                     with transaction(con):
                         res = _load_one(con, path, fmt, source, kind, digest, notes)
+                        if result is not None and result.adsb is not None and result.adsb.num_rows:
+                            # CAT021 records of the recording: ADS-B reports, same file and transaction
+                            from pipeline.store import adsb
+                            _, res.adsb_stored, res.adsb_reasons = adsb.load_adsb(
+                                con, result.adsb, "timestamptz", res.file_id)
                     known[digest] = res.file_id
                 results.append(res)
                 if on_file:

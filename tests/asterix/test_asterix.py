@@ -335,7 +335,7 @@ def test_other_real_samples():
     assert (row["aircraft_id"], row["mode_3a"], row["track_number"]) == ("3C660C", "1000", 3563)
     assert round(row["range_m"] / 1852 * 256) == 50607 and round(row["altitude_m"] / 0.3048 / 25) == 1320
     ast = read_asterix(SAMPLES / "cat21_re.ast", sites, dt.date(2016, 5, 5))
-    assert (ast.framing, ast.table.num_rows, ast.skipped) == ("raw", 0, {"unknown category 21": 2})
+    assert (ast.framing, ast.table.num_rows, ast.skipped, ast.adsb.num_rows) == ("raw", 0, {}, 2)
     # CAT001/002 in ORADIS-wrapped datagrams: 5 CAT001 and 1 CAT002 blocks, as printed
     _, blocks = _reference_records((SAMPLES / "cat_001_002.txt").read_text())
     cap = read_asterix(SAMPLES / "cat_001_002.pcap", sites)

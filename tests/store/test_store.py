@@ -39,8 +39,8 @@ def test_schema_created_on_first_use(tmp_path):
         assert TABLES <= _tables(con, "BASE TABLE")
         assert VIEWS <= _tables(con, "VIEW")
         rows = con.execute("SELECT version, applied_at FROM schema_version").fetchall()
-        assert [r[0] for r in rows] == [1] == [store.SCHEMA_VERSION]
-        assert store.schema_version(con) == 1
+        assert [r[0] for r in rows] == [v for v, _ in sqlfiles.migrations()]
+        assert store.schema_version(con) == store.SCHEMA_VERSION == rows[-1][0]
         assert con.execute("SELECT current_setting('TimeZone')").fetchall()[0][0] == "UTC"
     finally:
         con.close()
@@ -59,8 +59,8 @@ def test_reopening_does_not_reapply(tmp_path, monkeypatch):
     try:
         assert con.execute("SELECT version, applied_at FROM schema_version").fetchall() == first
         assert con.execute("SELECT radar_id FROM sites").fetchall() == [("R1",)]
-        assert store.migrate(con) == 1
-        assert con.execute("SELECT count(*) FROM schema_version").fetchall() == [(1,)]
+        assert store.migrate(con) == store.SCHEMA_VERSION
+        assert con.execute("SELECT count(*) FROM schema_version").fetchall() == [(len(first),)]
     finally:
         con.close()
     assert applied                      # the migrations were looked at, and none applied
@@ -71,7 +71,7 @@ def test_read_only_open(tmp_path):
     store.connect(path).close()
     con = store.connect(path, read_only=True)
     try:
-        assert con.execute("SELECT max(version) FROM schema_version").fetchall() == [(1,)]
+        assert con.execute("SELECT max(version) FROM schema_version").fetchall() == [(store.SCHEMA_VERSION,)]
         with pytest.raises(duckdb.Error):
             con.execute("INSERT INTO schema_version VALUES (9, now())")
     finally:
@@ -112,10 +112,10 @@ def test_newer_schema_version_is_refused(tmp_path):
         with pytest.raises(InputError) as err:
             store.connect(path, read_only=read_only)
         msg = str(err.value)
-        assert "future.duckdb" in msg and "schema version 2" in msg and "upgrade" in msg
+        assert "future.duckdb" in msg and f"schema version {store.SCHEMA_VERSION + 1}" in msg and "upgrade" in msg
     # Nothing was applied, and the refused open did not keep the file open (locked).
     con = duckdb.connect(str(path), read_only=True)
-    assert con.execute("SELECT version FROM schema_version ORDER BY 1").fetchall() == [(1,), (2,)]
+    assert con.execute("SELECT version FROM schema_version ORDER BY 1").fetchall() == [(v,) for v, _ in sqlfiles.migrations()] + [(store.SCHEMA_VERSION + 1,)]
     con.close()
     assert _other_process_can_write(path)
 
