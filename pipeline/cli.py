@@ -61,6 +61,8 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
              outlier_fraction: Optional[float] = typer.Option(None, help="Fraction of gross outlier plots."),
              misassociation_fraction: Optional[float] = typer.Option(
                  None, help="Fraction of plots carrying another aircraft's id."),
+             adsb: float = typer.Option(0.0, "--adsb", help="Share of the aircraft (0..1) that are ADS-B "
+                                        "equipped: writes adsb.parquet for them."),
              db: str = DbOption):
     """Simulate a radar network and its traffic (seeded, deterministic)."""
     from pipeline import sim
@@ -71,9 +73,12 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
         kwargs["outlier_fraction"] = outlier_fraction
     if misassociation_fraction is not None:
         kwargs["misassociation_fraction"] = misassociation_fraction
-    scenario = sim.simulate(outdir, **kwargs)
+    if not 0.0 <= adsb <= 1.0:
+        from pipeline.errors import InputError
+        raise InputError(f"--adsb {adsb}: a share of the aircraft, in [0, 1]")
+    scenario = sim.simulate(outdir, adsb_fraction=adsb, **kwargs)
     typer.echo(f"wrote {scenario.plots.num_rows} plots of {radars} radars to {outdir}/plots.parquet, "
-               f"sites.csv, truth.json")
+               f"sites.csv, truth.json" + (", adsb.parquet" if adsb > 0 else ""))
 
 
 @app.command()

@@ -23,8 +23,10 @@ def _atomic(path: Path, write) -> Path:
     return path
 
 
-def write_scenario(scenario: Scenario, outdir: Path) -> dict[str, Path]:
-    """Write ``plots.parquet``, ``sites.csv`` and ``truth.json`` into ``outdir``.
+def write_scenario(scenario: Scenario, outdir: Path, adsb_fraction: float = 0.0) -> dict[str, Path]:
+    """Write ``plots.parquet``, ``sites.csv`` and ``truth.json`` into ``outdir``,
+    and ``adsb.parquet`` for ``adsb_fraction`` of the aircraft when it is > 0
+    (:mod:`pipeline.sim.adsb`).
 
     Each chunk of plots is one Parquet row group; if the plots are not in memory
     they are generated and streamed chunk by chunk, in bounded memory.
@@ -55,13 +57,19 @@ def write_scenario(scenario: Scenario, outdir: Path) -> dict[str, Path]:
     if scenario._plots is None:
         scenario._plots_path = paths["plots"]
     paths["sites"] = _atomic(outdir / "sites.csv", write_sites)
+    if adsb_fraction > 0:
+        from pipeline.sim.adsb import write_adsb
+        paths["adsb"] = _atomic(outdir / "adsb.parquet", lambda tmp: write_adsb(scenario, adsb_fraction, tmp))
     paths["truth"] = _atomic(outdir / "truth.json", lambda tmp: tmp.write_text(
         json.dumps(scenario.truth, indent=2) + "\n"))
     return paths
 
 
-def simulate(outdir, **config_kwargs) -> Scenario:
-    """Simulate with ``ScenarioConfig(**config_kwargs)`` and stream it to ``outdir``."""
+def simulate(outdir, *, adsb_fraction: float = 0.0, **config_kwargs) -> Scenario:
+    """Simulate with ``ScenarioConfig(**config_kwargs)`` and stream it to ``outdir``
+    (with ``adsb.parquet`` for ``adsb_fraction`` of the aircraft when > 0)."""
+    if not 0.0 <= adsb_fraction <= 1.0:
+        raise ValueError(f"adsb_fraction must be in [0, 1], got {adsb_fraction}")
     scenario = Scenario(ScenarioConfig(**config_kwargs))
-    write_scenario(scenario, Path(outdir))
+    write_scenario(scenario, Path(outdir), adsb_fraction)
     return scenario
