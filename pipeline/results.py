@@ -197,8 +197,13 @@ def bias_summary(db_path, run_id: int) -> str:
         cols = [d[0] for d in rel.description]
         rows = rel.fetchall()
         status = con.execute(sqlfiles.load("run/status"), {"run_id": run_id}).fetchall()[0]
+        left_out = con.execute(sqlfiles.load("run/left_out"), {"run_id": run_id}).fetchall()[0]
     finally:
         con.close()
     head = (f"run {run_id}: {status[0]}, {status[1]} iterations, "
             f"{'converged' if status[2] else 'NOT converged'}, {status[3]} fragments used, {status[4]} plots\n")
+    kinds = [f"{n} {what}" for n, what in zip(left_out, ("test-target", "simulated-target", "field-monitor",
+                                                          "non-associable (no Mode S address)")) if n]
+    if kinds:
+        head += f"left out of fragments: {', '.join(kinds)} plots\n"
     return head + format_rows(cols, rows)

@@ -3,6 +3,7 @@
 -- number), aircraft_id, win (fragment window number: floor(time / fragment
 -- length) on a fixed UTC grid, so any time slice cuts the same fragments),
 -- radar_id, n_plots, t_min/t_max.
+-- Plots used: associable ones that are not special targets (below).
 -- Kept: radars with >= $min_plots plots in the fragment, fragments with >=
 -- $min_radars such radars.  One aggregate pass over the plots of the slice.
 CREATE OR REPLACE TEMP TABLE frag_groups AS
@@ -15,6 +16,10 @@ WITH g AS (
            max(time)        AS t_max
     FROM plots
     WHERE associable AND time >= $t_from AND time < $t_to
+      -- CAT048 I048/020 test, simulated and field-monitor (RAB) targets are
+      -- stored but not aircraft (labels: pipeline/asterix/columns.py)
+      AND NOT (report_type IS NOT NULL AND (contains(report_type, '[test]')
+               OR contains(report_type, '[simulated]') OR contains(report_type, '[field monitor]')))
     GROUP BY ALL
     HAVING count(*) >= $min_plots
 ),

@@ -1,7 +1,8 @@
 -- Produces: the view src_checked: src_canon with its radar's site, with
 -- `reason` = why the row is refused (NULL for a good row) and `use_polar` =
 -- whether the polar form places it.  Duplicates are judged later (dup_keys).
--- The first failing rule names the reason.  (A flat CASE: DuckDB 2.0 mis-evaluated
+-- The first failing rule names the reason.  A plot that is not associable (no
+-- Mode S address) may lack a height: a PSR-only plot is stored, not refused.  (A flat CASE: DuckDB 2.0 mis-evaluated
 -- isnan() inside a nested CASE here.)
 -- The site is looked up in maps held in session variables (radar_id -> site
 -- latitude, longitude, height), not joined: a query without a join keeps the
@@ -28,7 +29,7 @@ SELECT *,
         WHEN aircraft_id IS NULL AND associable THEN 'aircraft_id is null'
         WHEN time IS NULL THEN 'time is null or not a time'
         WHEN altitude_bad THEN 'altitude_m is not a number'
-        WHEN altitude_m IS NULL OR NOT isfinite(altitude_m) THEN 'altitude_m is null or NaN'
+        WHEN (altitude_m IS NULL OR NOT isfinite(altitude_m)) AND associable THEN 'altitude_m is null or NaN'
         WHEN use_polar AND range_bad THEN 'range_m is not a number'
         WHEN use_polar AND (range_m IS NULL OR NOT isfinite(range_m)) THEN 'range_m is null or NaN'
         WHEN use_polar AND range_m <= 0 THEN 'range_m <= 0'

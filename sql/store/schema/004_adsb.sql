@@ -31,3 +31,8 @@ CREATE TABLE IF NOT EXISTS rejected_adsb_reports (
     pressure_altitude_ft  DOUBLE,
     reason                VARCHAR NOT NULL
 );
+
+-- A plot without a height (a PSR-only CAT048 plot: no Mode S address, no
+-- flight level) is stored, with associable = false, and placed at its
+-- antenna's height; its altitude_m stays NULL.
+ALTER TABLE plots ALTER COLUMN altitude_m DROP NOT NULL;
