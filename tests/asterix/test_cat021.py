@@ -9,12 +9,15 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
+from conftest import SHARED
 from adsb_fixtures import cat021, encode_cat021_blocks, quantise_adsb, simulate_reports, write_cat021
 from pipeline.asterix import read_asterix
 from pipeline.asterix.cat021 import ADSB_SCHEMA, RawAdsb, build_table, decode_block
 from pipeline.asterix.cat021_spec import cat021_spec
 
-SAMPLES = Path("/work/shared/samples/asterix")
+# shared/ beside the checkout (as CI lays it), else the machine's copy (a worktree elsewhere)
+SAMPLES = next((p for p in (SHARED / "samples" / "asterix", Path("/work/shared/samples/asterix")) if p.exists()),
+               SHARED / "samples" / "asterix")
 SITES = pa.table({"radar_id": ["A"], "sac": [25], "sic": [1]})
 DAY = dt.date(2026, 1, 15)
 START_S = dt.datetime(2026, 1, 15, 10, tzinfo=dt.timezone.utc).timestamp()
