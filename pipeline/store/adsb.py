@@ -41,8 +41,8 @@ from pipeline.store import sqlfiles
 from pipeline.store.db import connect, interruptible, transaction, utcnow
 from pipeline.store.ingest import FileResult, IngestSummary
 from pipeline.store.ingest_checks import TIME_EXPRESSIONS
-from pipeline.store.ingest_files import (_time_kind, expand_paths, file_format, is_empty_file, open_tabular,
-                                         sha256_of, unreadable_error)
+from pipeline.store.ingest_files import (expand_paths, file_format, is_empty_file, open_tabular, sha256_of,
+                                         time_kind, unreadable_error)
 
 __all__ = ["ADSB_COLUMNS", "REQUIRED_COLUMNS", "check_adsb_columns", "ingest_adsb", "load_adsb",
            "load_recording"]
@@ -67,10 +67,7 @@ def check_adsb_columns(path, columns: list[str], types: list) -> str:
         if name not in cols:
             raise InputError(f"{path}: missing required ADS-B column '{name}' (needed: "
                              f"{', '.join(REQUIRED_COLUMNS)})")
-    try:
-        return _time_kind(cols["time"])
-    except InputError as exc:
-        raise InputError(f"{path}: {exc}") from None
+    return time_kind(path, cols["time"])
 
 
 def _complete(rel: duckdb.DuckDBPyRelation, row_number: duckdb.Expression, from_file: bool):

@@ -118,6 +118,15 @@ def _time_kind(dtype: str) -> str:
     raise InputError(f"column 'time' has type {dtype}: expected TIMESTAMP or seconds since 1970")
 
 
+def time_kind(path: Path, dtype: str) -> str:
+    """The kind of a file's time column (a key of ingest_checks.TIME_EXPRESSIONS) from its type;
+    InputError naming the file if no kind reads it."""
+    try:
+        return _time_kind(dtype)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
 def check_columns(path: Path, columns: list[str], types: list[str], *, asterix: bool = False) -> str:
     """Raise InputError naming the file and column if the file cannot be ingested.
 
@@ -145,10 +154,7 @@ def check_columns(path: Path, columns: list[str], types: list[str], *, asterix: 
         if name in CONTRACT_COLUMNS and name != "time" and any(k in dtype.upper() for k in _UNREADABLE_TYPES):
             raise InputError(f"{path}: column '{name}' has type {dtype}: expected "
                              f"{'text' if CONTRACT_COLUMNS[name] == 'VARCHAR' else 'a number'}")
-    try:
-        return _time_kind(cols["time"])
-    except InputError as exc:
-        raise InputError(f"{path}: {exc}") from None
+    return time_kind(path, cols["time"])
 
 
 def complete_relation(rel: duckdb.DuckDBPyRelation, has_row_number: bool) -> duckdb.DuckDBPyRelation:
