@@ -91,3 +91,19 @@ def test_run_summary_counts_what_was_left_out(stored, tmp_path):
     text = results.bias_summary(db, 1)
     assert ("left out of fragments: 40 test-target, 40 simulated-target, 40 field-monitor, "
             "10 non-associable (no Mode S address) plots") in text
+
+
+def test_psr_only_plots_placed_again_when_their_site_moves(stored, tmp_path):
+    import shutil
+    db = tmp_path / "moved.duckdb"
+    shutil.copy(stored[0], db)
+    before = query(db, "SELECT lat_deg, lon_deg FROM plots WHERE report_type = 'psr' ORDER BY time")
+    moved = SITES.set_column(1, "lat_deg", pa.array([52.01, 52.5]))
+    pacsv.write_csv(moved, tmp_path / "sites.csv")
+    ingest.ingest(db, [], tmp_path / "sites.csv", update_sites=True)
+    after = query(db, "SELECT lat_deg, lon_deg, altitude_m, height_source FROM plots "
+                      "WHERE report_type = 'psr' ORDER BY time")
+    assert len(after) == 10
+    # at the antenna's height still: no height given, none stored
+    assert all(a[2:] == (None, None) and a[0] == pytest.approx(b[0] + 0.01, abs=2e-3)
+               for a, b in zip(after, before))

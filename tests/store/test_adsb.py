@@ -152,3 +152,39 @@ def test_cat021_in_a_recording_goes_to_adsb_reports(tmp_path):
     again = ingest.ingest(db, [str(tmp_path / "mix.pcap")])
     assert again.files[0].status == "already ingested"
     assert query(db, "SELECT count(*) FROM adsb_reports") == [(120,)]
+
+
+def test_recording_of_cat021_only_is_recorded_for_its_reports(tmp_path):
+    from asterix_fixtures import frame_blocks
+    from adsb_fixtures import encode_cat021_blocks
+    r = reports(30)
+    sites = pa.table({"radar_id": ["R1"], "lat_deg": [52.0], "lon_deg": [4.0], "height_m": [10.0],
+                      "sac": [30], "sic": [1]})
+    (tmp_path / "adsb.pcap").write_bytes(frame_blocks(sorted(encode_cat021_blocks(r), key=lambda b: b[1]), "pcap"))
+    pacsv.write_csv(sites, tmp_path / "sites.csv")
+    db = tmp_path / "s.duckdb"
+    f = ingest.ingest(db, [str(tmp_path / "adsb.pcap")], tmp_path / "sites.csv").files[0]
+    assert (f.status, f.rows_stored, f.adsb_stored) == ("loaded", 0, 30)
+    assert query(db, "SELECT count(*), min(file_id) FROM adsb_reports") == [(30, f.file_id)]
+    assert ingest.ingest(db, [str(tmp_path / "adsb.pcap")]).files[0].status == "already ingested"
+    assert query(db, "SELECT count(*) FROM adsb_reports") == [(30,)]
+
+
+def test_adsb_call_is_all_or_nothing_and_empty_files_say_so(tmp_path):
+    pq.write_table(reports(10), tmp_path / "good.parquet")
+    (tmp_path / "empty.csv").write_bytes(b"")
+    db = tmp_path / "s.duckdb"
+    s = adsb.ingest_adsb(db, [str(tmp_path / "good.parquet"), str(tmp_path / "empty.csv")])
+    assert [f.status for f in s.files] == ["loaded", "empty"]
+    # a second file that fails while loading rolls back the first one of the same call
+    pq.write_table(reports(10, seed=2), tmp_path / "a.parquet")
+    (tmp_path / "b.csv").write_text(
+        "aircraft_id,time,lat_deg,lon_deg,geometric_altitude_m\n"
+        # beyond what DuckDB's sniffer samples: the broken line is met while loading
+        + "".join(f"{i:06X},2026-01-15T08:00:00Z,52.0,4.0,10000\n" for i in range(30000))
+        + "4CA1F2,2026-01-15T08:00:01Z,52.0,4.0,10000,surplus\n")
+    with pytest.raises(InputError, match=r"b\.csv: cannot read as csv") as err:
+        adsb.ingest_adsb(db, [str(tmp_path / "a.parquet"), str(tmp_path / "b.csv")])
+    assert "Expected Number of Columns: 5 Found: 6" in str(err.value)
+    assert query(db, "SELECT count(*) FROM adsb_reports") == [(10,)]
+    assert query(db, "SELECT count(*) FROM ingested_files") == [(1,)]
