@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import datetime as dt
 import functools
+import os
 import sys
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
-from pipeline.errors import RadalignError
+from pipeline.errors import InputError, RadalignError
 from pipeline.store import DEFAULT_DB
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -42,6 +43,18 @@ def handle_errors(fn):
     return wrapper
 
 
+def _write_out(write) -> None:
+    """Run ``write(stdout_bytes)``; a reader that stops early (``| head``) ends the command quietly, exit 0."""
+    try:
+        write(sys.stdout.buffer)
+        sys.stdout.buffer.flush()
+    except BrokenPipeError:
+        # Python ignores SIGPIPE: without this, the flush at exit would fail once more.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        raise typer.Exit(0)
+
+
 def _log(msg: str) -> None:
     _echo_err(msg)
 
@@ -59,16 +72,40 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
              seed: int = typer.Option(1, help="Random seed (same seed, same data)."),
              radars: int = typer.Option(12, help="Number of radars."),
              hours: float = typer.Option(1.0, help="Hours of traffic."),
+             zone_km: Optional[float] = typer.Option(None, "--zone-km", help="Diameter of the area the radars "
+                                                     "and traffic cover, km (default 1000)."),
              aircraft: Optional[int] = typer.Option(None, help="Aircraft airborne at any time."),
              outlier_fraction: Optional[float] = typer.Option(None, help="Fraction of gross outlier plots."),
              misassociation_fraction: Optional[float] = typer.Option(
                  None, help="Fraction of plots carrying another aircraft's id."),
              adsb: float = typer.Option(0.0, "--adsb", help="Share of the aircraft (0..1) that are ADS-B "
                                         "equipped: writes adsb.parquet for them."),
+             realistic: bool = typer.Option(False, "--realistic", help=(
+                 "Every real-world effect: pressure altitude in a warm, high-QNH atmosphere with "
+                 "gradients, refraction, transponder delays (each option below overrides).")),
+             pressure_altitude: Optional[bool] = typer.Option(
+                 None, "--pressure-altitude/--geometric-altitude",
+                 help="Plots carry pressure_altitude_ft (altitude_m NULL) instead of the height."),
+             qnh_hpa: Optional[float] = typer.Option(None, help="Sea-level pressure of the atmosphere, hPa."),
+             isa_deviation_k: Optional[float] = typer.Option(None, help="Temperature deviation from ISA, K."),
+             refraction_n0: Optional[float] = typer.Option(
+                 None, help="Surface refractivity, N-units (0: straight rays; --realistic: 315)."),
+             transponder_sigma_m: Optional[float] = typer.Option(
+                 None, help="Per-aircraft transponder range offset sigma, m (clipped to +-75 m)."),
+             speed_change_fraction: Optional[float] = typer.Option(
+                 None, help="Ground speeds vary by up to +- this fraction over minutes (--realistic: 0.04)."),
              db: str = DbOption):
     """Simulate a radar network and its traffic (seeded, deterministic)."""
     from pipeline import sim
-    kwargs = {"seed": seed, "n_radars": radars, "hours": hours}
+    kwargs = {"seed": seed, "n_radars": radars, "hours": hours, "realistic": realistic,
+              "pressure_altitude": pressure_altitude, "refraction_n0": refraction_n0,
+              "transponder_delay_sigma_m": transponder_sigma_m,
+              "speed_change_fraction": speed_change_fraction}
+    kwargs["atmosphere"] = sim.atmosphere_of(realistic, qnh_hpa=qnh_hpa, isa_deviation_k=isa_deviation_k)
+    if zone_km is not None:
+        if not zone_km > 0:
+            raise InputError(f"--zone-km must be > 0, got {zone_km}")
+        kwargs["zone_km"] = zone_km
     if aircraft is not None:
         kwargs["n_aircraft_concurrent"] = aircraft
     if outlier_fraction is not None:
@@ -76,7 +113,6 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
     if misassociation_fraction is not None:
         kwargs["misassociation_fraction"] = misassociation_fraction
     if not 0.0 <= adsb <= 1.0:
-        from pipeline.errors import InputError
         raise InputError(f"--adsb {adsb}: a share of the aircraft, in [0, 1]")
     scenario = sim.simulate(outdir, adsb_fraction=adsb, **kwargs)
     typer.echo(f"wrote {scenario.plots.num_rows} plots of {radars} radars to {outdir}/plots.parquet, "
@@ -94,7 +130,7 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
                                      "adsb_reports, not plots."),
            db: str = DbOption):
     """Load plot archives and radar sites into the database (idempotent per file)."""
-    from pipeline.store import ingest as ing
+    from pipeline import api
 
     def report(res):
         if res.status == "already ingested":
@@ -135,7 +171,7 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
                    f"{len(summary.files)} files")
         return
 
-    summary = ing.ingest(db, paths, sites, date=_parse_date(date), update_sites=update_sites, on_file=report)
+    summary = api.ingest(db, paths, sites, date=_parse_date(date), update_sites=update_sites, on_file=report)
     typer.echo(f"total: {summary.rows_stored} plots stored, {summary.rows_rejected} rejected, "
                f"{len(summary.files)} files")
 
@@ -165,7 +201,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     With --workflow: ingest the inputs, run, check the alerts, write the outputs.
     Command-line options win over the workflow file, which wins over the defaults.
     """
-    from pipeline.jobs import workflow as wf
+    from pipeline import api
     from pipeline.progress import terminal_progress
     from pipeline.results import bias_summary
     from pipeline.settings import parse_time
@@ -175,14 +211,50 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
         "estimator": estimator, "time_reference": time_reference,
         "estimate_range_gain": range_gain, "max_iterations": max_iterations}.items() if v is not None}
     with terminal_progress() as prog:
-        outcome = wf.run_job(workflow, db=db, date=date, overrides=overrides, log=prog.log, progress=prog,
-                             fail_on_alert=fail_on_alert)
+        outcome = api.run(db, workflow=workflow, date=date, log=prog.log, progress=prog,
+                          fail_on_alert=fail_on_alert, **overrides)
     typer.echo(bias_summary(outcome.db_path, outcome.run_id))
     for alert in outcome.alerts:
         typer.echo(f"ALERT {alert}")
     if outcome.fail_on_alert and outcome.alerts:
         _echo_err(f"Error: {len(outcome.alerts)} alert(s) raised by run {outcome.run_id}")
         raise typer.Exit(1)
+
+
+@app.command()
+@handle_errors
+def backfill(date_from: str = typer.Option(..., "--from", help="First day (UTC), YYYY-MM-DD."),
+             date_to: str = typer.Option(..., "--to", help="Day after the last one (exclusive, as in run)."),
+             plots: str = typer.Option(..., "--plots", help="Glob of the archive's Parquet files, in "
+                                       "date=YYYY-MM-DD folders, e.g. 'archive/date=*/*.parquet'."),
+             sites: Optional[Path] = typer.Option(None, "--sites", help="Radar sites (CSV or Parquet)."),
+             scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler to use, "
+                                                     "tcp://HOST:PORT (default: a local cluster)."),
+             workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes of the local "
+                                                   "cluster (default: one per core)."),
+             force: bool = typer.Option(False, "--force", help="Redo days already backfilled with the "
+                                        "same settings and files."),
+             db: str = DbOption):
+    """One run per day of a date-partitioned Parquet archive, the days computed on Dask.
+
+    Exit 0 when every day succeeded (or was already done), 1 when some day failed.
+    """
+    from pipeline.jobs import backfill as bf
+    from pipeline.progress import terminal_progress
+    from pipeline.store.query import format_rows
+    with terminal_progress() as prog:
+        summary = bf.backfill(db, _parse_day(date_from, "--from"), _parse_day(date_to, "--to"), plots, sites,
+                              scheduler=scheduler, n_workers=workers, force=force, log=prog.log, progress=prog)
+    rows = [(d.day.isoformat(), d.run_id, d.status, d.n_plots, d.message) for d in summary.days]
+    typer.echo(format_rows(["day", "run_id", "status", "n_plots", "message"], rows), nl=False)
+    if not summary.ok:
+        _echo_err(f"Error: {len(summary.failed)} of {len(summary.days)} days failed")
+        raise typer.Exit(1)
+
+
+def _parse_day(text: str, what: str) -> dt.date:
+    from pipeline.jobs.workflow import resolve_date
+    return resolve_date(text, what)
 
 
 @app.command()
@@ -196,36 +268,58 @@ def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/C
            db: str = DbOption):
     """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>;
     or its biases as CAT063, run<ID>_cat063.ast."""
-    from pipeline.jobs import export as exp
-    for path in exp.export_run(db, out, run_id, format=format, on_warning=lambda t: _echo_err(f"Warning: {t}"),
-                               cat063_sac=cat063_sac, cat063_sic=cat063_sic):
+    from pipeline import api
+    for path in api.export(db, out, run_id, format=format, on_warning=lambda t: _echo_err(f"Warning: {t}"),
+                           cat063_sac=cat063_sac, cat063_sic=cat063_sic):
         typer.echo(str(path))
 
 
 @app.command()
 @handle_errors
-def sql(query: str = typer.Argument(..., help="SQL to run (read-only)."),
-        format: str = typer.Option("table", "--format", help="table, csv or json."),
+def sql(query: str = typer.Argument(..., help="One reading statement: SELECT, WITH ... SELECT, VALUES, TABLE, "
+                                    "DESCRIBE, SHOW, SUMMARIZE, EXPLAIN (without ANALYZE)."),
+        format: str = typer.Option("table", "--format", help="table, csv or json (csv and json stream "
+                                   "every row)."),
+        limit: int = typer.Option(1000, "--limit", help="Rows the table format prints (it says how many "
+                                  "were left out)."),
         wait: float = typer.Option(10.0, "--wait", help="Seconds to retry while a writer holds the database."),
         db: str = DbOption):
     """Run a read-only ad-hoc query and print the result (answered while a run is in progress)."""
-    from pipeline.store.query import check_format, format_rows, run_query
+    from pipeline import api
+    from pipeline.store.query import check_format
     check_format(format)
-    cols, rows = run_query(db, query, wait_s=wait)
-    sys.stdout.write(format_rows(cols, rows, format))
+    _write_out(lambda out: api.write_sql(db, query, out, format=format, limit=limit, wait_s=wait))
 
 
 @app.command()
 @handle_errors
 def history(radar: Optional[str] = typer.Option(None, "--radar", help="Only this radar."),
             format: str = typer.Option("table", "--format", help="table, csv or json."),
+            limit: int = typer.Option(1000, "--limit", help="Rows the table format prints."),
             db: str = DbOption):
     """Each radar's biases and clock offset, run by run (with the change since the previous run)."""
-    from pipeline.jobs import history as hist
-    from pipeline.store.query import check_format, format_rows
+    from pipeline import api
+    from pipeline.store.query import check_format, write_batches
     check_format(format)
-    cols, rows = hist.bias_history(db, radar)
-    sys.stdout.write(format_rows(cols, rows, format))
+    table = api.history(db, radar)
+    _write_out(lambda out: write_batches(table.to_reader(), out, fmt=format, limit=limit))
+
+
+@app.command()
+@handle_errors
+def info(format: str = typer.Option("table", "--format", help="table or json."),
+         db: str = DbOption):
+    """The store's schema version, storage format (which DuckDB opens it), counts and latest run."""
+    import json
+    from pipeline import api
+    from pipeline.store.info import format_info
+    if format not in ("table", "json"):
+        raise InputError(f"unknown --format {format!r}: expected table or json")
+    facts = api.info(db)
+    if format == "json":
+        typer.echo(json.dumps(facts.as_dict(), default=str, indent=1))
+    else:
+        typer.echo(format_info(facts), nl=False)
 
 
 @app.command()

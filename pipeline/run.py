@@ -22,7 +22,7 @@ from pipeline.estimate import align as align_mod
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import timing
+from pipeline.estimate import heights, measurement, timing
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
 from pipeline.settings import RunSettings
@@ -50,11 +50,14 @@ def _pid_alive(pid) -> bool:
     return True
 
 
-def _start(db_path, settings: RunSettings, workflow: str | None, input_files: list[str] | None) -> int:
+def _start(db_path, settings: RunSettings, workflow: str | None, input_files: list[str] | None,
+           keep_running=()) -> int:
     con = connect(db_path)
     try:
         with transaction(con):
             for run_id, pid in con.execute(sqlfiles.load("run/running")).fetchall():
+                if run_id in keep_running:
+                    continue
                 if not _pid_alive(pid) or pid == os.getpid():
                     con.execute(sqlfiles.load("run/mark_incomplete"), {"run_id": run_id})
                 else:
@@ -77,21 +80,47 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
 FINISH_WAIT_S = 900.0
 
 
-def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None) -> None:
-    """Record the run's final status, message, counts and warnings (and its results, if any)."""
+def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None,
+            tables=None, warnings=None) -> None:
+    """Record the run's final status, message, counts and warnings (and its results, if any).
+
+    ``tables``/``warnings``: results computed elsewhere (a backfill's worker) instead of ``output``.
+    """
+    if output is not None:
+        warnings = output.warnings
     con = connect(db_path, wait_s=FINISH_WAIT_S)
     try:
         with transaction(con):
             if output is not None:
                 results.write_results(con, run_id, output)
+            if tables is not None:
+                results.insert_result_tables(con, tables)
             stats = stats or {}
             con.execute(sqlfiles.load("run/finish"), {
                 "finished_at": utcnow(), "status": status, "message": message, "run_id": run_id,
-                "warnings": json.dumps(output.warnings) if output is not None and output.warnings else None,
+                "warnings": json.dumps(warnings) if warnings else None,
                 **{k: stats.get(k) for k in ("n_plots", "n_fragments", "n_fragments_used",
                                              "n_iterations", "converged")}})
     finally:
         con.close()
+
+
+def start_run(db_path, settings: RunSettings, *, workflow: str | None = None,
+              input_files: list[str] | None = None, keep_running=()) -> int:
+    """Record a new run as ``running`` (the first transaction of :func:`run`); its run_id.
+
+    ``keep_running``: run ids this process has in progress itself (a backfill's
+    other days), left running instead of being marked incomplete.
+    """
+    return _start(db_path, settings, workflow, input_files, keep_running)
+
+
+def finish_run(db_path, run_id: int, status: str, message: str | None = None, *,
+               tables: dict | None = None, stats: dict | None = None,
+               warnings: list[str] | None = None) -> None:
+    """Record a run's result tables (:func:`pipeline.results.result_tables`, with
+    this run_id), warnings and final status in one transaction, as :func:`run` does."""
+    _finish(db_path, run_id, status, message, stats=stats, tables=tables, warnings=warnings)
 
 
 ProgressFactory = Callable[[str, int], Callable[[int], None]]
@@ -223,10 +252,14 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
                       temp_directory=settings.temp_directory)
         try:
             with interruptible(con):
+                # Pressure-only plots are placed through the run's height model.
+                height_model = measurement.height_model_of(settings)
+                heights.register_sql(con, height_model)
                 sites = load_sites(con)
                 if len(sites) < 2:
                     raise InputError("fewer than two radar sites are stored")
-                network = Network(sites)
+                network = Network(sites, refraction=measurement.refraction_of(settings),
+                                  height_model=height_model)
                 output = calibrate(con, network, settings, log, progress)
         finally:
             con.close()

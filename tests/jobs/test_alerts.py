@@ -44,8 +44,8 @@ def two_runs(tmp_path_factory):
     ingest_tables(db, first.plots, first.sites, tmp / "d1")
     ingest_tables(db, plots2, second.sites, tmp / "d2")
     window = lambda d: dict(time_from=dt.datetime(2026, 1, d, 6), time_to=dt.datetime(2026, 1, d, 7))
-    r1 = run_mod.run(db, RunSettings(**window(15)))
-    r2 = run_mod.run(db, RunSettings(**window(16)))
+    r1 = run_mod.run(db, RunSettings(refractivity_n0=0.0, **window(15)))
+    r2 = run_mod.run(db, RunSettings(refractivity_n0=0.0, **window(16)))
     return db, r1, r2, gone
 
 
@@ -75,11 +75,12 @@ def test_no_false_clock_alerts_and_the_real_jump_alerts(two_runs):
 
 def test_history_clock_changes_are_gauge_free(two_runs):
     db, r1, r2, gone = two_runs
-    cols, rows = history.bias_history(db)
+    table = history.bias_history(db)
+    cols, rows = table.column_names, list(zip(*table.to_pydict().values()))
     rid, run, change = cols.index("radar_id"), cols.index("run_id"), cols.index("time_offset_change_s")
     changes = {r[rid]: r[change] for r in rows if r[run] == r2.run_id}
     assert changes[JUMPER] == pytest.approx(JUMP_S, abs=0.02)
     assert all(abs(v) < 0.02 for r, v in changes.items() if r not in (gone, JUMPER)), changes
     # One radar's history gives the same change as the whole table's.
-    cols1, rows1 = history.bias_history(db, JUMPER)
+    rows1 = list(zip(*history.bias_history(db, JUMPER).to_pydict().values()))
     assert [r for r in rows1 if r[run] == r2.run_id][0][change] == changes[JUMPER]
