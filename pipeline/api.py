@@ -98,10 +98,15 @@ def results(db: str | Path = DEFAULT_DB, run_id: int | None = None) -> dict[str,
     return export_mod.read_run(db, run_id)[1]
 
 
-def export(db: str | Path, out: str | Path, run_id: int | None = None) -> list[Path]:
-    """Write a run's result tables as ``out/run<ID>_<table>.parquet`` (and the biases as CSV)."""
+def export(db: str | Path, out: str | Path, run_id: int | None = None, *, format: str = "parquet",
+           on_warning: Callable | None = None, cat063_sac: int | None = None,
+           cat063_sic: int | None = None) -> list[Path]:
+    """Write a run's result tables as ``out/run<ID>_<table>.parquet`` (and the biases as CSV);
+    with ``format="cat063"``, its biases as ASTERIX CAT063 ``out/run<ID>_cat063.ast``
+    (``on_warning(text)`` for each radar left out or value clamped)."""
     from pipeline.jobs import export as export_mod
-    return export_mod.export_run(db, Path(out), run_id)
+    return export_mod.export_run(db, Path(out), run_id, format=format, on_warning=on_warning,
+                                 cat063_sac=cat063_sac, cat063_sic=cat063_sic)
 
 
 def history(db: str | Path = DEFAULT_DB, radar: str | None = None) -> pa.Table:

@@ -78,6 +78,8 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
              outlier_fraction: Optional[float] = typer.Option(None, help="Fraction of gross outlier plots."),
              misassociation_fraction: Optional[float] = typer.Option(
                  None, help="Fraction of plots carrying another aircraft's id."),
+             adsb: float = typer.Option(0.0, "--adsb", help="Share of the aircraft (0..1) that are ADS-B "
+                                        "equipped: writes adsb.parquet for them."),
              realistic: bool = typer.Option(False, "--realistic", help=(
                  "Every real-world effect: pressure altitude in a warm, high-QNH atmosphere with "
                  "gradients, refraction, transponder delays (each option below overrides).")),
@@ -110,9 +112,11 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
         kwargs["outlier_fraction"] = outlier_fraction
     if misassociation_fraction is not None:
         kwargs["misassociation_fraction"] = misassociation_fraction
-    scenario = sim.simulate(outdir, **kwargs)
+    if not 0.0 <= adsb <= 1.0:
+        raise InputError(f"--adsb {adsb}: a share of the aircraft, in [0, 1]")
+    scenario = sim.simulate(outdir, adsb_fraction=adsb, **kwargs)
     typer.echo(f"wrote {scenario.plots.num_rows} plots of {radars} radars to {outdir}/plots.parquet, "
-               f"sites.csv, truth.json")
+               f"sites.csv, truth.json" + (", adsb.parquet" if adsb > 0 else ""))
 
 
 @app.command()
@@ -122,6 +126,8 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
            date: Optional[str] = typer.Option(None, "--date", help="Recording date (UTC) for ASTERIX files "
                                                "whose framing carries none, YYYY-MM-DD."),
            update_sites: bool = typer.Option(False, "--update-sites", help="Replace stored sites that differ."),
+           adsb: bool = typer.Option(False, "--adsb", help="The files are ADS-B reports (Parquet, CSV) for "
+                                     "adsb_reports, not plots."),
            db: str = DbOption):
     """Load plot archives and radar sites into the database (idempotent per file)."""
     from pipeline import api
@@ -137,6 +143,33 @@ def ingest(paths: List[str] = typer.Argument(..., help="Plot archives: Parquet, 
                 typer.echo(f"    rejected {n:>8}  {reason}")
             for note, n in res.notes.items():
                 typer.echo(f"    skipped  {n:>8}  {note}")
+            if res.adsb_stored or res.adsb_reasons:
+                typer.echo(f"    ADS-B (CAT021): {res.adsb_stored} reports stored, "
+                           f"{sum(res.adsb_reasons.values())} rejected")
+                for reason, n in res.adsb_reasons.items():
+                    typer.echo(f"    rejected {n:>8}  {reason}")
+
+    if adsb:
+        from pipeline.errors import InputError
+        from pipeline.store import adsb as adsb_mod
+        if sites is not None:
+            raise InputError("--adsb files need no --sites: load the sites with the plots")
+
+        def report_adsb(res):
+            if res.status == "already ingested":
+                typer.echo(f"{res.path}: already ingested (file {res.file_id}), nothing added")
+                return
+            if res.warning:
+                _echo_err(f"Warning: {res.warning}")
+                return
+            typer.echo(f"{res.path}: {res.rows_stored} ADS-B reports stored, {res.rows_rejected} rejected")
+            for reason, n in res.reasons.items():
+                typer.echo(f"    rejected {n:>8}  {reason}")
+
+        summary = adsb_mod.ingest_adsb(db, paths, on_file=report_adsb)
+        typer.echo(f"total: {summary.rows_stored} ADS-B reports stored, {summary.rows_rejected} rejected, "
+                   f"{len(summary.files)} files")
+        return
 
     summary = api.ingest(db, paths, sites, date=_parse_date(date), update_sites=update_sites, on_file=report)
     typer.echo(f"total: {summary.rows_stored} plots stored, {summary.rows_rejected} rejected, "
@@ -228,10 +261,16 @@ def _parse_day(text: str, what: str) -> dt.date:
 @handle_errors
 def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/CSV files."),
            run_id: Optional[int] = typer.Option(None, "--run", help="Run to export (default: latest)."),
+           format: str = typer.Option("parquet", "--format",
+                                      help="parquet (every result table) or cat063 (ASTERIX sensor status reports)."),
+           cat063_sac: Optional[int] = typer.Option(None, "--cat063-sac", help="I063/010 SAC (default: the run's setting)."),
+           cat063_sic: Optional[int] = typer.Option(None, "--cat063-sic", help="I063/010 SIC (default: the run's setting)."),
            db: str = DbOption):
-    """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>."""
+    """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>;
+    or its biases as CAT063, run<ID>_cat063.ast."""
     from pipeline import api
-    for path in api.export(db, out, run_id):
+    for path in api.export(db, out, run_id, format=format, on_warning=lambda t: _echo_err(f"Warning: {t}"),
+                           cat063_sac=cat063_sac, cat063_sic=cat063_sic):
         typer.echo(str(path))
 
 

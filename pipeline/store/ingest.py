@@ -52,6 +52,8 @@ class FileResult:
     rows_rejected: int = 0
     reasons: dict[str, int] = field(default_factory=dict)
     notes: dict[str, int] = field(default_factory=dict)   # e.g. skipped ASTERIX blocks
+    adsb_stored: int = 0                                  # CAT021 reports of a recording stored in adsb_reports
+    adsb_reasons: dict[str, int] = field(default_factory=dict)  # ... and refused, by reason
 
     @property
     def warning(self) -> str | None:
@@ -293,8 +295,13 @@ def _load_files(con, paths: list[Path], formats: list[str], digests: dict[Path, 
         elif digest in known:
             res = FileResult(str(path), "already ingested", fmt, known[digest])
         else:
-            source, kind, notes = _prepare(con, path, fmt, date, decoded.pop(path, None))
+            result = decoded.pop(path, None)
+            source, kind, notes = _prepare(con, path, fmt, date, result)
             res = _load_one(con, path, fmt, source, kind, digest, notes)
+            if result is not None and result.adsb is not None and result.adsb.num_rows:
+                # CAT021 records of the recording: ADS-B reports, same file id and transaction
+                from pipeline.store import adsb
+                adsb.load_recording(con, res, result.adsb, path, digest)
             if res.file_id is not None:
                 known[digest] = res.file_id
         results.append(res)

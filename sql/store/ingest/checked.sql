@@ -3,8 +3,11 @@
 -- whether the polar form places it, alt_m / pressure_ft (the heights given,
 -- NaN as NULL) and height_m (the height that places it: plot_height_m, see
 -- sql/store/schema/002_measured_height.sql).  Duplicates are judged later
--- (dup_keys).  The first failing rule names the reason.  (A flat CASE: DuckDB
--- 2.0 mis-evaluated isnan() inside a nested CASE here.)
+-- (dup_keys).  The first failing rule names the reason.  A plot that is not
+-- associable (no Mode S address) may lack a height: a PSR-only plot is stored,
+-- not refused (height_m NULL; insert_geometry.sql places it at the antenna's
+-- height).  (A flat CASE: DuckDB 2.0 mis-evaluated isnan() inside a nested
+-- CASE here.)
 -- The bounds of values a sensor can produce, and the reason texts naming them,
 -- are session variables set from IngestBounds (pipeline/store/ingest_checks.py).
 -- The site is looked up in maps held in session variables (radar_id -> site
@@ -42,7 +45,7 @@ SELECT *,
         WHEN time > getvariable('radalign_max_time') THEN getvariable('radalign_reason_time_late')
         WHEN altitude_bad THEN 'altitude_m is not a number'
         WHEN pressure_bad THEN 'pressure_altitude_ft is not a number'
-        WHEN height_m IS NULL THEN 'no height: altitude_m and pressure_altitude_ft are null or NaN'
+        WHEN height_m IS NULL AND associable THEN 'no height: altitude_m and pressure_altitude_ft are null or NaN'
         WHEN alt_m < getvariable('radalign_min_altitude_m') OR alt_m > getvariable('radalign_max_altitude_m')
             THEN getvariable('radalign_reason_altitude')
         WHEN pressure_ft < getvariable('radalign_min_pressure_ft') OR pressure_ft > getvariable('radalign_max_pressure_ft')

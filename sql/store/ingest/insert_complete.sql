@@ -8,7 +8,8 @@ INSERT INTO plots (radar_id, aircraft_id, time, range_m, azimuth_deg, altitude_m
                    pressure_altitude_ft, height_source, input_form)
 SELECT radar_id, aircraft_id, time, range_m, azimuth_deg, alt_m, lat_deg, lon_deg,
        associable, mode_3a, track_number, report_type, $file_id,
-       pressure_ft, CASE WHEN alt_m IS NULL THEN 'pressure (ISA)' ELSE 'geometric' END, 'polar'
+       pressure_ft, CASE WHEN alt_m IS NOT NULL THEN 'geometric' WHEN pressure_ft IS NOT NULL THEN 'pressure (ISA)' END,
+       'polar'
 FROM src_final
 WHERE final_reason IS NULL
 {order_by};
