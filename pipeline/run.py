@@ -219,6 +219,9 @@ def calibrate(con, network: Network, settings: RunSettings,
     for text in warnings:
         log(f"warning: {text}")
     tres = timing.clock_offsets(con, network, biases, al, time_settings, inc.estimable)
+    for text in tres.warnings:
+        log(f"warning: {text}")
+    warnings = warnings + tres.warnings
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
     return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings)

@@ -14,7 +14,7 @@ gauge: estimable radars average zero, or a named reference radar is zero.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
@@ -40,6 +40,7 @@ class TimeResult:
     n_pairs: np.ndarray
     estimable: np.ndarray
     reason: np.ndarray
+    warnings: list[str] = field(default_factory=list)   # a gauge that fell back, said in words
 
 
 def _fragment_estimates(rows, al, R):
@@ -149,7 +150,7 @@ def _per_radar(pairs, R, candidates, reference):
     if not pairs:
         for r in range(R):
             reason[r] = reason[r] or "no radar pair with enough matched plots"
-        return offset, sigma, n_pairs, np.zeros(R, bool), reason
+        return offset, sigma, n_pairs, np.zeros(R, bool), reason, []
     pa_, pb_, d, s = (np.array([p[i] for p in pairs]) for i in range(4))
     for x in np.r_[pa_, pb_]:
         n_pairs[int(x)] += 1
@@ -173,8 +174,14 @@ def _per_radar(pairs, R, candidates, reference):
         if r not in members and reason[r] is None:
             reason[r] = ("no radar pair with enough matched plots" if n_pairs[r] == 0
                          else "not connected to the other radars by pairs")
+    notes = []
     if reference is not None and reference not in members:
-        raise InputError("time reference radar has no clock-offset pairs linking it to the others")
+        # A nightly job pinned to one radar keeps its clock offsets when that
+        # radar has no matched pairs tonight: the mean-zero gauge, said aloud.
+        notes.append("the time reference radar has no clock-offset pairs linking it to the others, so "
+                     "clock offsets are given with the mean-zero gauge (the estimable radars' offsets "
+                     "average zero) instead")
+        reference = None
     pos = {int(r): i for i, r in enumerate(members)}
     sel = [i for i in range(len(pa_)) if int(pa_[i]) in pos and int(pb_[i]) in pos]
     A = np.zeros((len(sel), len(members)))
@@ -203,7 +210,7 @@ def _per_radar(pairs, R, candidates, reference):
     sigma[members] = np.sqrt(np.maximum(var_model, var_cluster))
     est = np.zeros(R, bool)
     est[members] = True
-    return offset, sigma, n_pairs, est, reason
+    return offset, sigma, n_pairs, est, reason, notes
 
 
 def clock_offsets(con, network, biases, al, settings, bias_estimable) -> TimeResult:
@@ -223,7 +230,8 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable) -> TimeRes
     finally:
         con.unregister("track_points")
     pairs = _pool_pairs(rows, al, R, settings.min_time_plots)
-    offset, sigma, n_pairs, est, reason = _per_radar(pairs, R, bias_estimable, reference)
+    offset, sigma, n_pairs, est, reason, notes = _per_radar(pairs, R, bias_estimable, reference)
     arr = (lambda i, dt_: np.array([p[i] for p in pairs], dtype=dt_))
     return TimeResult(arr(0, np.int64), arr(1, np.int64), arr(2, float), arr(3, float), arr(4, np.int64),
-                      arr(5, np.int64), offset, sigma, n_pairs, est, reason)
+                      arr(5, np.int64), offset, sigma, n_pairs, est, reason,
+                      [f"--time-reference {settings.time_reference}: {n}" for n in notes])
