@@ -50,3 +50,15 @@ def shared_dir():
     if not SHARED.is_dir():
         pytest.skip("../shared is not present beside the project")
     return SHARED
+
+
+def simulated_run_store(folder: Path, sim: dict, settings=None, name: str = "radalign.duckdb") -> Path:
+    """Simulate ``sim`` (ScenarioConfig keywords) into ``folder``, ingest it and run once (must succeed)."""
+    from pipeline import run as run_mod, sim as simulate
+    from pipeline.settings import RunSettings
+    from pipeline.store import ingest
+    simulate.simulate(folder / "sim", **sim)
+    db = folder / name
+    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
+    assert run_mod.run(db, settings or RunSettings()).status == "success"
+    return db

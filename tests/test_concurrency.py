@@ -19,12 +19,8 @@ from pathlib import Path
 import duckdb
 import pytest
 
-from pipeline.store import ingest
-from pipeline import run as run_mod
-from pipeline import sim as simulate
-from pipeline.settings import RunSettings
 
-from conftest import query, cli, RADALIGN
+from conftest import query, cli, simulated_run_store, RADALIGN
 
 SMALL = dict(seed=5, n_radars=6, hours=0.3, n_aircraft_concurrent=60)
 
@@ -72,12 +68,7 @@ def results_of(db, run_id):
 @pytest.fixture(scope="module")
 def base_db(tmp_path_factory):
     """A store with one day of plots and one successful run."""
-    folder = tmp_path_factory.mktemp("base")
-    simulate.simulate(folder / "sim", **SMALL)
-    db = folder / "radalign.duckdb"
-    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
-    assert run_mod.run(db, RunSettings()).status == "success"
-    return db
+    return simulated_run_store(tmp_path_factory.mktemp("base"), SMALL)
 
 
 @pytest.fixture

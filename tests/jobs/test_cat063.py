@@ -15,12 +15,9 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import cli, query
-from pipeline import run as run_mod
-from pipeline import sim as simulate
+from conftest import cli, query, simulated_run_store
 from pipeline.jobs import export as export_mod
 from pipeline.settings import RunSettings
-from pipeline.store import ingest
 from pipeline.store.db import connect
 
 SMALL = dict(seed=7, n_radars=5, hours=0.3, n_aircraft_concurrent=60)
@@ -75,13 +72,9 @@ def decode_cat063(path):
 @pytest.fixture(scope="module")
 def done(tmp_path_factory):
     """A store with one successful run (range gains estimated, so that I063/080 carries them)."""
-    folder = tmp_path_factory.mktemp("cat063")
-    simulate.simulate(folder / "sim", start_time=START, **SMALL)
-    db = folder / "done.duckdb"
-    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
     settings = RunSettings(estimate_range_gain=True, cat063_sac=25, cat063_sic=201, cat063_service_id=7)
-    assert run_mod.run(db, settings).status == "success"
-    return db
+    return simulated_run_store(tmp_path_factory.mktemp("cat063"), dict(start_time=START, **SMALL), settings,
+                               name="done.duckdb")
 
 
 @pytest.fixture

@@ -18,11 +18,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.store import ingest, query as query_mod, sqlguard
-from pipeline import run as run_mod
-from pipeline import sim as simulate
-from pipeline.settings import RunSettings
-from conftest import cli
+from pipeline.store import query as query_mod, sqlguard
+from conftest import cli, simulated_run_store
 
 SMALL = dict(seed=3, n_radars=4, hours=0.2, n_aircraft_concurrent=40)
 
@@ -30,11 +27,7 @@ SMALL = dict(seed=3, n_radars=4, hours=0.2, n_aircraft_concurrent=40)
 @pytest.fixture(scope="module")
 def base(tmp_path_factory):
     folder = tmp_path_factory.mktemp("query")
-    simulate.simulate(folder / "sim", **SMALL)
-    db = folder / "radalign.duckdb"
-    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
-    assert run_mod.run(db, RunSettings()).status == "success"
-    return db, folder / "sim" / "plots.parquet"
+    return simulated_run_store(folder, SMALL), folder / "sim" / "plots.parquet"
 
 
 @pytest.fixture
