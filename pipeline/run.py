@@ -9,7 +9,6 @@ interrupted or killed leaves earlier runs intact; a killed run's row stays
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -215,13 +214,12 @@ def calibrate(con, network: Network, settings: RunSettings,
         al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model,
                              progress=bar("final alignment"), excluded_radars=_mask(excluded, R))
     _require_two_estimable(network, inc)
-    time_settings, warnings = _time_gauge(network, settings, inc.estimable)
+    # A time reference that cannot be used tonight falls back to the mean-zero
+    # gauge inside the clock stage, which says so in tres.warnings.
+    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
+    warnings = list(tres.warnings)
     for text in warnings:
         log(f"warning: {text}")
-    tres = timing.clock_offsets(con, network, biases, al, time_settings, inc.estimable)
-    for text in tres.warnings:
-        log(f"warning: {text}")
-    warnings = warnings + tres.warnings
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
     return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings)
@@ -238,22 +236,6 @@ def _require_two_estimable(network: Network, inc) -> None:
     detail = "; ".join(f"{', '.join(ids)}: {text}" for text, ids in why.items())
     raise RadalignError(f"only {n} of {len(network)} radars are estimable, at least two are needed "
                         f"(check the time window, the radars' overlap and the fragment settings): {detail}")
-
-
-def _time_gauge(network: Network, settings: RunSettings, estimable: np.ndarray) -> tuple[RunSettings, list[str]]:
-    """(settings for the clock offsets, warnings): a time reference that is not estimable falls back.
-
-    A nightly job pinned to one radar should not lose the whole night when that
-    radar has a bad one: its offsets then average zero over the estimable
-    radars, and the run says so.  An unknown radar stays an input error (timing).
-    """
-    ref = settings.time_reference
-    idx = network.index()
-    if ref is None or ref not in idx or estimable[idx[ref]]:
-        return settings, []
-    text = (f"--time-reference {ref}: its biases are not estimable in this run, so clock offsets "
-            f"are given with the mean-zero gauge (the estimable radars' offsets average zero) instead")
-    return dataclasses.replace(settings, time_reference=None), [text]
 
 
 def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,

@@ -178,9 +178,10 @@ def _per_radar(pairs, R, candidates, reference):
     if reference is not None and reference not in members:
         # A nightly job pinned to one radar keeps its clock offsets when that
         # radar has no matched pairs tonight: the mean-zero gauge, said aloud.
-        notes.append("the time reference radar has no clock-offset pairs linking it to the others, so "
-                     "clock offsets are given with the mean-zero gauge (the estimable radars' offsets "
-                     "average zero) instead")
+        why = ("its biases are not estimable in this run" if not candidates[reference]
+               else "it has no clock-offset pairs linking it to the others")
+        notes.append(f"{why}, so clock offsets are given with the mean-zero gauge (the estimable "
+                     f"radars' offsets average zero) instead")
         reference = None
     pos = {int(r): i for i, r in enumerate(members)}
     sel = [i for i in range(len(pa_)) if int(pa_[i]) in pos and int(pb_[i]) in pos]
