@@ -20,7 +20,9 @@ import duckdb
 from pipeline.store import DEFAULT_DB, sqlfiles
 from pipeline.errors import InputError, StoreBusyError
 
-SCHEMA_VERSION = 5
+# The newest migration shipped: derived from the files, so a new migration
+# cannot be forgotten here.
+SCHEMA_VERSION = sqlfiles.migrations()[-1][0]
 
 
 def utcnow() -> dt.datetime:
