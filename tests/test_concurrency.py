@@ -24,8 +24,10 @@ from conftest import query, cli, simulated_run_store, RADALIGN
 
 SMALL = dict(seed=5, n_radars=6, hours=0.3, n_aircraft_concurrent=60)
 
-# Runs the real CLI with a hook: the named stage waits RADALIGN_TEST_SLOW_S seconds
-# (first call only) after writing "<stage>" to the marker file.
+# Runs the real CLI with a hook: the named stage waits RADALIGN_TEST_SLOW_S seconds, or
+# until the file "<marker>.release" exists (first call only), after writing "<stage>"
+# to the marker file.  The release lets a test hold a run for as long as its own
+# steps take on a loaded machine, and no longer.
 HOOK = r'''
 import os, sys, time
 stage = os.environ["RADALIGN_TEST_STAGE"]
@@ -42,7 +44,7 @@ def slowed(real):
             with open(marker, "a") as fh:
                 fh.write(stage + "\n")
             deadline = time.monotonic() + slow_s
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline and not os.path.exists(marker + ".release"):
                 time.sleep(0.02)
         return out if stage == "write" else real(*args, **kwargs)
     return wrapper
@@ -101,21 +103,22 @@ def start_slow_run(db: Path, tmp_path: Path, *, stage="align", slow_s=60.0, args
 
 def test_query_answered_during_a_run(db, tmp_path):
     before = results_of(db, 1)
-    proc, _ = start_slow_run(db, tmp_path, slow_s=10.0)  # long enough for three CLI calls on a loaded machine
+    proc, marker = start_slow_run(db, tmp_path, slow_s=300.0)  # held until released below
     try:
-        t0 = time.monotonic()
         res = cli("sql", "--db", db, "SELECT run_id, status FROM runs ORDER BY run_id", "--format", "csv")
-        took = time.monotonic() - t0
+        # Answered while the run is still in progress: the query did not wait for
+        # the run's lock (a wall-clock bound would only measure the machine's load).
         assert proc.poll() is None, "the run should still be in progress"
         assert res.returncode == 0, res.stderr
         assert res.stdout.splitlines() == ["run_id,status", "1,success", "2,running"]
-        assert took < 2.5
         res = cli("history", "--db", db, "--radar", "R01")
         assert res.returncode == 0 and res.stdout.splitlines()[-1] == "(1 row)"
         res = cli("export", "--db", db, "--out", tmp_path / "exp")
         assert res.returncode == 0 and (tmp_path / "exp" / "run1_radar_bias.csv").is_file()
+        assert proc.poll() is None, "the run should still be in progress"
     finally:
-        out, err = proc.communicate(timeout=60)
+        Path(f"{marker}.release").touch()
+        out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     assert query(db, "SELECT status FROM runs WHERE run_id = 2")[0][0] == "success"
     assert results_of(db, 1) == before
@@ -123,19 +126,27 @@ def test_query_answered_during_a_run(db, tmp_path):
 
 def test_reader_waits_for_a_writer_then_says_so(db, tmp_path):
     """A writer holding the file: a reader retries briefly, then a clear message, exit 1."""
+    # The writer holds the file until its stdin closes (no sleep to outlast a slow CLI start).
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import duckdb, sys, time; con = duckdb.connect(sys.argv[1]); "
-                               "print('locked', flush=True); time.sleep(float(sys.argv[2]))", str(db), "2.5"],
-        stdout=subprocess.PIPE, text=True)
+        [sys.executable, "-c", "import duckdb, sys; con = duckdb.connect(sys.argv[1]); "
+                               "print('locked', flush=True); sys.stdin.read()", str(db)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
         res = cli("sql", "--db", db, "--wait", "0.5", "SELECT count(*) FROM runs")
         assert res.returncode == 1
         assert "locked by another process" in res.stderr and "Traceback" not in res.stderr
         # With a longer wait the reader gets in once the writer is gone.
-        res = cli("sql", "--db", db, "--wait", "20", "SELECT count(*) AS n FROM runs", "--format", "json")
-        assert res.returncode == 0, res.stderr
-        assert '"n": 1' in res.stdout
+        reader = subprocess.Popen([RADALIGN, "sql", "--db", str(db), "--wait", "120",
+                                   "SELECT count(*) AS n FROM runs", "--format", "json"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.0)                      # let it start retrying against the lock
+        assert reader.poll() is None, "the reader should be waiting for the writer"
+        holder.stdin.close()
+        holder.wait(timeout=60)
+        out, err = reader.communicate(timeout=180)
+        assert reader.returncode == 0, err
+        assert '"n": 1' in out
     finally:
         holder.kill()
         holder.wait()

@@ -4,7 +4,6 @@ from __future__ import annotations
 import csv
 import json
 import re
-import time
 from dataclasses import fields
 
 import numpy as np
@@ -294,11 +293,8 @@ def test_trajectories_do_not_depend_on_chunking():
 
 
 def test_default_hour(tmp_path):
-    t0 = time.perf_counter()
+    # Not timed: a wall-clock bound in a test measures the machine's load, not the simulator.
     sc = simulate(tmp_path)
-    elapsed = time.perf_counter() - t0
-    print(f"default hour simulated and written in {elapsed:.2f} s, {sc.counts['n_plots']} plots")
-    assert elapsed < 20.0          # 10 s target on an idle 2-core machine; slack for load
     truth = json.loads((tmp_path / "truth.json").read_text())
     assert truth["n_radars"] == 12 and len(set(sc.plots.column("radar_id").to_pylist())) == 12
     assert 5.0 in [r["azimuth_bias_deg"] for r in truth["radars"]]
