@@ -13,8 +13,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# Two workers (the machine's cores); a test module stays on one worker, so its
+# module fixtures (simulated stores) are built once.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadscope
 
 demo: $(STAMP)
 	$(VENV)/bin/radalign demo --out $(DEMO)
