@@ -1,11 +1,15 @@
 """Recovery in each simulated world: azimuth / range / clock RMS and range error/sigma.
 
 Every world is the default scenario plus one real-world effect (or all of them),
-each run with the settings given (e.g. today's straight-ray model, and the
-measurement model with known values).  Prints one row per (world, settings).
+each run with the settings given (e.g. today's straight-ray model, the
+measurement model with known values, and the shipped default that estimates it
+jointly).  Prints one row per (world, settings, seed): RMS errors, RMS of
+error/sigma for azimuth and range, CPU seconds of the run, and the estimated
+refractivity N0 and QNH / ISA deviation against the truth ('=' after a value:
+kept at its setting, not estimated).
 
-Usage: python benchmarks/worlds.py [--seed 1] [--radars 8] [--hours 0.5]
-       [--worlds nominal,refraction,...] [--settings straight,model]
+Usage: python benchmarks/worlds.py [--seeds 1] [--radars 8] [--hours 0.5]
+       [--worlds nominal,refraction,...] [--settings straight,model,joint]
 """
 from __future__ import annotations
 
@@ -33,12 +37,13 @@ WORLDS = {
 def settings_for(name: str, truth: dict):
     """'straight': today's model (straight rays, pressure altitude placed as given);
     'model': the measurement model with the world's true known values (uniform part);
-    'default': RunSettings() as shipped (refraction N0 315, standard atmosphere)."""
+    'default' / 'joint': RunSettings() as shipped (refraction from N0 315, standard
+    atmosphere, estimated jointly where the data determine them; transponder offsets)."""
     from pipeline.estimate.measurement import known_from_truth
     from pipeline.settings import RunSettings
     if name == "straight":
         return RunSettings(refractivity_n0=0.0)
-    if name == "default":
+    if name in ("default", "joint"):
         return RunSettings()
     return known_from_truth(truth)
 
@@ -48,7 +53,26 @@ def figures(output, truth: dict) -> dict:
     from pipeline.demo import compare_with_truth
     _, rows, rms = compare_with_truth(output, truth)
     z = [r[7] / r[8] for r in rows if r[7] is not None and np.isfinite(r[7])]
-    return {**rms, "range_z_rms": float(np.sqrt(np.mean(np.square(z)))) if z else float("nan")}
+    z_az = [r[3] / r[4] for r in rows if r[3] is not None and np.isfinite(r[3])]
+    rms_z = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")
+    return {**rms, "range_z_rms": rms_z(z), "azimuth_z_rms": rms_z(z_az)}
+
+
+def model_figures(output, truth: dict) -> str:
+    """Estimated N0, QNH and dT against the truth ('=': kept at its setting)."""
+    net, inc = output.network, output.increment
+    eff = truth.get("effects", {})
+    true_n0 = float(eff.get("refraction", {}).get("n0", 0.0))
+    atm = eff.get("atmosphere", {}) if eff.get("pressure_altitude") else {}
+    est = set(inc.global_names)
+    mark = lambda n: "" if n in est else "="
+    n0 = net.refraction.n0 if net.refraction is not None else 0.0
+    out = f"N0 {n0:6.1f}{mark('refractivity_n0'):1s}/{true_n0:5.1f}"
+    if atm:
+        hm = net.height_model
+        out += (f"  QNH {hm.qnh_hpa:7.2f}{mark('qnh_hpa'):1s}/{float(atm['qnh_hpa']):7.2f}"
+                f"  dT {hm.isa_deviation_k:5.2f}{mark('isa_deviation_k'):1s}/{float(atm['isa_deviation_k']):5.2f}")
+    return out
 
 
 def world_config(spec: dict) -> dict:
@@ -62,10 +86,13 @@ def world_config(spec: dict) -> dict:
 def placed_plots(folder: Path, name: str, settings) -> Path:
     """The plot file to ingest: as simulated, or, for a pressure-altitude world, with
     ``altitude_m`` filled as the store cannot yet hold pressure-only plots: FL x 100 ft
-    ('straight', today's ASTERIX path) or the run's uniform height model ('model')."""
+    ('straight', today's ASTERIX path) or the run's uniform height model ('model');
+    'joint'/'default' ingest the pressure-only plots and estimate the height model."""
     import pyarrow.parquet as pq
     from pipeline.estimate.measurement import height_model_of
     src = folder / "plots.parquet"
+    if name in ("joint", "default"):
+        return src
     table = pq.read_table(src)
     if "pressure_altitude_ft" not in table.column_names:
         return src
@@ -82,30 +109,32 @@ def main() -> None:
     from pipeline import sim
     from pipeline.store import ingest
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seeds", default="1", help="comma-separated seeds")
     ap.add_argument("--radars", type=int, default=8)
     ap.add_argument("--hours", type=float, default=0.5)
     ap.add_argument("--worlds", default=",".join(WORLDS))
-    ap.add_argument("--settings", default="straight,model")
+    ap.add_argument("--settings", default="straight,model,joint")
     args = ap.parse_args()
-    print(f"{'world':24s} {'settings':9s} {'az RMS deg':>10s} {'range RMS m':>11s} "
-          f"{'range err/sig':>13s} {'clock RMS ms':>12s} {'run s':>7s}", flush=True)
+    print(f"{'world':24s} {'settings':9s} {'seed':>4s} {'az RMS deg':>10s} {'range RMS m':>11s} "
+          f"{'az err/sig':>10s} {'range err/sig':>13s} {'clock RMS ms':>12s} {'run CPU s':>9s}  model",
+          flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        for world in args.worlds.split(","):
-            folder = Path(tmp) / world
-            sim.simulate(folder, seed=args.seed, n_radars=args.radars, hours=args.hours,
+        for world, seed in ((w, int(sd)) for w in args.worlds.split(",") for sd in args.seeds.split(",")):
+            folder = Path(tmp) / f"{world}-{seed}"
+            sim.simulate(folder, seed=seed, n_radars=args.radars, hours=args.hours,
                          **world_config(WORLDS[world]))
             truth = json.loads((folder / "truth.json").read_text())
             for name in args.settings.split(","):
                 settings = settings_for(name, truth)
                 db = folder / f"{name}.duckdb"
                 ingest.ingest(db, [str(placed_plots(folder, name, settings))], folder / "sites.csv")
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 out = run_mod.run(db, settings).output
-                run_s = time.perf_counter() - t0
+                run_s = time.process_time() - t0
                 f = figures(out, truth)
-                print(f"{world:24s} {name:9s} {f['azimuth_deg']:10.5f} {f['range_m']:11.2f} "
-                      f"{f['range_z_rms']:13.2f} {f['time_offset_s'] * 1e3:12.1f} {run_s:7.1f}", flush=True)
+                print(f"{world:24s} {name:9s} {seed:4d} {f['azimuth_deg']:10.5f} {f['range_m']:11.2f} "
+                      f"{f['azimuth_z_rms']:10.2f} {f['range_z_rms']:13.2f} {f['time_offset_s'] * 1e3:12.1f} "
+                      f"{run_s:9.1f}  {model_figures(out, truth)}", flush=True)
 
 
 if __name__ == "__main__":

@@ -178,8 +178,13 @@ def iteration_table(run_id: int, out: RunOutput) -> pa.Table:
 
 
 def height_model_table(run_id: int, out: RunOutput) -> pa.Table:
-    """The measurement model that placed the plots, one row per parameter (all known values)."""
-    net = out.network
+    """The measurement model that placed the plots, one row per parameter.
+
+    Values are the network's after the last solve (totals); a parameter the
+    solve estimated has its standard error and source 'estimated', the others
+    are the settings' known values (sigma NULL, source 'setting').
+    """
+    net, inc = out.network, out.increment
     hm, refr = getattr(net, "height_model", None), getattr(net, "refraction", None)
     rows = []
     if hm is not None:
@@ -187,11 +192,35 @@ def height_model_table(run_id: int, out: RunOutput) -> pa.Table:
                  ("geoid_offset_m", hm.geoid_offset_m, "m")]
     rows += [("refractivity_n0", refr.n0 if refr else 0.0, "N-units"),
              ("refractivity_scale_height_m", refr.scale_height_m if refr else None, "m")]
+    names = list(getattr(inc, "global_names", []) or [])
+    sigma = [inc.global_sigma(r[0]) if r[0] in names else None for r in rows]
     return pa.table({
         "run_id": pa.array([run_id] * len(rows), pa.int32()),
         "parameter": [r[0] for r in rows], "value": pa.array([r[1] for r in rows], pa.float64()),
-        "sigma": pa.nulls(len(rows), pa.float64()), "unit": [r[2] for r in rows],
-        "source": ["setting"] * len(rows)})
+        "sigma": _none_if_nan([np.nan if v is None else v for v in sigma]), "unit": [r[2] for r in rows],
+        "source": ["estimated" if r[0] in names else "setting" for r in rows]})
+
+
+def aircraft_offset_table(run_id: int, out: RunOutput) -> pa.Table:
+    """Per aircraft of the last solve its estimated range offset (SSR transponder delay), m."""
+    inc, al = out.increment, out.alignment
+    ids = getattr(inc, "aircraft_ids", None)
+    if ids is None:
+        ids, off, sig = np.zeros(0, dtype=object), np.zeros(0), np.zeros(0)
+    else:
+        off, sig = inc.aircraft_offset_m, inc.aircraft_sigma_m
+    keys = np.array([str(v) if v is not None else "" for v in al.f_aircraft], dtype=object)
+    used = keys[al.f_used] if al.n_fragments else keys
+    uniq, counts = np.unique(used, return_counts=True) if len(used) else (np.zeros(0, object), np.zeros(0, int))
+    n_frag = dict(zip(uniq, counts))
+    real = np.array([not str(i).startswith("#") for i in ids], dtype=bool)
+    return pa.table({
+        "run_id": pa.array(np.full(int(real.sum()), run_id, np.int32)),
+        "aircraft_id": pa.array([str(i) for i in ids[real]], pa.string()),
+        "range_offset_m": pa.array(np.asarray(off, dtype=float)[real]),
+        "range_offset_sigma_m": _none_if_nan(np.asarray(sig, dtype=float)[real]),
+        "n_fragments": pa.array([int(n_frag.get(str(i), 0)) for i in ids[real]], pa.int64()),
+    })
 
 
 def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
@@ -206,12 +235,14 @@ def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
             "radar_time_offset": radar_t, "pair_time_offset": pair_t,
             "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
             "run_iterations": iteration_table(run_id, out),
-            "height_model": height_model_table(run_id, out)}
+            "height_model": height_model_table(run_id, out),
+            "aircraft_range_offset": aircraft_offset_table(run_id, out)}
 
 
 # The only tables insert_result_tables writes to (names are never taken from input).
 RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset",
-                 "fragment", "fragment_radar", "alignment_pair", "run_iterations", "height_model")
+                 "fragment", "fragment_radar", "alignment_pair", "run_iterations", "height_model",
+                 "aircraft_range_offset")
 
 
 def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table]) -> None:

@@ -21,7 +21,8 @@ from pipeline.estimate import align as align_mod
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import heights, measurement, timing
+from pipeline.estimate import heights, joint as joint_mod, measurement, timing
+from pipeline.estimate.anchors import Anchors
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
 from pipeline.settings import RunSettings
@@ -148,19 +149,29 @@ def measured_network(con, settings: RunSettings) -> Network:
 
 def calibrate(con, network: Network, settings: RunSettings,
               log: Callable[[str], None] = lambda s: None,
-              progress: ProgressFactory | None = None) -> results.RunOutput:
+              progress: ProgressFactory | None = None,
+              anchors: Anchors | Callable[..., Anchors | None] | None = None) -> results.RunOutput:
     """The computation of a run on an open (read-only) connection; writes nothing.
 
     ``progress(label, total_plots)`` returns a callback advanced by the plots
-    of each processed batch (a progress bar, or nothing).
+    of each processed batch (a progress bar, or nothing).  ``anchors``:
+    external observations of biases and height-model parameters
+    (:mod:`pipeline.estimate.anchors`), or a callable ``anchors(con, network,
+    settings)`` that makes them (e.g. from ADS-B).  The run's global
+    parameters (refractivity, height model) are totals on ``network``: updated
+    after each solve, and the SQL height of pressure-only plots re-registered
+    so that the next alignment places plots with them.
     """
     R = len(network)
     biases = Biases.zeros(R)
+    if callable(anchors):
+        anchors = anchors(con, network, settings)
     n_window = con.execute(sqlfiles.load("run/count_window"), align_mod.window(settings)).fetchall()[0][0]
     if n_window == 0:
         raise RadalignError(f"no plots between {settings.time_from or 'the first plot'} and "
                             f"{settings.time_to or 'the last plot'}: nothing to calibrate")
     align_mod.form_groups(con, settings)
+    joint = joint_mod.setup(con, network, settings, anchors)
     total = int(con.sql("SELECT coalesce(sum(n_plots), 0) FROM frag_groups").fetchall()[0][0])
     bar = (lambda label: progress(label, total)) if progress else (lambda label: None)
     excluded: dict[int, str] = {}
@@ -181,7 +192,12 @@ def calibrate(con, network: Network, settings: RunSettings,
             raw_y = al.g_y.copy()
         inc = solve.solve_increment(network, biases, al, settings, excluded,
                                     paper_weights=inc.paper_weights if inc is not None else None,
-                                    judge_geometry=not judged, final=it == settings.max_iterations)
+                                    judge_geometry=not judged, final=it == settings.max_iterations,
+                                    joint=joint)
+        if it == 1:
+            for name, why in inc.fixed_globals.items():
+                log(f"{name} stays at its setting: {why}")
+        global_steps = _apply_globals(con, network, inc)
         newly = [r for r in range(R) if not inc.estimable[r] and r not in excluded]
         judged = judged or inc.geometry_judged
         # A verdict stays: lack of overlap does not change with the biases,
@@ -203,7 +219,8 @@ def calibrate(con, network: Network, settings: RunSettings,
             + (f"; {inc.groups_not_finite} groups left out (model not finite)" if inc.groups_not_finite else ""))
         if not inc.estimable.any():
             break
-        if step_az < settings.tol_azimuth_deg and step_r < settings.tol_range_m and not newly:
+        if step_az < settings.tol_azimuth_deg and step_r < settings.tol_range_m and not newly \
+                and global_steps:
             converged = True
             break
     if not converged:
@@ -216,13 +233,37 @@ def calibrate(con, network: Network, settings: RunSettings,
     _require_two_estimable(network, inc)
     # A time reference that cannot be used tonight falls back to the mean-zero
     # gauge inside the clock stage, which says so in tres.warnings.
-    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
+    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable,
+                                **_clock_extras(inc))
     warnings = list(tres.warnings)
     for text in warnings:
         log(f"warning: {text}")
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
     return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings)
+
+
+def _apply_globals(con, network: Network, inc) -> bool:
+    """Add the increment of the global parameters to the network (and the SQL height macro).
+
+    True when their steps are below their tolerances (a tenth of the Jacobian steps).
+    """
+    names = inc.global_names
+    if not names:
+        return True
+    joint_mod.apply(network, names, inc.global_delta)
+    if any(n in joint_mod.HEIGHT_GLOBALS for n in names):
+        heights.register_sql(con, network.height_model)
+    tol = np.array([0.1 * joint_mod.GLOBALS[n][1] for n in names])
+    return bool(np.all(np.abs(inc.global_delta) < tol))
+
+
+def _clock_extras(inc) -> dict:
+    """The aircraft range offsets for the clock stage, when it accepts them (issue 10 item 4)."""
+    import inspect
+    if "fragment_range_offset_m" in inspect.signature(timing.clock_offsets).parameters:
+        return {"fragment_range_offset_m": inc.fragment_range_offset_m}
+    return {}
 
 
 def _require_two_estimable(network: Network, inc) -> None:

@@ -40,6 +40,16 @@ class RunSettings:
     min_fragments_per_radar: int = 10    # fewer: not estimable
     max_sigma_azimuth_deg: float = 0.05  # larger standard error: not estimable (geometry too poor)
     max_sigma_range_m: float = 50.0
+    # Joint estimation (pipeline.estimate.joint): measurement model and per-aircraft offsets solved
+    # with the biases; a parameter not estimated keeps its known value above
+    estimate_refractivity: bool = True   # solve refractivity_n0 (when not 0: straight rays) where determined
+    estimate_height_model: bool = True   # solve qnh_hpa, isa_deviation_k from pressure-only plots where determined
+    transponder_sigma_m: float = 25.0    # prior sigma of each aircraft's SSR range offset, m (0: not modelled)
+    cluster_standard_errors: bool = True  # standard errors clustered by aircraft (sandwich)
+    max_sigma_refractivity_n0: float = 10.0  # larger standard error: the parameter stays at its setting
+    max_sigma_qnh_hpa: float = 1.0
+    max_sigma_isa_deviation_k: float = 1.0
+    max_sigma_geoid_offset_m: float = 5.0
     # Stage 4: clock offsets
     time_reference: str | None = None    # None: offsets of estimable radars average zero
     min_time_plots: int = 50             # plots a radar pair needs for an offset
@@ -72,6 +82,12 @@ class RunSettings:
         if not 0.0 <= self.refractivity_n0 <= 500.0 or not self.refractivity_scale_height_m > 0:
             raise InputError(f"refractivity_n0 must be in [0, 500] N-units and the scale height > 0, "
                              f"got {self.refractivity_n0}, {self.refractivity_scale_height_m}")
+        if not self.transponder_sigma_m >= 0.0:
+            raise InputError(f"transponder_sigma_m must be >= 0 m, got {self.transponder_sigma_m}")
+        for key in ("max_sigma_refractivity_n0", "max_sigma_qnh_hpa", "max_sigma_isa_deviation_k",
+                    "max_sigma_geoid_offset_m"):
+            if not getattr(self, key) > 0.0:
+                raise InputError(f"{key} must be > 0, got {getattr(self, key)}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations}")
         for key in ("cat063_sac", "cat063_sic", "cat063_service_id"):

@@ -1,8 +1,11 @@
 """The run's measurement model from its settings: the height model and refraction.
 
-Known values only (settings ``qnh_hpa``, ``isa_deviation_k``, ``geoid_offset_m``,
-``refractivity_n0``, ``refractivity_scale_height_m``); see
-:mod:`pipeline.estimate.heights` and :mod:`pipeline.estimate.refraction`.
+The settings' values (``qnh_hpa``, ``isa_deviation_k``, ``geoid_offset_m``,
+``refractivity_n0``, ``refractivity_scale_height_m``) are where the run starts;
+with ``estimate_refractivity`` / ``estimate_height_model`` the solve then
+estimates those the fragments determine (:mod:`pipeline.estimate.joint`),
+else they are known values.  See :mod:`pipeline.estimate.heights` and
+:mod:`pipeline.estimate.refraction`.
 """
 from __future__ import annotations
 
@@ -30,8 +33,9 @@ def known_from_truth(truth: dict, base: RunSettings | None = None) -> RunSetting
     """Settings with the measurement model a simulated world (``truth.json``) was made with.
 
     The uniform part of its atmosphere (QNH, dT, geoid offset; the gradients and
-    drift are not settings) and its refractivity; a world without the
-    ``effects`` record is the paper's: geometric heights, straight rays.
+    drift are not settings) and its refractivity, as known values (not
+    estimated); a world without the ``effects`` record is the paper's:
+    geometric heights, straight rays.
     """
     eff = truth.get("effects", {})
     atm = eff.get("atmosphere", {}) if eff.get("pressure_altitude") else {}
@@ -42,4 +46,5 @@ def known_from_truth(truth: dict, base: RunSettings | None = None) -> RunSetting
         isa_deviation_k=float(atm.get("isa_deviation_k", base.isa_deviation_k)),
         geoid_offset_m=float(atm.get("geoid_offset_m", base.geoid_offset_m)),
         refractivity_n0=float(ref.get("n0", 0.0)),
-        refractivity_scale_height_m=float(ref.get("scale_height_m", base.refractivity_scale_height_m)))
+        refractivity_scale_height_m=float(ref.get("scale_height_m", base.refractivity_scale_height_m)),
+        estimate_refractivity=False, estimate_height_model=False)

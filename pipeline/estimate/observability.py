@@ -39,10 +39,14 @@ def usable_groups(al, active: np.ndarray) -> UsableGroups:
     return UsableGroups(sel, np.bincount(al.g_radar[sel], minlength=R))
 
 
-def judge_overlap(groups: UsableGroups, active: np.ndarray, settings) -> dict[int, str]:
-    """The active radar with the fewest usable fragments, if below the minimum."""
+def judge_overlap(groups: UsableGroups, active: np.ndarray, settings, anchored=()) -> dict[int, str]:
+    """The active radar with the fewest usable fragments, if below the minimum.
+
+    Radars in ``anchored`` (with a bias anchor, which determines them alone) are not ruled out.
+    """
     n_frag = groups.n_fragments
     few = active & (n_frag < settings.min_fragments_per_radar)
+    few[list(anchored)] = False
     if not few.any():
         return {}
     worst = int(np.argmin(np.where(few, n_frag, np.iinfo(np.int64).max)))

@@ -10,17 +10,23 @@ Fedotov's D^2-weighted functional by coordinate descent).
 Radars with too few fragments, whose biases the normal matrix cannot
 separate, or whose standard errors exceed the limits (too little variety of
 geometry) come out not estimable and are left out
-(:mod:`pipeline.estimate.observability`).
+(:mod:`pipeline.estimate.observability`); a radar with a bias anchor is not
+ruled out for lack of fragments alone.  The robust estimator also solves the
+run's global parameters (refractivity, height model: those judged observable
+once per run, :func:`pipeline.estimate.joint.select_observable`) and the
+per-aircraft range offsets (:mod:`pipeline.estimate.joint`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.estimate import joint as joint_mod
 from pipeline.estimate import observability as obs
+from pipeline.estimate.anchors import Anchors
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.solve_base import Estimator, Problem
+from pipeline.estimate.solve_base import Estimator, Problem, model
 from pipeline.estimate.solve_paper import PaperD2
 from pipeline.estimate.solve_robust import RobustGLS
 
@@ -46,6 +52,20 @@ class Increment:
     groups_not_finite: int = 0           # groups left out of some step of the accepted fit: their model
                                          # was not finite there (see solve_robust)
     damped_steps: int = 0                # trial steps the accepted fit rejected and damped
+    cov_model: np.ndarray | None = None  # (R*k, R*k) robust: not clustered (inverse normal x variance factor)
+    global_names: list = field(default_factory=list)   # global parameters estimated (pipeline.estimate.joint)
+    global_delta: np.ndarray = field(default_factory=lambda: np.zeros(0))   # their increments (units: GLOBALS)
+    global_cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    fixed_globals: dict = field(default_factory=dict)  # candidates kept at their settings: name -> why
+    fragment_range_offset_m: np.ndarray | None = None  # (F,) aircraft range offset of each fragment, m (0: none)
+    aircraft_ids: np.ndarray | None = None        # aircraft of the offsets below
+    aircraft_offset_m: np.ndarray | None = None   # their range offsets (transponder delay), m
+    aircraft_sigma_m: np.ndarray | None = None
+
+    def global_sigma(self, name: str) -> float:
+        i = self.global_names.index(name)
+        v = self.global_cov[i, i]
+        return float(np.sqrt(v)) if np.isfinite(v) else float("nan")
 
     def sigma(self, radar: int, param: int) -> float:
         i = radar * self.k + param
@@ -64,7 +84,8 @@ def make_estimator(settings, paper_weights=None) -> Estimator:
 
 def solve_increment(network: Network, biases: Biases, al, settings,
                     excluded: dict[int, str] | None = None, paper_weights=None, *,
-                    judge_geometry: bool = True, final: bool = False) -> Increment:
+                    judge_geometry: bool = True, final: bool = False,
+                    joint: joint_mod.JointSetup | None = None, anchors: Anchors | None = None) -> Increment:
     """Solve for the increment of all estimable radars' biases from one alignment.
 
     ``excluded`` maps radar index -> reason for radars already judged not
@@ -75,7 +96,11 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     corrected, are no verdict.  The verdict is made once, on the solve with
     every candidate radar (``Increment.geometry_judged`` says it was made).
     ``paper_weights``: the paper estimator's first-iteration weights
-    (``Increment.paper_weights``).
+    (``Increment.paper_weights``).  ``joint``: the run's joint terms
+    (:func:`pipeline.estimate.joint.setup`; None: made from the settings,
+    without pressure-only plots); its observable global parameters are judged
+    on the first call and kept in it.  ``anchors`` (or ``joint.anchors``):
+    priors on radars' total biases and on global parameters.
 
     The judging is a loop of named steps (:mod:`pipeline.estimate.observability`):
     each pass either accepts its solve or rules out at least one radar and
@@ -83,6 +108,12 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     """
     R = len(network)
     k = 3 if settings.estimate_range_gain else 2
+    if joint is None:
+        joint = joint_mod.setup(None, network, settings, anchors)
+    elif anchors is not None:
+        joint.anchors = anchors
+    paper = settings.estimator == "paper"
+    anchored = {a.radar for a in joint.anchors.bias} if joint.anchors else set()
     reason = np.full(R, None, dtype=object)
     for r, why in (excluded or {}).items():
         reason[r] = why
@@ -93,15 +124,22 @@ def solve_increment(network: Network, biases: Biases, al, settings,
         groups = obs.usable_groups(al, active)
         if not active.any():
             break
-        ruled_out = obs.judge_overlap(groups, active, settings)
+        ruled_out = obs.judge_overlap(groups, active, settings, anchored)
         if not ruled_out:
-            mask = np.repeat(active, k)
-            problem = Problem(network, biases, al, groups.sel, k, settings, mask)
+            if not paper and joint.names is None:
+                joint.names, joint.fixed_reason = _judge_globals(network, biases, al, groups.sel, k, settings,
+                                                                 joint, active)
+            names = [] if paper else list(joint.names)
+            mask = np.r_[np.repeat(active, k), np.ones(len(names), bool)]
+            problem = Problem(network, biases, al, groups.sel, k, settings, mask,
+                              None if paper else joint, names)
             fit = estimator.fit(problem)
-            sig = np.sqrt(np.abs(np.diag(fit.cov))).reshape(R, k)
-            ruled_out = obs.judge_separable(sig, fit.normal, mask, active, k)
+            nRk = R * k
+            sig = np.sqrt(np.abs(np.diag(fit.cov)[:nRk])).reshape(R, k)
+            ruled_out = obs.judge_separable(sig, _radar_information(fit.normal, mask, nRk), mask[:nRk],
+                                            active, k)
         if not ruled_out and judge_geometry and not geometry_judged and (
-                final or _negligible(fit.delta.reshape(R, k), active, settings)):
+                final or _negligible(fit.delta, problem, active, settings)):
             # Judged once, on the solve with every candidate radar: leaving a
             # radar out weakens its neighbours, and re-judging them after each
             # removal would peel a network apart.
@@ -109,25 +147,71 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             ruled_out = obs.judge_geometry(sig, active, settings)
         if not ruled_out:
             return _increment(problem, groups, active, reason, fit, getattr(estimator, "frozen", None),
-                              geometry_judged)
+                              geometry_judged, joint)
         for r, why in ruled_out.items():
             reason[r] = why
     R_k = R * k
     return Increment(Biases.zeros(R), np.full((R_k, R_k), np.nan), np.zeros(R, bool), reason,
                      np.zeros(R, np.int64), float("nan"), float("nan"), float("nan"), float("nan"), 0, 0, k,
-                     np.full(al.n_groups, np.nan))
+                     np.full(al.n_groups, np.nan), fragment_range_offset_m=np.zeros(al.n_fragments))
 
 
-def _negligible(d: np.ndarray, active: np.ndarray, settings) -> bool:
-    """The active radars' increments (R, k) are below both tolerances: the solve has converged."""
+def _judge_globals(network, biases, al, sel, k, settings, joint, active):
+    """(observable global parameters, why the other candidates stay fixed), from the information at
+    the current point with every candidate (one linearisation, the aircraft offsets eliminated)."""
+    from pipeline.estimate.solve_normal import Aircraft, normal_equations
+    names = list(joint.candidates)
+    if not names:
+        return [], {}
+    R = len(network)
+    mask = np.r_[np.repeat(active, k), np.ones(len(names), bool)]
+    problem = Problem(network, biases, al, sel, k, settings, mask, joint, names)
+    ridx, e_fun, jac_fun, jacg_fun = model(problem)
+    zeros = np.zeros(len(sel))
+    d_glob = np.zeros(len(names))
+    e = e_fun(zeros, zeros, zeros, d_glob)
+    J, Jg = jac_fun(zeros, zeros, zeros, e, d_glob), jacg_fun(zeros, zeros, zeros, e, d_glob)
+    ok = np.isfinite(e) & np.isfinite(J).all(axis=1) & np.isfinite(Jg).all(axis=1)
+    w = np.where(ok, problem.base_weights(), 0.0)
+    _, fid_local = np.unique(al.g_fid[sel], return_inverse=True)
+    air_index, n_air, _ = joint_mod.aircraft_index(al, sel)
+    sigma_a = problem.transponder_sigma_m()
+    air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
+    anchor = joint_mod.anchor_terms(joint.anchors, network, biases, k, names) if joint.anchors else None
+    Jo = np.where(ok[:, None], J, 0.0)
+    ne = normal_equations(fid_local, ridx, Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0),
+                          w, int(fid_local.max()) + 1 if len(sel) else 0, problem.n_params, k, air,
+                          np.zeros(n_air), anchor, np.zeros(problem.n_params))
+    return joint_mod.select_observable(ne.N, np.repeat(active, k), names, joint.sigma_limit,
+                                       joint.anchored_globals())
+
+
+def _radar_information(N: np.ndarray, mask: np.ndarray, nRk: int) -> np.ndarray:
+    """The radar block of the normal matrix with the (active) global parameters eliminated."""
+    if N.shape[0] == nRk:
+        return N
+    g = np.flatnonzero(mask[nRk:]) + nRk
+    Nrr, Nrg, Ngg = N[:nRk, :nRk], N[:nRk, g], N[np.ix_(g, g)]
+    try:
+        return Nrr - Nrg @ np.linalg.solve(Ngg, Nrg.T)
+    except np.linalg.LinAlgError:
+        return Nrr
+
+
+def _negligible(delta: np.ndarray, problem, active: np.ndarray, settings) -> bool:
+    """The active parameters' increments are below the tolerances: the solve has converged."""
+    nRk = problem.n_radar_params
+    d = delta[:nRk].reshape(-1, problem.k)
+    glob_ok = bool(np.all(np.abs(delta[nRk:]) * problem.param_scale()[nRk:] < 1.0))
     return bool(np.max(np.abs(d[active, 0]), initial=0.0) < settings.tol_azimuth_deg
-                and np.max(np.abs(d[active, 1]), initial=0.0) < settings.tol_range_m)
+                and np.max(np.abs(d[active, 1]), initial=0.0) < settings.tol_range_m) and glob_ok
 
 
-def _increment(problem, groups, active, reason, fit, paper_weights, geometry_judged):
+def _increment(problem, groups, active, reason, fit, paper_weights, geometry_judged, joint):
     """The accepted fit as an Increment (zero increment for radars not estimable)."""
     al, k, R = problem.al, problem.k, len(active)
-    sel, d, e_t = groups.sel, fit.delta.reshape(R, k), fit.e_t
+    nRk = R * k
+    sel, d, e_t = groups.sel, fit.delta[:nRk].reshape(R, k), fit.e_t
     inc = Biases(np.where(active, d[:, 0], 0.0), np.where(active, d[:, 1], 0.0),
                  np.where(active, d[:, 2], 0.0) if k == 3 else np.zeros(R))
     g_res = np.full(al.n_groups, np.nan)
@@ -136,6 +220,17 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
     dof = max(len(sel) - n_frag_used - int(active.sum()) * k, 1)
     chi2 = float(np.nansum(problem.base_weights() * e_t ** 2) / dof)
     rms = float(np.sqrt(np.nanmean(e_t ** 2))) if np.isfinite(e_t).any() else float("nan")
-    return Increment(inc, fit.cov, active.copy(), reason, groups.n_fragments, fit.cost, rms,
-                     fit.variance_factor, chi2, len(sel), n_frag_used, k, g_res, paper_weights, geometry_judged,
-                     fit.groups_not_finite, fit.damped_steps)
+    out = Increment(inc, fit.cov[:nRk, :nRk], active.copy(), reason, groups.n_fragments, fit.cost, rms,
+                    fit.variance_factor, chi2, len(sel), n_frag_used, k, g_res, paper_weights, geometry_judged,
+                    fit.groups_not_finite, fit.damped_steps,
+                    cov_model=None if fit.cov_model is None else fit.cov_model[:nRk, :nRk],
+                    global_names=list(problem.global_names), global_delta=fit.delta[nRk:].copy(),
+                    global_cov=fit.cov[nRk:, nRk:].copy(), fixed_globals=dict(joint.fixed_reason),
+                    fragment_range_offset_m=np.zeros(al.n_fragments))
+    if fit.aircraft_offset_m is not None:
+        _, _, ids = joint_mod.aircraft_index(al, sel)
+        out.aircraft_ids, out.aircraft_offset_m, out.aircraft_sigma_m = ids, fit.aircraft_offset_m, fit.aircraft_sigma_m
+        lookup = dict(zip(ids, fit.aircraft_offset_m))
+        out.fragment_range_offset_m = np.array([lookup.get(joint_mod.aircraft_key(v, f), 0.0)
+                                                for f, v in enumerate(al.f_aircraft)], dtype=float)
+    return out

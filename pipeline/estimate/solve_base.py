@@ -18,21 +18,30 @@ range (m) and, with range gain, gain (dimensionless).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
+from pipeline.estimate.refraction import Refraction
 
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
 GAIN_STEP = 1e-6
+GLOBAL_STEPS = {name: spec[1] for name, spec in joint_mod.GLOBALS.items()}
 
 
 @dataclass
 class Problem:
-    """The groups one fit uses: the alignment ``al``, its selected groups ``sel``, the active parameters."""
+    """The groups one fit uses: the alignment ``al``, its selected groups ``sel``, the active parameters.
+
+    Parameters theta: ``k`` per radar (R*k), then the global parameters
+    ``global_names`` (:mod:`pipeline.estimate.joint`).  With ``joint`` and a
+    positive ``transponder_sigma_m``, each aircraft's range offset is a
+    nuisance eliminated inside the fit (not part of theta).
+    """
 
     network: Network
     biases: Biases                # current biases (the increment is solved on top of them)
@@ -40,11 +49,17 @@ class Problem:
     sel: np.ndarray               # (G,) indices of the groups used
     k: int                        # parameters per radar
     settings: object              # RunSettings
-    mask: np.ndarray              # (R*k,) bool: parameters being estimated
+    mask: np.ndarray              # (R*k + n_global,) bool: parameters being estimated
+    joint: object = None          # pipeline.estimate.joint.JointSetup, or None (biases only)
+    global_names: list = field(default_factory=list)
+
+    @property
+    def n_radar_params(self) -> int:
+        return len(self.network) * self.k
 
     @property
     def n_params(self) -> int:
-        return len(self.network) * self.k
+        return self.n_radar_params + len(self.global_names)
 
     def base_weights(self) -> np.ndarray:
         """1/m^2: inverse modelled variance of each selected group's cross-track coordinate."""
@@ -52,19 +67,25 @@ class Problem:
         return 1.0 / np.maximum(self.al.g_sigma_y[self.sel], 1e-3) ** 2
 
     def param_scale(self) -> np.ndarray:
-        """(R*k,) 1/tolerance per parameter: a step of 1 in these units is one tolerance."""
-        which = np.arange(self.n_params) % self.k
+        """(P,) 1/tolerance per parameter: a step of 1 in these units is one tolerance."""
+        which = np.arange(self.n_radar_params) % self.k
         s = self.settings
-        return np.where(which == 0, 1.0 / s.tol_azimuth_deg, np.where(which == 1, 1.0 / s.tol_range_m, 1e6))
+        radar = np.where(which == 0, 1.0 / s.tol_azimuth_deg, np.where(which == 1, 1.0 / s.tol_range_m, 1e6))
+        # A global parameter's tolerance: a tenth of its step (0.1 N-unit, 0.01 hPa, 0.01 K, 0.1 m).
+        glob = [10.0 / GLOBAL_STEPS[n] for n in self.global_names]
+        return np.r_[radar, glob]
+
+    def transponder_sigma_m(self) -> float:
+        return float(self.joint.transponder_sigma_m) if self.joint is not None else 0.0
 
 
 @dataclass
 class Fit:
     """One estimator's answer for the increment; arrays over all R*k parameters."""
 
-    delta: np.ndarray             # (R*k,) increment, zero where not estimated
-    cov: np.ndarray               # (R*k, R*k) covariance, NaN where not estimable
-    normal: np.ndarray            # (R*k, R*k) normal matrix (robust) or Hessian (paper): its null space
+    delta: np.ndarray             # (P,) increment of theta, zero where not estimated
+    cov: np.ndarray               # (P, P) covariance, NaN where not estimable
+    normal: np.ndarray            # (P, P) normal matrix (robust) or Hessian (paper): its null space
                                   # tells which radars cannot be separated
     e_t: np.ndarray               # (G,) residuals after the increment, centred within each fragment, m
     cost: float                   # the estimator's own objective at delta
@@ -72,6 +93,10 @@ class Fit:
     groups_not_finite: int = 0    # groups left out of some step: the model was not finite there
                                   # (e.g. a corrected slant range below the height difference)
     damped_steps: int = 0         # trial steps rejected (cost not lower, or groups not finite) and damped
+    cov_model: np.ndarray | None = None   # robust: inverse normal matrix x variance factor (not clustered)
+    aircraft_offset_m: np.ndarray | None = None   # (n_aircraft,) estimated range offsets, m (None: not modelled)
+    aircraft_sigma_m: np.ndarray | None = None    # their standard errors, m
+    aircraft_of_group: np.ndarray | None = None   # (G,) local aircraft index of each selected group
 
 
 class SolverBug(RuntimeError):
@@ -86,31 +111,63 @@ class Estimator(Protocol):
 
 
 def model(problem: Problem):
-    """Functions of the exact model on the selected groups: (ridx, e(d_az, d_r, d_g), jac(..., e0))."""
+    """Functions of the exact model on the selected groups: (ridx, e, jac, jac_global).
+
+    ``e(d_az, d_r, d_g, d_glob=None, a=None)``: cross-track coordinates (m)
+    after an increment of the biases (per group, its radar's), of the global
+    parameters ``d_glob`` and a per-group slant-range offset ``a`` (m, the
+    aircraft's transponder offset).  The centroid's measured slant range is
+    re-formed from its chord (with the network's refraction), corrected, and
+    turned back into a chord with the new refractivity at the new height.
+    ``jac(..., e0)``: (G, k) columns of the radar's parameters;
+    ``jac_global(..., e0)``: (G, n_global).  The column of ``a`` equals that of
+    the range bias.
+    """
     network, biases, al, sel, k = problem.network, problem.biases, problem.al, problem.sel, problem.k
+    names, joint = problem.global_names, problem.joint
     ridx = al.g_radar[sel]
     r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
     n_ecef = al.normal_ecef()[al.g_fid[sel]]
     y = al.g_y[sel]
     g_b = biases.range_gain[ridx]
-    p0 = np.stack(network.frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+    frames, refr = network.frames, network.refraction
+    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+    slant_c = refr.slant_m(frames, ridx, r_c, az_c, h_c) if refr is not None else r_c
+    i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
+    p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
+    p_share = joint.pressure_share[sel] if p_ft is not None else None
 
-    def e(d_az, d_r, d_g):
-        r_new = (r_c * (1.0 + g_b) - d_r) / (1.0 + g_b + d_g)
-        p = np.stack(network.frames.polar_to_ecef(ridx, r_new, az_c - d_az, h_c), -1)
+    def e(d_az, d_r, d_g, d_glob=None, a=None):
+        s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
+        h_new = h_c
+        chord = s_new
+        if d_glob is not None and len(names):
+            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
+        if refr is not None:
+            n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
+            chord = Refraction(n0, refr.scale_height_m).chord_m(frames, ridx, s_new, az_c - d_az, h_new)
+        p = np.stack(frames.polar_to_ecef(ridx, chord, az_c - d_az, h_new), -1)
         return y + np.einsum("gi,gi->g", p - p0, n_ecef)
 
-    def jac(d_az, d_r, d_g, e0):
+    def jac(d_az, d_r, d_g, e0, d_glob=None, a=None):
         # Forward differences from the value already computed: the model is
         # smooth, and its second-order term over these steps is below 1e-6 m.
         cols = []
         for step, which in ((AZ_STEP_DEG, 0), (RANGE_STEP_M, 1), (GAIN_STEP, 2))[:k]:
             args = [d_az, d_r, d_g]
             args[which] = args[which] + step
-            cols.append((e(*args) - e0) / step)
+            cols.append((e(*args, d_glob, a) - e0) / step)
         return np.stack(cols, -1)      # (G, k)
 
-    return ridx, e, jac
+    def jac_global(d_az, d_r, d_g, e0, d_glob, a=None):
+        cols = []
+        for i, name in enumerate(names):
+            trial = np.array(d_glob, dtype=float)
+            trial[i] += GLOBAL_STEPS[name]
+            cols.append((e(d_az, d_r, d_g, trial, a) - e0) / GLOBAL_STEPS[name])
+        return np.stack(cols, -1) if cols else np.zeros((len(sel), 0))
+
+    return ridx, e, jac, jac_global
 
 
 def param_vectors(delta_p, ridx, k):

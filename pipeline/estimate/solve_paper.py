@@ -58,7 +58,7 @@ class PaperD2:
         pos = np.full(al.n_groups, -1)
         pos[sel] = np.arange(len(sel))
         ia, ib = pos[ga], pos[gb]
-        ridx, e_fun, jac_fun = model(problem)
+        ridx, e_fun, jac_fun, _ = model(problem)
         w_d2 = self._weights(al, ga, gb, R)
         delta = np.zeros(P)
         left_out = np.zeros(len(sel), dtype=bool)

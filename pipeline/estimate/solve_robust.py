@@ -4,9 +4,13 @@ Each group's coordinate is weighted by its modelled variance; the nuisance
 line position ``mu_f`` is eliminated by weighted centring within the
 fragment (equivalent to using all pairs D_ij with their correct covariance,
 without counting a radar's noise twice); Huber-reweighted (IRLS) against bad
-fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model.
-Standard errors from the inverse normal matrix times the residual variance
-factor.
+fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model.  Beside the
+radars' biases it solves the global parameters of the problem (refractivity,
+height model) and, as a nuisance eliminated per aircraft, each aircraft's
+range offset with its prior (:mod:`pipeline.estimate.solve_normal`); anchors
+add their quadratic costs.  Standard errors clustered by aircraft (sandwich;
+``cluster_standard_errors``), else the inverse normal matrix times the
+residual variance factor (``Fit.cov_model``, always given).
 
 No step may poison the solve: a trial step is accepted only where it lowers
 the weighted cost (on the groups whose model is finite at both points);
@@ -19,27 +23,13 @@ finite is a bug (:class:`SolverBug`).
 from __future__ import annotations
 
 import numpy as np
-from scipy import sparse
 
+from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, model, param_vectors
+from pipeline.estimate.solve_normal import Aircraft, aircraft_step, clustered_covariance, normal_equations
 
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
-
-
-def _normal_equations(fid_local, ridx, J, e, w, n_frag, n_params, k):
-    """N and gradient of the centred weighted problem; centred residuals."""
-    G = len(ridx)
-    e_t, W_f = centre_in_fragments(fid_local, w, e, n_frag)
-    rows = np.repeat(np.arange(G), k)
-    cols = (ridx[:, None] * k + np.arange(k)[None, :]).ravel()
-    Js = sparse.csr_matrix((J.ravel(), (rows, cols)), shape=(G, n_params))
-    Aw = sparse.csr_matrix((w, (fid_local, np.arange(G))), shape=(n_frag, G))
-    J_bar = (Aw @ Js).toarray() / np.maximum(W_f, 1e-300)[:, None]
-    JtW = Js.T.multiply(w[None, :]).tocsr()
-    N = (JtW @ Js).toarray() - (J_bar.T * W_f[None, :]) @ J_bar
-    grad = JtW @ e_t
-    return N, grad, e_t, W_f
 
 
 def _huber_weights(z, k):
@@ -88,92 +78,152 @@ class RobustGLS:
 
     def fit(self, problem: Problem) -> Fit:
         al, sel, k, settings, mask = problem.al, problem.sel, problem.k, problem.settings, problem.mask
-        P = problem.n_params
+        P, nR = problem.n_params, problem.n_radar_params
         _, fid_local = np.unique(al.g_fid[sel], return_inverse=True)
         n_frag = int(fid_local.max()) + 1 if len(fid_local) else 0
-        ridx, e_fun, jac_fun = model(problem)
+        ridx, e_fun, jac_fun, jacg_fun = model(problem)
+        air_index, n_air, _ids = joint_mod.aircraft_index(al, sel)
+        sigma_a = problem.transponder_sigma_m()
+        air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2 if sigma_a > 0 else 0.0)
+        air = air if air.inv_prior > 0 else None
+        anchor = (joint_mod.anchor_terms(problem.joint.anchors, problem.network, problem.biases, k,
+                                         problem.global_names)
+                  if problem.joint is not None and problem.joint.anchors else None)
+        ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air)
         w0 = problem.base_weights()
         scale = problem.param_scale()
         delta = np.zeros(P)
+        a = np.zeros(n_air) if air is not None else None
         rw = np.ones(len(sel))
-        J = None
+        J = Jg = None
         big_step = True
         left_out = np.zeros(len(sel), dtype=bool)    # groups left out of some step
         n_damped = 0
         for it in range(30):
-            args = param_vectors(delta, ridx, k)
-            e = e_fun(*args)
+            e = ev.e(delta, a)
             if big_step or J is None:
                 # The model is nearly linear once the step is small: keep the Jacobian then.
-                J = jac_fun(*args, e)
-            ok = _finite_rows(e, J)
+                J, Jg = ev.jac(delta, a, e)
+            ok = _finite_rows(e, np.concatenate([J, Jg], axis=1))
             left_out |= ~ok
             w = np.where(ok, w0 * rw, 0.0)
-            e_ok, J_ok = np.where(ok, e, 0.0), np.where(ok[:, None], J, 0.0)
-            N, grad, e_t, W_f = _normal_equations(fid_local, ridx, J_ok, e_ok, w, n_frag, P, k)
-            Nm = N[np.ix_(mask, mask)]
-            if not (np.isfinite(Nm).all() and np.isfinite(grad).all()):
+            e_ok, J_ok, Jg_ok = np.where(ok, e, 0.0), np.where(ok[:, None], J, 0.0), np.where(ok[:, None], Jg, 0.0)
+            ne = normal_equations(fid_local, ridx, J_ok, Jg_ok, J_ok[:, 1], e_ok, w, n_frag, P, k, air, a,
+                                  anchor, delta)
+            Nm = ne.N[np.ix_(mask, mask)]
+            if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
                 raise SolverBug("the normal matrix is not finite although every non-finite group was left out")
             # Leverage-adjusted standardised residuals drive the Huber weights.
-            lev = np.clip(w / np.maximum(W_f[fid_local], 1e-300), 0.0, 0.999)
-            z = e_t * np.sqrt(w0) / np.sqrt(1.0 - lev)
+            lev = np.clip(w / np.maximum(ne.W_f[fid_local], 1e-300), 0.0, 0.999)
+            z = ne.e_t * np.sqrt(w0) / np.sqrt(1.0 - lev)
             rw_new = np.where(ok, _huber_weights(z, settings.huber_k), rw)
-            step, tries = self._accepted_step(e_fun, ridx, k, delta, mask, Nm, grad[mask], e_ok, w, ok,
-                                              fid_local, n_frag)
+            step, step_a, tries = self._accepted_step(ev, delta, a, mask, ne, e_ok, w, ok, fid_local, n_frag,
+                                                      air, anchor)
             n_damped += tries
             delta[mask] += step
+            if a is not None:
+                a = a + step_a
             step_scaled = np.max(np.abs(step) * scale[mask], initial=0.0)
             big_step = step_scaled > 1.0
             converged = step_scaled < 0.05 and np.max(np.abs(rw_new - rw), initial=0.0) < 1e-2
             rw = rw_new
             if converged and it > 0:
                 break
-        return self._final(problem, delta, rw, fid_local, n_frag, ridx, e_fun, jac_fun, left_out, n_damped)
+        return self._final(problem, ev, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out, n_damped)
 
     @staticmethod
-    def _accepted_step(e_fun, ridx, k, delta, mask, Nm, g, e, w, ok, fid_local, n_frag):
-        """(step on the active parameters, rejected tries): Gauss-Newton first, damped until the cost falls.
+    def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor):
+        """(step of the active parameters, step of the aircraft offsets, rejected tries).
 
-        The cost is compared on the groups finite both now and at the trial
-        point; a group whose model is not finite at the trial point is left
-        out of this comparison, and of the next step (where it is counted).
-        A relative 1e-12 of slack allows for rounding at convergence.  No
-        acceptable trial: no step.
+        Gauss-Newton first, damped until the cost (weighted residuals, the
+        aircraft prior and the anchors) falls.  The cost is compared on the
+        groups finite both now and at the trial point; a group whose model is
+        not finite at the trial point is left out of this comparison, and of
+        the next step (where it is counted).  A relative 1e-12 of slack allows
+        for rounding at convergence.  No acceptable trial: no step.
         """
+        Nm, g = ne.N[np.ix_(mask, mask)], ne.grad[mask]
         lam = 0.0
         for tries in range(MAX_DAMPING_TRIES + 1):
             step = _damped_step(Nm, g, lam)
             if np.isfinite(step).all():
                 trial = delta.copy()
                 trial[mask] += step
-                e_try = e_fun(*param_vectors(trial, ridx, k))
+                full = np.zeros(len(delta))
+                full[mask] = step
+                step_a = aircraft_step(ne, full)
+                a_try = None if a is None else a + step_a
+                e_try = ev.e(trial, a_try)
                 both = ok & np.isfinite(e_try)
                 w_both = np.where(both, w, 0.0)
-                cost_now = _weighted_cost(e, w_both, fid_local, n_frag)
-                cost_try = _weighted_cost(np.where(both, e_try, 0.0), w_both, fid_local, n_frag)
+                cost_now = _weighted_cost(e, w_both, fid_local, n_frag) + _prior_cost(delta, a, air, anchor)
+                cost_try = (_weighted_cost(np.where(both, e_try, 0.0), w_both, fid_local, n_frag)
+                            + _prior_cost(trial, a_try, air, anchor))
                 if cost_try <= cost_now * (1.0 + 1e-12) + 1e-12:
-                    return step, tries
+                    return step, step_a, tries
             lam = LAMBDA_FIRST if lam == 0.0 else lam * 10.0
-        return np.zeros(int(mask.sum())), MAX_DAMPING_TRIES + 1
+        return np.zeros(int(mask.sum())), (None if a is None else np.zeros(len(a))), MAX_DAMPING_TRIES + 1
 
     @staticmethod
-    def _final(problem, delta, rw, fid_local, n_frag, ridx, e_fun, jac_fun, left_out, n_damped) -> Fit:
-        """Normal matrix, residuals, variance factor and Huber cost at the solution."""
+    def _final(problem, ev, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out, n_damped) -> Fit:
+        """Normal matrix, residuals, variance factor, covariances and Huber cost at the solution."""
         sel, k, mask, hk = problem.sel, problem.k, problem.mask, problem.settings.huber_k
         w0 = problem.base_weights()
-        args = param_vectors(delta, ridx, k)
-        e = e_fun(*args)
-        J = jac_fun(*args, e)
-        ok = _finite_rows(e, J)
+        e = ev.e(delta, a)
+        J, Jg = ev.jac(delta, a, e)
+        ok = _finite_rows(e, np.concatenate([J, Jg], axis=1))
         left_out |= ~ok
         w = np.where(ok, w0 * rw, 0.0)
-        N, _, e_t, _ = _normal_equations(fid_local, ridx, np.where(ok[:, None], J, 0.0), np.where(ok, e, 0.0),
-                                         w, n_frag, problem.n_params, k)
-        if not np.isfinite(N[np.ix_(mask, mask)]).all():
+        Jo = np.where(ok[:, None], J, 0.0)
+        ne = normal_equations(fid_local, ridx, Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0),
+                              w, n_frag, problem.n_params, k, air, a, anchor, delta)
+        if not np.isfinite(ne.N[np.ix_(mask, mask)]).all():
             raise SolverBug("the final normal matrix is not finite although every non-finite group was left out")
-        e_t = np.where(ok, e_t, np.nan)
-        dof = max(int(ok.sum()) - n_frag - int(mask.sum()), 1)
+        e_t = np.where(ok, ne.e_t, np.nan)
+        # Aircraft offsets held by their prior use up less than a degree of freedom each.
+        n_air_eff = float(np.sum(1.0 - air.inv_prior / ne.N_aa)) if air is not None else 0.0
+        dof = max(int(ok.sum()) - n_frag - int(mask.sum()) - n_air_eff, 1.0)
         s2 = float(np.nansum(w * e_t * e_t) / dof)
         z = np.abs(e_t[ok]) * np.sqrt(w0[ok])
         cost = float(np.sum(np.where(z <= hk, 0.5 * z * z, hk * z - 0.5 * hk * hk)))
-        return Fit(delta, _covariance(N, mask, s2), N, e_t, cost, s2, int(left_out.sum()), n_damped)
+        cov_model = _covariance(ne.N, mask, s2)
+        air_idx, n_air, _ = joint_mod.aircraft_index(problem.al, sel)
+        cov = cov_model
+        if problem.settings.cluster_standard_errors and n_air > 1:
+            cov = clustered_covariance(ne, w, air_idx, n_air, mask, None if anchor is None else anchor[0],
+                                       air, a)
+        a_sigma = np.sqrt(max(s2, 1e-12) / ne.N_aa) if air is not None else None
+        return Fit(delta, cov, ne.N, e_t, cost, s2, int(left_out.sum()), n_damped, cov_model, a, a_sigma,
+                   air_idx)
+
+
+class _Evaluator:
+    """The model at a point (theta, aircraft offsets) of the flat parameter vectors."""
+
+    def __init__(self, e_fun, jac_fun, jacg_fun, ridx, k, n_radar_params, air):
+        self.e_fun, self.jac_fun, self.jacg_fun = e_fun, jac_fun, jacg_fun
+        self.ridx, self.k, self.nR, self.air = ridx, k, n_radar_params, air
+
+    def _args(self, delta, a):
+        return (param_vectors(delta[:self.nR], self.ridx, self.k), delta[self.nR:],
+                None if a is None else a[self.air.index])
+
+    def e(self, delta, a):
+        args, d_glob, a_g = self._args(delta, a)
+        return self.e_fun(*args, d_glob, a_g)
+
+    def jac(self, delta, a, e0):
+        args, d_glob, a_g = self._args(delta, a)
+        return self.jac_fun(*args, e0, d_glob, a_g), self.jacg_fun(*args, e0, d_glob, a_g)
+
+
+def _prior_cost(delta, a, air, anchor) -> float:
+    """The aircraft prior's and the anchors' part of the cost (chi^2 units)."""
+    c = 0.0
+    if a is not None and air is not None:
+        c += air.inv_prior * float(a @ a)
+    if anchor is not None:
+        A_info, r0 = anchor
+        r = r0 + delta
+        c += float(r @ A_info @ r)
+    return c
