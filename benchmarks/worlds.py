@@ -35,14 +35,17 @@ WORLDS = {
 
 
 def settings_for(name: str, truth: dict):
-    """'straight': today's model (straight rays, pressure altitude placed as given);
-    'model': the measurement model with the world's true known values (uniform part);
+    """'straight': the first release's model (straight rays, pressure altitude placed as FL x 100 ft,
+    no transponder offsets, standard errors not clustered);
+    'model': the measurement model with the world's true known values (uniform part), with the
+    joint solve's per-aircraft offsets and clustered standard errors;
     'default' / 'joint': RunSettings() as shipped (refraction from N0 315, standard
     atmosphere, estimated jointly where the data determine them; transponder offsets)."""
     from pipeline.estimate.measurement import known_from_truth
     from pipeline.settings import RunSettings
     if name == "straight":
-        return RunSettings(refractivity_n0=0.0)
+        return RunSettings(refractivity_n0=0.0, estimate_refractivity=False, estimate_height_model=False,
+                           transponder_sigma_m=0.0, cluster_standard_errors=False)
     if name in ("default", "joint"):
         return RunSettings()
     return known_from_truth(truth)

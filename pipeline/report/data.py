@@ -76,6 +76,7 @@ class ReportData:
     residual_norm: np.ndarray = field(default_factory=lambda: np.zeros(0))
     residual_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     history: list[dict] = field(default_factory=list)
+    height_model: list[dict] = field(default_factory=list)   # the run's measurement model (height_model table)
 
     @property
     def history_runs(self) -> list[int]:
@@ -228,8 +229,11 @@ def gather(con, run_id: int) -> ReportData:
         coverage_m={r["radar_id"]: r["radius_m"] for r in rows(con, "coverage", run_id=run_id)},
         centres=columns(con, "fragment_centres", run_id=run_id),
         history=rows(con, "history", run_id=run_id),
+        height_model=rows(con, "height_model", run_id=run_id),
     )
-    # Place plots as the run did (runs from before refraction was modelled lack the keys).
+    # Place plots as the run did: its final (possibly estimated) measurement model, else its
+    # settings (runs from before refraction was modelled lack the keys).
+    settings = {**settings, **{r["parameter"]: r["value"] for r in data.height_model if r["value"] is not None}}
     heights.register_sql(con, HeightModel(
         qnh_hpa=float(settings.get("qnh_hpa", 1013.25)),
         isa_deviation_k=float(settings.get("isa_deviation_k", 0.0)),

@@ -24,9 +24,11 @@ from pipeline.report import figures as figs
 from pipeline.report.figures import MAX_ARROWS
 from pipeline.jobs.export import resolve_run
 from pipeline.report.data import ReportData, gather
+from pipeline.report.height_model import section_height_model
 from pipeline.store.db import connect, utcnow
 
-SECTIONS = (("summary", "Summary"), ("biases", "Biases and clock offsets"), ("map", "Map"),
+SECTIONS = (("summary", "Summary"), ("biases", "Biases and clock offsets"),
+            ("measurement-model", "Measurement model"), ("map", "Map"),
             ("before-after", "Before and after"), ("offset-field", "Offset field"), ("history", "History"))
 FEW_FRAGMENTS_FACTOR = 3     # warn when an estimable radar has < this x min_fragments_per_radar
 
@@ -332,6 +334,7 @@ def render(d: ReportData, db_path, elapsed_hint: dict | None = None) -> str:
     bodies = {
         "summary": section_summary(d),
         "biases": section_biases(d, colours),
+        "measurement-model": section_height_model(d.height_model),
         "map": section_map(d, colours),
         "before-after": section_before_after(d, colours),
         "offset-field": section_offset_field(d, colours),

@@ -21,9 +21,9 @@ REPO = Path(pipeline.__file__).resolve().parent.parent
 TABLES = {"schema_version", "sites", "ingested_files", "plots", "rejected_plots", "runs", "run_iterations",
           "radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset", "fragment",
           "fragment_radar", "alignment_pair", "alerts", "height_model", "adsb_reports",
-          "rejected_adsb_reports"}
+          "rejected_adsb_reports", "aircraft_range_offset"}
 VIEWS = {"latest_run", "latest_radar_bias", "latest_radar_time_offset", "latest_pair_time_offset",
-         "radar_bias_history", "latest_height_model"}
+         "radar_bias_history", "latest_height_model", "latest_aircraft_range_offset"}
 
 
 def _tables(con, kind):

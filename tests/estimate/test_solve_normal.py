@@ -1,0 +1,70 @@
+"""The reduced normal equations against the same problem solved densely (no simulation)."""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.estimate.solve_normal import Aircraft, aircraft_step, normal_equations
+
+
+def _random_problem(seed=0, n_frag=40, R=5, k=2, n_g=2, n_air=9):
+    rng = np.random.default_rng(seed)
+    fid, ridx = [], []
+    for f in range(n_frag):
+        radars = rng.choice(R, size=rng.integers(2, R + 1), replace=False)
+        fid += [f] * len(radars)
+        ridx += list(radars)
+    fid, ridx = np.array(fid), np.array(ridx)
+    G = len(fid)
+    f_air = rng.integers(0, n_air, n_frag)
+    air = Aircraft(f_air[fid], n_air, 1.0 / 25.0 ** 2)
+    J = rng.normal(size=(G, k))
+    Jg = rng.normal(size=(G, n_g))
+    ja = rng.normal(size=G)
+    e = rng.normal(size=G) * 3.0
+    w = rng.uniform(0.5, 2.0, G)
+    return fid, ridx, J, Jg, ja, e, w, n_frag, R * k + n_g, k, air
+
+
+def _dense_solution(fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air, a_cur, anchor):
+    """Least squares with every unknown explicit: theta, aircraft offsets, fragment positions mu_f."""
+    G = len(fid)
+    X = np.zeros((G, P + air.n + n_frag))
+    for j in range(k):
+        X[np.arange(G), ridx * k + j] = J[:, j]
+    X[:, P - Jg.shape[1]:P] = Jg
+    X[np.arange(G), P + air.index] = ja
+    X[np.arange(G), P + air.n + fid] = -1.0                 # e - mu_f
+    sw = np.sqrt(w)
+    rows = [X * sw[:, None]]
+    rhs = [-(e + ja * a_cur[air.index]) * sw]
+    # The prior a_total ~ N(0, sigma^2) on a_cur + step.
+    prior = np.zeros((air.n, X.shape[1]))
+    prior[:, P:P + air.n] = np.eye(air.n) * np.sqrt(air.inv_prior)
+    rows.append(prior)
+    rhs.append(-a_cur * np.sqrt(air.inv_prior))
+    A_info, r0 = anchor
+    vals, vecs = np.linalg.eigh(A_info)
+    L = vecs * np.sqrt(np.maximum(vals, 0.0))       # A = L L^T
+    anc = np.zeros((P, X.shape[1]))
+    anc[:, :P] = L.T
+    rows.append(anc)
+    rhs.append(-L.T @ r0)
+    sol = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    return sol[:P], sol[P:P + air.n]
+
+
+def test_schur_elimination_equals_the_dense_solution():
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem()
+    # Residuals linear in the unknowns: e(step) = e + J step + ja a_step (the current a enters e).
+    a_cur = np.random.default_rng(1).normal(size=air.n) * 5.0
+    e_now = e + ja * a_cur[air.index]
+    A_info = np.zeros((P, P))
+    A_info[0, 0] = 4.0                              # an anchor on radar 0's azimuth
+    r0 = np.zeros(P)
+    r0[0] = 0.3
+    ne = normal_equations(fid, ridx, J, Jg, ja, e_now, w, n_frag, P, k, air, a_cur, (A_info, r0), np.zeros(P))
+    step = -np.linalg.solve(ne.N, ne.grad)
+    step_a = aircraft_step(ne, step)
+    theta_dense, a_dense = _dense_solution(fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air, a_cur, (A_info, r0))
+    assert np.allclose(step, theta_dense, atol=1e-9, rtol=1e-7)
+    assert np.allclose(step_a, a_dense, atol=1e-9, rtol=1e-7)
