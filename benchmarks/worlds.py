@@ -58,7 +58,7 @@ def figures(output, truth: dict) -> dict:
     z = [r[7] / r[8] for r in rows if r[7] is not None and np.isfinite(r[7])]
     z_az = [r[3] / r[4] for r in rows if r[3] is not None and np.isfinite(r[3])]
     rms_z = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")
-    return {**rms, "range_z_rms": rms_z(z), "azimuth_z_rms": rms_z(z_az)}
+    return {**rms, "range_z_rms": rms_z(z), "azimuth_z_rms": rms_z(z_az), "z_az": z_az, "z_range": z}
 
 
 def model_figures(output, truth: dict) -> str:
@@ -121,6 +121,7 @@ def main() -> None:
     print(f"{'world':24s} {'settings':9s} {'seed':>4s} {'az RMS deg':>10s} {'range RMS m':>11s} "
           f"{'az err/sig':>10s} {'range err/sig':>13s} {'clock RMS ms':>12s} {'run CPU s':>9s}  model",
           flush=True)
+    pooled: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         for world, seed in ((w, int(sd)) for w in args.worlds.split(",") for sd in args.seeds.split(",")):
             folder = Path(tmp) / f"{world}-{seed}"
@@ -138,6 +139,13 @@ def main() -> None:
                 print(f"{world:24s} {name:9s} {seed:4d} {f['azimuth_deg']:10.5f} {f['range_m']:11.2f} "
                       f"{f['azimuth_z_rms']:10.2f} {f['range_z_rms']:13.2f} {f['time_offset_s'] * 1e3:12.1f} "
                       f"{run_s:9.1f}  {model_figures(out, truth)}", flush=True)
+                pooled.setdefault((world, name), []).append(f)
+    # Calibration of the standard errors over all seeds: RMS of error/sigma pooled over radars and seeds.
+    print("\npooled over seeds: world, settings, seeds, azimuth err/sigma RMS, range err/sigma RMS")
+    for (world, name), fs in pooled.items():
+        za = np.concatenate([f["z_az"] for f in fs])
+        zr = np.concatenate([f["z_range"] for f in fs])
+        print(f"{world:24s} {name:9s} {len(fs):4d} {np.sqrt(np.mean(za ** 2)):10.2f} {np.sqrt(np.mean(zr ** 2)):13.2f}")
 
 
 if __name__ == "__main__":

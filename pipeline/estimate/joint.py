@@ -13,9 +13,9 @@ each radar's biases:
   :class:`pipeline.estimate.heights.HeightModel`.  Their Jacobian columns are
   finite differences of the exact model (solve_base).  Which of them the
   fragments determine is judged once per run (:func:`select_observable`):
-  greedily, in the order above, a candidate is kept when its standard error
-  and those of the ones already kept stay below their limits with it; the
-  others stay fixed at their settings (source ``setting``).  The gradients and
+  by backward elimination, the candidate furthest above its standard-error
+  limit is fixed until the rest are all below their limits; the fixed ones
+  stay at their settings (source ``setting``).  The gradients and
   time rates of the height model are not candidates: the SQL that places the
   plots is uniform (:func:`pipeline.estimate.heights.register_sql`).
 * **per-aircraft range offsets** (the SSR transponder's reply delay: the same
@@ -157,32 +157,35 @@ def anchor_terms(anchors: Anchors | None, network, biases, k: int, names: list[s
 
 def select_observable(info: np.ndarray, mask_radar: np.ndarray, names: list[str], limits: dict,
                       anchored: set[str]) -> tuple[list[str], dict[str, str]]:
-    """Greedy choice of the global parameters the information matrix determines.
+    """Backward elimination of the global parameters the information matrix does not determine.
 
     ``info`` (P, P): information of theta at the current point with every
-    candidate (radar columns first, ``mask_radar`` the active ones); the
-    marginal standard error of a subset is read from the inverse of its
-    sub-matrix (the others fixed).  Anchored parameters are always kept.
+    candidate (radar columns first, ``mask_radar`` the active ones).  Starting
+    from all candidates, the marginal standard errors of the kept ones are
+    read from the inverse of their sub-matrix (the others fixed); while one
+    exceeds its limit, the one furthest above its limit (ratio) is fixed and
+    the rest judged again.  Judging them together matters: N0 alone can look
+    determined while it would only absorb a height-model error.  Anchored
+    parameters are always kept.
     """
     nr = len(mask_radar)
-    kept: list[int] = [i for i, n in enumerate(names) if n in anchored]
+    kept = list(range(len(names)))
     reasons = {}
-    for i, n in enumerate(names):
-        if i in kept:
-            continue
-        trial = sorted(kept + [i])
-        idx = np.r_[np.flatnonzero(mask_radar), nr + np.array(trial, dtype=int)]
-        sig = _marginal_sigma(info[np.ix_(idx, idx)])[-len(trial):]
-        worst = [names[j] for j, s in zip(trial, sig) if not s <= limits[names[j]]]
-        if not worst:
-            kept.append(i)
-            continue
-        s_i = sig[trial.index(i)]
-        reasons[n] = (f"not determined by the fragments (standard error {s_i:.3g} {GLOBALS[n][0]} > "
-                      f"{limits[n]:g}" + (f", or it spoils {', '.join(w for w in worst if w != n)}"
-                                          if any(w != n for w in worst) else "") + ")")
-    kept_names = [names[i] for i in sorted(kept)]
-    return kept_names, reasons
+    while kept:
+        idx = np.r_[np.flatnonzero(mask_radar), nr + np.array(kept, dtype=int)]
+        sig = _marginal_sigma(info[np.ix_(idx, idx)])[-len(kept):]
+        ratio = np.array([s / limits[names[j]] if names[j] not in anchored else 0.0
+                          for j, s in zip(kept, sig)])
+        ratio = np.where(np.isfinite(ratio), ratio, np.inf)
+        if not (ratio > 1.0).any():
+            break
+        worst = int(np.argmax(ratio))
+        n = names[kept[worst]]
+        reasons[n] = (f"not determined by the fragments (standard error {sig[worst]:.3g} {GLOBALS[n][0]} > "
+                      f"{limits[n]:g} with " + (", ".join(names[j] for j in kept if j != kept[worst]) or "the biases")
+                      + " also free)")
+        kept.pop(worst)
+    return [names[i] for i in kept], reasons
 
 
 def _marginal_sigma(M: np.ndarray) -> np.ndarray:

@@ -1,0 +1,14 @@
+"""The report's measurement-model section renders the height_model rows as they are stored."""
+from __future__ import annotations
+
+from pipeline.report.height_model import section_height_model
+
+
+def test_estimated_and_known_parameters_are_told_apart():
+    rows = [{"parameter": "refractivity_n0", "value": 313.77, "sigma": 6.72, "unit": "N-units", "source": "estimated"},
+            {"parameter": "qnh_hpa", "value": 1013.25, "sigma": None, "unit": "hPa", "source": "setting"}]
+    html = section_height_model(rows)
+    assert "surface refractivity N0" in html and "313.77" in html and "6.72" in html
+    assert "estimated from the fragments" in html and "known value (setting)" in html
+    assert "1,013.25" in html or "1013.25" in html
+    assert "predates" in section_height_model([])
