@@ -46,7 +46,7 @@ class RunSettings:
     estimate_height_model: bool = True   # solve qnh_hpa, isa_deviation_k from pressure-only plots where determined
     transponder_sigma_m: float = 25.0    # prior sigma of each aircraft's SSR range offset, m (0: not modelled)
     cluster_standard_errors: bool = True  # standard errors clustered by aircraft (sandwich)
-    max_sigma_refractivity_n0: float = 10.0  # larger standard error: the parameter stays at its setting
+    max_sigma_refractivity_n0: float = 30.0  # larger standard error: stays at its setting (N0 varies ~±30 N-units)
     max_sigma_qnh_hpa: float = 1.0
     max_sigma_isa_deviation_k: float = 1.0
     max_sigma_geoid_offset_m: float = 5.0

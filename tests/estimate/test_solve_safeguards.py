@@ -113,8 +113,8 @@ def test_poisoned_first_iteration_still_recovers_the_biases(stored_case, monkeyp
         calls.append(1)
         return _close_to_the_radar(network, al, 3)[0] if len(calls) == 1 else al
     monkeypatch.setattr(align_mod, "align", first_one_poisoned)
-    # The simulated world has straight rays: the run is told so (known refractivity 0).
-    res = run_mod.run(tmp / "s.duckdb", RunSettings(refractivity_n0=0.0))
+    # The simulated world has straight rays and no transponder delays: the run is told so.
+    res = run_mod.run(tmp / "s.duckdb", RunSettings(refractivity_n0=0.0, transponder_sigma_m=0.0))
     out = res.output
     assert res.status == "success" and out.increment.estimable.all(), out.increment.reason
     _, _, rms = compare_with_truth(out, case.truth)

@@ -72,7 +72,8 @@ def test_files_written_with_every_section(store):
         assert page.startswith("<!DOCTYPE html>")
         for key, title in SECTIONS:
             assert f"<h2>{title}</h2>" in section(page, key)
-    assert [t for _, t in SECTIONS] == ["Summary", "Biases and clock offsets", "Map", "Before and after",
+    assert [t for _, t in SECTIONS] == ["Summary", "Biases and clock offsets", "Measurement model", "Map",
+                                        "Before and after",
                                         "Offset field", "History"]
     assert f"run {store.run1}" in text(store.first) and f"run {store.run2}" in text(store.second)
 
