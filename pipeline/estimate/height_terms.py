@@ -12,8 +12,11 @@ by exact WGS84 re-placement of the group's centroid (no small-angle formula):
 
 with dh/dtheta from :class:`pipeline.estimate.heights.HeightModel` at the
 centroid's pressure altitude, place and time.  Units: metres of cross-track per
-unit of the parameter (hPa, K, m, per 100 km, per hour).  The solve appends
-them to the per-radar columns (not yet wired: the solver is being reworked).
+unit of the parameter (hPa, K, m, per 100 km, per hour).  The solve itself
+differentiates its exact model instead (:func:`pipeline.estimate.solve_base.model`
+with :func:`pipeline.estimate.joint.height_shift_m`, which also re-forms the
+chord with refraction at the new height); these columns are the independent
+reference of what a height parameter does to a group (tests).
 """
 from __future__ import annotations
 

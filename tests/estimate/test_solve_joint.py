@@ -153,3 +153,38 @@ def test_anchored_radar_is_not_ruled_out_for_few_fragments(nominal_world):
         con.close()
     assert inc.estimable[0] and not inc.estimable[1:].any()
     assert abs(inc.delta.range_m[0] - t0["range_bias_m"]) < 3.0
+
+
+def test_height_columns_of_the_solve_match_the_reference_columns(nominal_world):
+    """The solve's QNH and dT columns (finite differences of its exact model) against
+    pipeline.estimate.height_terms (independent: height derivative x cross-track per metre),
+    with every group taken as placed from its pressure altitude."""
+    from pipeline.estimate import align as align_mod
+    from pipeline.estimate import height_terms
+    from pipeline.estimate.joint import JointSetup
+    from pipeline.estimate.model import Biases
+    from pipeline.estimate.solve_base import Problem, model
+    db, _ = nominal_world
+    settings = RunSettings(refractivity_n0=0.0)
+    con = connect(db, read_only=True)
+    try:
+        network = run_mod.measured_network(con, settings)
+        align_mod.form_groups(con, settings)
+        al = align_mod.align(con, network, Biases.zeros(len(network)), settings)
+    finally:
+        con.close()
+    sel = np.flatnonzero(al.g_used)
+    ft = network.height_model.pressure_altitude_ft(al.g_polar[:, 2])
+    joint = JointSetup(pressure_share=np.ones(al.n_groups), pressure_ft=ft)
+    names = ["qnh_hpa", "isa_deviation_k"]
+    R = len(network)
+    problem = Problem(network, Biases.zeros(R), al, sel, 2, settings, np.ones(2 * R + 2, bool), joint, names)
+    ridx, e_fun, _, jacg_fun = model(problem)
+    z = np.zeros(len(sel))
+    e0 = e_fun(z, z, z, np.zeros(2))
+    cols = jacg_fun(z, z, z, e0, np.zeros(2))
+    ref = height_terms.height_columns(network, network.height_model, names, ridx, al.g_polar[sel],
+                                      al.normal_ecef()[al.g_fid[sel]], ft[sel])
+    scale = np.abs(ref).max(axis=0)
+    assert scale.min() > 0.1                   # metres of cross-track per hPa / K: the data see them
+    assert np.max(np.abs(cols - ref) / scale) < 0.02
