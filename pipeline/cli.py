@@ -187,6 +187,11 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
         estimator: Optional[str] = typer.Option(None, help="robust (default) or paper."),
         time_reference: Optional[str] = typer.Option(None, "--time-reference",
                                                      help="Radar whose clock offset is pinned at zero."),
+        reference: Optional[str] = typer.Option(None, "--reference",
+                                                help="network (default) or adsb: tie biases and absolute "
+                                                     "clock offsets to ADS-B (needs stored ADS-B reports)."),
+        adsb_min_nacp: Optional[int] = typer.Option(None, "--adsb-min-nacp",
+                                                    help="Lowest NACp of the ADS-B reports used (default 8)."),
         range_gain: Optional[bool] = typer.Option(None, "--range-gain/--no-range-gain",
                                                   help="Also estimate a range gain per radar."),
         max_iterations: Optional[int] = typer.Option(None, help="Iteration limit."),
@@ -209,6 +214,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
         "time_from": parse_time(time_from, "--from") if time_from is not None else None,
         "time_to": parse_time(time_to, "--to") if time_to is not None else None,
         "estimator": estimator, "time_reference": time_reference,
+        "reference": reference, "adsb_min_nacp": adsb_min_nacp,
         "estimate_range_gain": range_gain, "max_iterations": max_iterations}.items() if v is not None}
     with terminal_progress() as prog:
         outcome = api.run(db, workflow=workflow, date=date, log=prog.log, progress=prog,

@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.estimate import align as align_mod
+from pipeline.estimate import reference
 from pipeline.store import sqlfiles
 from pipeline.store.db import connect, transaction
 from pipeline.store.query import format_rows
@@ -32,6 +33,7 @@ class RunOutput:
     converged: bool
     raw_y: np.ndarray | None = None   # (G,) cross-track coordinates on the uncorrected plots
     warnings: list[str] = field(default_factory=list)   # what the run did otherwise than asked (runs.warnings)
+    adsb_residuals: object = None     # reference.AdsbResiduals of an ADS-B-referenced run (adsb_residual)
 
 
 def _none_if_nan(values):
@@ -85,6 +87,7 @@ def time_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table]:
         "n_pairs": pa.array(t.n_pairs.astype(np.int32)),
         "estimable": pa.array(t.estimable.astype(bool)),
         "reason": pa.array(list(t.reason), pa.string()),
+        "time_reference": pa.array([getattr(t, "time_reference", "mean-zero")] * R, pa.string()),
     })
     P = len(t.pair_a)
     pairs = pa.table({
@@ -206,12 +209,15 @@ def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
             "radar_time_offset": radar_t, "pair_time_offset": pair_t,
             "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
             "run_iterations": iteration_table(run_id, out),
-            "height_model": height_model_table(run_id, out)}
+            "height_model": height_model_table(run_id, out),
+            **({"adsb_residual": reference.residual_table(run_id, out.adsb_residuals)}
+               if out.adsb_residuals is not None else {})}
 
 
 # The only tables insert_result_tables writes to (names are never taken from input).
 RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset",
-                 "fragment", "fragment_radar", "alignment_pair", "run_iterations", "height_model")
+                 "fragment", "fragment_radar", "alignment_pair", "run_iterations", "height_model",
+                 "adsb_residual")
 
 
 def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table]) -> None:

@@ -21,7 +21,8 @@ from pipeline.estimate import align as align_mod
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import heights, measurement, timing
+from pipeline.estimate import adsb_heights, heights, measurement, reference, timing
+from pipeline.estimate.anchors import Anchors
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
 from pipeline.settings import RunSettings
@@ -67,7 +68,7 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
             con.execute(sqlfiles.load("run/insert"), {
                 "run_id": run_id, "started_at": utcnow(), "time_from": settings.time_from,
                 "time_to": settings.time_to, "workflow": workflow,
-                "settings_json": json.dumps(settings.to_dict()),
+                "settings_json": json.dumps(settings.to_dict()), "reference": settings.reference,
                 "input_files_json": json.dumps(input_files or []), "pid": os.getpid()})
         return run_id
     finally:
@@ -140,6 +141,7 @@ def measured_network(con, settings: RunSettings) -> Network:
     """
     height_model = measurement.height_model_of(settings)
     heights.register_sql(con, height_model)
+    adsb_heights.register(con, settings)
     sites = load_sites(con)
     if len(sites) < 2:
         raise InputError("fewer than two radar sites are stored")
@@ -156,6 +158,14 @@ def calibrate(con, network: Network, settings: RunSettings,
     """
     R = len(network)
     biases = Biases.zeros(R)
+    anchors, matches = Anchors(), None
+    if settings.reference == "adsb":
+        anchors, matches = reference.adsb_anchors(con, network, settings)
+        if settings.adsb_height_model:
+            network, height_anchor = adsb_heights.calibrated_network(con, network, settings)
+            anchors.height += [height_anchor] if height_anchor is not None else []
+        log(f"ADS-B reference: {len(matches)} plots matched; anchors for "
+            + (", ".join(network.radar_ids[a.radar] for a in anchors.clock) or "no radar"))
     n_window = con.execute(sqlfiles.load("run/count_window"), align_mod.window(settings)).fetchall()[0][0]
     if n_window == 0:
         raise RadalignError(f"no plots between {settings.time_from or 'the first plot'} and "
@@ -181,7 +191,8 @@ def calibrate(con, network: Network, settings: RunSettings,
             raw_y = al.g_y.copy()
         inc = solve.solve_increment(network, biases, al, settings, excluded,
                                     paper_weights=inc.paper_weights if inc is not None else None,
-                                    judge_geometry=not judged, final=it == settings.max_iterations)
+                                    judge_geometry=not judged, final=it == settings.max_iterations,
+                                    anchors=anchors)
         newly = [r for r in range(R) if not inc.estimable[r] and r not in excluded]
         judged = judged or inc.geometry_judged
         # A verdict stays: lack of overlap does not change with the biases,
@@ -216,13 +227,18 @@ def calibrate(con, network: Network, settings: RunSettings,
     _require_two_estimable(network, inc)
     # A time reference that cannot be used tonight falls back to the mean-zero
     # gauge inside the clock stage, which says so in tres.warnings.
-    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable)
+    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable, anchors=anchors)
     warnings = list(tres.warnings)
+    if settings.reference == "adsb" and tres.time_reference != "adsb":
+        warnings.append("--reference adsb: no radar has enough plots matched to ADS-B, so clock offsets "
+                        "are relative to the network's gauge and biases are tied to the sites only")
     for text in warnings:
         log(f"warning: {text}")
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
-    return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings)
+    residuals = reference.adsb_residuals(matches, network, biases, tres.offset_s) if matches else None
+    return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings,
+                             adsb_residuals=residuals)
 
 
 def _require_two_estimable(network: Network, inc) -> None:

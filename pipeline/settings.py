@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pipeline.errors import InputError
 
 ESTIMATORS = ("robust", "paper")
+REFERENCES = ("network", "adsb")
 
 
 @dataclass
@@ -43,6 +44,16 @@ class RunSettings:
     # Stage 4: clock offsets
     time_reference: str | None = None    # None: offsets of estimable radars average zero
     min_time_plots: int = 50             # plots a radar pair needs for an offset
+    # ADS-B reference and heights (pipeline.estimate.reference, .adsb_heights)
+    reference: str = "network"           # "network" (biases tied to the sites, offsets up to a constant) | "adsb"
+    adsb_min_nacp: int = 8               # ADS-B reports below this NACp are not used as a reference
+    adsb_max_gap_s: float = 10.0         # longest gap between two ADS-B reports interpolated across, s
+    adsb_min_plots: int = 200            # plots a radar needs matched to ADS-B for its anchors
+    adsb_min_aircraft: int = 5           # ... of at least this many aircraft
+    adsb_latency_sigma_s: float = 0.05   # sd of an aircraft's ADS-B latency (its time-of-applicability error), s
+    adsb_transponder_sigma_m: float = 30.0   # sd of an aircraft's reply-delay error as a range offset, m
+    adsb_height_model: bool = True       # --reference adsb: place the plots ADS-B does not with the height
+                                         # model fitted to ADS-B (else the settings' qnh_hpa, isa_deviation_k)
     # Data selection and resources
     time_from: dt.datetime | None = None
     time_to: dt.datetime | None = None
@@ -77,6 +88,19 @@ class RunSettings:
         for key in ("cat063_sac", "cat063_sic", "cat063_service_id"):
             if not 0 <= getattr(self, key) <= 255:
                 raise InputError(f"{key} must be in 0..255, got {getattr(self, key)}")
+        if self.reference not in REFERENCES:
+            raise InputError(f"reference {self.reference!r}: expected one of {', '.join(REFERENCES)}")
+        if not 0 <= self.adsb_min_nacp <= 11:
+            raise InputError(f"adsb_min_nacp must be in 0..11, got {self.adsb_min_nacp}")
+        if not 0 < self.adsb_max_gap_s <= 60:
+            raise InputError(f"adsb_max_gap_s must be in (0, 60] s, got {self.adsb_max_gap_s}")
+        if not 0.0 <= self.adsb_latency_sigma_s <= 2.0:
+            raise InputError(f"adsb_latency_sigma_s must be in [0, 2] s, got {self.adsb_latency_sigma_s}")
+        if not 0.0 <= self.adsb_transponder_sigma_m <= 500.0:
+            raise InputError(f"adsb_transponder_sigma_m must be in [0, 500] m, got {self.adsb_transponder_sigma_m}")
+        if self.adsb_min_plots < 10 or self.adsb_min_aircraft < 2:
+            raise InputError(f"adsb_min_plots must be >= 10 and adsb_min_aircraft >= 2, got "
+                             f"{self.adsb_min_plots}, {self.adsb_min_aircraft}")
         if self.time_from and self.time_to and self.time_from >= self.time_to:
             raise InputError(f"time_from {self.time_from} is not before time_to {self.time_to}")
         return self

@@ -9,8 +9,8 @@ scaling, vectorised with numpy over the whole file:
 * ``range_m`` = RHO x 1852 / 256 (RHO in 1/256 NM);
 * ``azimuth_deg`` = THETA x 360 / 2^16 (clockwise from north, the radar's
   own reference);
-* ``altitude_m`` = FL code x 25 ft x 0.3048 (the code is in 1/4 FL): a
-  pressure altitude, see :mod:`pipeline.asterix.reader`;
+* ``pressure_altitude_ft`` = FL code x 25 ft (the code is in 1/4 FL): a
+  pressure altitude, not a height (see :mod:`pipeline.asterix.reader`);
 * ``aircraft_id``: the 24-bit Mode S address as six upper-case hex digits;
   ``mode_3a`` as four octal digits.
 
@@ -42,7 +42,7 @@ OUTPUT_SCHEMA = pa.schema(
         ("time", pa.timestamp("us", tz="UTC")),
         ("range_m", pa.float64()),
         ("azimuth_deg", pa.float64()),
-        ("altitude_m", pa.float64()),
+        ("pressure_altitude_ft", pa.float64()),
         ("mode_3a", pa.string()),
         ("track_number", pa.int32()),
         ("report_type", pa.string()),
@@ -195,7 +195,7 @@ def build_table(
 
     fl = _np(raw.fl, np.int32)[sel]
     has_fl = fl != -32768
-    altitude = pa.array(fl * (25.0 * FT_M), pa.float64(), mask=~has_fl)
+    pressure_ft = pa.array(fl * 25.0, pa.float64(), mask=~has_fl)
 
     tn = _np(raw.tn, np.int32)[sel]
     track = pa.array(tn, pa.int32(), mask=tn < 0)
@@ -211,7 +211,7 @@ def build_table(
         pa.array(time_us, pa.int64()).cast(pa.timestamp("us", tz="UTC")),
         pa.array(rho * (NM_M / 256.0), pa.float64()),
         pa.array(theta * (360.0 / 65536.0), pa.float64()),
-        altitude,
+        pressure_ft,
         mode_3a,
         track,
         report,

@@ -43,12 +43,12 @@ Output columns (one row per CAT048 record):
   :mod:`pipeline.asterix.dates`.
 * ``range_m``: I048/040 RHO (1/256 NM) x 1852; ``azimuth_deg``: THETA
   (360/2^16 deg).
-* ``altitude_m``: I048/090 flight level x 100 ft x 0.3048, NULL without
-  I048/090.  This is *pressure altitude (standard atmosphere, 1013.25 hPa)
-  taken as-is as the height of the plot*: no QNH, temperature or geoid
-  correction, although the contract's altitude_m is a height above the WGS84
-  ellipsoid; the difference is typically tens to a few hundred metres.  The
-  validated/garbled bits of I048/090 are not used to drop it.
+* ``pressure_altitude_ft``: I048/090 flight level x 100 ft (standard
+  atmosphere, 1013.25 hPa), NULL without I048/090; ``altitude_m`` is not
+  given (CAT048 carries no geometric height): the run places the plot with
+  its aircraft's ADS-B height or the height model (QNH, temperature, geoid),
+  as the contract says of pressure altitudes.  The validated/garbled bits of
+  I048/090 are not used to drop it.
 * ``mode_3a``: I048/070 as four octal digits, NULL without it;
   ``track_number``: I048/161 (int32), NULL without it.
 * ``report_type``: the I048/020 TYP meaning (``"no detection"``, ``"psr"``,

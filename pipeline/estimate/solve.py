@@ -20,6 +20,7 @@ import numpy as np
 
 from pipeline.estimate import observability as obs
 from pipeline.estimate.model import Biases, Network
+from pipeline.estimate.reference import fuse_bias_anchors
 from pipeline.estimate.solve_base import Estimator, Problem
 from pipeline.estimate.solve_paper import PaperD2
 from pipeline.estimate.solve_robust import RobustGLS
@@ -64,7 +65,7 @@ def make_estimator(settings, paper_weights=None) -> Estimator:
 
 def solve_increment(network: Network, biases: Biases, al, settings,
                     excluded: dict[int, str] | None = None, paper_weights=None, *,
-                    judge_geometry: bool = True, final: bool = False) -> Increment:
+                    judge_geometry: bool = True, final: bool = False, anchors=None) -> Increment:
     """Solve for the increment of all estimable radars' biases from one alignment.
 
     ``excluded`` maps radar index -> reason for radars already judged not
@@ -75,7 +76,10 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     corrected, are no verdict.  The verdict is made once, on the solve with
     every candidate radar (``Increment.geometry_judged`` says it was made).
     ``paper_weights``: the paper estimator's first-iteration weights
-    (``Increment.paper_weights``).
+    (``Increment.paper_weights``).  ``anchors``: external observations of
+    total biases (:mod:`pipeline.estimate.anchors`), combined with the
+    network's estimate of the accepted fit (a Gaussian update,
+    :func:`pipeline.estimate.reference.fuse_bias_anchors`).
 
     The judging is a loop of named steps (:mod:`pipeline.estimate.observability`):
     each pass either accepts its solve or rules out at least one radar and
@@ -108,8 +112,9 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             geometry_judged = True
             ruled_out = obs.judge_geometry(sig, active, settings)
         if not ruled_out:
-            return _increment(problem, groups, active, reason, fit, getattr(estimator, "frozen", None),
-                              geometry_judged)
+            inc = _increment(problem, groups, active, reason, fit, getattr(estimator, "frozen", None),
+                             geometry_judged)
+            return fuse_bias_anchors(inc, biases, anchors)
         for r, why in ruled_out.items():
             reason[r] = why
     R_k = R * k

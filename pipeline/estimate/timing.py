@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.estimate import align as align_mod
+from pipeline.estimate.reference import absolute_offsets
 from pipeline.store import sqlfiles
 from pipeline.errors import InputError
 
@@ -41,6 +42,7 @@ class TimeResult:
     estimable: np.ndarray
     reason: np.ndarray
     warnings: list[str] = field(default_factory=list)   # a gauge that fell back, said in words
+    time_reference: str = "mean-zero"   # what offset_s is against: 'mean-zero', 'radar:ID' or 'adsb' (absolute)
 
 
 def _fragment_estimates(rows, al, R):
@@ -214,8 +216,13 @@ def _per_radar(pairs, R, candidates, reference):
     return offset, sigma, n_pairs, est, reason, notes
 
 
-def clock_offsets(con, network, biases, al, settings, bias_estimable) -> TimeResult:
-    """Pairwise and per-radar clock offsets from the final alignment."""
+def clock_offsets(con, network, biases, al, settings, bias_estimable, anchors=None) -> TimeResult:
+    """Pairwise and per-radar clock offsets from the final alignment.
+
+    With clock ``anchors`` (absolute offsets, e.g. from ADS-B) the gauge
+    constant is fitted to them: the offsets become absolute
+    (:func:`pipeline.estimate.reference.absolute_offsets`).
+    """
     R = len(network)
     reference = None
     if settings.time_reference is not None:
@@ -232,7 +239,12 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable) -> TimeRes
         con.unregister("track_points")
     pairs = _pool_pairs(rows, al, R, settings.min_time_plots)
     offset, sigma, n_pairs, est, reason, notes = _per_radar(pairs, R, bias_estimable, reference)
+    gauge = f"radar:{settings.time_reference}" if reference is not None and not notes else "mean-zero"
+    offset, sigma, est, absolute = absolute_offsets(offset, sigma, est, anchors)
+    if absolute:
+        gauge = "adsb"
+        reason = np.where(est, None, reason)
     arr = (lambda i, dt_: np.array([p[i] for p in pairs], dtype=dt_))
     return TimeResult(arr(0, np.int64), arr(1, np.int64), arr(2, float), arr(3, float), arr(4, np.int64),
                       arr(5, np.int64), offset, sigma, n_pairs, est, reason,
-                      [f"--time-reference {settings.time_reference}: {n}" for n in notes])
+                      [f"--time-reference {settings.time_reference}: {n}" for n in notes], gauge)

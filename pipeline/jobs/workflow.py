@@ -14,6 +14,7 @@ e.g. every night on the previous day's archives::
 
     [settings]                            # any RunSettings key
     estimator = "robust"
+    reference = "adsb"                    # biases and absolute clock offsets tied to ADS-B
 
     [outputs]
     export_dir = "exports/{date}"
