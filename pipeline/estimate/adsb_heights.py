@@ -11,8 +11,10 @@ Entry points:
   store's table that fills those plots' ``altitude_m``
   (``sql/estimate/heights/adsb_*.sql``); temp objects only.
 * :func:`fit_height_model`: the height model's parameters (QNH, ISA
-  deviation and their east/north gradients and rates) fitted to the ADS-B
-  reports that give both a pressure altitude and a geometric height (robust
+  deviation and their east/north gradients and rates) fitted to the plots
+  that ADS-B places: their pressure altitude against their ADS-B geometric
+  height (the plot's own pressure altitude, not ADS-B's, since that is what
+  the model converts; robust
   least squares, errors clustered by aircraft); :func:`height_anchor` hands
   the result to the solve as a :class:`~pipeline.estimate.anchors.HeightAnchor`.
 
@@ -41,7 +43,7 @@ FIT_NAMES = ("qnh_hpa", "isa_deviation_k", "qnh_gradient_east_hpa_per_100km",
              "isa_deviation_gradient_east_k_per_100km", "isa_deviation_gradient_north_k_per_100km",
              "isa_deviation_rate_k_per_h")
 UNIFORM_NAMES = FIT_NAMES[:2]
-PAIR_STRIDE = 10            # every 10th report of an aircraft (1 Hz; neighbours add no information)
+PAIR_STRIDE = 3             # every 3rd plot of an aircraft (neighbours add little information)
 MIN_PAIRS = 200
 MIN_AIRCRAFT = 5
 HUBER_K = 2.5
@@ -85,11 +87,12 @@ class HeightPairs:
         return len(self.time_s)
 
 
-def load_pairs(con, settings, stride: int = PAIR_STRIDE) -> HeightPairs:
-    """The quality-gated (pressure altitude, geometric height) pairs of the run's window."""
-    c = con.execute(sqlfiles.load("estimate/heights/adsb_height_pairs"),
-                    {**align_mod.window(settings), "min_nacp": settings.adsb_min_nacp,
-                     "stride": int(stride)}).fetchnumpy()
+def load_pairs(con, stride: int = PAIR_STRIDE) -> HeightPairs:
+    """The (plot pressure altitude, ADS-B geometric height) pairs :func:`register` made on ``con``."""
+    if not con.execute("SELECT count(*) FROM duckdb_tables() WHERE temporary "
+                       "AND table_name = 'adsb_plot_heights'").fetchall()[0][0]:
+        return HeightPairs(*(np.zeros(0, t) for t in (np.int64,) + (float,) * 5))
+    c = con.execute(sqlfiles.load("estimate/heights/adsb_height_pairs"), {"stride": int(stride)}).fetchnumpy()
     _, aircraft = np.unique(np.asarray(c["aircraft_key"], dtype=object), return_inverse=True)
     return HeightPairs(aircraft.astype(np.int64), *(np.asarray(c[k], float) for k in (
         "time_s", "lat_deg", "lon_deg", "pressure_altitude_ft", "geometric_altitude_m")))
@@ -155,7 +158,7 @@ def height_anchor(con, start: HeightModel, settings, centre_lat_deg: float,
     ``centre_lon_deg``), the reference time the middle of the pairs' span
     (so that the uniform part is the window's mean atmosphere).
     """
-    pairs = load_pairs(con, settings)
+    pairs = load_pairs(con)
     if len(pairs) < MIN_PAIRS or len(np.unique(pairs.aircraft)) < MIN_AIRCRAFT:
         return None, None
     start = dataclasses.replace(start, ref_lat_deg=centre_lat_deg, ref_lon_deg=centre_lon_deg,

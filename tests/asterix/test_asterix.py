@@ -79,11 +79,14 @@ def _assert_same_plots(decoded: pa.Table, plots: pa.Table):
     az = d.column("azimuth_deg").to_numpy()
     assert np.all((az >= 0) & (az < 360))
     assert np.max(_circular(az, p.column("azimuth_deg").to_numpy())) <= THETA_LSB / 2 + 1e-9
-    alt_d = d.column("altitude_m").to_numpy(zero_copy_only=False)
+    # I048/090 is a pressure altitude: stored as pressure_altitude_ft, no altitude_m (a height)
+    assert "altitude_m" not in d.column_names
+    alt_d = d.column("pressure_altitude_ft").to_numpy(zero_copy_only=False)
     alt_p = p.column("altitude_m").to_numpy(zero_copy_only=False)
     assert np.array_equal(np.isnan(alt_d), np.isnan(alt_p))
     ok = ~np.isnan(alt_p)
-    assert np.max(np.abs(alt_d[ok] - alt_p[ok])) <= FL_LSB_M / 2 + 1e-6
+    assert np.all(np.mod(alt_d[ok], 25.0) == 0.0)
+    assert np.max(np.abs(alt_d[ok] * 0.3048 - alt_p[ok])) <= FL_LSB_M / 2 + 1e-6
     assert d.column("track_number").null_count == 0
     assert set(d.column("report_type").to_pylist()) <= {"modes roll-call", "ssr"}
 
@@ -231,7 +234,7 @@ def test_every_libasterix_edition_with_every_item(tmp_path, edition):
         row = result.table.slice(sum(valid_tod) - 1, 1).to_pylist()[0]
         assert round(row["range_m"] / RHO_LSB_M) == want["rho"]
         assert round(row["azimuth_deg"] / THETA_LSB) == want["theta"]
-        assert round(row["altitude_m"] / FL_LSB_M) == want["fl"]
+        assert row["pressure_altitude_ft"] == want["fl"] * 25.0
         assert row["mode_3a"] == want["m3a"]
         assert row["track_number"] == want["tn"]
         assert row["aircraft_id"] == want["addr"]
@@ -315,9 +318,9 @@ def test_real_sample_matches_reference_decoder():
         assert round(row["range_m"] / 1852 * 256) == ref["rho"]
         assert round(row["azimuth_deg"] / 360 * 65536) == ref["theta"]
         if "fl" in ref:
-            assert round(row["altitude_m"] / 0.3048 / 25) == ref["fl"]
+            assert row["pressure_altitude_ft"] == ref["fl"] * 25.0
         else:
-            assert row["altitude_m"] is None
+            assert row["pressure_altitude_ft"] is None
         assert row["aircraft_id"] == ref.get("addr")
         assert row["associable"] == ("addr" in ref)
         assert row["track_number"] == ref.get("tn")
@@ -333,7 +336,7 @@ def test_other_real_samples():
     assert raw.framing == "raw" and raw.skipped == {}
     row = raw.table.to_pylist()[0]
     assert (row["aircraft_id"], row["mode_3a"], row["track_number"]) == ("3C660C", "1000", 3563)
-    assert round(row["range_m"] / 1852 * 256) == 50607 and round(row["altitude_m"] / 0.3048 / 25) == 1320
+    assert round(row["range_m"] / 1852 * 256) == 50607 and row["pressure_altitude_ft"] == 1320 * 25.0
     ast = read_asterix(SAMPLES / "cat21_re.ast", sites, dt.date(2016, 5, 5))
     assert (ast.framing, ast.table.num_rows, ast.skipped, ast.adsb.num_rows) == ("raw", 0, {}, 2)
     # CAT001/002 in ORADIS-wrapped datagrams: 5 CAT001 and 1 CAT002 blocks, as printed

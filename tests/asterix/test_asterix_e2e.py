@@ -110,7 +110,8 @@ def _stored_plots(db: Path) -> dict[str, np.ndarray]:
     con = duckdb.connect(str(db), read_only=True)
     try:
         t = con.sql(
-            "SELECT radar_id, aircraft_id, epoch_us(time) AS t_us, range_m, azimuth_deg, altitude_m "
+            "SELECT radar_id, aircraft_id, epoch_us(time) AS t_us, range_m, azimuth_deg, altitude_m, "
+            "pressure_altitude_ft "
             "FROM plots ORDER BY radar_id, aircraft_id, time"
         ).to_arrow_table()
     finally:
@@ -138,12 +139,12 @@ def test_recordings_hold_the_plots_to_asterix_resolution(scenario, runs):
     assert np.abs(a["range_m"] - p["range_m"]).max() <= RHO_STEP_M / 2 + 1e-6
     daz = (a["azimuth_deg"] - p["azimuth_deg"] + 180.0) % 360.0 - 180.0
     assert np.abs(daz).max() <= THETA_STEP_DEG / 2 + 1e-9
-    # I048/090 is a flight level, i.e. a pressure altitude, and the reader
-    # takes it as-is as altitude_m; the simulator's altitude_m is an
-    # ellipsoidal height.  This test has no pressure model: the encoder writes
-    # the simulated height as the flight level (both on the 25 ft grid), so it
-    # must come back unchanged.
-    assert np.abs(a["altitude_m"] - p["altitude_m"]).max() < 1e-6
+    # I048/090 is a flight level, i.e. a pressure altitude: the reader stores
+    # it as pressure_altitude_ft and no altitude_m (the run places it with the
+    # height model).  The encoder writes the simulated height as the flight
+    # level (both on the 25 ft grid), so it comes back as that many feet.
+    assert np.isnan(a["altitude_m"].astype(float)).all()
+    assert np.abs(a["pressure_altitude_ft"] * 0.3048 - p["altitude_m"]).max() < 1e-6
 
 
 def test_biases_and_offsets_recovered_as_well_as_from_parquet(scenario, runs):

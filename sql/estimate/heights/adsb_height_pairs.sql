@@ -1,19 +1,17 @@
--- Produces: the ADS-B reports in [$t_from, $t_to) that give both a pressure
--- altitude and a geometric height, at NACp >= $min_nacp (NUCp + 2 where only
--- NUCp is given): aircraft_key, time_s (s since 1970, GNSS), lat_deg,
--- lon_deg, pressure_altitude_ft, geometric_altitude_m (WGS84 ellipsoid).
--- Every $stride-th report of an aircraft (reports come once a second and
--- their errors are correlated within the aircraft: more add time, not
--- information).
+-- Produces: the (pressure altitude, geometric height) pairs that calibrate the
+-- height model: the pressure-only plots placed by ADS-B (the temp table
+-- adsb_plot_heights, estimate/heights/adsb_heights): aircraft_key, time_s (s
+-- since 1970), lat_deg, lon_deg (the plot's stored position), the plot's
+-- pressure_altitude_ft and geometric_altitude_m (the interpolated ADS-B
+-- height, WGS84 ellipsoid).  Every $stride-th pair of an aircraft: plots come
+-- every few seconds and their errors are correlated within the aircraft, so
+-- more add time, not information.
 SELECT aircraft_key, time_s, lat_deg, lon_deg, pressure_altitude_ft, geometric_altitude_m
 FROM (
-    SELECT aircraft_id AS aircraft_key, epoch_us(time) * 1e-6 AS time_s, lat_deg, lon_deg,
-           pressure_altitude_ft, geometric_altitude_m,
-           row_number() OVER (PARTITION BY aircraft_id ORDER BY time) AS nth
-    FROM adsb_reports
-    WHERE pressure_altitude_ft IS NOT NULL AND geometric_altitude_m IS NOT NULL
-      AND time >= $t_from AND time < $t_to
-      AND coalesce(nacp, CASE WHEN nucp >= 5 THEN least(nucp + 2, 11) END) >= $min_nacp
+    SELECT aircraft_key, epoch_us(time) * 1e-6 AS time_s, lat_deg, lon_deg, pressure_altitude_ft,
+           height_m AS geometric_altitude_m,
+           row_number() OVER (PARTITION BY aircraft_key ORDER BY time) AS nth
+    FROM adsb_plot_heights
 )
 WHERE nth % $stride = 0
 ORDER BY aircraft_key, time_s;
