@@ -45,6 +45,7 @@ from pipeline.store import sqlfiles
 HUBER_K = 2.5               # Huber threshold, robust standard deviations
 IRLS_ITERATIONS = 6
 RATE_STEP_S = 0.5           # half-width of the central difference giving d(polar)/dt
+RATE_BASE_S = 5.0           # the velocity is the track's difference over >= 2 x this (SQL $rate_us)
 MIN_SCALE = (1.0, 1e-4)     # floors of the robust noise scales: range m, azimuth deg
 
 
@@ -87,7 +88,7 @@ def _polar(network, idx, x, y, z):
 def load_matches(con, network, settings) -> Matches:
     """The run's plots matched to quality-gated ADS-B (see the module docstring)."""
     params = {**align_mod.window(settings), "radars": network.radar_ids, "min_nacp": settings.adsb_min_nacp,
-              "max_gap_us": int(round(settings.adsb_max_gap_s * 1e6))}
+              "max_gap_us": int(round(settings.adsb_max_gap_s * 1e6)), "rate_us": int(RATE_BASE_S * 1e6)}
     c = con.execute(sqlfiles.load("estimate/reference/matches"), params).fetchnumpy()
     index = network.index()
     radar = np.array([index[r] for r in c["radar_id"]], dtype=np.int64)
@@ -95,8 +96,10 @@ def load_matches(con, network, settings) -> Matches:
     t, t0, t1 = (np.asarray(c[k], dtype=float) for k in ("time_s", "t0_s", "t1_s"))
     p0 = np.stack(geodesy.geodetic_to_ecef(c["lat0_deg"], c["lon0_deg"], c["h0_m"]), axis=-1)
     p1 = np.stack(geodesy.geodetic_to_ecef(c["lat1_deg"], c["lon1_deg"], c["h1_m"]), axis=-1)
-    vel = (p1 - p0) / (t1 - t0)[:, None]
-    pos = p0 + vel * (t - t0)[:, None]
+    pos = p0 + (p1 - p0) * ((t - t0) / (t1 - t0))[:, None]
+    pe = np.stack(geodesy.geodetic_to_ecef(c["late_deg"], c["lone_deg"], c["he_m"]), axis=-1)
+    pl = np.stack(geodesy.geodetic_to_ecef(c["latl_deg"], c["lonl_deg"], c["hl_m"]), axis=-1)
+    vel = (pl - pe) / (np.asarray(c["tl_s"], float) - np.asarray(c["te_s"], float))[:, None]
     rng, az, east, north = _polar(network, radar, *pos.T)
     ahead, behind = pos + vel * RATE_STEP_S, pos - vel * RATE_STEP_S
     r_a, az_a, e_a, n_a = _polar(network, radar, *ahead.T)

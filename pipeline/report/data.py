@@ -76,6 +76,7 @@ class ReportData:
     residual_norm: np.ndarray = field(default_factory=lambda: np.zeros(0))
     residual_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     history: list[dict] = field(default_factory=list)
+    adsb_residuals: list[dict] = field(default_factory=list)   # adsb_residual rows (--reference adsb)
 
     @property
     def history_runs(self) -> list[int]:
@@ -228,6 +229,7 @@ def gather(con, run_id: int) -> ReportData:
         coverage_m={r["radar_id"]: r["radius_m"] for r in rows(con, "coverage", run_id=run_id)},
         centres=columns(con, "fragment_centres", run_id=run_id),
         history=rows(con, "history", run_id=run_id),
+        adsb_residuals=rows(con, "adsb_residuals", run_id=run_id),
     )
     # Place plots as the run did (runs from before refraction was modelled lack the keys).
     heights.register_sql(con, HeightModel(

@@ -23,11 +23,13 @@ import numpy as np
 from pipeline.report import figures as figs
 from pipeline.report.figures import MAX_ARROWS
 from pipeline.jobs.export import resolve_run
+from pipeline.report.adsb import section_adsb
 from pipeline.report.data import ReportData, gather
 from pipeline.store.db import connect, utcnow
 
 SECTIONS = (("summary", "Summary"), ("biases", "Biases and clock offsets"), ("map", "Map"),
-            ("before-after", "Before and after"), ("offset-field", "Offset field"), ("history", "History"))
+            ("before-after", "Before and after"), ("offset-field", "Offset field"), ("history", "History"),
+            ("adsb", "Against ADS-B"))
 FEW_FRAGMENTS_FACTOR = 3     # warn when an estimable radar has < this x min_fragments_per_radar
 
 CSS = """
@@ -220,10 +222,13 @@ def section_biases(d: ReportData, colours) -> str:
                 num(r["azimuth_noise_deg"], 4), f"{r['n_fragments']:,}", "; ".join(note)]
         body.append(row)
     gauge = d.settings.get("time_reference")
+    absolute = any(r.get("time_reference") == "adsb" for r in d.adsb_residuals)
     parts = [
         "<p>A bias is measured minus true (correcting subtracts it); ± gives one standard error. "
-        "Clock offsets are the radar's time stamp minus true time; radars fix only their differences, so "
-        + (f"radar {esc(gauge)} is pinned at zero." if gauge else "the estimable radars' offsets average zero.")
+        "Clock offsets are the radar's time stamp minus true time; "
+        + ("tied to ADS-B (GNSS time), they are absolute." if absolute else
+           "radars fix only their differences, so "
+           + (f"radar {esc(gauge)} is pinned at zero." if gauge else "the estimable radars' offsets average zero."))
         + " Noise is the per-radar measurement noise estimated from the fragments.</p>",
         table(head, body, left=(0, 1, 2, len(head) - 1),
               row_class=lambda k: None if d.radars[k]["estimable"] else "ne"),
@@ -336,6 +341,7 @@ def render(d: ReportData, db_path, elapsed_hint: dict | None = None) -> str:
         "before-after": section_before_after(d, colours),
         "offset-field": section_offset_field(d, colours),
         "history": section_history(d, colours),
+        "adsb": section_adsb(d),
     }
     total = (elapsed_hint or {}).get("gather_s", 0.0) + time.perf_counter() - t0
     nav = " ".join(f'<a href="#{key}">{esc(title)}</a>' for key, title in SECTIONS)

@@ -101,6 +101,18 @@ def test_run_reference_adsb_writes_absolute_offsets_and_residuals(world):
     assert by["R05"][5] > 4.9 and by["R05"][6] < 0.2
     assert by["R04"][7] > 150 and by["R04"][8] < by["R04"][7] / 2
     assert all(r[1] > 1000 and r[2] >= 5 for r in resid)
+    # the report's ADS-B section shows the table per radar
+    from types import SimpleNamespace
+    from pipeline.report import adsb as report_adsb
+    from pipeline.report.data import rows as report_rows
+    con = connect(db, read_only=True)
+    try:
+        shown = report_rows(con, "adsb_residuals", run_id=run_id)
+    finally:
+        con.close()
+    html = report_adsb.section_adsb(SimpleNamespace(adsb_residuals=shown, settings={"adsb_min_nacp": 8}))
+    assert [r["radar_id"] for r in shown] == [f"R0{i}" for i in range(1, 7)]
+    assert html.count("<tr>") == 7 and "(absolute)" in html and ">R03<" in html
 
 
 def test_reference_adsb_without_adsb_reports_is_an_input_error(tmp_path):

@@ -7,7 +7,12 @@
 -- time_s (the plot's time stamp, s since 1970, radar clock), range_m,
 -- azimuth_deg (as stored, uncorrected), and the bracketing reports t0_s,
 -- lat0_deg, lon0_deg, h0_m (at or before the plot's time) and t1_s, lat1_deg,
--- lon1_deg, h1_m (strictly after it): GNSS times, WGS84, ellipsoidal heights.
+-- lon1_deg, h1_m (strictly after it): GNSS times, WGS84, ellipsoidal heights;
+-- and the reports at or before time - $rate_us (te_s, late_deg, lone_deg,
+-- he_m) and at or after time + $rate_us (tl_s, latl_deg, lonl_deg, hl_m),
+-- within $max_gap_us of those times: the velocity over that longer baseline
+-- (a difference over one second would carry the reports' noise, 50 m/s at
+-- NACp 8, into the clock's lever).
 WITH a AS (
     SELECT aircraft_id AS aircraft_key, time, lat_deg, lon_deg, geometric_altitude_m AS h_m
     FROM adsb_reports
@@ -28,10 +33,22 @@ WITH a AS (
 ), both_sides AS (
     SELECT prev.*, a.time AS t1, a.lat_deg AS lat1_deg, a.lon_deg AS lon1_deg, a.h_m AS h1_m
     FROM prev ASOF JOIN a ON prev.aircraft_key = a.aircraft_key AND prev.time < a.time
+    WHERE epoch_us(a.time) - epoch_us(prev.t0) <= $max_gap_us
+), early AS (
+    SELECT b.*, a.time AS te, a.lat_deg AS late_deg, a.lon_deg AS lone_deg, a.h_m AS he_m
+    FROM both_sides b ASOF JOIN a
+      ON b.aircraft_key = a.aircraft_key AND b.time - to_microseconds($rate_us) >= a.time
+), late AS (
+    SELECT e.*, a.time AS tl, a.lat_deg AS latl_deg, a.lon_deg AS lonl_deg, a.h_m AS hl_m
+    FROM early e ASOF JOIN a
+      ON e.aircraft_key = a.aircraft_key AND e.time + to_microseconds($rate_us) <= a.time
 )
 SELECT radar_id, aircraft_key, epoch_us(time) * 1e-6 AS time_s, range_m, azimuth_deg,
        epoch_us(t0) * 1e-6 AS t0_s, lat0_deg, lon0_deg, h0_m,
-       epoch_us(t1) * 1e-6 AS t1_s, lat1_deg, lon1_deg, h1_m
-FROM both_sides
-WHERE epoch_us(t1) - epoch_us(t0) <= $max_gap_us
+       epoch_us(t1) * 1e-6 AS t1_s, lat1_deg, lon1_deg, h1_m,
+       epoch_us(te) * 1e-6 AS te_s, late_deg, lone_deg, he_m,
+       epoch_us(tl) * 1e-6 AS tl_s, latl_deg, lonl_deg, hl_m
+FROM late
+WHERE epoch_us(time) - epoch_us(te) <= $rate_us + $max_gap_us
+  AND epoch_us(tl) - epoch_us(time) <= $rate_us + $max_gap_us
 ORDER BY radar_id, aircraft_key, time;
