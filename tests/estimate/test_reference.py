@@ -12,12 +12,13 @@ from pipeline import run as run_mod
 from pipeline import sim as simulate
 from pipeline.estimate import adsb_heights, reference
 from pipeline.estimate.anchors import Anchors, ClockAnchor
+from pipeline.errors import InputError
 from pipeline.settings import RunSettings
 from pipeline.store import adsb as adsb_store
 from pipeline.store import ingest
 from pipeline.store.db import connect
 
-SIM = dict(seed=3, n_radars=6, hours=0.3, realistic=True, atmosphere=simulate.atmosphere_of(True))
+SIM = dict(seed=3, n_radars=6, hours=0.2, realistic=True, atmosphere=simulate.atmosphere_of(True))
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def test_anchors_recover_biases_and_absolute_clock_offsets(world):
         con.close()
     tr = {r["radar_id"]: r for r in truth["radars"]}
     assert anchors.source == "adsb" and len(anchors.bias) == len(anchors.clock) == 6
-    assert len(matches) > 30_000
+    assert len(matches) > 20_000
     offsets = np.array([tr[rid]["time_offset_s"] for rid in net.radar_ids])
     assert np.ptp(offsets) > 2.0            # clocks 2.6 s apart: an error below 0.1 s is absolute
     z = []
@@ -81,10 +82,9 @@ def test_height_model_calibrated_by_aircraft_with_both_heights(world):
 
 def test_run_reference_adsb_writes_absolute_offsets_and_residuals(world):
     folder, db, truth = world
-    res = cli("run", "--db", db, "--reference", "adsb", timeout=300)
-    assert res.returncode == 0, res.stderr
-    run_id = query(db, "SELECT max(run_id) FROM runs")[0][0]
+    run_id = run_mod.run(db, RunSettings(reference="adsb")).run_id
     assert query(db, "SELECT reference, status FROM runs WHERE run_id = ?", [run_id]) == [("adsb", "success")]
+    assert query(db, "SELECT max(version) FROM schema_version")[0][0] == 6
     rows = query(db, "SELECT radar_id, time_offset_s, time_offset_sigma_s, time_reference FROM radar_time_offset "
                      "WHERE run_id = ? ORDER BY radar_id", [run_id])
     tr = {r["radar_id"]: r["time_offset_s"] for r in truth["radars"]}
@@ -115,15 +115,21 @@ def test_run_reference_adsb_writes_absolute_offsets_and_residuals(world):
     assert html.count("<tr>") == 7 and "(absolute)" in html and ">R03<" in html
 
 
-def test_reference_adsb_without_adsb_reports_is_an_input_error(tmp_path):
-    simulate.simulate(tmp_path / "sim", **{**SIM, "hours": 0.1})
+def test_reference_adsb_without_adsb_reports_is_an_input_error(world, tmp_path):
+    import shutil
+    import duckdb
     db = tmp_path / "no_adsb.duckdb"
-    ingest.ingest(db, [str(tmp_path / "sim" / "plots.parquet")], tmp_path / "sim" / "sites.csv")
-    res = cli("run", "--db", db, "--reference", "adsb")
-    assert res.returncode == 2
-    assert "--reference adsb: no plot in the window has ADS-B reports" in res.stderr
-    assert query(db, "SELECT reference, status FROM runs") == [("adsb", "failed")]
-    assert cli("run", "--db", db, "--reference", "gnss").returncode == 2
+    shutil.copy(world[1], db)
+    con = duckdb.connect(str(db))
+    con.execute("DELETE FROM adsb_reports")
+    con.close()
+    with pytest.raises(InputError, match="--reference adsb: no plot in the window has ADS-B reports"):
+        run_mod.run(db, RunSettings(reference="adsb"))     # InputError: exit 2 from the CLI
+    last = query(db, "SELECT reference, status FROM runs ORDER BY run_id DESC LIMIT 1")
+    assert last == [("adsb", "failed")]
+    # the command line's --reference reaches the setting (and is checked there)
+    res = cli("run", "--db", db, "--reference", "gnss")
+    assert res.returncode == 2 and "reference 'gnss': expected one of network, adsb" in res.stderr
 
 
 def test_absolute_offsets_fit_the_gauge_constant_to_the_anchors():
@@ -135,8 +141,10 @@ def test_absolute_offsets_fit_the_gauge_constant_to_the_anchors():
     assert used and e.tolist() == [True, True, True, True]
     # the constant is 1.0 s: radar 2 (no anchor) 1.0 s; radar 3 (no network offset) its anchor
     assert off == pytest.approx([1.10, 0.90, 1.00, 0.5], abs=1e-9)
-    assert sig[2] == pytest.approx(np.sqrt(0.01 ** 2 + 0.5 * (0.01 ** 2 + 0.01 ** 2) / 1.0 * 0.5), rel=1e-6) \
-        or sig[2] > 0.01
+    # the constant's sd: 1 / sqrt(sum of 1 / (0.01^2 + 0.01^2)) = 0.01 s, added to radar 2's own
+    assert sig[2] == pytest.approx(np.sqrt(0.01 ** 2 + 0.01 ** 2), rel=1e-9)
+    # radars 0, 1: shifted network offset (sd 0.0141) and anchor (sd 0.01) combined
+    assert sig[:2] == pytest.approx([1 / np.sqrt(1 / 2e-4 + 1 / 1e-4)] * 2, rel=1e-9)
     assert sig[3] == 0.02
     unchanged = reference.absolute_offsets(rel, sd, est, Anchors())
     assert unchanged[3] is False and unchanged[0] is rel

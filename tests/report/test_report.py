@@ -73,7 +73,9 @@ def test_files_written_with_every_section(store):
         for key, title in SECTIONS:
             assert f"<h2>{title}</h2>" in section(page, key)
     assert [t for _, t in SECTIONS] == ["Summary", "Biases and clock offsets", "Map", "Before and after",
-                                        "Offset field", "History"]
+                                        "Offset field", "History", "Against ADS-B"]
+    # network-referenced runs: the ADS-B section says how to get residuals against ADS-B
+    assert "not referenced to ADS-B" in section(text(store.first), "adsb")
     assert f"run {store.run1}" in text(store.first) and f"run {store.run2}" in text(store.second)
 
 
