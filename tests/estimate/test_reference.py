@@ -148,3 +148,14 @@ def test_absolute_offsets_fit_the_gauge_constant_to_the_anchors():
     assert sig[3] == 0.02
     unchanged = reference.absolute_offsets(rel, sd, est, Anchors())
     assert unchanged[3] is False and unchanged[0] is rel
+
+
+def test_reference_settings_are_checked():
+    s = RunSettings.from_dict({"reference": "adsb", "adsb_min_nacp": 9, "adsb_max_gap_s": 5},
+                              source="workflow.toml: [settings]")
+    assert (s.reference, s.adsb_min_nacp, s.adsb_max_gap_s) == ("adsb", 9, 5.0)
+    assert RunSettings().reference == "network"
+    for bad in ({"reference": "gps"}, {"adsb_min_nacp": 12}, {"adsb_max_gap_s": 0},
+                {"adsb_latency_sigma_s": -1.0}):
+        with pytest.raises(InputError):
+            RunSettings.from_dict(bad)
