@@ -159,3 +159,24 @@ def test_reference_settings_are_checked():
                 {"adsb_latency_sigma_s": -1.0}):
         with pytest.raises(InputError):
             RunSettings.from_dict(bad)
+
+
+def test_bias_anchors_fused_as_a_gaussian_update():
+    from pipeline.estimate.anchors import BiasAnchor
+    from pipeline.estimate.model import Biases
+    from pipeline.estimate.solve import Increment
+    cov = np.eye(4)
+    cov[0, 2] = cov[2, 0] = 0.5          # radar 0's and radar 1's azimuth biases correlated through the network
+    inc = Increment(Biases(np.array([0.1, 0.2]), np.array([1.0, 2.0]), np.zeros(2)), cov,
+                    np.array([True, True]), np.array([None, None], dtype=object), np.zeros(2, np.int64),
+                    0.0, 0.0, 1.0, 1.0, 0, 0, 2, np.zeros(0))
+    current = Biases(np.array([-0.1, -0.2]), np.array([-1.0, -2.0]), np.zeros(2))   # network total: 0, 0
+    anchor = BiasAnchor(0, np.array([2.0, 4.0]), np.diag([1.0, 3.0]))
+    out = reference.fuse_bias_anchors(inc, current, Anchors(bias=[anchor]))
+    total_az = current.azimuth_deg + out.delta.azimuth_deg
+    total_r = current.range_m + out.delta.range_m
+    assert total_az == pytest.approx([1.0, 0.5])          # 0 + 1/(1+1) * 2; the neighbour by 0.5/2 * 2
+    assert total_r == pytest.approx([1.0, 0.0])           # 0 + 1/(1+3) * 4
+    assert out.cov[0, 0] == pytest.approx(0.5) and out.cov[1, 1] == pytest.approx(0.75)
+    assert out.cov[2, 2] == pytest.approx(1.0 - 0.25 / 2)
+    assert reference.fuse_bias_anchors(inc, current, Anchors()) is inc
