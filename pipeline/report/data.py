@@ -77,6 +77,7 @@ class ReportData:
     residual_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     history: list[dict] = field(default_factory=list)
     height_model: list[dict] = field(default_factory=list)   # the run's measurement model (height_model table)
+    adsb_residuals: list[dict] = field(default_factory=list)   # adsb_residual rows (--reference adsb)
 
     @property
     def history_runs(self) -> list[int]:
@@ -230,6 +231,7 @@ def gather(con, run_id: int) -> ReportData:
         centres=columns(con, "fragment_centres", run_id=run_id),
         history=rows(con, "history", run_id=run_id),
         height_model=rows(con, "height_model", run_id=run_id),
+        adsb_residuals=rows(con, "adsb_residuals", run_id=run_id),
     )
     # Place plots as the run did: its final (possibly estimated) measurement model, else its
     # settings (runs from before refraction was modelled lack the keys).
