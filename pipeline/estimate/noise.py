@@ -16,6 +16,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 MIN_GROUPS = 20
+EARTH_RADIUS_M = 6_371_000.0            # mean radius: ground ranges for the noise projection
 # A group whose scatter exceeds the fit beyond this chi-square quantile is left
 # out of the next round: it is a (partial) turn or carries outliers, not noise.
 # Rounds repeat until the kept set settles, so the first, inflated fit does
@@ -42,6 +43,25 @@ class NoiseModel:
         sr = self.range_noise_m[radar]
         sa = np.radians(self.azimuth_noise_deg[radar]) * slant_m
         return sr * sr * vr * vr + sa * sa * vt2
+
+
+def ground_range_m(slant_m, site_h_m, target_h_m):
+    """Ground range (m, along a sphere of the mean Earth radius) and d(ground)/d(slant) of a target.
+
+    ``slant_m``: radar-to-target slant range; ``site_h_m`` and ``target_h_m``:
+    heights above the ellipsoid (m).  A slant-range error dr moves the placed
+    plot by dr * d(ground)/d(slant) (about r/g) on the ground; an azimuth
+    error da moves it by g * da across.
+    """
+    r = np.asarray(slant_m, dtype=float)
+    a = EARTH_RADIUS_M + np.asarray(site_h_m, dtype=float)
+    b = EARTH_RADIUS_M + np.asarray(target_h_m, dtype=float)
+    cos_t = np.clip((a * a + b * b - r * r) / (2.0 * a * b), -1.0, 1.0)
+    theta = np.arccos(cos_t)
+    ground = EARTH_RADIUS_M * theta
+    # Near the vertical (cone of silence) g -> 0: cap the factor where ground < 1 m.
+    sin_t = np.maximum(np.sin(theta), 1.0 / EARTH_RADIUS_M)
+    return ground, EARTH_RADIUS_M * r / (a * b * sin_t)
 
 
 def _nnls2(x1, x2, y):

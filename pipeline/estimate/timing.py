@@ -1,16 +1,20 @@
-"""Clock offsets (method stage 4): pairwise along-track time differences, then per radar.
+"""Clock offsets (method stage 4): per-fragment along-track fits, then per radar.
 
-Entry point: :func:`clock_offsets`.  On corrected, straight fragments every
-plot of radar a is matched in DuckDB (ASOF join on the along-track position)
-to the segment of radar b's track it falls on; ``sql/estimate/timing/pair_fragments.sql``
-returns per fragment and pair the sums of ``dt``.  The pair's offset is
-pooled over fragments (outlying fragments, e.g. an unnoticed acceleration,
-dropped by a median/MAD test), each weighted by its modelled variance (the
-radars' along-track noise from the noise model over the ground speed), with a
-standard error from that model scaled by the spread actually seen between
-fragments, which are independent where single plots are not.  Per-radar
-offsets follow by weighted least squares over all pairs with the contract's
-gauge: estimable radars average zero, or a named reference radar is zero.
+Entry point: :func:`clock_offsets`.  On corrected, straight fragments each
+radar's plots are summed in DuckDB (``sql/estimate/timing/group_moments.sql``)
+and :mod:`pipeline.estimate.timing_fit` fits one along-track motion per
+fragment, a polynomial in true time shared by its radars (exact under
+constant acceleration), shifted by each radar's clock offset; groups whose
+scatter about it fails a chi-square test are dropped.  A pair's offset is
+pooled over fragments (outlying fragments dropped by a median/MAD test),
+each weighted by its modelled variance, with a standard error from that
+model scaled by the spread actually seen between fragments.  Per-radar
+offsets follow by weighted least squares over all pairs, with standard
+errors clustered by aircraft (the fragments of one aircraft share its
+manoeuvres and its transponder), and either the contract's gauge
+(estimable radars average zero, or a named reference radar is zero) or, with
+clock anchors (:class:`pipeline.estimate.anchors.ClockAnchor`), none: the
+offsets are then absolute, radar time stamp minus GNSS time.
 """
 from __future__ import annotations
 
@@ -19,12 +23,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from pipeline import geodesy
 from pipeline.estimate import align as align_mod
+from pipeline.estimate import noise, timing_fit
 from pipeline.store import sqlfiles
 from pipeline.errors import InputError
 
 MIN_PAIR_FRAGMENTS = 3
 MAD_CLIP = 5.0
+GAUGE_MEAN_ZERO = "relative: the estimable radars' offsets average zero"
 
 
 @dataclass
@@ -41,44 +48,50 @@ class TimeResult:
     estimable: np.ndarray
     reason: np.ndarray
     warnings: list[str] = field(default_factory=list)   # a gauge that fell back, said in words
+    absolute: bool = False        # True: offsets are radar time stamp minus GNSS time (clock anchors)
+    gauge: str = GAUGE_MEAN_ZERO  # what the offsets are relative to, in words
+    n_groups_gated: int = 0       # (fragment, radar) groups dropped by the along-track chi-square test
 
 
-def _fragment_estimates(rows, al, R):
-    """Per (fragment, pair) row: offset of a relative to b, its modelled variance, plots."""
-    fid = rows["fid"].astype(np.int64)
-    a = rows["radar_a"].astype(np.int64)
-    b = rows["radar_b"].astype(np.int64)
-    n_ab = rows["n_ab"].astype(float)
-    n_ba = rows["n_ba"].astype(float)
-    n = n_ab + n_ba
-    o = (rows["sum_ab"].astype(float) - rows["sum_ba"].astype(float)) / n
-    # Each dt carries the probe plot's along-track noise; the straightened
-    # track's line carries its radar's noise / sqrt(plots), common to the probes.
+def _group_lookup(al, fid, radar, R):
+    """Index into the alignment's groups of each (fid, radar), -1 where absent."""
     key = al.g_fid.astype(np.int64) * R + al.g_radar
     order = np.argsort(key)
     ks = key[order]
-
-    def var_of(radar):
-        k = fid * R + radar
-        pos = np.clip(np.searchsorted(ks, k), 0, len(ks) - 1)
-        return np.where(ks[pos] == k, al.g_var_along[order[pos]], np.nan)
-    var_a, var_b = var_of(a), var_of(b)
-    v2 = np.maximum(rows["speed_mps"].astype(float), 1.0) ** 2
-    n_a = rows["n_a"].astype(float)
-    n_b = rows["n_b"].astype(float)
-    var_o = ((n_ab * var_a + n_ba * var_b)
-             + (n_ab ** 2 * var_b / n_b + n_ba ** 2 * var_a / n_a)) / (n * n * v2)
-    return a, b, o, var_o, n
+    k = fid.astype(np.int64) * R + radar
+    pos = np.clip(np.searchsorted(ks, k), 0, max(len(ks) - 1, 0))
+    return np.where(ks[pos] == k, order[pos], -1) if len(ks) else np.full(len(k), -1)
 
 
-def _pool_pairs(rows, al, R, min_plots):
+def transponder_along_shift_m(network, al, g, fragment_range_offset_m):
+    """Along-track displacement (m) of group ``g``'s plots by its aircraft's range offset.
+
+    A transponder offset rho lengthens every radar's slant range alike; on
+    the ground the plot moves outward by rho * d(ground)/d(slant) along the
+    radial direction, which projected on the track direction differs from
+    radar to radar and would otherwise read as a clock offset of rho * cos / v.
+    """
+    rho = np.asarray(fragment_range_offset_m, dtype=float)[al.g_fid[g]]
+    fid = al.g_fid[g]
+    basis = al.f_basis[fid]
+    centre = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)[fid]
+    site_en = np.einsum("gij,gj->gi", basis[:, :2, :], network.frames.ecef[al.g_radar[g]] - centre)
+    radial = al.g_en[g] - site_en
+    radial = radial / np.maximum(np.linalg.norm(radial, axis=1), 1.0)[:, None]
+    site_h = geodesy.ellipsoid_height(*network.frames.ecef[al.g_radar[g]].T)
+    _, dg_dr = noise.ground_range_m(al.g_polar[g, 0], site_h, al.g_polar[g, 2])
+    direction = al.direction_en()[fid]
+    return rho * dg_dr * np.einsum("gi,gi->g", radial, direction)
+
+
+def _pool_pairs(fo, cluster_of_fid, min_plots):
     """Weighted mean over fragments per radar pair, outlying fragments dropped."""
-    if len(rows["fid"]) == 0:
-        return []
-    a, b, o, var_o, n = _fragment_estimates(rows, al, R)
-    fid = rows["fid"].astype(np.int64)
+    a, b, o, var_o, n, fid = fo.radar_a, fo.radar_b, fo.offset_s, fo.var_s2, fo.n_plots, fo.fid
     ok = np.isfinite(o) & np.isfinite(var_o) & (var_o > 0)
     a, b, o, var_o, n, fid = a[ok], b[ok], o[ok], var_o[ok], n[ok], fid[ok]
+    if len(a) == 0:
+        return []
+    R = int(max(a.max(), b.max())) + 1
     out = []
     key = a * R + b
     order = np.argsort(key, kind="stable")
@@ -108,19 +121,20 @@ def _pool_pairs(rows, al, R, min_plots):
         # The model's variance, scaled by the spread actually seen between fragments.
         chi2 = np.sum(w * (oi - mean) ** 2) / (len(oi) - 1)
         out.append((a[idx[0]], b[idx[0]], mean, np.sqrt(max(chi2, 1.0) / w.sum()), ni.sum(), len(oi),
-                    (fi, oi, w)))
+                    (cluster_of_fid[fi], oi, w)))
     return out
 
 
 def _cluster_variance(pairs, sel, A, w, Ni, x):
-    """Variance of the per-radar offsets with fragments as independent clusters.
+    """Variance of the per-radar offsets with aircraft as independent clusters.
 
-    Pairs that share a fragment share its plots, so their estimates are
+    Pairs that share a fragment share its plots, and the fragments of one
+    aircraft share its manoeuvres and transponder, so their estimates are
     correlated and weighted least squares over pairs alone would understate
     the error.  The offsets are linear in the per-fragment estimates o_f:
     ``x = G d``, ``d_p = sum_f w_f o_f / W_p``; summing each fragment's
-    influence times its residual, then squaring per fragment, gives the
-    cluster-robust (sandwich) variance.
+    influence times its residual per aircraft, then squaring per aircraft,
+    gives the cluster-robust (sandwich) variance.
     """
     G = Ni @ (A.T * w[None, :])                    # (members, pairs)
     fids, contrib = [], []
@@ -138,8 +152,27 @@ def _cluster_variance(pairs, sel, A, w, Ni, x):
     return np.einsum("fi,fi->i", S, S) * (F / max(F - 1, 1))
 
 
-def _per_radar(pairs, R, candidates, reference):
-    """WLS over pairs; returns offsets, sigmas, counts, estimable, reasons."""
+def _components(pa_, pb_, R):
+    """Connected component label of every radar in the pair graph."""
+    parent = list(range(R))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+    for x, y in zip(pa_, pb_):
+        parent[find(int(x))] = find(int(y))
+    return np.array([find(r) for r in range(R)])
+
+
+def _per_radar(pairs, R, candidates, reference, clock_anchors=()):
+    """WLS over pairs (and clock anchors); offsets, sigmas, counts, estimable, reasons, notes, absolute.
+
+    With clock anchors of radars in the solved component there is no gauge:
+    each anchor is an observation ``offset_s +- sigma_s`` of its radar's
+    offset, and the others follow through the pairs.
+    """
     offset = np.full(R, np.nan)
     sigma = np.full(R, np.nan)
     n_pairs = np.zeros(R, dtype=np.int64)
@@ -150,24 +183,20 @@ def _per_radar(pairs, R, candidates, reference):
     if not pairs:
         for r in range(R):
             reason[r] = reason[r] or "no radar pair with enough matched plots"
-        return offset, sigma, n_pairs, np.zeros(R, bool), reason, []
+        return offset, sigma, n_pairs, np.zeros(R, bool), reason, [], False
     pa_, pb_, d, s = (np.array([p[i] for p in pairs]) for i in range(4))
     for x in np.r_[pa_, pb_]:
         n_pairs[int(x)] += 1
     # Connected components of the pair graph: only the largest is tied together.
-    parent = list(range(R))
-
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-    for x, y in zip(pa_, pb_):
-        parent[find(int(x))] = find(int(y))
-    comp = np.array([find(r) for r in range(R)])
+    comp = _components(pa_, pb_, R)
     sizes = np.bincount(comp[n_pairs > 0], minlength=R) if (n_pairs > 0).any() else np.zeros(R, int)
+    anchors = [c for c in clock_anchors if 0 <= c.radar < R and n_pairs[c.radar] > 0
+               and np.isfinite(c.offset_s) and c.sigma_s > 0]
     main = int(np.argmax(sizes))
-    if reference is not None and n_pairs[reference] > 0:
+    if anchors:
+        # The largest component holding an anchor: its offsets become absolute.
+        main = max({int(comp[c.radar]) for c in anchors}, key=lambda k: sizes[k])
+    elif reference is not None and n_pairs[reference] > 0:
         main = comp[reference]
     members = np.flatnonzero((comp == main) & (n_pairs > 0))
     for r in range(R):
@@ -175,6 +204,12 @@ def _per_radar(pairs, R, candidates, reference):
             reason[r] = ("no radar pair with enough matched plots" if n_pairs[r] == 0
                          else "not connected to the other radars by pairs")
     notes = []
+    pos = {int(r): i for i, r in enumerate(members)}
+    anchors = [c for c in anchors if c.radar in pos]
+    if anchors and reference is not None:
+        notes.append("clock anchors make the offsets absolute (radar time stamp minus GNSS time), "
+                     "so the time reference is not used")
+        reference = None
     if reference is not None and reference not in members:
         # A nightly job pinned to one radar keeps its clock offsets when that
         # radar has no matched pairs tonight: the mean-zero gauge, said aloud.
@@ -183,7 +218,6 @@ def _per_radar(pairs, R, candidates, reference):
         notes.append(f"{why}, so clock offsets are given with the mean-zero gauge (the estimable "
                      f"radars' offsets average zero) instead")
         reference = None
-    pos = {int(r): i for i, r in enumerate(members)}
     sel = [i for i in range(len(pa_)) if int(pa_[i]) in pos and int(pb_[i]) in pos]
     A = np.zeros((len(sel), len(members)))
     for row, i in enumerate(sel):
@@ -193,7 +227,14 @@ def _per_radar(pairs, R, candidates, reference):
     N = A.T @ (A * w[:, None])
     rhs = A.T @ (w * d[sel])
     m = len(members)
-    if reference is None:
+    a_col = np.array([pos[c.radar] for c in anchors], dtype=np.int64)
+    a_val = np.array([c.offset_s for c in anchors], dtype=float)
+    a_w = np.array([1.0 / c.sigma_s ** 2 for c in anchors], dtype=float)
+    if anchors:
+        np.add.at(N, (a_col, a_col), a_w)
+        np.add.at(rhs, a_col, a_w * a_val)
+        Ni = np.linalg.inv(N)
+    elif reference is None:
         # Gauge: mean zero.  The minimum-norm solution of the singular system is it.
         Ni = np.linalg.pinv(N)
     else:
@@ -203,19 +244,30 @@ def _per_radar(pairs, R, candidates, reference):
             Ni[np.ix_(keep, keep)] = np.linalg.inv(N[np.ix_(keep, keep)])
     x = Ni @ rhs
     resid = d[sel] - A @ x
-    dof = len(sel) - (m - 1)
-    scale = max(float(np.sum(w * resid ** 2) / dof), 1.0) if dof > 0 else 1.0
+    a_resid = a_val - x[a_col]
+    dof = len(sel) + len(anchors) - (m - (0 if anchors else 1))
+    chi2 = float(np.sum(w * resid ** 2) + np.sum(a_w * a_resid ** 2))
+    scale = max(chi2 / dof, 1.0) if dof > 0 else 1.0
     var_model = np.clip(np.diag(Ni), 0, None) * scale
-    var_cluster = _cluster_variance(pairs, sel, A, w, Ni, x)
+    # Anchors are independent of the network's fragments: their own clusters.
+    var_cluster = _cluster_variance(pairs, sel, A, w, Ni, x) + (Ni[:, a_col] ** 2 @ a_w)
     offset[members] = x
     sigma[members] = np.sqrt(np.maximum(var_model, var_cluster))
     est = np.zeros(R, bool)
     est[members] = True
-    return offset, sigma, n_pairs, est, reason, notes
+    return offset, sigma, n_pairs, est, reason, notes, bool(anchors)
 
 
-def clock_offsets(con, network, biases, al, settings, bias_estimable) -> TimeResult:
-    """Pairwise and per-radar clock offsets from the final alignment."""
+def clock_offsets(con, network, biases, al, settings, bias_estimable,
+                  fragment_range_offset_m=None, anchors=None) -> TimeResult:
+    """Pairwise and per-radar clock offsets (s) from the final alignment.
+
+    ``fragment_range_offset_m`` (F,), optional: each fragment's estimated
+    per-aircraft range offset (m, added by the transponder to every radar's
+    slant range); its along-track effect on each radar's plots is removed
+    before the fit.  ``anchors`` (:class:`pipeline.estimate.anchors.Anchors`),
+    optional: its ``clock`` entries make the offsets absolute.
+    """
     R = len(network)
     reference = None
     if settings.time_reference is not None:
@@ -227,12 +279,32 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable) -> TimeRes
     pts = align_mod.along_track_points(con, network, biases, masked, settings)
     con.register("track_points", pa.table(pts))
     try:
-        rows = con.sql(sqlfiles.load("estimate/timing/pair_fragments")).fetchnumpy()
+        mom = con.execute(sqlfiles.load("estimate/timing/group_moments"),
+                          {"t_centre_s": 0.5 * float(settings.fragment_s),
+                           "min_plots": timing_fit.MAX_DEGREE + 2}).fetchnumpy()
     finally:
         con.unregister("track_points")
-    pairs = _pool_pairs(rows, al, R, settings.min_time_plots)
-    offset, sigma, n_pairs, est, reason, notes = _per_radar(pairs, R, bias_estimable, reference)
+    g = _group_lookup(al, mom["fid"], mom["radar"], R)
+    var_along = np.where(g >= 0, al.g_var_along[np.maximum(g, 0)], np.nan)
+    shift = None
+    if fragment_range_offset_m is not None and len(g):
+        shift = np.where(g >= 0, transponder_along_shift_m(network, al, np.maximum(g, 0),
+                                                           fragment_range_offset_m), 0.0)
+    fo = timing_fit.fit(mom, var_along, shift)
+    # Fragments of one aircraft are one cluster of the standard errors.
+    _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
+    pairs = _pool_pairs(fo, cluster, settings.min_time_plots)
+    clock = list(anchors.clock) if anchors is not None else []
+    offset, sigma, n_pairs, est, reason, notes, absolute = _per_radar(pairs, R, bias_estimable, reference, clock)
+    if absolute:
+        gauge = (f"absolute: radar time stamp minus GNSS time, from "
+                 f"{sum(1 for c in clock if est[c.radar])} clock anchor(s)")
+    elif reference is not None and est[reference] and not notes:
+        gauge = f"relative: radar {settings.time_reference}'s offset is zero"
+    else:
+        gauge = GAUGE_MEAN_ZERO
     arr = (lambda i, dt_: np.array([p[i] for p in pairs], dtype=dt_))
     return TimeResult(arr(0, np.int64), arr(1, np.int64), arr(2, float), arr(3, float), arr(4, np.int64),
                       arr(5, np.int64), offset, sigma, n_pairs, est, reason,
-                      [f"--time-reference {settings.time_reference}: {n}" for n in notes])
+                      [f"--time-reference {settings.time_reference}: {n}" for n in notes],
+                      absolute, gauge, fo.n_groups_gated)

@@ -19,14 +19,15 @@ def _pairs():
 
 
 def test_a_reference_with_pairs_pins_that_radar_at_zero():
-    offset, _, _, est, _, notes = _per_radar(_pairs(), 4, np.ones(4, bool), 0)
+    offset, _, _, est, _, notes, absolute = _per_radar(_pairs(), 4, np.ones(4, bool), 0)
+    assert not absolute
     assert notes == []
     assert offset[:3] == pytest.approx(TRUE_S - TRUE_S[0], abs=1e-12)
     assert list(est) == [True, True, True, False]
 
 
 def test_a_reference_without_pairs_falls_back_to_mean_zero():
-    offset, _, _, est, reason, notes = _per_radar(_pairs(), 4, np.ones(4, bool), 3)
+    offset, _, _, est, reason, notes, _ = _per_radar(_pairs(), 4, np.ones(4, bool), 3)
     assert len(notes) == 1 and "mean-zero gauge" in notes[0]
     assert offset[:3] == pytest.approx(TRUE_S - TRUE_S.mean(), abs=1e-12)
     assert np.isnan(offset[3]) and not est[3]

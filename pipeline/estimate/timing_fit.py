@@ -1,0 +1,208 @@
+"""Per-fragment clock offsets by one joint along-track fit (method stage 4, first half).
+
+In a fragment every radar r sees the same along-track motion ``S`` (metres
+along the fragment's mean line, a function of true time), at its own time
+stamps ``t = true time + d_r`` (``d_r``: the radar's clock offset, s).  The
+fit models ``S`` as a polynomial of degree ``DEGREE`` in the true time,
+shared by all radars, so a constant along-track acceleration (degree 2) is
+exact, not a bias: the plot at time stamp ``t`` of radar r is at
+``S(t - d_r)`` plus noise of the radar's modelled along-track variance
+(``Alignment.g_var_along``, m^2).  Gauss-Newton on (polynomial, d_r) per
+fragment, with the first radar's ``d`` held at zero (only differences are
+observed inside a fragment), gives every pair's offset ``d_a - d_b`` and its
+covariance.  The normal equations need only power sums of each group's
+plots (``sql/estimate/timing/group_moments.sql``).
+
+Groups whose scatter about the fitted motion fails a chi-square test against
+their modelled noise (an unmodelled manoeuvre, a gross along-track outlier)
+are dropped and the fragment refitted; a fragment's covariance is scaled by
+its residual chi-square per degree of freedom where that exceeds one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import comb
+
+from pipeline.estimate import noise
+
+# Degree of the shared along-track motion in true time: 2 is exact under
+# constant acceleration.  Measured on 8-radar half hours with speed changes of
+# up to 6 % (seeds 3, 4): clock RMS 8.9/7.2 ms (degree 1), 7.1/6.0 (2),
+# 8.6/7.1 (3): the cubic's extra parameter costs more than it follows.
+DEGREE = 2
+MAX_DEGREE = 3                    # group_moments.sql sums powers up to 2 * MAX_DEGREE
+GN_ITERATIONS = 8
+GN_TOLERANCE_S = 1e-7
+GROUP_GATE_P = 0.9999             # chi-square quantile of a group's scatter about the fit
+GATE_ROUNDS = 3
+MIN_SPEED_MPS = 1.0
+
+
+@dataclass
+class FragmentOffsets:
+    """Per (fragment, radar pair a < b): offset of a relative to b (s), its variance (s^2), plots."""
+    fid: np.ndarray
+    radar_a: np.ndarray
+    radar_b: np.ndarray
+    offset_s: np.ndarray
+    var_s2: np.ndarray
+    n_plots: np.ndarray
+    n_groups_gated: int = 0
+
+
+def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
+    """Power sums about a shifted origin: sum (u - d)^n = sum_j C(n, j) (-d)^(n-j) sum u^j, n <= order."""
+    out = np.zeros(raw.shape[:-1] + (order + 1,))
+    neg = np.where(np.arange(order + 1) % 2 == 1, -1.0, 1.0) * (d[..., None] ** np.arange(order + 1))
+    for n in range(order + 1):
+        j = np.arange(n + 1)
+        out[..., n] = np.sum(comb(n, j) * neg[..., n - j] * raw[..., j], axis=-1)
+    return out
+
+
+def _solve_batch(Mt, St, SS, w, K):
+    """Joint fit of F fragments of m groups each.
+
+    ``Mt`` (F, m, 2K+1) and ``St`` (F, m, K+1) are power sums about the
+    fragment's centre time, ``SS`` (F, m), ``w`` (F, m) inverse per-plot
+    variances.  Returns d (F, m) with d[:, 0] = 0, its covariance (F, m, m)
+    from the normal equations, per-group chi-square (F, m), and ok (F,).
+    """
+    F, m = w.shape
+    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
+    # Start: per-radar intercepts with shared higher terms (linear, d = 0).
+    n0 = m + K
+    H = np.zeros((F, n0, n0))
+    g = np.zeros((F, n0))
+    r = np.arange(m)
+    H[:, r, r] = w * Mt[:, :, 0]
+    H[:, :m, m:] = w[:, :, None] * Mt[:, :, 1:K + 1]
+    H[:, m:, :m] = np.swapaxes(H[:, :m, m:], 1, 2)
+    H[:, m:, m:] = np.einsum("fr,frjk->fjk", w, Mt[:, :, jk[1:, 1:]])
+    g[:, :m] = w * St[:, :, 0]
+    g[:, m:] = np.einsum("fr,frk->fk", w, St[:, :, 1:])
+    x = np.einsum("fij,fj->fi", np.linalg.pinv(H), g)
+    speed = x[:, m]
+    ok = np.abs(speed) > MIN_SPEED_MPS
+    speed = np.where(ok, speed, 1.0)
+    d = -(x[:, :m] - x[:, :1]) / speed[:, None]
+    p = np.concatenate([x[:, :1], x[:, m:]], axis=1)           # (F, K+1)
+    n = K + m                                                   # K+1 coefficients, m-1 offsets
+    kk = np.arange(1, K + 1)
+    jd = np.add.outer(np.arange(K + 1), kk - 1)                 # (K+1, K): j + k - 1
+    dd = np.add.outer(kk - 1, kk - 1)
+    for _ in range(GN_ITERATIONS):
+        Mu = _shifted(Mt, d, 2 * K)
+        Su = _shifted_s(St, Mt, d, K)
+        dp = p[:, 1:] * kk                                      # P'(u) coefficients of u^(k-1)
+        H = np.zeros((F, n, n))
+        g = np.zeros((F, n))
+        H[:, :K + 1, :K + 1] = np.einsum("fr,frjk->fjk", w, Mu[:, :, jk])
+        h_pd = -w[:, :, None] * np.einsum("fk,frjk->frj", dp, Mu[:, :, jd])     # (F, m, K+1)
+        H[:, :K + 1, K + 1:] = np.swapaxes(h_pd[:, 1:], 1, 2)
+        H[:, K + 1:, :K + 1] = h_pd[:, 1:]
+        h_dd = w * np.einsum("fa,fb,frab->fr", dp, dp, Mu[:, :, dd])
+        H[:, np.arange(K + 1, n), np.arange(K + 1, n)] = h_dd[:, 1:]
+        pred = np.einsum("fk,frjk->frj", p, Mu[:, :, jk])                      # sum P(u) u^j
+        g[:, :K + 1] = np.einsum("fr,frj->fj", w, Su - pred)
+        sp = np.einsum("fa,fra->fr", dp, Su[:, :, :K])
+        pp = np.einsum("fa,fk,frak->fr", dp, p, Mu[:, :, np.add.outer(kk - 1, np.arange(K + 1))])
+        g[:, K + 1:] = (-w * (sp - pp))[:, 1:]
+        Hi = np.linalg.pinv(H)
+        step = np.einsum("fij,fj->fi", Hi, g)
+        p = p + step[:, :K + 1]
+        d[:, 1:] += step[:, K + 1:]
+        if np.all(np.abs(step[ok, K + 1:]) < GN_TOLERANCE_S):
+            break
+    Mu = _shifted(Mt, d, 2 * K)
+    Su = _shifted_s(St, Mt, d, K)
+    chi2 = w * (SS - 2.0 * np.einsum("fk,frk->fr", p, Su) + np.einsum("fj,fk,frjk->fr", p, p, Mu[:, :, jk]))
+    cov = np.zeros((F, m, m))
+    cov[:, 1:, 1:] = Hi[:, K + 1:, K + 1:]
+    return d, cov, np.maximum(chi2, 0.0), ok
+
+
+def _shifted_s(St, Mt, d, K):
+    """sum s (u - d)^k, k <= K, from sum s u^j (binomial), for each group."""
+    out = np.zeros(St.shape)
+    sign = np.where(np.arange(K + 1) % 2 == 1, -1.0, 1.0) * (d[..., None] ** np.arange(K + 1))
+    for k in range(K + 1):
+        j = np.arange(k + 1)
+        out[..., k] = np.sum(comb(k, j) * sign[..., k - j] * St[..., j], axis=-1)
+    return out
+
+
+def _fit_once(fid, Mt, St, SS, w, keep, K):
+    """All fragments with >= 2 kept groups; per-group d, per-fragment cov pieces, chi-square."""
+    G = len(fid)
+    d = np.full(G, np.nan)
+    chi2 = np.full(G, np.nan)
+    blocks = []                                    # (group index matrix (F, m), cov (F, m, m))
+    idx = np.flatnonzero(keep)
+    if idx.size == 0:
+        return d, chi2, blocks
+    f = fid[idx]
+    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
+    counts = np.diff(np.r_[starts, idx.size])
+    for m in np.unique(counts):
+        if m < 2:
+            continue
+        mat = idx[starts[counts == m][:, None] + np.arange(m)[None, :]]      # (F_m, m)
+        dm, cov, c2, ok = _solve_batch(Mt[mat], St[mat], SS[mat], w[mat], K)
+        n_plots = Mt[mat][:, :, 0]
+        dof = np.maximum(n_plots.sum(axis=1) - (K + m), 1)
+        scale = np.maximum(c2.sum(axis=1) / dof, 1.0)
+        good = ok & np.isfinite(dm).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+        d[mat[good]] = dm[good]
+        chi2[mat[good]] = c2[good]
+        blocks.append((mat[good], cov[good] * scale[good, None, None]))
+    return d, chi2, blocks
+
+
+def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
+        degree: int = DEGREE) -> FragmentOffsets:
+    """Pair offsets per fragment from group power sums (rows sorted by fid, radar).
+
+    ``var_along_m2`` (G,): per-plot along-track noise variance of each group,
+    m^2.  ``shift_m`` (G,): an along-track displacement of all of a group's
+    plots to remove first (e.g. a transponder range offset seen along the
+    track), m.
+    """
+    if not 1 <= degree <= MAX_DEGREE:
+        raise ValueError(f"degree must be in 1..{MAX_DEGREE}")
+    K = degree
+    fid = np.asarray(mom["fid"], dtype=np.int64)
+    radar = np.asarray(mom["radar"], dtype=np.int64)
+    n = np.asarray(mom["n"], dtype=float)
+    Mt = np.stack([n] + [np.asarray(mom[f"t{k}"], dtype=float) for k in range(1, 2 * K + 1)], -1)
+    St = np.stack([np.asarray(mom[f"s{k}"], dtype=float) for k in range(K + 1)], -1)
+    SS = np.asarray(mom["ss"], dtype=float)
+    if shift_m is not None:
+        c = np.nan_to_num(np.asarray(shift_m, dtype=float))
+        SS = SS - 2.0 * c * St[:, 0] + c * c * n
+        St = St - c[:, None] * Mt[:, :K + 1]
+    w = 1.0 / np.asarray(var_along_m2, dtype=float)
+    keep = np.isfinite(w) & (w > 0) & (n > K + 1)
+    limit = noise.chi2_ratio(GROUP_GATE_P, np.maximum(n - 1, 1).astype(np.int64)) * np.maximum(n - 1, 1)
+    for round_ in range(GATE_ROUNDS):
+        d, chi2, blocks = _fit_once(fid, Mt, St, SS, w, keep, K)
+        failed = keep & np.isfinite(chi2) & (chi2 > limit)
+        if not failed.any() or round_ == GATE_ROUNDS - 1:
+            break
+        keep = keep & ~failed
+    n_gated = int(np.sum(np.isfinite(w) & (n > K + 1) & ~keep))
+    out = {k: [] for k in ("fid", "a", "b", "o", "v", "n")}
+    for mat, cov in blocks:
+        m = mat.shape[1]
+        ia, ib = np.triu_indices(m, 1)
+        out["fid"].append(np.repeat(fid[mat[:, 0]], len(ia)))
+        out["a"].append(radar[mat[:, ia]].ravel())
+        out["b"].append(radar[mat[:, ib]].ravel())
+        out["o"].append((d[mat[:, ia]] - d[mat[:, ib]]).ravel())
+        out["v"].append((cov[:, ia, ia] + cov[:, ib, ib] - 2.0 * cov[:, ia, ib]).ravel())
+        out["n"].append((n[mat[:, ia]] + n[mat[:, ib]]).ravel())
+    cat = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
+    return FragmentOffsets(cat["fid"].astype(np.int64), cat["a"].astype(np.int64), cat["b"].astype(np.int64),
+                           cat["o"], cat["v"], cat["n"], n_gated)
