@@ -36,7 +36,7 @@ MAX_DEGREE = 3                    # group_moments.sql sums powers up to 2 * MAX_
 GN_ITERATIONS = 8
 GN_TOLERANCE_S = 1e-7
 GROUP_GATE_P = 0.9999             # chi-square quantile of a group's scatter about the fit
-GATE_ROUNDS = 3
+GATE_ROUNDS = 4
 MIN_SPEED_MPS = 1.0
 
 
@@ -162,13 +162,14 @@ def _fit_once(fid, Mt, St, SS, w, keep, K):
 
 
 def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
-        degree: int = DEGREE) -> FragmentOffsets:
+        degree: int = DEGREE, gate_p: float | None = GROUP_GATE_P) -> FragmentOffsets:
     """Pair offsets per fragment from group power sums (rows sorted by fid, radar).
 
     ``var_along_m2`` (G,): per-plot along-track noise variance of each group,
     m^2.  ``shift_m`` (G,): an along-track displacement of all of a group's
     plots to remove first (e.g. a transponder range offset seen along the
-    track), m.
+    track), m.  ``gate_p``: chi-square quantile of the group gate (None: no
+    gate, every group kept).
     """
     if not 1 <= degree <= MAX_DEGREE:
         raise ValueError(f"degree must be in 1..{MAX_DEGREE}")
@@ -185,13 +186,18 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
         St = St - c[:, None] * Mt[:, :K + 1]
     w = 1.0 / np.asarray(var_along_m2, dtype=float)
     keep = np.isfinite(w) & (w > 0) & (n > K + 1)
-    limit = noise.chi2_ratio(GROUP_GATE_P, np.maximum(n - 1, 1).astype(np.int64)) * np.maximum(n - 1, 1)
+    dof = np.maximum(n - 1, 1).astype(np.int64)
+    limit = noise.chi2_ratio(gate_p, dof) * dof if gate_p is not None else np.full(len(n), np.inf)
     for round_ in range(GATE_ROUNDS):
         d, chi2, blocks = _fit_once(fid, Mt, St, SS, w, keep, K)
-        failed = keep & np.isfinite(chi2) & (chi2 > limit)
-        if not failed.any() or round_ == GATE_ROUNDS - 1:
+        ratio = np.where(keep & np.isfinite(chi2), chi2 / limit, 0.0)
+        if not (ratio > 1.0).any() or round_ == GATE_ROUNDS - 1:
             break
-        keep = keep & ~failed
+        # Only each fragment's worst group goes: one bad group inflates the
+        # others' residuals too, until it is out.
+        worst = np.zeros(int(fid.max()) + 1)
+        np.maximum.at(worst, fid, ratio)
+        keep = keep & ~((ratio > 1.0) & (ratio == worst[fid]))
     n_gated = int(np.sum(np.isfinite(w) & (n > K + 1) & ~keep))
     out = {k: [] for k in ("fid", "a", "b", "o", "v", "n")}
     for mat, cov in blocks:
