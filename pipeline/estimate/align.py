@@ -283,9 +283,9 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     frames = lines.fragment_frames(g_fid, g_n, g_ecef, n_frag)
     groups = lines.group_geometry(network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames)
     if noise_model is None:
-        noise_model = _fit_noise(groups, len(network), settings)
+        noise_model = _fit_noise(groups, network, settings)
     expected_own_var = noise_model.variance_along(groups.radar, groups.own_normal, groups.radial,
-                                                  groups.polar[:, 0])
+                                                  groups.polar[:, 0], groups.polar[:, 2])
     verdict = _judge(groups, expected_own_var, n_frag, settings, excluded_radars)
     # Over the usable groups: the same as the used ones in a used fragment, and a
     # fragment left with one usable radar still gets that radar's line (stored).
@@ -311,11 +311,12 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     )
 
 
-def _fit_noise(groups: lines.Groups, n_radars: int, settings: RunSettings) -> noise.NoiseModel:
+def _fit_noise(groups: lines.Groups, network: Network, settings: RunSettings) -> noise.NoiseModel:
     """Each radar's noise from the scatter about its own line, over the groups with enough plots."""
     f = groups.n >= settings.min_plots_per_radar
     return noise.fit(groups.radar[f], groups.scatter_var[f], groups.own_normal[f], groups.radial[f],
-                     groups.polar[f, 0], n_radars, settings, groups.dof[f])
+                     groups.polar[f, 0], len(network), settings, groups.dof[f],
+                     height_m=groups.polar[f, 2], site_h_m=np.array([s.height_m for s in network.sites]))
 
 
 def _judge(groups: lines.Groups, expected_own_var, n_frag: int, settings: RunSettings,

@@ -178,8 +178,9 @@ def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel):
     nf, df = lines.normal_en[fid], lines.direction_en[fid]
     slant = groups.polar[:, 0]
     g_y = np.einsum("gi,gi->g", en, nf)
-    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant)
-    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant)
+    height = groups.polar[:, 2]          # projects the noise at elevation (noise.NoiseModel)
+    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height)
+    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height)
     c_bar = np.stack([np.bincount(fid, weights=w * en[:, k], minlength=n_frag) for k in range(2)], -1) \
         / wsum[:, None]
     along = np.einsum("gi,gi->g", en - c_bar[fid], df)

@@ -1,12 +1,19 @@
 """Per-radar measurement-noise model, estimated from the data.
 
-A plot's random error is range noise along the radial direction and azimuth
-noise across it (slant range x azimuth noise).  Along a unit horizontal
-direction v its variance is ``s_r^2 (v.u_r)^2 + (r s_az)^2 (v.u_t)^2``.  The
-scatter of each radar's plots about its own line in every fragment measures
-this along the line's normal; a per-radar non-negative least-squares fit
-over all fragments gives ``s_r`` and ``s_az``.  It drives the straightness
-gate and the weights of the solver, so no noise figure has to be typed in.
+A plot's random error is slant-range noise ``s_r`` along the radial direction
+and azimuth noise ``s_az`` across it.  On the ground (where the plots are
+compared) they are ``s_r * dg/dr`` (about ``s_r * r / g`` at elevation, r the
+slant and g the ground range) and ``g * s_az``, so along a unit horizontal
+direction v the variance is ``(s_r dg/dr)^2 (v.u_r)^2 + (g s_az)^2 (v.u_t)^2``.
+The scatter of each radar's plots about its own line in every fragment
+measures this along the line's normal; a per-radar fit over all fragments,
+weighted by each group's chi-square variance, gives ``s_r`` and ``s_az``.
+A weak prior (the settings' nominal noise, worth a small fraction of one
+group) replaces a floor: where a radar's azimuth noise hides its range noise
+the data say nothing and the prior gives a finite, sensible value, while a
+radar with 40 m of range noise is estimated at 40 m.  The model drives the
+straightness gate and the weights of the solver, so no noise figure has to
+be typed in.
 """
 from __future__ import annotations
 
@@ -23,26 +30,46 @@ EARTH_RADIUS_M = 6_371_000.0            # mean radius: ground ranges for the noi
 # not decide.  Trimming at 0.99 biases the variance low by about 1%.
 TRIM_QUANTILE = 0.99
 MAX_ROUNDS = 12
-# Where a radar's azimuth noise hides its range noise the fit returns ~0; a
-# floor of a few resolution cells keeps such groups from getting near-infinite
-# weight (ASTERIX range resolution is 7.2 m, azimuth 0.0055 deg).
-RANGE_NOISE_FLOOR_M = 15.0
-AZIMUTH_NOISE_FLOOR_DEG = 0.01
+# The prior: each variance's nominal value with a standard deviation of
+# PRIOR_SPREAD times it (a factor of ~2 in the noise either way is all it
+# claims); against one group of 20 plots seeing that variance alone it weighs
+# about 1/(10 PRIOR_SPREAD^2) as much.
+PRIOR_SPREAD = 1.0
+# Quantisation of ASTERIX plots (range 1/256 NM, azimuth 360/2^16 deg) is
+# noise every plot has, sqrt(LSB^2 / 12): the least a fit may return (2.1 m,
+# 0.0016 deg), far below any real radar's noise, so it never binds on one.
+RANGE_QUANTISATION_M = 1852.0 / 256 / np.sqrt(12.0)
+AZIMUTH_QUANTISATION_DEG = 360.0 / 65536 / np.sqrt(12.0)
 
 
 @dataclass
 class NoiseModel:
-    range_noise_m: np.ndarray       # (R,) one-sigma range noise
-    azimuth_noise_deg: np.ndarray   # (R,) one-sigma azimuth noise
+    range_noise_m: np.ndarray       # (R,) one-sigma slant-range noise, m
+    azimuth_noise_deg: np.ndarray   # (R,) one-sigma azimuth noise, deg
     n_groups: np.ndarray            # (R,) fragments the fit used (0: nominal values)
+    site_h_m: np.ndarray | None = None   # (R,) radar heights above the ellipsoid, m (None: flat, slant = ground)
 
-    def variance_along(self, radar, v, radial, slant_m):
-        """Modelled per-plot error variance (m^2) along unit vectors ``v`` (east, north)."""
+    def variance_along(self, radar, v, radial, slant_m, height_m=None):
+        """Modelled per-plot error variance (m^2) on the ground along unit vectors ``v`` (east, north).
+
+        ``radial``: unit (east, north) vectors from the radar; ``slant_m`` its
+        slant ranges; ``height_m`` (optional, with ``site_h_m`` known) the
+        targets' heights above the ellipsoid, for the projection at elevation.
+        """
         vr = v[:, 0] * radial[:, 0] + v[:, 1] * radial[:, 1]
         vt2 = np.maximum(1.0 - vr * vr, 0.0)
-        sr = self.range_noise_m[radar]
-        sa = np.radians(self.azimuth_noise_deg[radar]) * slant_m
+        ground, dg_dr = projection(slant_m, None if self.site_h_m is None else self.site_h_m[radar], height_m)
+        sr = self.range_noise_m[radar] * dg_dr
+        sa = np.radians(self.azimuth_noise_deg[radar]) * ground
         return sr * sr * vr * vr + sa * sa * vt2
+
+
+def projection(slant_m, site_h_m=None, height_m=None):
+    """(ground range m, d(ground)/d(slant)); without heights the slant range itself and 1."""
+    slant_m = np.asarray(slant_m, dtype=float)
+    if site_h_m is None or height_m is None:
+        return slant_m, np.ones_like(slant_m)
+    return ground_range_m(slant_m, site_h_m, height_m)
 
 
 def ground_range_m(slant_m, site_h_m, target_h_m):
@@ -64,24 +91,21 @@ def ground_range_m(slant_m, site_h_m, target_h_m):
     return ground, EARTH_RADIUS_M * r / (a * b * sin_t)
 
 
-def _nnls2(x1, x2, y):
-    """Non-negative least squares y ~ c1*x1 + c2*x2, in closed form (contiguous 1-D arrays)."""
+def _wls2(x1, x2, y, w, prior, prior_w):
+    """Non-negative (c1, c2) minimising sum w (y - c1 x1 - c2 x2)^2 + sum prior_w (c - prior)^2."""
     # einsum, not np.dot: OpenBLAS's threaded ddot stalls on a loaded 2-core machine.
-    dot = (lambda a, b: float(np.einsum("i,i->", a, b)))
-    a11, a12, a22 = dot(x1, x1), dot(x1, x2), dot(x2, x2)
-    b1, b2 = dot(x1, y), dot(x2, y)
+    dot = (lambda a, b: float(np.einsum("i,i,i->", w, a, b)))
+    a11, a12, a22 = dot(x1, x1) + prior_w[0], dot(x1, x2), dot(x2, x2) + prior_w[1]
+    b1, b2 = dot(x1, y) + prior_w[0] * prior[0], dot(x2, y) + prior_w[1] * prior[1]
     det = a11 * a22 - a12 * a12
-    if det > 0:
-        c1 = (a22 * b1 - a12 * b2) / det
-        c2 = (a11 * b2 - a12 * b1) / det
-        if c1 >= 0 and c2 >= 0:
-            return np.array([c1, c2])
-    # The optimum is on a boundary: the better of the two one-column fits.
-    c1 = max(b1 / a11, 0.0) if a11 > 0 else 0.0
-    c2 = max(b2 / a22, 0.0) if a22 > 0 else 0.0
-    r1 = np.sum((y - x1 * c1) ** 2)
-    r2 = np.sum((y - x2 * c2) ** 2)
-    return np.array([c1, 0.0]) if r1 <= r2 else np.array([0.0, c2])
+    c1 = (a22 * b1 - a12 * b2) / det
+    c2 = (a11 * b2 - a12 * b1) / det
+    if c1 >= 0 and c2 >= 0:
+        return np.array([c1, c2])
+    # The optimum is on a boundary: one coefficient at zero, the other fitted alone.
+    if c1 < 0:
+        return np.array([0.0, max(b2 / a22, 0.0)])
+    return np.array([max(b1 / a11, 0.0), 0.0])
 
 
 def chi2_ratio(q: float, dof) -> np.ndarray:
@@ -96,41 +120,54 @@ def chi2_ratio(q: float, dof) -> np.ndarray:
     return (2.0 * gammaincinv(values / 2, q) / values)[inverse].reshape(dof.shape)
 
 
-def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, dof=None) -> NoiseModel:
+def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, dof=None,
+        height_m=None, site_h_m=None) -> NoiseModel:
     """Fit each radar's noise from per-group scatter about its own line (m^2, unbiased).
 
-    ``dof`` (per group: plots - 2) sets the trimming threshold of each group.
+    ``dof`` (per group: plots - 2) sets each group's chi-square variance
+    (weight) and trimming threshold; ``height_m`` (per group, above the
+    ellipsoid) with ``site_h_m`` (per radar) projects the noise at elevation.
     """
     if dof is None:
         dof = np.full(len(radar), 10)
+    dof = np.maximum(np.asarray(dof), 1)
     limit = chi2_ratio(TRIM_QUANTILE, dof)
+    prior = np.array([float(settings.nominal_range_noise_m) ** 2,
+                      np.radians(float(settings.nominal_azimuth_noise_deg)) ** 2])
+    prior_w = 1.0 / (PRIOR_SPREAD * prior) ** 2
     sr = np.full(n_radars, float(settings.nominal_range_noise_m))
     sa = np.full(n_radars, float(settings.nominal_azimuth_noise_deg))
     used = np.zeros(n_radars, dtype=np.int64)
+    site = None if site_h_m is None else np.asarray(site_h_m, dtype=float)[radar]
+    ground, dg_dr = projection(slant_m, site, height_m)
     vr = normal[:, 0] * radial[:, 0] + normal[:, 1] * radial[:, 1]
-    x1 = vr * vr
-    x2 = np.maximum(1.0 - x1, 0.0) * slant_m * slant_m
+    x1 = vr * vr * dg_dr * dg_dr
+    x2 = np.maximum(1.0 - vr * vr, 0.0) * ground * ground
     order = np.argsort(radar, kind="stable")
     bounds = np.searchsorted(radar[order], np.arange(n_radars + 1))
     for r in range(n_radars):
         sel = order[bounds[r]:bounds[r + 1]]
         if sel.size < MIN_GROUPS:
             continue
-        a1, a2, y, lim = x1[sel], x2[sel], scatter_var[sel], limit[sel]
+        a1, a2, y, lim, k = x1[sel], x2[sel], scatter_var[sel], limit[sel], dof[sel]
         keep = np.ones(sel.size, dtype=bool)
         coef = None
+        pred = prior[0] * a1 + prior[1] * a2           # first weights: the nominal noise
         for _ in range(MAX_ROUNDS):
             if keep.sum() < MIN_GROUPS:
                 break
-            coef = _nnls2(a1[keep], a2[keep], y[keep])
-            pred = coef[0] * a1 + coef[1] * a2
+            # Each group's scatter is its variance times chi2(dof)/dof: variance 2 pred^2/dof.
+            w = k / (2.0 * np.maximum(pred, 1e-6) ** 2)
+            new = _wls2(a1[keep], a2[keep], y[keep], w[keep], prior, prior_w)
+            pred = new[0] * a1 + new[1] * a2
             new_keep = y <= lim * np.maximum(pred, 1e-6)
-            if np.array_equal(new_keep, keep):
+            settled = coef is not None and np.array_equal(new_keep, keep) and np.allclose(new, coef, rtol=1e-4)
+            coef, keep = new, new_keep
+            if settled:
                 break
-            keep = new_keep
         if coef is None:
             continue
-        sr[r] = max(np.sqrt(coef[0]), RANGE_NOISE_FLOOR_M)
-        sa[r] = max(np.degrees(np.sqrt(coef[1])), AZIMUTH_NOISE_FLOOR_DEG)
+        sr[r] = max(np.sqrt(coef[0]), RANGE_QUANTISATION_M)
+        sa[r] = max(np.degrees(np.sqrt(coef[1])), AZIMUTH_QUANTISATION_DEG)
         used[r] = int(keep.sum())
-    return NoiseModel(sr, sa, used)
+    return NoiseModel(sr, sa, used, site_h_m if site_h_m is None else np.asarray(site_h_m, dtype=float))
