@@ -63,6 +63,19 @@ def _group_lookup(al, fid, radar, R):
     return np.where(ks[pos] == k, order[pos], -1) if len(ks) else np.full(len(k), -1)
 
 
+def _group_geometry(network, al, g):
+    """Per group ``g``: radial and track unit vectors (east, north), ground range m, dg/dr, slant m."""
+    fid = al.g_fid[g]
+    basis = al.f_basis[fid]
+    centre = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)[fid]
+    site_en = np.einsum("gij,gj->gi", basis[:, :2, :], network.frames.ecef[al.g_radar[g]] - centre)
+    radial = al.g_en[g] - site_en
+    radial = radial / np.maximum(np.linalg.norm(radial, axis=1), 1.0)[:, None]
+    site_h = np.array([s.height_m for s in network.sites])[al.g_radar[g]]
+    ground, dg_dr = noise.ground_range_m(al.g_polar[g, 0], site_h, al.g_polar[g, 2])
+    return radial, al.direction_en()[fid], ground, dg_dr, al.g_polar[g, 0]
+
+
 def transponder_along_shift_m(network, al, g, fragment_range_offset_m):
     """Along-track displacement (m) of group ``g``'s plots by its aircraft's range offset.
 
@@ -71,23 +84,46 @@ def transponder_along_shift_m(network, al, g, fragment_range_offset_m):
     radial direction, which projected on the track direction differs from
     radar to radar and would otherwise read as a clock offset of rho * cos / v.
     """
+    radial, direction, _, dg_dr, _ = _group_geometry(network, al, g)
     rho = np.asarray(fragment_range_offset_m, dtype=float)[al.g_fid[g]]
-    fid = al.g_fid[g]
-    basis = al.f_basis[fid]
-    centre = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)[fid]
-    site_en = np.einsum("gij,gj->gi", basis[:, :2, :], network.frames.ecef[al.g_radar[g]] - centre)
-    radial = al.g_en[g] - site_en
-    radial = radial / np.maximum(np.linalg.norm(radial, axis=1), 1.0)[:, None]
-    site_h = geodesy.ellipsoid_height(*network.frames.ecef[al.g_radar[g]].T)
-    _, dg_dr = noise.ground_range_m(al.g_polar[g, 0], site_h, al.g_polar[g, 2])
-    direction = al.direction_en()[fid]
     return rho * dg_dr * np.einsum("gi,gi->g", radial, direction)
+
+
+def bias_sensitivity_m(network, al, g, k):
+    """(G, k) along-track displacement (m) of group ``g``'s plots per unit error of its radar's biases.
+
+    Columns: azimuth (per deg: g * pi/180 across the radial, projected on the
+    track), range (per m: dg/dr along the radial, projected) and, with k = 3,
+    range gain (per unit: slant range times that).  A radar's bias error is
+    common to all its fragments, so its effect on the clocks is not in their
+    scatter: it is propagated from the solve's covariance.
+    """
+    radial, direction, ground, dg_dr, slant = _group_geometry(network, al, g)
+    along_radial = np.einsum("gi,gi->g", radial, direction)
+    across = radial[:, 1] * direction[:, 0] - radial[:, 0] * direction[:, 1]   # clockwise tangent . track
+    cols = [ground * np.radians(1.0) * across, dg_dr * along_radial, slant * dg_dr * along_radial]
+    return np.stack(cols[:k], -1)
+
+
+def _pair_jacobians(pairs, fo, sens, R, k):
+    """(P, R*k): each pooled pair offset's derivative (s) by every radar's bias parameters."""
+    out = np.zeros((len(pairs), R * k))
+    for i, p in enumerate(pairs):
+        rows, w = p[7], p[6][2]
+        v = np.maximum(fo.speed_mps[rows], timing_fit.MIN_SPEED_MPS)
+        # A group displaced forward by ds looks early by ds / v: its radar's offset drops.
+        ja = -(w / v) @ sens[fo.group_a[rows]] / w.sum()
+        jb = (w / v) @ sens[fo.group_b[rows]] / w.sum()
+        out[i, p[0] * k:(p[0] + 1) * k] += ja
+        out[i, p[1] * k:(p[1] + 1) * k] += jb
+    return out
 
 
 def _pool_pairs(fo, cluster_of_fid, min_plots):
     """Weighted mean over fragments per radar pair, outlying fragments dropped."""
     a, b, o, var_o, n, fid = fo.radar_a, fo.radar_b, fo.offset_s, fo.var_s2, fo.n_plots, fo.fid
     ok = np.isfinite(o) & np.isfinite(var_o) & (var_o > 0)
+    row = np.flatnonzero(ok)
     a, b, o, var_o, n, fid = a[ok], b[ok], o[ok], var_o[ok], n[ok], fid[ok]
     if len(a) == 0:
         return []
@@ -121,7 +157,7 @@ def _pool_pairs(fo, cluster_of_fid, min_plots):
         # The model's variance, scaled by the spread actually seen between fragments.
         chi2 = np.sum(w * (oi - mean) ** 2) / (len(oi) - 1)
         out.append((a[idx[0]], b[idx[0]], mean, np.sqrt(max(chi2, 1.0) / w.sum()), ni.sum(), len(oi),
-                    (cluster_of_fid[fi], oi, w)))
+                    (cluster_of_fid[fi], oi, w), row[idx][keep]))
     return out
 
 
@@ -166,12 +202,14 @@ def _components(pa_, pb_, R):
     return np.array([find(r) for r in range(R)])
 
 
-def _per_radar(pairs, R, candidates, reference, clock_anchors=()):
+def _per_radar(pairs, R, candidates, reference, clock_anchors=(), pair_jac=None, bias_cov=None):
     """WLS over pairs (and clock anchors); offsets, sigmas, counts, estimable, reasons, notes, absolute.
 
     With clock anchors of radars in the solved component there is no gauge:
     each anchor is an observation ``offset_s +- sigma_s`` of its radar's
-    offset, and the others follow through the pairs.
+    offset, and the others follow through the pairs.  ``pair_jac`` (P, n)
+    and ``bias_cov`` (n, n): the pairs' derivatives by the bias parameters
+    and those parameters' covariance, whose effect is added to the variance.
     """
     offset = np.full(R, np.nan)
     sigma = np.full(R, np.nan)
@@ -251,22 +289,28 @@ def _per_radar(pairs, R, candidates, reference, clock_anchors=()):
     var_model = np.clip(np.diag(Ni), 0, None) * scale
     # Anchors are independent of the network's fragments: their own clusters.
     var_cluster = _cluster_variance(pairs, sel, A, w, Ni, x) + (Ni[:, a_col] ** 2 @ a_w)
+    var_bias = 0.0
+    if pair_jac is not None and bias_cov is not None:
+        jx = Ni @ (A.T * w[None, :]) @ pair_jac[sel]
+        var_bias = np.einsum("ij,jk,ik->i", jx, np.nan_to_num(bias_cov), jx)
     offset[members] = x
-    sigma[members] = np.sqrt(np.maximum(var_model, var_cluster))
+    sigma[members] = np.sqrt(np.maximum(var_model, var_cluster) + var_bias)
     est = np.zeros(R, bool)
     est[members] = True
     return offset, sigma, n_pairs, est, reason, notes, bool(anchors)
 
 
 def clock_offsets(con, network, biases, al, settings, bias_estimable,
-                  fragment_range_offset_m=None, anchors=None) -> TimeResult:
+                  fragment_range_offset_m=None, anchors=None, bias_cov=None) -> TimeResult:
     """Pairwise and per-radar clock offsets (s) from the final alignment.
 
     ``fragment_range_offset_m`` (F,), optional: each fragment's estimated
     per-aircraft range offset (m, added by the transponder to every radar's
     slant range); its along-track effect on each radar's plots is removed
     before the fit.  ``anchors`` (:class:`pipeline.estimate.anchors.Anchors`),
-    optional: its ``clock`` entries make the offsets absolute.
+    optional: its ``clock`` entries make the offsets absolute.  ``bias_cov``
+    (R*k, R*k), optional: the biases' covariance (``Increment.cov``; per radar
+    azimuth deg, range m[, gain]), propagated into the offsets' sigmas.
     """
     R = len(network)
     reference = None
@@ -295,7 +339,13 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
     pairs = _pool_pairs(fo, cluster, settings.min_time_plots)
     clock = list(anchors.clock) if anchors is not None else []
-    offset, sigma, n_pairs, est, reason, notes, absolute = _per_radar(pairs, R, bias_estimable, reference, clock)
+    pair_jac = None
+    if bias_cov is not None and pairs:
+        k = int(np.shape(bias_cov)[0]) // R
+        sens = bias_sensitivity_m(network, al, np.maximum(g, 0), k)
+        pair_jac = _pair_jacobians(pairs, fo, sens, R, k)
+    offset, sigma, n_pairs, est, reason, notes, absolute = _per_radar(pairs, R, bias_estimable, reference, clock,
+                                                                      pair_jac, bias_cov)
     if absolute:
         gauge = (f"absolute: radar time stamp minus GNSS time, from "
                  f"{sum(1 for c in clock if est[c.radar])} clock anchor(s)")

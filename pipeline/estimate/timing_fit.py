@@ -34,7 +34,7 @@ from pipeline.estimate import noise
 DEGREE = 2
 MAX_DEGREE = 3                    # group_moments.sql sums powers up to 2 * MAX_DEGREE
 GN_ITERATIONS = 8
-GN_TOLERANCE_S = 1e-7
+GN_TOLERANCE_S = 1e-6
 GROUP_GATE_P = 0.9999             # chi-square quantile of a group's scatter about the fit
 GATE_ROUNDS = 4
 MIN_SPEED_MPS = 1.0
@@ -49,6 +49,9 @@ class FragmentOffsets:
     offset_s: np.ndarray
     var_s2: np.ndarray
     n_plots: np.ndarray
+    group_a: np.ndarray           # rows of the moments (groups) the pair's radars come from
+    group_b: np.ndarray
+    speed_mps: np.ndarray         # the fragment's fitted along-track speed at its centre time
     n_groups_gated: int = 0
 
 
@@ -60,6 +63,20 @@ def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
         j = np.arange(n + 1)
         out[..., n] = np.sum(comb(n, j) * neg[..., n - j] * raw[..., j], axis=-1)
     return out
+
+
+def _inverse(H):
+    """Inverses of a stack of normal matrices; a singular one (a degenerate fragment) gives NaN."""
+    try:
+        return np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        out = np.full(H.shape, np.nan)
+        for i in range(len(H)):              # rare: find the singular fragments one by one
+            try:
+                out[i] = np.linalg.inv(H[i])
+            except np.linalg.LinAlgError:
+                pass
+        return out
 
 
 def _solve_batch(Mt, St, SS, w, K):
@@ -83,7 +100,7 @@ def _solve_batch(Mt, St, SS, w, K):
     H[:, m:, m:] = np.einsum("fr,frjk->fjk", w, Mt[:, :, jk[1:, 1:]])
     g[:, :m] = w * St[:, :, 0]
     g[:, m:] = np.einsum("fr,frk->fk", w, St[:, :, 1:])
-    x = np.einsum("fij,fj->fi", np.linalg.pinv(H), g)
+    x = np.einsum("fij,fj->fi", _inverse(H), g)
     speed = x[:, m]
     ok = np.abs(speed) > MIN_SPEED_MPS
     speed = np.where(ok, speed, 1.0)
@@ -110,7 +127,7 @@ def _solve_batch(Mt, St, SS, w, K):
         sp = np.einsum("fa,fra->fr", dp, Su[:, :, :K])
         pp = np.einsum("fa,fk,frak->fr", dp, p, Mu[:, :, np.add.outer(kk - 1, np.arange(K + 1))])
         g[:, K + 1:] = (-w * (sp - pp))[:, 1:]
-        Hi = np.linalg.pinv(H)
+        Hi = _inverse(H)
         step = np.einsum("fij,fj->fi", Hi, g)
         p = p + step[:, :K + 1]
         d[:, 1:] += step[:, K + 1:]
@@ -121,7 +138,7 @@ def _solve_batch(Mt, St, SS, w, K):
     chi2 = w * (SS - 2.0 * np.einsum("fk,frk->fr", p, Su) + np.einsum("fj,fk,frjk->fr", p, p, Mu[:, :, jk]))
     cov = np.zeros((F, m, m))
     cov[:, 1:, 1:] = Hi[:, K + 1:, K + 1:]
-    return d, cov, np.maximum(chi2, 0.0), ok
+    return d, cov, np.maximum(chi2, 0.0), ok, p[:, 1]
 
 
 def _shifted_s(St, Mt, d, K):
@@ -139,7 +156,7 @@ def _fit_once(fid, Mt, St, SS, w, keep, K):
     G = len(fid)
     d = np.full(G, np.nan)
     chi2 = np.full(G, np.nan)
-    blocks = []                                    # (group index matrix (F, m), cov (F, m, m))
+    blocks = []                                    # (group index matrix (F, m), cov (F, m, m), speed (F,))
     idx = np.flatnonzero(keep)
     if idx.size == 0:
         return d, chi2, blocks
@@ -150,14 +167,14 @@ def _fit_once(fid, Mt, St, SS, w, keep, K):
         if m < 2:
             continue
         mat = idx[starts[counts == m][:, None] + np.arange(m)[None, :]]      # (F_m, m)
-        dm, cov, c2, ok = _solve_batch(Mt[mat], St[mat], SS[mat], w[mat], K)
+        dm, cov, c2, ok, speed = _solve_batch(Mt[mat], St[mat], SS[mat], w[mat], K)
         n_plots = Mt[mat][:, :, 0]
         dof = np.maximum(n_plots.sum(axis=1) - (K + m), 1)
         scale = np.maximum(c2.sum(axis=1) / dof, 1.0)
         good = ok & np.isfinite(dm).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
         d[mat[good]] = dm[good]
         chi2[mat[good]] = c2[good]
-        blocks.append((mat[good], cov[good] * scale[good, None, None]))
+        blocks.append((mat[good], cov[good] * scale[good, None, None], np.abs(speed[good])))
     return d, chi2, blocks
 
 
@@ -199,8 +216,8 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
         np.maximum.at(worst, fid, ratio)
         keep = keep & ~((ratio > 1.0) & (ratio == worst[fid]))
     n_gated = int(np.sum(np.isfinite(w) & (n > K + 1) & ~keep))
-    out = {k: [] for k in ("fid", "a", "b", "o", "v", "n")}
-    for mat, cov in blocks:
+    out = {k: [] for k in ("fid", "a", "b", "o", "v", "n", "ga", "gb", "speed")}
+    for mat, cov, speed in blocks:
         m = mat.shape[1]
         ia, ib = np.triu_indices(m, 1)
         out["fid"].append(np.repeat(fid[mat[:, 0]], len(ia)))
@@ -209,6 +226,10 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
         out["o"].append((d[mat[:, ia]] - d[mat[:, ib]]).ravel())
         out["v"].append((cov[:, ia, ia] + cov[:, ib, ib] - 2.0 * cov[:, ia, ib]).ravel())
         out["n"].append((n[mat[:, ia]] + n[mat[:, ib]]).ravel())
+        out["ga"].append(mat[:, ia].ravel())
+        out["gb"].append(mat[:, ib].ravel())
+        out["speed"].append(np.repeat(speed, len(ia)))
     cat = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
     return FragmentOffsets(cat["fid"].astype(np.int64), cat["a"].astype(np.int64), cat["b"].astype(np.int64),
-                           cat["o"], cat["v"], cat["n"], n_gated)
+                           cat["o"], cat["v"], cat["n"], cat["ga"].astype(np.int64), cat["gb"].astype(np.int64),
+                           cat["speed"], n_gated)
