@@ -1,11 +1,22 @@
-"""Honest uncertainty: over N seeds of the default scenario, the share of estimates
-within 2 sigma of the truth (target >= 90%), for azimuth, range and clock offset.
+"""Honest uncertainty: over N seeds, per parameter kind (azimuth, range, clock offset),
+the RMS of error/sigma (target within [0.7, 1.4]) and the share of estimates within
+2 sigma of the truth (target >= 90%).
 
-Usage: python benchmarks/coverage.py [--seeds 10] [--hours 1.0]
+Usage: python benchmarks/coverage.py [--seeds 10] [--hours 1.0] [--radars 12]
+                                     [--aircraft 200] [--realistic] [--known-from-truth]
+
+``--realistic``: the simulator's realistic world (pressure altitude in a
+non-standard atmosphere, refraction, transponder delays, speed changes).
+``--known-from-truth``: run with the measurement model the world was made
+with (``measurement.known_from_truth``: the uniform atmosphere and the
+refractivity) where the run does not estimate it.  With clock anchors absent
+the clock truth is compared in the run's gauge (mean zero over the estimable
+radars).
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -14,56 +25,75 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+KINDS = ("azimuth", "range", "clock")
 
-def main() -> None:
+
+def one_seed(folder: Path, seed: int, args) -> tuple[dict, dict]:
+    """(z-scores per kind, RMS errors) of one simulated world."""
     from pipeline.store import ingest
     from pipeline import run as run_mod
     from pipeline import sim as simulate
     from pipeline.demo import compare_with_truth
+    from pipeline.estimate import measurement
     from pipeline.settings import RunSettings
+    simulate.simulate(folder, seed=seed, hours=args.hours, n_radars=args.radars,
+                      n_aircraft_concurrent=args.aircraft, realistic=args.realistic)
+    truth = json.loads((folder / "truth.json").read_text())
+    db = folder / "db.duckdb"
+    ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
+    settings = measurement.known_from_truth(truth) if args.known_from_truth else RunSettings()
+    out = run_mod.run(db, settings).output
+    by_id = {r["radar_id"]: r for r in truth["radars"]}
+    ids = out.network.radar_ids
+    true_dt = np.array([by_id[r]["time_offset_s"] for r in ids])
+    t = out.timing
+    if not t.absolute:
+        true_dt = true_dt - true_dt[t.estimable].mean()
+    z = {k: [] for k in KINDS}
+    for i, rid in enumerate(ids):
+        if out.increment.estimable[i]:
+            z["azimuth"].append((out.biases.azimuth_deg[i] - by_id[rid]["azimuth_bias_deg"])
+                                / out.increment.sigma(i, 0))
+            z["range"].append((out.biases.range_m[i] - by_id[rid]["range_bias_m"]) / out.increment.sigma(i, 1))
+        if t.estimable[i]:
+            z["clock"].append((t.offset_s[i] - true_dt[i]) / t.sigma_s[i])
+    return z, compare_with_truth(out, truth)[2]
+
+
+def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--radars", type=int, default=12)
+    ap.add_argument("--aircraft", type=int, default=200)
+    ap.add_argument("--realistic", action="store_true", help="the simulator's realistic world")
+    ap.add_argument("--known-from-truth", action="store_true",
+                    help="run with the world's measurement model (atmosphere, refractivity) as known values")
     args = ap.parse_args()
-    z = {"azimuth": [], "range": [], "time": []}
+    z = {k: [] for k in KINDS}
     rms_all = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(1, args.seeds + 1):
-            folder = Path(tmp) / f"s{seed}"
-            simulate.simulate(folder, seed=seed, hours=args.hours)
-            db = folder / "db.duckdb"
-            ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
-            res = run_mod.run(db, RunSettings())
-            out = res.output
-            truth = {r["radar_id"]: r for r in simulate_truth(folder)["radars"]}
-            cols, rows, rms = compare_with_truth(out, simulate_truth(folder))
+            zs, rms = one_seed(Path(tmp) / f"s{seed}", seed, args)
+            for k in KINDS:
+                z[k] += zs[k]
             rms_all.append(rms)
-            ids = out.network.radar_ids
-            true_dt = np.array([truth[r]["time_offset_s"] for r in ids])
-            m = out.timing.estimable
-            true_dt = true_dt - true_dt[m].mean()
-            for i, rid in enumerate(ids):
-                if out.increment.estimable[i]:
-                    z["azimuth"].append((out.biases.azimuth_deg[i] - truth[rid]["azimuth_bias_deg"])
-                                        / out.increment.sigma(i, 0))
-                    z["range"].append((out.biases.range_m[i] - truth[rid]["range_bias_m"])
-                                      / out.increment.sigma(i, 1))
-                if m[i]:
-                    z["time"].append((out.timing.offset_s[i] - true_dt[i]) / out.timing.sigma_s[i])
             print(f"seed {seed}: RMS az {rms['azimuth_deg']:.5f} deg, range {rms['range_m']:.2f} m, "
-                  f"clock {rms['time_offset_s'] * 1e3:.1f} ms", flush=True)
-    for k, v in z.items():
-        v = np.abs(np.array(v))
-        print(f"{k}: {np.mean(v <= 2) * 100:.1f}% of {len(v)} estimates within 2 sigma "
-              f"(RMS of error/sigma {np.sqrt(np.mean(v ** 2)):.2f})")
+                  f"clock {rms['time_offset_s'] * 1e3:.1f} ms; RMS error/sigma "
+                  + ", ".join(f"{k} {np.sqrt(np.mean(np.square(zs[k]))):.2f}" for k in KINDS), flush=True)
+    world = "realistic" if args.realistic else "default"
+    print(f"{world} world, {args.seeds} seeds, {args.hours} h, {args.radars} radars"
+          + (", measurement model known from the truth" if args.known_from_truth else ""))
+    for k in KINDS:
+        v = np.abs(np.array(z[k]))
+        rms_z = np.sqrt(np.mean(v ** 2))
+        within = np.mean(v <= 2) * 100
+        ok = 0.7 <= rms_z <= 1.4 and within >= 90.0
+        print(f"{k}: RMS of error/sigma {rms_z:.2f}, {within:.1f}% of {len(v)} estimates within 2 sigma "
+              f"({'meets' if ok else 'misses'} the target [0.7, 1.4], >= 90%)")
     worst = {k: max(r[k] for r in rms_all) for k in rms_all[0]}
     print(f"worst seed RMS: az {worst['azimuth_deg']:.5f} deg, range {worst['range_m']:.2f} m, "
           f"clock {worst['time_offset_s'] * 1e3:.1f} ms")
-
-
-def simulate_truth(folder: Path) -> dict:
-    import json
-    return json.loads((folder / "truth.json").read_text())
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ REALISTIC_ATMOSPHERE = {
     "qnh_rate_hpa_per_h": -0.6, "isa_deviation_gradient_east_k_per_100km": -0.4,
     "isa_deviation_gradient_north_k_per_100km": 0.6, "isa_deviation_rate_k_per_h": 0.5}
 REALISTIC = {"pressure_altitude": True, "refraction_n0": 315.0, "transponder_delay_sigma_m": 25.0,
-             "speed_change_fraction": 0.04}
+             "speed_change_fraction": 0.04, "climb_acceleration_mps2": 0.85}
 
 @dataclass
 class ScenarioConfig:
@@ -55,6 +55,9 @@ class ScenarioConfig:
     ``speed_change_fraction`` (e.g. 0.04): each aircraft's ground speed varies
     about its nominal speed by a seeded amplitude up to that fraction, with a
     period of 2-10 min (:mod:`pipeline.sim.traffic`); 0 keeps speeds constant.
+    ``climb_acceleration_mps2`` (e.g. 0.85): in every climb (descent) the
+    aircraft also speeds up (slows down) at a seeded constant along-track
+    acceleration in [0.2, this] m/s^2 by 10-40 m/s; 0 (default) off.
     """
 
     seed: int = 1
@@ -76,6 +79,7 @@ class ScenarioConfig:
     cone_of_silence_deg: float = 40.0
     truth_columns: bool = False
     speed_change_fraction: float | None = None   # >0: speeds vary by up to +- this fraction (off: 0; realistic: 0.04)
+    climb_acceleration_mps2: float | None = None  # >0: speed ramps in climbs/descents (off: 0; realistic: 0.85)
     chunk_s: int = 600                   # true-time seconds per generated chunk (memory bound)
     realistic: bool = False
     pressure_altitude: bool | None = None

@@ -86,7 +86,8 @@ class Scenario:
                                centre_lat_deg=config.centre_lat_deg,
                                centre_lon_deg=config.centre_lon_deg,
                                zone_radius_m=0.5 * config.zone_km * 1e3,
-                               speed_change_fraction=config.speed_change_fraction)
+                               speed_change_fraction=config.speed_change_fraction,
+                               climb_acceleration_mps2=config.climb_acceleration_mps2)
         self.height_model = HeightModel(**(config.atmosphere or {}), ref_lat_deg=config.centre_lat_deg,
                                         ref_lon_deg=config.centre_lon_deg, ref_time_s=0.0)
         self.refraction = Refraction(config.refraction_n0, config.refraction_scale_height_m)
@@ -159,6 +160,7 @@ class Scenario:
             "horizon_elevation_deg": c.horizon_elevation_deg,
             "cone_of_silence_deg": c.cone_of_silence_deg, "chunk_s": c.chunk_s,
             "speed_change_fraction": c.speed_change_fraction,
+            "climb_acceleration_mps2": c.climb_acceleration_mps2,
             "conventions": {
                 "azimuth": "azimuth_meas = azimuth_true + azimuth_bias_deg + noise, wrapped to [0, 360)",
                 "range": "range_meas = range_true * (1 + range_gain) + range_bias_m + noise",

@@ -15,7 +15,12 @@ How a trajectory is defined (this definition *is* the truth, exactly):
   changes on (``speed_change_fraction > 0``), the nominal speed times
   ``1 + a sin(2 pi (t - start) / period + phase)`` taken at each piece's
   midpoint: a seeded amplitude ``a`` up to the fraction (e.g. 0.04 for
-  +-4 %) and a period of a few minutes per flight;
+  +-4 %) and a period of a few minutes per flight; with climb/descent
+  accelerations on (``climb_acceleration_mps2 > 0``) the speed also ramps at
+  a constant along-track acceleration during each climb (up) or descent
+  (down): a seeded magnitude in [0.2, that] m/s^2 per climb or descent,
+  until a seeded change of 10-40 m/s or the segment's end, the speed kept
+  within SPEED_LIMITS_MS (terminal traffic);
 * on a straight leg the piece azimuth is the previous piece's forward azimuth
   at its end point, so the whole leg is one exact geodesic (no stair steps);
 * in a turn the piece azimuth additionally steps by ``rate * 1 s`` at every
@@ -46,6 +51,9 @@ LEVEL_S = (180, 900)
 VERTICAL_RATE_MS = (5.0, 15.0)
 ALTITUDE_M = (3000.0, 12500.0)
 SPEED_CHANGE_PERIOD_S = (120.0, 600.0)   # ground-speed changes, when on: over minutes
+CLIMB_ACCELERATION_MIN_MPS2 = 0.2        # along-track accelerations in climbs and descents, when on
+CLIMB_SPEED_CHANGE_MS = (10.0, 40.0)     # speed gained in a climb (lost in a descent), at most
+SPEED_LIMITS_MS = (110.0, 300.0)
 RETURN_FRACTION = 0.8              # beyond 0.8 zone radius, outbound aircraft turn back in
 
 
@@ -123,7 +131,7 @@ class Traffic:
 
     def __init__(self, rng: np.random.Generator, *, duration_s: float, n_concurrent: float,
                  centre_lat_deg: float, centre_lon_deg: float, zone_radius_m: float,
-                 speed_change_fraction: float = 0.0):
+                 speed_change_fraction: float = 0.0, climb_acceleration_mps2: float = 0.0):
         self.duration_s = float(duration_s)
         self.centre = (float(centre_lat_deg), float(centre_lon_deg))
         self.zone_radius_m = float(zone_radius_m)
@@ -165,6 +173,7 @@ class Traffic:
         az0 = np.asarray(GEOD.inv(lon0, lat0, lon1, lat1)[0]) % 360.0
         ids = rng.choice((1 << 24) - 1, size=n, replace=False) + 1
         amp, period, phase = self._speed_changes(rng, n, speed_change_fraction)
+        accel, dv = self._climb_accelerations(rng, n, n_lv, climb_acceleration_mps2)
         # Keep the flights airborne at some vertex of [0, end_s].
         keep = (nominal + dur >= 0) & (start <= end_s)
         self.start_s, self.end_s = start[keep], (nominal + dur)[keep]
@@ -175,6 +184,12 @@ class Traffic:
         self.init_lat, self.init_lon, self.init_az = lat0[keep], lon0[keep], az0[keep]
         self.aircraft_ids = np.char.mod("%06X", ids[keep])
         self.speed_amp, self.speed_period_s, self.speed_phase = amp[keep], period[keep], phase[keep]
+        # Per climb/descent segment (odd vertical segments): signed acceleration and how long it lasts.
+        t0, t1 = self.v_breaks[:, 1:-1:2], self.v_breaks[:, 2::2]
+        up = np.sign(self.v_heights[:, 2::2] - self.v_heights[:, 1:-1:2])
+        self.ramp_start_s = t0.astype(float)
+        self.ramp_accel_mps2 = up * accel[keep]
+        self.ramp_s = np.minimum(t1 - t0, np.where(accel[keep] > 0, dv[keep] / np.maximum(accel[keep], 1e-9), 0.0))
 
     @staticmethod
     def _speed_changes(rng, n, fraction):
@@ -184,11 +199,24 @@ class Traffic:
         return (rng.uniform(0.0, fraction, n), rng.uniform(*SPEED_CHANGE_PERIOD_S, n),
                 rng.uniform(0.0, 2.0 * np.pi, n))
 
+    @staticmethod
+    def _climb_accelerations(rng, n, n_segments, max_mps2):
+        """Per flight and climb/descent: acceleration magnitude (m/s^2) and speed change (m/s)."""
+        if not max_mps2 > 0:
+            return np.zeros((n, n_segments)), np.zeros((n, n_segments))
+        return (rng.uniform(CLIMB_ACCELERATION_MIN_MPS2, max(max_mps2, CLIMB_ACCELERATION_MIN_MPS2),
+                            (n, n_segments)), rng.uniform(*CLIMB_SPEED_CHANGE_MS, (n, n_segments)))
+
     def piece_speeds(self, cols: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         """(S, F) ground speed, m/s, of flights ``cols`` on the pieces from integer times ``t_s``."""
         nominal = np.broadcast_to(self.speed_ms[cols], (len(t_s), len(cols)))
+        if self.ramp_accel_mps2[cols].any():
+            # Speed gained in the climbs and descents begun so far, at the piece's midpoint.
+            since = (t_s[:, None, None] + 0.5) - self.ramp_start_s[cols][None, :, :]
+            gained = np.sum(self.ramp_accel_mps2[cols][None] * np.clip(since, 0.0, self.ramp_s[cols][None]), axis=2)
+            nominal = np.clip(nominal + gained, *SPEED_LIMITS_MS)
         if not self.speed_amp[cols].any():
-            return nominal.copy()        # exactly the nominal speed: unchanged scenarios
+            return np.array(nominal, dtype=float)   # the nominal speed exactly when nothing varies
         since = t_s[:, None] + 0.5 - self.start_s[cols][None, :]
         wave = np.sin(2.0 * np.pi * since / self.speed_period_s[cols] + self.speed_phase[cols])
         return nominal * (1.0 + self.speed_amp[cols] * wave)

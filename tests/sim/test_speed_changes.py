@@ -49,3 +49,40 @@ def test_truth_records_the_speed_change_fraction():
     assert on.truth["n_aircraft"] == off.truth["n_aircraft"]
     assert not np.array_equal(on.plots.column("range_m").to_numpy()[:100],
                               off.plots.column("range_m").to_numpy()[:100])
+
+
+def test_climb_accelerations_ramp_the_speed_in_climbs_and_descents_only():
+    cfg = dict(seed=6, climb_acceleration_mps2=0.85, **SMALL)
+    ramped = Scenario(ScenarioConfig(**cfg)).traffic
+    plain = Scenario(ScenarioConfig(seed=6, **SMALL)).traffic
+    assert np.array_equal(ramped.aircraft_ids, plain.aircraft_ids)
+    assert np.array_equal(ramped.v_breaks, plain.v_breaks)
+    chunk = next(ramped.chunks(600))
+    valid = chunk.valid_interval()
+    t = chunk.t0_s + np.arange(chunk.n_steps)
+    heights = ramped.heights(chunk.cols, np.r_[t, t[-1] + 1])
+    climb_rate = np.diff(heights, axis=0)                          # m per 1-s piece
+    accel = np.diff(chunk.piece_speed_ms, axis=0)                  # m/s per s between pieces
+    both = valid[1:] & valid[:-1]
+    level = both & (np.abs(climb_rate[1:]) < 1e-9) & (np.abs(climb_rate[:-1]) < 1e-9)
+    # Level flight: constant speed; climbs speed up, descents slow down, at 0.2-0.85 m/s^2.
+    assert np.all(np.abs(accel[level]) < 1e-9)
+    moving = both & (np.abs(accel) > 1e-9)
+    assert moving.sum() > 200
+    a = accel[moving]
+    limited = (chunk.piece_speed_ms[1:][moving] <= 110.0 + 1e-9) | (chunk.piece_speed_ms[1:][moving] >= 300.0 - 1e-9)
+    assert np.all(np.abs(a) <= 0.85 + 1e-9)
+    # Steps of less than 0.2 m/s are a ramp's first or last (fractional) second, or a speed limit.
+    assert np.mean((np.abs(a) >= 0.2 - 1e-9) | limited) > 0.9
+    inside = (np.abs(climb_rate[1:]) > 0) & (np.abs(climb_rate[:-1]) > 0)   # not a segment's edge
+    assert np.all(np.sign(accel[moving & inside]) == np.sign(climb_rate[1:][moving & inside]))
+    # The position is still exact: vertex spacing is each piece's own speed.
+    j = int(np.argmax(moving.sum(axis=0)))
+    k = np.flatnonzero(valid[:, j])
+    d = GEOD.inv(chunk.lon_deg[k, j], chunk.lat_deg[k, j], chunk.lon_deg[k + 1, j], chunk.lat_deg[k + 1, j])[2]
+    assert np.allclose(d, chunk.piece_speed_ms[k, j], atol=1e-6)
+
+
+def test_realistic_turns_climb_accelerations_on():
+    assert ScenarioConfig(realistic=True, **SMALL).climb_acceleration_mps2 == 0.85
+    assert ScenarioConfig(**SMALL).climb_acceleration_mps2 == 0.0
