@@ -9,7 +9,8 @@ Usage: python benchmarks/coverage.py [--seeds 10] [--hours 1.0] [--radars 12]
 non-standard atmosphere, refraction, transponder delays, speed changes).
 ``--known-from-truth``: run with the measurement model the world was made
 with (``measurement.known_from_truth``: the uniform atmosphere and the
-refractivity) where the run does not estimate it.  With clock anchors absent
+refractivity) where the run does not estimate it; the default (paper's)
+world is always run so (straight rays, as ``make demo``).  With clock anchors absent
 the clock truth is compared in the run's gauge (mean zero over the estimable
 radars).
 """
@@ -41,7 +42,9 @@ def one_seed(folder: Path, seed: int, args) -> tuple[dict, dict]:
     truth = json.loads((folder / "truth.json").read_text())
     db = folder / "db.duckdb"
     ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
-    settings = measurement.known_from_truth(truth) if args.known_from_truth else RunSettings()
+    # The paper's world has straight rays: it is run as the demo runs it (refractivity 0).
+    known = args.known_from_truth or not args.realistic
+    settings = measurement.known_from_truth(truth) if known else RunSettings()
     out = run_mod.run(db, settings).output
     by_id = {r["radar_id"]: r for r in truth["radars"]}
     ids = out.network.radar_ids
@@ -83,7 +86,7 @@ def main() -> None:
                   + ", ".join(f"{k} {np.sqrt(np.mean(np.square(zs[k]))):.2f}" for k in KINDS), flush=True)
     world = "realistic" if args.realistic else "default"
     print(f"{world} world, {args.seeds} seeds, {args.hours} h, {args.radars} radars"
-          + (", measurement model known from the truth" if args.known_from_truth else ""))
+          + (", measurement model known from the truth" if args.known_from_truth or not args.realistic else ""))
     for k in KINDS:
         v = np.abs(np.array(z[k]))
         rms_z = np.sqrt(np.mean(v ** 2))
