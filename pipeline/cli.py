@@ -94,13 +94,15 @@ def simulate(outdir: Path = typer.Argument(..., help="Folder for plots.parquet, 
                  None, help="Per-aircraft transponder range offset sigma, m (clipped to +-75 m)."),
              speed_change_fraction: Optional[float] = typer.Option(
                  None, help="Ground speeds vary by up to +- this fraction over minutes (--realistic: 0.04)."),
+             climb_acceleration: Optional[float] = typer.Option(
+                 None, help="Speed ramps in climbs/descents at 0.2 to this many m/s^2 (--realistic: 0.85)."),
              db: str = DbOption):
     """Simulate a radar network and its traffic (seeded, deterministic)."""
     from pipeline import sim
     kwargs = {"seed": seed, "n_radars": radars, "hours": hours, "realistic": realistic,
               "pressure_altitude": pressure_altitude, "refraction_n0": refraction_n0,
               "transponder_delay_sigma_m": transponder_sigma_m,
-              "speed_change_fraction": speed_change_fraction}
+              "speed_change_fraction": speed_change_fraction, "climb_acceleration_mps2": climb_acceleration}
     kwargs["atmosphere"] = sim.atmosphere_of(realistic, qnh_hpa=qnh_hpa, isa_deviation_k=isa_deviation_k)
     if zone_km is not None:
         if not zone_km > 0:

@@ -99,8 +99,8 @@ class ScenarioConfig:
                 setattr(self, key, value if self.realistic else type(value)(0))
         if self.atmosphere is None and self.realistic:
             self.atmosphere = dict(REALISTIC_ATMOSPHERE)
-        if self.transponder_delay_sigma_m < 0 or self.refraction_n0 < 0:
-            raise ValueError("transponder_delay_sigma_m and refraction_n0 must be >= 0")
+        if self.transponder_delay_sigma_m < 0 or self.refraction_n0 < 0 or self.climb_acceleration_mps2 < 0:
+            raise ValueError("transponder_delay_sigma_m, refraction_n0 and climb_acceleration_mps2 must be >= 0")
         if self.n_radars < 1 or self.hours <= 0 or self.chunk_s < 1:
             raise ValueError("n_radars >= 1, hours > 0 and chunk_s >= 1 are required")
 
