@@ -48,6 +48,7 @@ class TimeResult:
     estimable: np.ndarray
     reason: np.ndarray
     warnings: list[str] = field(default_factory=list)   # a gauge that fell back, said in words
+    time_reference: str = "mean-zero"   # what offset_s is against: 'mean-zero', 'radar:ID' or the anchors' source
     absolute: bool = False        # True: offsets are radar time stamp minus GNSS time (clock anchors)
     gauge: str = GAUGE_MEAN_ZERO  # what the offsets are relative to, in words
     n_groups_gated: int = 0       # (fragment, radar) groups dropped by the along-track chi-square test
@@ -349,12 +350,14 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     if absolute:
         gauge = (f"absolute: radar time stamp minus GNSS time, from "
                  f"{sum(1 for c in clock if est[c.radar])} clock anchor(s)")
+        time_reference = anchors.source if anchors.source != "network" else "anchors"
     elif reference is not None and est[reference] and not notes:
         gauge = f"relative: radar {settings.time_reference}'s offset is zero"
+        time_reference = f"radar:{settings.time_reference}"
     else:
-        gauge = GAUGE_MEAN_ZERO
+        gauge, time_reference = GAUGE_MEAN_ZERO, "mean-zero"
     arr = (lambda i, dt_: np.array([p[i] for p in pairs], dtype=dt_))
     return TimeResult(arr(0, np.int64), arr(1, np.int64), arr(2, float), arr(3, float), arr(4, np.int64),
                       arr(5, np.int64), offset, sigma, n_pairs, est, reason,
                       [f"--time-reference {settings.time_reference}: {n}" for n in notes],
-                      absolute, gauge, fo.n_groups_gated)
+                      time_reference, absolute, gauge, fo.n_groups_gated)

@@ -53,3 +53,20 @@ def test_known_transponder_offsets_remove_their_leak_into_the_clocks(calibrated)
     # Zero offsets change nothing: None is the same as a vector of zeros.
     zero, _ = _errors(calibrated, np.zeros(len(rho)))
     assert zero == pytest.approx(leaky, abs=1e-12)
+
+
+def test_a_clock_anchor_makes_the_run_offsets_absolute(calibrated):
+    from pipeline.estimate.anchors import Anchors, ClockAnchor
+    con, out, truth, settings = calibrated
+    true = np.array([{r["radar_id"]: r for r in truth["radars"]}[i]["time_offset_s"] for i in out.network.radar_ids])
+    anchors = Anchors(clock=[ClockAnchor(0, float(true[0]), 0.001)], source="adsb")
+    t = timing.clock_offsets(con, out.network, out.biases, out.alignment, settings, out.increment.estimable,
+                             anchors=anchors)
+    rel = timing.clock_offsets(con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
+    assert t.absolute and t.time_reference == "adsb" and "absolute" in t.gauge
+    assert not rel.absolute and rel.time_reference == "mean-zero"
+    m = t.estimable
+    assert t.offset_s[0] == pytest.approx(true[0], abs=0.002)
+    # The others follow through the pairs: as relative offsets, shifted to the anchor.
+    assert t.offset_s[m] - t.offset_s[0] == pytest.approx(rel.offset_s[m] - rel.offset_s[0], abs=1e-3)
+    assert np.sqrt(np.mean((t.offset_s[m] - true[m]) ** 2)) < 0.1
