@@ -216,7 +216,8 @@ def calibrate(con, network: Network, settings: RunSettings,
     _require_two_estimable(network, inc)
     # A time reference that cannot be used tonight falls back to the mean-zero
     # gauge inside the clock stage, which says so in tres.warnings.
-    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable, bias_cov=inc.cov)
+    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable,
+                                bias_cov=inc.cov[:R * inc.k, :R * inc.k])
     warnings = list(tres.warnings)
     for text in warnings:
         log(f"warning: {text}")
