@@ -248,7 +248,8 @@ def calibrate(con, network: Network, settings: RunSettings,
     # A time reference that cannot be used tonight falls back to the mean-zero
     # gauge inside the clock stage, which says so in tres.warnings.
     tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable, anchors=anchors,
-                                **_clock_extras(inc))
+                                fragment_range_offset_m=inc.fragment_range_offset_m,
+                                bias_cov=inc.cov[:R * inc.k, :R * inc.k])
     warnings = list(tres.warnings)
     if settings.reference == "adsb" and tres.time_reference != "adsb":
         warnings.append("--reference adsb: no radar has enough plots matched to ADS-B, so clock offsets "
@@ -275,14 +276,6 @@ def _apply_globals(con, network: Network, inc) -> bool:
         heights.register_sql(con, network.height_model)
     tol = np.array([0.1 * joint_mod.GLOBALS[n][1] for n in names])
     return bool(np.all(np.abs(inc.global_delta) < tol))
-
-
-def _clock_extras(inc) -> dict:
-    """The aircraft range offsets for the clock stage, when it accepts them (issue 10 item 4)."""
-    import inspect
-    if "fragment_range_offset_m" in inspect.signature(timing.clock_offsets).parameters:
-        return {"fragment_range_offset_m": inc.fragment_range_offset_m}
-    return {}
 
 
 def _require_two_estimable(network: Network, inc) -> None:

@@ -38,7 +38,6 @@ from pipeline import geodesy
 from pipeline.errors import InputError
 from pipeline.estimate import align as align_mod
 from pipeline.estimate.anchors import Anchors, BiasAnchor, ClockAnchor
-from pipeline.estimate.model import Biases
 from pipeline.store import sqlfiles
 
 HUBER_K = 2.5               # Huber threshold, robust standard deviations
@@ -241,40 +240,6 @@ def adsb_anchors(con, network, settings) -> tuple[Anchors, Matches]:
                                      int(fit.n_plots[q])))
     return out, m
 
-
-def absolute_offsets(offset_s, sigma_s, estimable, anchors: Anchors | None):
-    """Gauge-relative clock offsets made absolute by the clock anchors.
-
-    The network fixes the offsets up to one constant; it is fitted to the
-    anchors (weighted by both sigmas; the anchors' spread about the shifted
-    offsets scales its error when larger than their sigmas say).  Each
-    anchored radar's offset is then the weighted mean of its shifted network
-    offset (sigma: its own and the constant's) and its anchor, two
-    independent measurements; a radar with an anchor but no network offset
-    takes its anchor.  Returns (offset, sigma, estimable, used): ``used``
-    False when no anchor could be applied (the offsets stay as they were).
-    """
-    if not anchors or not anchors.clock:
-        return offset_s, sigma_s, estimable, False
-    offset, sigma, est = offset_s.copy(), sigma_s.copy(), estimable.copy()
-    both = [a for a in anchors.clock if est[a.radar] and np.isfinite(offset[a.radar])]
-    if not both:
-        return offset_s, sigma_s, estimable, False
-    d = np.array([a.offset_s - offset[a.radar] for a in both])
-    w = np.array([1.0 / (a.sigma_s ** 2 + sigma[a.radar] ** 2) for a in both])
-    c = float(np.sum(w * d) / np.sum(w))
-    chi2 = float(np.sum(w * (d - c) ** 2) / (len(both) - 1)) if len(both) > 1 else 1.0
-    sigma_c = np.sqrt(max(chi2, 1.0) / np.sum(w))
-    offset[est] += c
-    sigma[est] = np.sqrt(sigma[est] ** 2 + sigma_c ** 2)
-    for a in anchors.clock:
-        if est[a.radar] and np.isfinite(offset[a.radar]):
-            w_n, w_a = 1.0 / sigma[a.radar] ** 2, 1.0 / a.sigma_s ** 2
-            offset[a.radar] = (w_n * offset[a.radar] + w_a * a.offset_s) / (w_n + w_a)
-            sigma[a.radar] = 1.0 / np.sqrt(w_n + w_a)
-        else:
-            offset[a.radar], sigma[a.radar], est[a.radar] = a.offset_s, a.sigma_s, True
-    return offset, sigma, est, True
 
 CLIP_SIGMAS = 5.0           # residual statistics leave out plots beyond this many robust sds
 

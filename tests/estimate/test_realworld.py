@@ -40,7 +40,8 @@ def _height_model_rows(db):
 def test_refraction_with_known_n0_is_recovered_within_nominal_bounds(refraction_world):
     db, truth = refraction_world
     assert truth["effects"]["refraction"]["n0"] == 315.0
-    rms, z_rms = _range_figures(db, truth, RunSettings(refractivity_n0=315.0, qnh_hpa=1020.0))
+    rms, z_rms = _range_figures(db, truth, RunSettings(refractivity_n0=315.0, qnh_hpa=1020.0,
+                                                       estimate_refractivity=False))
     assert rms["range_m"] < 3.0 and z_rms < 1.5
     assert rms["azimuth_deg"] < 0.003
     # The run records the measurement model it placed the plots with (known values: no sigma).

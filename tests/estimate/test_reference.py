@@ -11,7 +11,6 @@ from conftest import cli, query
 from pipeline import run as run_mod
 from pipeline import sim as simulate
 from pipeline.estimate import adsb_heights, reference
-from pipeline.estimate.anchors import Anchors, ClockAnchor
 from pipeline.errors import InputError
 from pipeline.settings import RunSettings
 from pipeline.store import adsb as adsb_store
@@ -130,24 +129,6 @@ def test_reference_adsb_without_adsb_reports_is_an_input_error(world, tmp_path):
     # the command line's --reference reaches the setting (and is checked there)
     res = cli("run", "--db", db, "--reference", "gnss")
     assert res.returncode == 2 and "reference 'gnss': expected one of network, adsb" in res.stderr
-
-
-def test_absolute_offsets_fit_the_gauge_constant_to_the_anchors():
-    rel = np.array([0.10, -0.10, 0.0, np.nan])
-    sd = np.array([0.01, 0.01, 0.01, np.nan])
-    est = np.array([True, True, True, False])
-    anchors = Anchors(clock=[ClockAnchor(0, 1.10, 0.01), ClockAnchor(1, 0.90, 0.01), ClockAnchor(3, 0.5, 0.02)])
-    off, sig, e, used = reference.absolute_offsets(rel, sd, est, anchors)
-    assert used and e.tolist() == [True, True, True, True]
-    # the constant is 1.0 s: radar 2 (no anchor) 1.0 s; radar 3 (no network offset) its anchor
-    assert off == pytest.approx([1.10, 0.90, 1.00, 0.5], abs=1e-9)
-    # the constant's sd: 1 / sqrt(sum of 1 / (0.01^2 + 0.01^2)) = 0.01 s, added to radar 2's own
-    assert sig[2] == pytest.approx(np.sqrt(0.01 ** 2 + 0.01 ** 2), rel=1e-9)
-    # radars 0, 1: shifted network offset (sd 0.0141) and anchor (sd 0.01) combined
-    assert sig[:2] == pytest.approx([1 / np.sqrt(1 / 2e-4 + 1 / 1e-4)] * 2, rel=1e-9)
-    assert sig[3] == 0.02
-    unchanged = reference.absolute_offsets(rel, sd, est, Anchors())
-    assert unchanged[3] is False and unchanged[0] is rel
 
 
 def test_reference_settings_are_checked():
