@@ -225,25 +225,45 @@ class Scenario:
         return pa.Table.from_arrays(data, schema=self._schema())
 
 
+# Metres of slack on the reach test: far more than the rounding of ECEF norms.
+_REACH_SLACK_M = 1.0
+
+
+def _flight_balls(x, y, z):
+    """Per flight (column) a ball holding all its vertices of the chunk: (F, 3) centre, (F,) radius, ECEF m."""
+    mid = x.shape[0] // 2
+    centre = np.stack([x[mid], y[mid], z[mid]], axis=-1)
+    reach = np.sqrt((x - x[mid]) ** 2 + (y - y[mid]) ** 2 + (z - z[mid]) ** 2).max(axis=0, initial=0.0)
+    return centre, reach
+
+
 def _measure_chunk(sc: Scenario, chunk, rng: np.random.Generator, start_us: int) -> dict:
     """Scan crossings, coverage, detection and measurement errors for one chunk."""
     cfg = sc.config
     x, y, z = geodesy.geodetic_to_ecef(chunk.lat_deg, chunk.lon_deg, chunk.h_m)
     valid = chunk.valid_interval()
     t_vertex = chunk.t0_s + np.arange(chunk.n_steps + 1, dtype=float)
+    centre, reach = _flight_balls(x, y, z)
     parts = []
     for ri, r in enumerate(sc.radars):
         site = (r.lat_deg, r.lon_deg, r.height_m)
-        rng_m, az, el = geodesy.ecef_to_polar(*site, x, y, z)
+        # Only flights whose ball over the chunk comes within the radar's reach
+        # (a network of many radars sees each flight from a few of them): the
+        # others have no vertex near, so the plots are the same as over all.
+        site_ecef = np.array(geodesy.geodetic_to_ecef(*site))
+        cols = np.flatnonzero(np.sqrt(((centre - site_ecef) ** 2).sum(axis=1)) - reach
+                              <= r.max_range_m + 500.0 + _REACH_SLACK_M)
+        rng_m, az, el = geodesy.ecef_to_polar(*site, x[:, cols], y[:, cols], z[:, cols])
         # Loose prefilter (1 s of flight is < 300 m and < 1 deg of elevation).
         near = ((rng_m <= r.max_range_m + 500.0) & (el >= cfg.horizon_elevation_deg - 1.0)
                 & (el <= cfg.cone_of_silence_deg + 1.0))
-        kk, jj = np.nonzero(valid & (near[:-1] | near[1:]))
+        kk, jc = np.nonzero(valid[:, cols] & (near[:-1] | near[1:]))
+        jj = cols[jc]
         beam_rate = 360.0 / r.scan_period_s                      # deg/s
         # phase = beam - target azimuth, unwrapped across the piece; the beam
         # crosses the target where it passes a multiple of 360.
-        ph0 = beam_rate * (t_vertex[kk] - r.scan_phase_s) - az[kk, jj]
-        daz = _wrap180(az[kk + 1, jj] - az[kk, jj])
+        ph0 = beam_rate * (t_vertex[kk] - r.scan_phase_s) - az[kk, jc]
+        daz = _wrap180(az[kk + 1, jc] - az[kk, jc])
         ph1 = ph0 + beam_rate - daz
         m = np.floor(ph1 / 360.0)
         hit = m > np.floor(ph0 / 360.0)
