@@ -168,15 +168,29 @@ class SiteFrames:
         az = np.asarray(azimuth_deg, dtype=float)
         h = np.asarray(alt_m, dtype=float)
         n_sites = len(self.h_m)
-        if n_sites <= 64 and r.size > 8 * n_sites:
+        if n_sites <= 64 and r.size > 8 * n_sites and idx.ndim == 1:
             # Many plots of few radars: per radar, with the site's constants as scalars.
-            px, py, pz = (np.empty(r.shape) for _ in range(3))
-            counts = np.bincount(idx.ravel(), minlength=n_sites)
-            for k in np.flatnonzero(counts):
-                sel = np.flatnonzero(idx == k) if counts[k] < r.size else slice(None)
-                px[sel], py[sel], pz[sel] = self._solve(k, r[sel], az[sel], h[sel], iterations, relative)
-            return px, py, pz
+            if idx.size and not np.all(idx[1:] >= idx[:-1]):
+                # One stable sort instead of a pass over idx per radar.
+                order = np.argsort(idx, kind="stable")
+                parts = self._per_site(idx[order], r[order], az[order], h[order], iterations, relative)
+                out = tuple(np.empty(r.shape) for _ in range(3))
+                for o, p in zip(out, parts):
+                    o[order] = p
+                return out
+            return self._per_site(idx, r, az, h, iterations, relative)
         return self._solve(idx, r, az, h, iterations, relative)
+
+    def _per_site(self, idx, r, az, h, iterations, relative):
+        """polar_to_ecef of plots sorted by site: each site's run of plots as one slice."""
+        bounds = np.searchsorted(idx, np.arange(len(self.h_m) + 1))
+        if bounds[0] == 0 and bounds[-1] == idx.size and np.count_nonzero(np.diff(bounds)) == 1:
+            return self._solve(int(idx[0]), r, az, h, iterations, relative)
+        px, py, pz = (np.empty(r.shape) for _ in range(3))
+        for k in np.flatnonzero(np.diff(bounds)):
+            s = slice(bounds[k], bounds[k + 1])
+            px[s], py[s], pz[s] = self._solve(int(k), r[s], az[s], h[s], iterations, relative)
+        return px, py, pz
 
     def _solve(self, k, r, az_deg, h, iterations, relative=False):
         """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int)."""

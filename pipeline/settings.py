@@ -49,6 +49,8 @@ class RunSettings:
     memory_limit: str | None = None
     temp_directory: str | None = None
     batch_rows: int = 524_288            # plots per Arrow batch: small enough to stay in cache
+    # Speed (pipeline.estimate.align_plots): memory for the plots kept between alignment passes
+    plot_cache_mb: int = 1024            # MiB; the fragments' plots (36 B each) stream on every pass beyond it
     # CAT063 export: the calibrator's own data source (I063/010) and service (I063/015)
     cat063_sac: int = 0
     cat063_sic: int = 0
@@ -74,6 +76,9 @@ class RunSettings:
                              f"got {self.refractivity_n0}, {self.refractivity_scale_height_m}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if self.plot_cache_mb < 0:
+            raise InputError(f"plot_cache_mb must be >= 0 (0: stream the plots on every pass), "
+                             f"got {self.plot_cache_mb}")
         for key in ("cat063_sac", "cat063_sic", "cat063_service_id"):
             if not 0 <= getattr(self, key) <= 255:
                 raise InputError(f"{key} must be in 0..255, got {getattr(self, key)}")

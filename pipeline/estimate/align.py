@@ -5,10 +5,11 @@ Entry point: :func:`align`.  Data flow:
 1. ``sql/estimate/align/groups.sql`` cuts every aircraft's plots into fixed windows of
    ``fragment_s`` and keeps, per window, the radars with enough plots, when
    at least ``min_radars`` of them have (one aggregate pass, DuckDB).
-2. ``sql/estimate/align/plots.sql`` streams those plots as Arrow batches; each batch is
-   corrected by the current biases, placed in ECEF on WGS84, and reduced with
-   ``np.bincount`` into per-(fragment, radar) sums.  No per-row or
-   per-fragment Python loop: memory is bounded by the batch size.
+2. ``sql/estimate/align/plots.sql`` streams those plots as Arrow batches
+   (:mod:`pipeline.estimate.align_plots`, which keeps them in memory for the
+   next iterations when they fit); each block is corrected by the current
+   biases, placed in ECEF on WGS84, and reduced with ``np.bincount`` into
+   per-(fragment, radar) sums.  No per-row or per-fragment Python loop.
 3. From the sums, :mod:`pipeline.estimate.lines` forms each fragment's frame,
    each radar's own line and the fragment's mean line (the PCA of method
    stage 2) and every radar's cross-track coordinate ``y``, so that
@@ -22,9 +23,6 @@ stored plots, and on any time slice.
 from __future__ import annotations
 
 import datetime as dt
-import queue
-import threading
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -32,7 +30,7 @@ import duckdb
 import numpy as np
 
 from pipeline import geodesy
-from pipeline.estimate import lines, noise
+from pipeline.estimate import align_plots, lines, noise
 from pipeline.store import sqlfiles
 from pipeline.estimate.model import Biases, Network, corrected_ecef
 from pipeline.settings import RunSettings
@@ -138,6 +136,7 @@ def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:
     params = _bind(settings)
     params.update(min_plots=settings.min_plots_per_radar, min_radars=settings.min_radars)
     con.execute(sqlfiles.load("estimate/align/groups"), params)
+    align_plots.forget(con)
 
 
 def _group_table(con, network: Network):
@@ -149,104 +148,6 @@ def _group_table(con, network: Network):
 def _fragment_table(con):
     """Per-fragment aircraft_id, first and last plot time (fid order)."""
     return con.sql(sqlfiles.load("estimate/align/fragment_table")).fetchnumpy()
-
-
-def stream_plots(con, settings: RunSettings):
-    """Arrays (gid, range_m, azimuth_deg, height_m, time_s) per Arrow batch of frag_groups' plots.
-
-    A background thread pulls the next batch from DuckDB (which releases the
-    GIL while it scans and joins) while the caller computes on this one.
-    """
-    reader = con.sql(sqlfiles.load("estimate/align/plots"), params=_bind(settings)).to_arrow_reader(settings.batch_rows)
-    batches: queue.Queue = queue.Queue(maxsize=2)
-    stop = threading.Event()
-
-    def produce():
-        try:
-            for batch in reader:
-                while not stop.is_set():
-                    try:
-                        batches.put(batch, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            batches.put(None)
-        except BaseException as exc:      # handed to the consumer, raised there
-            batches.put(exc)
-
-    worker = threading.Thread(target=produce, name="radalign-plots", daemon=True)
-    worker.start()
-    try:
-        while True:
-            item = batches.get()
-            if item is None:
-                break
-            if isinstance(item, BaseException):
-                raise item
-            yield tuple(item.column(i).to_numpy() for i in range(item.num_columns))
-    finally:
-        stop.set()
-        worker.join()
-
-
-COMPUTE_THREADS = 2
-
-
-def _accumulate(con, settings, network, biases, g_radar, n_groups, progress=None):
-    """Per-group sums of corrected ECEF relative to the group's radar site, and counts.
-
-    Site-relative components (at most the coverage radius) keep the second
-    moments exact to ~1e-4 m^2.  Batches are reduced by a small pool of
-    threads: numpy releases the GIL in its array loops, so the geometry of
-    two batches runs on two cores while DuckDB's scan thread feeds them.
-    Each thread adds into its own accumulator; they are summed at the end
-    (sums of the same plots in another order differ only in the last bits).
-    Plots stream in time order and gids are numbered window-major, so a
-    batch touches a narrow gid range: the sums are made over that range only.
-    """
-    accumulators = []
-    lock = threading.Lock()
-    local = threading.local()
-
-    def reduce_batch(gid, rng, az, alt, _time_s):
-        acc = getattr(local, "acc", None)
-        if acc is None:
-            acc = local.acc = np.zeros((10, n_groups))
-            with lock:
-                accumulators.append(acc)
-        idx = g_radar[gid]
-        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt, relative=True)
-        # A correction can leave a plot geometrically impossible (range shorter
-        # than the height difference): it drops out of its group.
-        ok = np.isfinite(x)
-        if not ok.all():
-            gid, x, y, z = gid[ok], x[ok], y[ok], z[ok]
-        if gid.size == 0:
-            return
-        lo, hi = int(gid.min()), int(gid.max()) + 1
-        g = gid - lo
-        part = acc[:, lo:hi]
-        for k, w in enumerate((x, y, z, x * x, y * y, z * z, x * y, x * z, y * z)):
-            part[k] += np.bincount(g, weights=w, minlength=hi - lo)
-        part[9] += np.bincount(g, minlength=hi - lo)
-
-    pending: list[Future] = []
-    with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-align") as pool:
-        for batch in stream_plots(con, settings):
-            if progress is not None:
-                progress(len(batch[0]))
-            pending.append(pool.submit(reduce_batch, *batch))
-            # Bounded: at most one batch waiting per thread, so memory stays flat.
-            while len(pending) > COMPUTE_THREADS:
-                pending.pop(0).result()
-        for f in pending:
-            f.result()
-    sums = np.zeros((10, n_groups))
-    for acc in accumulators:
-        sums += acc
-    return sums
 
 
 @dataclass
@@ -278,7 +179,8 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     cols, g_radar = _group_table(con, network)
     g_fid = cols["fid"].astype(np.int64)
     n_frag = int(g_fid.max()) + 1 if len(g_radar) else 0
-    sums = _accumulate(con, settings, network, biases, g_radar, len(g_radar), progress)
+    sums = align_plots.group_sums(con, _bind(settings), settings, network, biases, g_radar,
+                                  int(cols["n_plots"].sum()), progress)
     g_n, g_ecef, g_cov_ecef = lines.group_moments(network, g_radar, sums)
     frames = lines.fragment_frames(g_fid, g_n, g_ecef, n_frag)
     groups = lines.group_geometry(network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames)
@@ -396,7 +298,8 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
     out = {"fid": [], "radar": [], "time_s": [], "along_m": []}
-    for gid, rng, az, alt, t_s in stream_plots(con, settings):
+    for gid, rng, az, alt, t_s in align_plots.plot_blocks(con, _bind(settings), settings, al.g_radar,
+                                                          int(al.g_n.sum())):
         keep = al.g_used[gid]
         gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
         idx = al.g_radar[gid]

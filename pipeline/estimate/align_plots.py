@@ -1,0 +1,192 @@
+"""The plots of the alignment's groups, and their per-group sums (method stage 2's hot loop).
+
+Entry points: :func:`group_sums` (the per-(fragment, radar) moments of the
+plots corrected by a set of biases) and :func:`plot_blocks` (the plots
+themselves, block by block, for the clock stage).
+
+Every iteration of a run aligns the same plots (those of ``frag_groups``)
+corrected by other biases.  The first pass streams them from DuckDB
+(``sql/estimate/align/plots.sql``) and, when they fit in
+``RunSettings.plot_cache_mb``, keeps them in memory for the next passes,
+ordered by (radar, group) with each group's plots in stream order: a block of
+them then belongs to one or two radars (the geometry runs per radar on
+contiguous slices) and spans a narrow range of groups (the sums stay local).
+The cache belongs to the connection and is dropped when ``frag_groups`` is
+formed again (:func:`forget`).  Larger sets are streamed on every pass.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import weakref
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from pipeline.estimate.model import Biases, Network, corrected_ecef
+from pipeline.settings import RunSettings
+from pipeline.store import sqlfiles
+
+COMPUTE_THREADS = 2
+# Plots per block of the in-memory pass: the temporaries of the geometry and
+# refraction of one block (tens of arrays) stay in the CPU's cache.
+BLOCK_ROWS = 32_768
+_BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, time float64
+
+
+@dataclass
+class _Cached:
+    """The plots of frag_groups for one set of bind parameters, ordered by (radar, gid)."""
+
+    params: dict
+    gid: np.ndarray            # int32
+    range_m: np.ndarray
+    azimuth_deg: np.ndarray
+    height_m: np.ndarray
+    time_s: np.ndarray         # s since 1970, the radar's own clock
+
+    def blocks(self, rows: int) -> Iterator[tuple]:
+        for lo in range(0, len(self.gid), rows):
+            s = slice(lo, lo + rows)
+            yield self.gid[s], self.range_m[s], self.azimuth_deg[s], self.height_m[s], self.time_s[s]
+
+
+_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def forget(con) -> None:
+    """Drop the plots kept for ``con`` (frag_groups is being formed again)."""
+    _CACHE.pop(con, None)
+
+
+def _stream(con, params: dict, batch_rows: int):
+    """Arrays (gid, range_m, azimuth_deg, height_m, time_s) per Arrow batch of frag_groups' plots.
+
+    A background thread pulls the next batch from DuckDB (which releases the
+    GIL while it scans and joins) while the caller computes on this one.
+    """
+    reader = con.sql(sqlfiles.load("estimate/align/plots"), params=params).to_arrow_reader(batch_rows)
+    batches: queue.Queue = queue.Queue(maxsize=2)
+    stop = threading.Event()
+
+    def produce():
+        try:
+            for batch in reader:
+                while not stop.is_set():
+                    try:
+                        batches.put(batch, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            batches.put(None)
+        except BaseException as exc:      # handed to the consumer, raised there
+            batches.put(exc)
+
+    worker = threading.Thread(target=produce, name="radalign-plots", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = batches.get()
+            if item is None:
+                break
+            if isinstance(item, BaseException):
+                raise item
+            yield tuple(item.column(i).to_numpy() for i in range(item.num_columns))
+    finally:
+        stop.set()
+        worker.join()
+
+
+def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
+                n_plots: int) -> Iterator[tuple]:
+    """(gid, range_m, azimuth_deg, height_m, time_s) blocks of all plots of frag_groups.
+
+    From memory when they are kept for ``con`` with these ``params``;
+    otherwise streamed, and kept (if ``n_plots`` fit in ``plot_cache_mb``)
+    for the next pass.
+    """
+    cached = _CACHE.get(con)
+    if cached is not None and cached.params == params:
+        yield from cached.blocks(BLOCK_ROWS)
+        return
+    keep = n_plots * _BYTES_PER_PLOT <= settings.plot_cache_mb * 2 ** 20
+    parts = []
+    for batch in _stream(con, params, settings.batch_rows):
+        if keep:
+            parts.append(batch)
+        yield batch
+    if keep:
+        _CACHE[con] = _sorted_cache(params, parts, g_radar)
+
+
+def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
+    cols = [np.concatenate([p[i] for p in parts]) if parts else np.zeros(0) for i in range(5)]
+    gid = cols[0].astype(np.int32)
+    # Stable: each group's plots keep their stream order (its sums, their order).
+    key = g_radar[gid].astype(np.int64) * (len(g_radar) + 1) + gid
+    order = np.argsort(key, kind="stable")
+    return _Cached(params, gid[order], *(np.ascontiguousarray(c[order], dtype=float) for c in cols[1:]))
+
+
+def group_sums(con, params: dict, settings: RunSettings, network: Network, biases: Biases,
+               g_radar: np.ndarray, n_plots: int,
+               progress: Callable[[int], None] | None = None) -> np.ndarray:
+    """(10, G) per-group sums of corrected ECEF relative to the group's radar site, and counts.
+
+    Rows: x, y, z, xx, yy, zz, xy, xz, yz (m, m^2) and the plot count.
+    Site-relative components (at most the coverage radius) keep the second
+    moments exact to ~1e-4 m^2.  Blocks are reduced by a small pool of
+    threads: numpy releases the GIL in its array loops, so the geometry of
+    two blocks runs on two cores (while DuckDB's scan thread feeds them on
+    a streamed pass).  Each thread adds into its own accumulator; they are
+    summed at the end (sums of the same plots in another order differ only
+    in the last bits).  A block touches a narrow gid range (plots stream in
+    time order and gids are numbered window-major; kept plots are ordered
+    by radar and gid): the sums are made over that range only.
+    """
+    n_groups = len(g_radar)
+    accumulators = []
+    lock = threading.Lock()
+    local = threading.local()
+
+    def reduce_block(gid, rng, az, alt, _time_s):
+        acc = getattr(local, "acc", None)
+        if acc is None:
+            acc = local.acc = np.zeros((10, n_groups))
+            with lock:
+                accumulators.append(acc)
+        idx = g_radar[gid]
+        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt, relative=True)
+        # A correction can leave a plot geometrically impossible (range shorter
+        # than the height difference): it drops out of its group.
+        ok = np.isfinite(x)
+        if not ok.all():
+            gid, x, y, z = gid[ok], x[ok], y[ok], z[ok]
+        if gid.size == 0:
+            return
+        lo, hi = int(gid.min()), int(gid.max()) + 1
+        g = gid - lo
+        part = acc[:, lo:hi]
+        for k, w in enumerate((x, y, z, x * x, y * y, z * z, x * y, x * z, y * z)):
+            part[k] += np.bincount(g, weights=w, minlength=hi - lo)
+        part[9] += np.bincount(g, minlength=hi - lo)
+
+    pending: list[Future] = []
+    with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-align") as pool:
+        for block in plot_blocks(con, params, settings, g_radar, n_plots):
+            if progress is not None:
+                progress(len(block[0]))
+            pending.append(pool.submit(reduce_block, *block))
+            # Bounded: at most one block waiting per thread, so memory stays flat.
+            while len(pending) > COMPUTE_THREADS:
+                pending.pop(0).result()
+        for f in pending:
+            f.result()
+    sums = np.zeros((10, n_groups))
+    for acc in accumulators:
+        sums += acc
+    return sums
