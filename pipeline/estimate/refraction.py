@@ -50,15 +50,36 @@ def euler_radius_m(lat_deg, azimuth_deg):
 def slant_excess_m(chord_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
                    scale_height_m=SCALE_HEIGHT_DEFAULT_M):
     """Range excess (m) of the slant range over the straight chord (m) between the heights."""
-    r = np.asarray(chord_m, dtype=float)[..., None]
-    radius = np.asarray(radius_m, dtype=float)[..., None]
-    h0 = np.asarray(site_h_m, dtype=float)[..., None]
-    h1 = np.asarray(target_h_m, dtype=float)[..., None]
-    # |P|^2 - R^2 without cancellation: a^2 - R^2 = h0 (2R + h0).
-    d2 = (1.0 - _U) * h0 * (2.0 * radius + h0) + _U * h1 * (2.0 * radius + h1) - _U * (1.0 - _U) * r * r
-    z = d2 / (np.sqrt(radius * radius + d2) + radius)
-    integral = np.exp(-z / scale_height_m) @ _W
-    return 1e-6 * n0 * np.asarray(chord_m, dtype=float) * integral
+    r, radius, h0, h1 = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in
+                                              (chord_m, radius_m, site_h_m, target_h_m)))
+    # Node by node on arrays of the plots' shape (a (plots, nodes) array of
+    # temporaries per operation costs 3x more in memory traffic); per node
+    # the same operations as |P|^2 - R^2 without cancellation:
+    # a^2 - R^2 = h0 (2R + h0).
+    span0, span1 = 2.0 * radius + h0, 2.0 * radius + h1
+    radius2 = radius * radius
+    integral = np.zeros(r.shape)
+    d2, tmp = np.empty(r.shape), np.empty(r.shape)
+    for u, w in zip(_U.tolist(), _W.tolist()):
+        np.multiply(1.0 - u, h0, out=d2)
+        d2 *= span0
+        np.multiply(u, h1, out=tmp)
+        tmp *= span1
+        d2 += tmp
+        np.multiply(u * (1.0 - u), r, out=tmp)
+        tmp *= r
+        d2 -= tmp
+        # z = d2 / (sqrt(R^2 + d2) + R), then exp(-z / H)
+        np.add(radius2, d2, out=tmp)
+        np.sqrt(tmp, out=tmp)
+        tmp += radius
+        np.divide(d2, tmp, out=d2)
+        np.negative(d2, out=d2)
+        d2 /= scale_height_m
+        np.exp(d2, out=d2)
+        d2 *= w
+        integral += d2
+    return 1e-6 * n0 * r * integral
 
 
 def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
