@@ -119,21 +119,49 @@ def ellipsoid_height(x_m, y_m, z_m):
     One Bowring step from the parametric latitude, done algebraically; for
     points within 50 km of the surface its error is far below a micrometre
     (checked against :func:`ecef_to_geodetic` in the tests).  Used in the hot
-    loop that solves a plot's elevation.
+    loop that solves a plot's elevation, so it works in place on a few
+    buffers (fresh temporaries per operation cost more than the arithmetic).
     """
-    x = np.asarray(x_m, dtype=float)
-    y = np.asarray(y_m, dtype=float)
-    z = np.asarray(z_m, dtype=float)
-    p = np.sqrt(x * x + y * y)
-    t = (WGS84_A_M * z) / (WGS84_B_M * p)
-    cb = 1.0 / np.sqrt(1.0 + t * t)
-    sb = t * cb
-    num = z + WGS84_EP2 * WGS84_B_M * sb * sb * sb
-    den = p - WGS84_E2 * WGS84_A_M * cb * cb * cb
-    inv = 1.0 / np.sqrt(num * num + den * den)
-    slat = num * inv
-    clat = den * inv
-    return p * clat + z * slat - WGS84_A_M * np.sqrt(1.0 - WGS84_E2 * slat * slat)
+    x, y, z = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x_m, y_m, z_m)))
+    shape = x.shape
+    x, y, z = (np.atleast_1d(v) for v in (x, y, z))
+    p = x * x
+    tmp = y * y
+    p += tmp
+    np.sqrt(p, out=p)
+    t = WGS84_A_M * z
+    np.multiply(WGS84_B_M, p, out=tmp)
+    t /= tmp                                       # A z / (B p): tan of the parametric latitude
+    cb = np.multiply(t, t, out=tmp)
+    cb += 1.0
+    np.sqrt(cb, out=cb)
+    np.divide(1.0, cb, out=cb)
+    sb = np.multiply(t, cb, out=t)
+    num = (WGS84_EP2 * WGS84_B_M) * sb
+    num *= sb
+    num *= sb
+    num += z
+    den = (WGS84_E2 * WGS84_A_M) * cb
+    den *= cb
+    den *= cb
+    np.subtract(p, den, out=den)
+    inv = np.multiply(num, num, out=sb)
+    np.multiply(den, den, out=cb)
+    inv += cb
+    np.sqrt(inv, out=inv)
+    np.divide(1.0, inv, out=inv)
+    slat = np.multiply(num, inv, out=num)
+    clat = np.multiply(den, inv, out=den)
+    h = np.multiply(p, clat, out=p)
+    np.multiply(z, slat, out=clat)
+    h += clat
+    w = np.multiply(WGS84_E2, slat, out=inv)
+    w *= slat
+    np.subtract(1.0, w, out=w)
+    np.sqrt(w, out=w)
+    w *= WGS84_A_M
+    h -= w
+    return h.reshape(shape)[()]
 
 
 class SiteFrames:
@@ -193,49 +221,79 @@ class SiteFrames:
         return px, py, pz
 
     def _solve(self, k, r, az_deg, h, iterations, relative=False):
-        """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int)."""
-        az = az_deg * _DEG
-        h0 = self.h_m[k]
-        saz, caz = np.sin(az), np.cos(az)
-        r_euler = 1.0 / (caz * caz * self.inv_m[k] + saz * saz * self.inv_n[k])
-        rs = r_euler + h0
-        rt = r_euler + h
-        inv_2rrs = 1.0 / (2.0 * r * rs)
-        sin_el = np.clip((rt * rt - rs * rs - r * r) * inv_2rrs, -1.0, 1.0)
+        """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int).
+
+        In place on a few buffers: per plot it is some sixty arithmetic
+        operations, and a fresh temporary for each would cost more than they do.
+        """
+        r, az_deg, h = np.broadcast_arrays(r, az_deg, h)
+        shape = r.shape
+        r, az_deg, h = (np.atleast_1d(v) for v in (r, az_deg, h))
         e, n, u, o = self.east[k], self.north[k], self.up[k], self.ecef[k]
-        if np.ndim(k) == 0:
-            ex, ey, ez = e
-            nx, ny, nz = n
-            ux, uy, uz = u
-            ox, oy, oz = o
-        else:
-            ex, ey, ez = e[:, 0], e[:, 1], e[:, 2]
-            nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
-            ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
-            ox, oy, oz = o[:, 0], o[:, 1], o[:, 2]
+        ex, ey, ez = e[..., 0], e[..., 1], e[..., 2]
+        nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+        ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
+        ox, oy, oz = o[..., 0], o[..., 1], o[..., 2]
+        h0 = self.h_m[k]
+        saz = az_deg * _DEG
+        caz = np.cos(saz)
+        np.sin(saz, out=saz)
+        # Euler radius of curvature in the plot's azimuth.
+        rt = np.multiply(caz, caz)
+        rt *= self.inv_m[k]
+        tmp = np.multiply(saz, saz)
+        tmp *= self.inv_n[k]
+        rt += tmp
+        np.divide(1.0, rt, out=rt)
+        rs = rt + h0
+        rt += h
+        inv_2rrs = 2.0 * r
+        inv_2rrs *= rs
+        np.divide(1.0, inv_2rrs, out=inv_2rrs)
+        sin_el = np.multiply(rt, rt)
+        np.multiply(rs, rs, out=tmp)
+        sin_el -= tmp
+        np.multiply(r, r, out=tmp)
+        sin_el -= tmp
+        sin_el *= inv_2rrs
+        np.clip(sin_el, -1.0, 1.0, out=sin_el)
         # Horizontal unit direction of the ray, in ECEF, times the range.
-        hx = r * (saz * ex + caz * nx)
-        hy = r * (saz * ey + caz * ny)
-        hz = r * (saz * ez + caz * nz)
-        gain = 2.0 * rt * inv_2rrs
+        hv = []
+        for ec, nc in ((ex, nx), (ey, ny), (ez, nz)):
+            hc = np.multiply(saz, ec)
+            np.multiply(caz, nc, out=tmp)
+            hc += tmp
+            hc *= r
+            hv.append(hc)
+        gain = np.multiply(2.0, rt, out=rt)
+        gain *= inv_2rrs
+        c_el, rs_el = rs, inv_2rrs                 # their buffers, free from here
+        d = [np.empty(r.shape) for _ in range(3)]
         for it in range(iterations + 1):
-            c_el = np.sqrt(np.maximum(0.0, 1.0 - sin_el * sin_el))
-            rs_el = r * sin_el
-            dx = c_el * hx + rs_el * ux
-            dy = c_el * hy + rs_el * uy
-            dz = c_el * hz + rs_el * uz
+            np.multiply(sin_el, sin_el, out=c_el)
+            np.subtract(1.0, c_el, out=c_el)
+            np.maximum(0.0, c_el, out=c_el)
+            np.sqrt(c_el, out=c_el)
+            np.multiply(r, sin_el, out=rs_el)
+            for dc, hc, uc in zip(d, hv, (ux, uy, uz)):
+                np.multiply(c_el, hc, out=dc)
+                np.multiply(rs_el, uc, out=tmp)
+                dc += tmp
             if it == iterations:
                 break
             # Newton on the exact height; the Euler-sphere start is within metres.
-            sin_el = sin_el - (ellipsoid_height(ox + dx, oy + dy, oz + dz) - h) * gain
+            step = ellipsoid_height(ox + d[0], oy + d[1], oz + d[2])
+            step -= h
+            step *= gain
+            sin_el -= step
         if relative:
-            px, py, pz = dx, dy, dz
+            px, py, pz = d
         else:
-            px, py, pz = ox + dx, oy + dy, oz + dz
+            px, py, pz = ox + d[0], oy + d[1], oz + d[2]
         bad = np.abs(h - h0) > r
         if np.any(bad):
             px, py, pz = (np.where(bad, np.nan, v) for v in (px, py, pz))
-        return px, py, pz
+        return px.reshape(shape)[()], py.reshape(shape)[()], pz.reshape(shape)[()]
 
 
 def polar_to_ecef(site_lat_deg, site_lon_deg, site_h_m, range_m, azimuth_deg, alt_m):

@@ -8,9 +8,10 @@ Every iteration of a run aligns the same plots (those of ``frag_groups``)
 corrected by other biases.  The first pass streams them from DuckDB
 (``sql/estimate/align/plots.sql``) and, when they fit in
 ``RunSettings.plot_cache_mb``, keeps them in memory for the next passes,
-ordered by (radar, group) with each group's plots in stream order: a block of
+ordered by radar with each radar's plots in stream (time) order: a block of
 them then belongs to one or two radars (the geometry runs per radar on
-contiguous slices) and spans a narrow range of groups (the sums stay local).
+contiguous slices) and spans a narrow range of groups (gids are numbered
+window-major, so the sums stay local).
 The cache belongs to the connection and is dropped when ``frag_groups`` is
 formed again (:func:`forget`).  Larger sets are streamed on every pass.
 """
@@ -38,7 +39,7 @@ _BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, tim
 
 @dataclass
 class _Cached:
-    """The plots of frag_groups for one set of bind parameters, ordered by (radar, gid)."""
+    """The plots of frag_groups for one set of bind parameters, ordered by radar, then time."""
 
     params: dict
     gid: np.ndarray            # int32
@@ -126,8 +127,9 @@ def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
 def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
     cols = [np.concatenate([p[i] for p in parts]) if parts else np.zeros(0) for i in range(5)]
     gid = cols[0].astype(np.int32)
-    # Stable: each group's plots keep their stream order (its sums, their order).
-    key = g_radar[gid].astype(np.int64) * (len(g_radar) + 1) + gid
+    # Stable (a radix sort on small integers): each radar's plots keep their
+    # stream (time) order, so each group's sums add its plots in the same order.
+    key = g_radar[gid].astype(np.int16 if len(g_radar) and g_radar.max() < 2 ** 15 else np.int64)
     order = np.argsort(key, kind="stable")
     return _Cached(params, gid[order], *(np.ascontiguousarray(c[order], dtype=float) for c in cols[1:]))
 
@@ -145,8 +147,8 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
     a streamed pass).  Each thread adds into its own accumulator; they are
     summed at the end (sums of the same plots in another order differ only
     in the last bits).  A block touches a narrow gid range (plots stream in
-    time order and gids are numbered window-major; kept plots are ordered
-    by radar and gid): the sums are made over that range only.
+    time order, kept ones by radar and then time, and gids are numbered
+    window-major): the sums are made over that range only.
     """
     n_groups = len(g_radar)
     accumulators = []
