@@ -1,55 +1,116 @@
-"""End-to-end `radalign run` benchmark on a simulated 24-hour, 12-radar day.
+"""End-to-end `radalign run` benchmark against the floor, on simulated 12-radar days.
 
-Prints the run's wall time, plots/s (all iterations and clock offsets
-included) and its peak RSS (measured in a child process that does only the
-run).  Targets: >= 300k plots/s on 2 cores, peak RSS <= 3 GB.
-Usage: python benchmarks/bench_run.py [--hours 24]
+For each archive length (default 6 h and 24 h of the default scenario, seed 7)
+it measures, alternating and best of ``--repeats``:
+
+* the run: the ``radalign run`` command in a child process on a fresh copy of
+  the store, process start and imports included; wall time, CPU seconds
+  (user + system of the child) and peak RSS;
+* the floor: one DuckDB aggregation pass over the same plots (per aircraft,
+  fragment window and radar: count, means and covariances), in a child, on a
+  warm store: wall time and CPU seconds.
+
+It prints plots/s (stored plots over the run's wall time) and run/floor, by
+wall and by CPU, side by side (wall time is noisy on a shared machine; the
+CPU ratio is the steadier figure).  Targets (issue 14): >= 500k plots/s on
+6 h and >= 800k plots/s on 24 h end to end on 2 cores, peak RSS <= 2 GB.
+Usage: python benchmarks/bench_run.py [--hours 6,24] [--repeats 1]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+FLOOR_SQL = """
+SELECT aircraft_id, CAST(floor(epoch_us(time) / 150000000) AS BIGINT) AS win, radar_id,
+       count(*), avg(range_m), avg(azimuth_deg), avg(altitude_m),
+       var_pop(range_m), var_pop(azimuth_deg), covar_pop(range_m, azimuth_deg)
+FROM plots GROUP BY ALL
+"""
 
-def child(db: str) -> None:
-    import resource
-    from pipeline import run as run_mod
-    from pipeline.settings import RunSettings
-    t = time.perf_counter()
-    res = run_mod.run(db, RunSettings())
-    wall = time.perf_counter() - t
-    print(json.dumps({"wall_s": wall, "plots": res.n_plots, "iterations": len(res.output.iterations),
-                      "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+
+def _measured(cmd: list[str]) -> dict:
+    """Run ``cmd`` in a child: its wall time, CPU seconds (user + sys), peak RSS (MB) and stdout."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        t = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        _, status, use = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{err.read()[-2000:]}")
+        return {"wall_s": wall, "cpu_s": use.ru_utime + use.ru_stime, "rss_mb": use.ru_maxrss / 1024.0,
+                "stdout": out.read()}
+
+
+def floor_child(db: str) -> None:
+    """One aggregation pass over the plots after a warm-up pass; prints its wall and CPU seconds."""
+    import duckdb
+    con = duckdb.connect(db, read_only=True)
+    con.sql(FLOOR_SQL).fetchall()
+    t, c = time.perf_counter(), time.process_time()
+    rows = len(con.sql(FLOOR_SQL).fetchall())
+    print(json.dumps({"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - c, "rows": rows}))
+
+
+def radalign_cmd() -> list[str]:
+    exe = Path(sys.executable).with_name("radalign")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "pipeline.cli"]
+
+
+def bench(hours: float, repeats: int) -> dict:
+    from _data import CACHE, simulated_db
+    src = simulated_db(hours)
+    import duckdb
+    con = duckdb.connect(str(src), read_only=True)
+    stored = con.sql("SELECT count(*) FROM plots").fetchall()[0][0]
+    con.close()
+    db = CACHE / f"run-{hours:g}h.duckdb"
+    best_run, best_floor = None, None
+    for _ in range(repeats):
+        fl = json.loads(_measured([sys.executable, __file__, "--floor", str(src)])["stdout"].splitlines()[-1])
+        if best_floor is None or fl["cpu_s"] < best_floor["cpu_s"]:
+            best_floor = fl
+        shutil.copy(src, db)          # a fresh copy: each run starts with no runs
+        run = _measured(radalign_cmd() + ["run", "--db", str(db)])
+        if best_run is None or run["cpu_s"] < best_run["cpu_s"]:
+            best_run = run
+    db.unlink(missing_ok=True)
+    return {"hours": hours, "plots": stored, "run": best_run, "floor": best_floor}
 
 
 def main() -> None:
-    from _data import CACHE, peak_rss_mb_of, simulated_db
     ap = argparse.ArgumentParser()
-    ap.add_argument("--hours", type=float, default=24.0)
-    ap.add_argument("--child", default=None)
+    ap.add_argument("--hours", default="6,24")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--floor", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.child:
-        child(args.child)
+    if args.floor:
+        floor_child(args.floor)
         return
-    src = simulated_db(args.hours)
-    db = CACHE / f"run-{args.hours:g}h.duckdb"
-    shutil.copy(src, db)          # a fresh copy: each benchmark starts with no runs
-    import duckdb
-    con = duckdb.connect(str(db), read_only=True)
-    stored = con.sql("SELECT count(*) FROM plots").fetchall()[0][0]
-    con.close()
-    rss, out = peak_rss_mb_of(__file__, "--child", str(db))
-    r = json.loads(out.strip().splitlines()[-1])
-    print(f"radalign run on {args.hours:g} h, 12 radars: {stored:,} plots stored, {r['plots']:,} in fragments; "
-          f"{r['iterations']} iterations; {r['wall_s']:.1f} s = {stored / r['wall_s'] / 1e3:.0f}k plots/s "
-          f"(stored plots); peak RSS {max(rss, r['rss_mb']):.0f} MB")
+    print(f"radalign run vs the floor (one DuckDB aggregation pass), 12 radars; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"{'hours':>5} {'plots':>11} {'run wall':>8} {'run cpu':>7} {'kplots/s':>8} {'RSS MB':>6} "
+          f"{'floor wall':>10} {'floor cpu':>9} {'run/floor wall':>14} {'run/floor cpu':>13}")
+    for h in (float(x) for x in args.hours.split(",")):
+        r = bench(h, args.repeats)
+        run, fl = r["run"], r["floor"]
+        print(f"{h:>5g} {r['plots']:>11,} {run['wall_s']:>8.1f} {run['cpu_s']:>7.1f} "
+              f"{r['plots'] / run['wall_s'] / 1e3:>8.0f} {run['rss_mb']:>6.0f} {fl['wall_s']:>10.2f} "
+              f"{fl['cpu_s']:>9.2f} {run['wall_s'] / fl['wall_s']:>14.1f} {run['cpu_s'] / fl['cpu_s']:>13.1f}"
+              f"  (load {os.getloadavg()[0]:.1f})", flush=True)
 
 
 if __name__ == "__main__":

@@ -199,8 +199,8 @@ class SiteFrames:
         if n_sites <= 64 and r.size > 8 * n_sites and idx.ndim == 1:
             # Many plots of few radars: per radar, with the site's constants as scalars.
             if idx.size and not np.all(idx[1:] >= idx[:-1]):
-                # One stable sort instead of a pass over idx per radar.
-                order = np.argsort(idx, kind="stable")
+                # One stable sort (radix, on small integers) instead of a pass over idx per radar.
+                order = np.argsort(idx.astype(np.int8), kind="stable")
                 parts = self._per_site(idx[order], r[order], az[order], h[order], iterations, relative)
                 out = tuple(np.empty(r.shape) for _ in range(3))
                 for o, p in zip(out, parts):
