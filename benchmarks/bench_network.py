@@ -7,6 +7,8 @@ it prints the plots, simulate/ingest/run wall times, the run's peak RSS
 (measured in a child that does only the run; its wall time with and without
 the process start), and how many radars that share fragments with another
 radar came out estimable, with the worst bias errors against the truth.
+Cost vs radars: CPU microseconds per plot, and that against the first size
+(x12; flat means the cost is linear in plots whatever the number of radars).
 Targets (issue 14): 50 radars, 24 h: <= 3 min, <= 4 GB on 2 cores.
 
 Usage: python benchmarks/bench_network.py [--hours 2] [--radars 12,25,50]
@@ -114,7 +116,9 @@ def main() -> None:
     print(f"radalign run on scaled networks, {args.hours:g} h of traffic (times in s, RSS in MB); "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"{'radars':>6} {'zone_km':>7} {'aircraft':>8} {'plots':>11} {'sim':>6} {'ingest':>6} {'run':>6} "
-          f"{'+start':>6} {'cpu':>6} {'kplots/s':>8} {'RSS':>6}  estimable/overlap  max |err| az deg, range m")
+          f"{'+start':>6} {'cpu':>6} {'kplots/s':>8} {'us/plot':>7} {'x12':>5} {'RSS':>6}  estimable/overlap  "
+          f"max |err| az deg, range m")
+    first_us = None
     for n in (int(x) for x in args.radars.split(",")):
         src, times = network_db(n, args.hours)
         db = CACHE / f"net-run-{n}r-{args.hours:g}h.duckdb"
@@ -125,8 +129,11 @@ def main() -> None:
         proc_s = time.perf_counter() - t
         r = json.loads(out.strip().splitlines()[-1])
         o = outcome(db, r["run_id"], src.parent / "truth.json")
+        # Cost per plot (CPU) against the first size: flat means linear in plots.
+        us_plot = r["cpu_s"] / o["plots"] * 1e6
+        first_us = first_us or us_plot
         print(f"{n:>6} {times['zone_km']:>7.0f} {times['aircraft']:>8} {o['plots']:>11,} {times['simulate_s']:>6.0f} "
-              f"{times['ingest_s']:>6.1f} {r['wall_s']:>6.1f} {proc_s:>6.1f} {r['cpu_s']:>6.1f} {o['plots'] / proc_s / 1e3:>8.0f} "
+              f"{times['ingest_s']:>6.1f} {r['wall_s']:>6.1f} {proc_s:>6.1f} {r['cpu_s']:>6.1f} {o['plots'] / proc_s / 1e3:>8.0f} {us_plot:>7.2f} {us_plot / first_us:>5.2f} "
               f"{max(rss, r['rss_mb']):>6.0f}  {o['estimable']:>3}/{o['overlap']:<3} of {o['radars']:<3}"
               f"        {o['max_az_err_deg']:.4f}, {o['max_range_err_m']:.1f}  (load {os.getloadavg()[0]:.1f})",
               flush=True)

@@ -323,3 +323,28 @@ def test_single_radius_sphere_would_misplace_plots_by_tens_of_metres():
     r2, az2, _ = geodesy.geodetic_to_polar(*site, lat, lon, h)
     assert np.max(np.abs(r2 - r)) <= 1e-3
     assert np.max(np.abs(wrap180(az2 - az))) <= 1e-6
+
+
+def test_site_frames_same_bits_in_any_plot_order_and_for_scalars():
+    """The per-site fast path (sorted, unsorted, one site) and the generic path give the same bits."""
+    rng = np.random.default_rng(11)
+    n_radars, n = 5, 3000
+    frames = geodesy.SiteFrames(rng.uniform(0, 75, n_radars), rng.uniform(-30, 40, n_radars),
+                                rng.uniform(0, 2000, n_radars))
+    idx = rng.integers(0, n_radars, n)
+    r, az, alt = rng.uniform(1e3, 450e3, n), rng.uniform(0, 360, n), rng.uniform(0, 13000, n)
+    order = np.argsort(idx, kind="stable")
+    shuffled = frames.polar_to_ecef(idx, r, az, alt, relative=True)
+    in_order = frames.polar_to_ecef(idx[order], r[order], az[order], alt[order], relative=True)
+    generic = frames._solve(idx, r, az, alt, 2, True)
+    for a, b, c in zip(shuffled, in_order, generic):
+        np.testing.assert_array_equal(a[order], b)
+        np.testing.assert_array_equal(a, c)
+    k = 3
+    one = frames.polar_to_ecef(np.full(50, k), r[:50], az[:50], alt[:50])
+    for i in (0, 17, 49):
+        xyz = frames.polar_to_ecef(k, r[i], az[i], alt[i])
+        assert all(np.ndim(v) == 0 for v in xyz)
+        assert [float(v) for v in xyz] == [float(v[i]) for v in one]
+    assert np.ndim(geodesy.ellipsoid_height(6378137.0, 0.0, 0.0)) == 0
+    assert abs(geodesy.ellipsoid_height(6378137.0 + 1234.5, 0.0, 0.0) - 1234.5) < 1e-9

@@ -9,7 +9,7 @@ import pyarrow as pa
 import pytest
 
 from conftest import ingest_tables
-from pipeline.estimate import align
+from pipeline.estimate import align, align_plots
 from pipeline import geodesy
 from pipeline.store import db as store
 from pipeline.estimate.model import Biases, Network
@@ -345,3 +345,35 @@ def test_time_slice_cuts_the_same_fragments(tmp_path):
             assert yp.keys() == yw.keys()
             for r in yp:
                 assert abs(yp[r] - yw[r]) < 1e-6
+
+
+def test_plots_kept_in_memory_align_as_streamed(tmp_path):
+    """A pass over the plots kept in memory gives the streamed pass's groups (within rounding)."""
+    plots, sites = scene(35.0, SHIFTS3, SITES3, noise=(40.0, 0.05), k=41, seed=3)
+    db = tmp_path / "c.duckdb"
+    ingest_tables(db, plots, sites, tmp_path / "c")
+    con = store.connect(db)
+    try:
+        net = Network(load_sites(con))
+        biases = Biases(np.array([0.2, -0.1, 0.05]), np.array([30.0, -20.0, 5.0]), np.zeros(3))
+        settings = RunSettings()
+        align.form_groups(con, settings)
+        streamed = align.align(con, net, biases, settings)
+        cached = align_plots._CACHE.get(con)
+        kept = align.align(con, net, biases, settings)
+        # Ordered by radar, each radar's plots in time order.
+        assert np.all(np.diff(streamed.g_radar[cached.gid]) >= 0)
+        assert len(cached.gid) == streamed.g_n.sum() > 0.8 * plots.num_rows
+        # Forming the groups again drops them; with no memory for them none are kept.
+        none = RunSettings(plot_cache_mb=0)
+        align.form_groups(con, none)
+        assert align_plots._CACHE.get(con) is None
+        align.align(con, net, biases, none)
+        assert align_plots._CACHE.get(con) is None
+    finally:
+        con.close()
+    np.testing.assert_array_equal(kept.g_n, streamed.g_n)
+    np.testing.assert_allclose(kept.g_ecef, streamed.g_ecef, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(kept.g_y, streamed.g_y, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(kept.g_own_var, streamed.g_own_var, rtol=1e-9, atol=1e-6)
+    assert np.ptp(streamed.g_y) > 100.0          # the offsets compared are not trivially zero
