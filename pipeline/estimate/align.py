@@ -297,9 +297,8 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
     centre_ecef = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
-    out = {"fid": [], "radar": [], "time_s": [], "along_m": []}
-    for gid, rng, az, alt, t_s in align_plots.plot_blocks(con, _bind(settings), settings, al.g_radar,
-                                                          int(al.g_n.sum())):
+
+    def along_block(gid, rng, az, alt, t_s):
         keep = al.g_used[gid]
         gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
         idx = al.g_radar[gid]
@@ -308,8 +307,9 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
         c = centre_ecef[fid]
         dv = d_ecef[fid]
         along = (x - c[:, 0]) * dv[:, 0] + (y - c[:, 1]) * dv[:, 1] + (z - c[:, 2]) * dv[:, 2]
-        out["fid"].append(fid.astype(np.int32))
-        out["radar"].append(idx.astype(np.int16))
-        out["time_s"].append(t_s - t_start[fid])
-        out["along_m"].append(along)
-    return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
+        return fid.astype(np.int32), idx.astype(np.int16), t_s - t_start[fid], along
+
+    blocks = align_plots.plot_blocks(con, _bind(settings), settings, al.g_radar, int(al.g_n.sum()))
+    parts = list(zip(*align_plots.map_blocks(along_block, blocks)))
+    return {k: (np.concatenate(parts[i]) if parts else np.zeros(0))
+            for i, k in enumerate(("fid", "radar", "time_s", "along_m"))}

@@ -134,6 +134,24 @@ def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
     return _Cached(params, gid[order], *(np.ascontiguousarray(c[order], dtype=float) for c in cols[1:]))
 
 
+def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = None) -> Iterator:
+    """``fn(*block)`` for every block, on COMPUTE_THREADS threads; the results in block order.
+
+    numpy releases the GIL in its array loops, so two blocks compute on two
+    cores.  Bounded: at most one block waiting per thread, so memory stays flat.
+    """
+    pending: list[Future] = []
+    with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-align") as pool:
+        for block in blocks:
+            if progress is not None:
+                progress(len(block[0]))
+            pending.append(pool.submit(fn, *block))
+            while len(pending) > COMPUTE_THREADS:
+                yield pending.pop(0).result()
+        for f in pending:
+            yield f.result()
+
+
 def group_sums(con, params: dict, settings: RunSettings, network: Network, biases: Biases,
                g_radar: np.ndarray, n_plots: int,
                progress: Callable[[int], None] | None = None) -> np.ndarray:
@@ -141,10 +159,9 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
 
     Rows: x, y, z, xx, yy, zz, xy, xz, yz (m, m^2) and the plot count.
     Site-relative components (at most the coverage radius) keep the second
-    moments exact to ~1e-4 m^2.  Blocks are reduced by a small pool of
-    threads: numpy releases the GIL in its array loops, so the geometry of
-    two blocks runs on two cores (while DuckDB's scan thread feeds them on
-    a streamed pass).  Each thread adds into its own accumulator; they are
+    moments exact to ~1e-4 m^2.  Blocks are reduced by :func:`map_blocks`
+    threads (while DuckDB's scan thread feeds them on a streamed pass).
+    Each thread adds into its own accumulator; they are
     summed at the end (sums of the same plots in another order differ only
     in the last bits).  A block touches a narrow gid range (plots stream in
     time order, kept ones by radar and then time, and gids are numbered
@@ -177,17 +194,8 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
             part[k] += np.bincount(g, weights=w, minlength=hi - lo)
         part[9] += np.bincount(g, minlength=hi - lo)
 
-    pending: list[Future] = []
-    with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-align") as pool:
-        for block in plot_blocks(con, params, settings, g_radar, n_plots):
-            if progress is not None:
-                progress(len(block[0]))
-            pending.append(pool.submit(reduce_block, *block))
-            # Bounded: at most one block waiting per thread, so memory stays flat.
-            while len(pending) > COMPUTE_THREADS:
-                pending.pop(0).result()
-        for f in pending:
-            f.result()
+    for _ in map_blocks(reduce_block, plot_blocks(con, params, settings, g_radar, n_plots), progress):
+        pass
     sums = np.zeros((10, n_groups))
     for acc in accumulators:
         sums += acc
