@@ -125,13 +125,24 @@ def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
 
 
 def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
-    cols = [np.concatenate([p[i] for p in parts]) if parts else np.zeros(0) for i in range(5)]
-    gid = cols[0].astype(np.int32)
+    """The streamed batches as one sorted copy; each column's batches are let go once it is copied."""
+    columns = [[p[i] for p in parts] for i in range(5)]
+    parts.clear()
+    gid = np.concatenate(columns[0]).astype(np.int32) if columns[0] else np.zeros(0, np.int32)
+    columns[0] = None
     # Stable (a radix sort on small integers): each radar's plots keep their
     # stream (time) order, so each group's sums add its plots in the same order.
     key = g_radar[gid].astype(np.int16 if len(g_radar) and g_radar.max() < 2 ** 15 else np.int64)
     order = np.argsort(key, kind="stable")
-    return _Cached(params, gid[order], *(np.ascontiguousarray(c[order], dtype=float) for c in cols[1:]))
+    del key
+    sorted_cols = [gid[order]]
+    del gid
+    for i in range(1, 5):
+        col = np.concatenate(columns[i]).astype(float, copy=False) if columns[i] else np.zeros(0)
+        columns[i] = None
+        sorted_cols.append(col[order])
+        del col
+    return _Cached(params, *sorted_cols)
 
 
 def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = None) -> Iterator:
