@@ -377,3 +377,10 @@ def test_plots_kept_in_memory_align_as_streamed(tmp_path):
     np.testing.assert_allclose(kept.g_y, streamed.g_y, rtol=0, atol=1e-6)
     np.testing.assert_allclose(kept.g_own_var, streamed.g_own_var, rtol=1e-9, atol=1e-6)
     assert np.ptp(streamed.g_y) > 100.0          # the offsets compared are not trivially zero
+
+
+def test_plot_cache_mb_is_validated():
+    from pipeline.errors import InputError
+    RunSettings(plot_cache_mb=0).validate()
+    with pytest.raises(InputError, match="plot_cache_mb"):
+        RunSettings(plot_cache_mb=-1).validate()
