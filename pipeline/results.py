@@ -16,7 +16,7 @@ import pyarrow as pa
 from pipeline.estimate import align as align_mod
 from pipeline.estimate import reference
 from pipeline.store import sqlfiles
-from pipeline.store.db import connect, transaction
+from pipeline.store.db import connect
 from pipeline.store.query import format_rows
 
 

@@ -132,7 +132,7 @@ def polar_of(network: Network, idx, ecef):
     """(range_m, azimuth_deg, h_m) of ECEF points as seen by radars ``idx``."""
     o = network.frames.ecef[idx]
     d = ecef - o
-    e, n, u = network.frames.east[idx], network.frames.north[idx], network.frames.up[idx]
+    e, n = network.frames.east[idx], network.frames.north[idx]
     de = np.einsum("gi,gi->g", d, e)
     dn = np.einsum("gi,gi->g", d, n)
     rng = np.linalg.norm(d, axis=1)

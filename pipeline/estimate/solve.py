@@ -163,7 +163,6 @@ def _judge_globals(network, biases, al, sel, k, settings, joint, active):
     names = list(joint.candidates)
     if not names:
         return [], {}
-    R = len(network)
     mask = np.r_[np.repeat(active, k), np.ones(len(names), bool)]
     problem = Problem(network, biases, al, sel, k, settings, mask, joint, names)
     ridx, e_fun, jac_fun, jacg_fun = model(problem)
