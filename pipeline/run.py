@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from pipeline.estimate import align as align_mod
+from pipeline.estimate import align as align_mod, align_plots
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
@@ -274,6 +274,8 @@ def _apply_globals(con, network: Network, inc) -> bool:
     joint_mod.apply(network, names, inc.global_delta)
     if any(n in joint_mod.HEIGHT_GLOBALS for n in names):
         heights.register_sql(con, network.height_model)
+        # The plots the alignment keeps in memory carry heights from the old model.
+        align_plots.forget(con)
     tol = np.array([0.1 * joint_mod.GLOBALS[n][1] for n in names])
     return bool(np.all(np.abs(inc.global_delta) < tol))
 
