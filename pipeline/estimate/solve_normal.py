@@ -71,9 +71,13 @@ def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air:
     e_t, W_f = centre_in_fragments(fid_local, w, e, n_frag)
     Js = jacobian_matrix(ridx, J, Jg, k, n_params)
     Aw = sparse.csr_matrix((w, (fid_local, np.arange(G))), shape=(n_frag, G))
-    J_bar = (Aw @ Js).toarray() / np.maximum(W_f, 1e-300)[:, None]
+    # The centring term sum_f W_f Jbar_f Jbar_f^T with Jbar_f = S_f / W_f, S = Aw Js, kept
+    # sparse: a fragment row of S touches only its own radars' columns (and the globals),
+    # where a dense (F, P) Jbar cost O(F P^2) per step on a large network.
+    S = (Aw @ Js).tocsr()
     JtW = Js.T.multiply(w[None, :]).tocsr()
-    N = (JtW @ Js).toarray() - (J_bar.T * W_f[None, :]) @ J_bar
+    centring = S.T @ sparse.diags(1.0 / np.maximum(W_f, 1e-300)) @ S
+    N = (JtW @ Js).toarray() - centring.toarray()
     grad = JtW @ e_t
     if anchor is not None:
         A_info, r0 = anchor
