@@ -34,7 +34,9 @@ import numpy as np
 
 from pipeline.estimate import align as align_mod
 from pipeline.estimate.anchors import HeightAnchor
+from pipeline.estimate.height_terms import height_derivatives
 from pipeline.estimate.heights import PER_100KM, HeightModel
+from pipeline.estimate.solve_normal import sandwich
 from pipeline import geodesy
 from pipeline.store import sqlfiles
 
@@ -47,7 +49,6 @@ PAIR_STRIDE = 3             # every 3rd plot of an aircraft (neighbours add litt
 MIN_PAIRS = 200
 MIN_AIRCRAFT = 5
 HUBER_K = 2.5
-STEP = {"qnh": 0.1, "isa": 0.1}    # finite-difference steps, hPa / K (and per 100 km, per h)
 
 
 def _window_bind(settings) -> dict:
@@ -112,8 +113,9 @@ def _spread(pairs: HeightPairs, model: HeightModel) -> tuple[float, float]:
 def fit_height_model(pairs: HeightPairs, start: HeightModel, names=FIT_NAMES):
     """(model, names, cov, residual sd m): ``names`` of ``start`` fitted to the pairs.
 
-    Gauss-Newton with a numerical Jacobian and Huber weights (scale: the MAD
-    of the residuals); covariance clustered by aircraft (an aircraft's GNSS
+    Gauss-Newton with a central-difference Jacobian
+    (:func:`pipeline.estimate.height_terms.height_derivatives`) and Huber
+    weights (scale: the MAD of the residuals); covariance clustered by aircraft (an aircraft's GNSS
     height error is common to its reports).  Gradients need the data to
     span >= 100 km, rates >= 15 min: otherwise only the uniform part is fitted.
     ``start`` gives the geoid offset and the reference point and time.
@@ -125,12 +127,8 @@ def fit_height_model(pairs: HeightPairs, start: HeightModel, names=FIT_NAMES):
     args = (pairs.pressure_altitude_ft, pairs.lat_deg, pairs.lon_deg, pairs.time_s)
     model = _with(start, names, x)
     for _ in range(8):
-        f0 = model.height_m(*args)
-        J = np.empty((len(h), len(names)))
-        for j, name in enumerate(names):
-            step = STEP["qnh" if name.startswith("qnh") else "isa"]
-            J[:, j] = (_with(model, [name], [x[j] + step]).height_m(*args) - f0) / step
-        e = h - f0
+        J = height_derivatives(model, names, *args)
+        e = h - model.height_m(*args)
         scale = max(1.4826 * np.median(np.abs(e - np.median(e))), 0.5)
         w = np.minimum(1.0, HUBER_K * scale / np.maximum(np.abs(e), 1e-9))
         N = J.T @ (J * w[:, None])
@@ -143,11 +141,7 @@ def fit_height_model(pairs: HeightPairs, start: HeightModel, names=FIT_NAMES):
     Ni = np.linalg.inv(N)
     scores = np.zeros((pairs.aircraft.max() + 1, len(names)))
     np.add.at(scores, pairs.aircraft, J * (w * e)[:, None])
-    A = len(scores)
-    cov = Ni @ (scores.T @ scores) @ Ni * (A / max(A - 1, 1))
-    cov_model = Ni * scale ** 2
-    f = np.sqrt(np.maximum(np.diag(cov), np.diag(cov_model)) / np.maximum(np.diag(cov), 1e-300))
-    return model, names, cov * f[:, None] * f[None, :], scale
+    return model, names, sandwich(Ni, scores, floor_cov=Ni * scale ** 2), scale
 
 
 def height_anchor(con, start: HeightModel, settings, centre_lat_deg: float,

@@ -16,7 +16,9 @@ unit of the parameter (hPa, K, m, per 100 km, per hour).  The solve itself
 differentiates its exact model instead (:func:`pipeline.estimate.solve_base.model`
 with :func:`pipeline.estimate.joint.height_shift_m`, which also re-forms the
 chord with refraction at the new height); these columns are the independent
-reference of what a height parameter does to a group (tests).
+reference of what a height parameter does to a group (tests), and
+:func:`height_derivatives` is the Jacobian of the ADS-B height-model fit
+(:mod:`pipeline.estimate.adsb_heights`).
 """
 from __future__ import annotations
 

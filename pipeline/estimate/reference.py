@@ -38,6 +38,7 @@ from pipeline import geodesy
 from pipeline.errors import InputError
 from pipeline.estimate import align as align_mod
 from pipeline.estimate.anchors import Anchors, BiasAnchor, ClockAnchor
+from pipeline.estimate.solve_normal import sandwich
 from pipeline.store import sqlfiles
 
 HUBER_K = 2.5               # Huber threshold, robust standard deviations
@@ -205,12 +206,8 @@ def fit_reference(m: Matches, n_radars: int, settings) -> ReferenceFit | None:
     G = (agg @ scores).toarray()
     G[:, lat0:lat0 + A] -= np.diag(prior_w[:A] * x[lat0:lat0 + A])
     G[:, lat0 + A:] -= np.diag(prior_w[A:] * x[lat0 + A:])
-    meat = G.T @ G * (A / max(A - 1, 1))
-    cov_s = Hinv @ meat @ Hinv
     # Never below the model's own (inverse normal matrix, Huber-weighted) variances.
-    var_s = np.maximum(np.diag(cov_s), 1e-300)
-    f = np.sqrt(np.maximum(var_s, np.diag(Hinv)) / var_s)
-    cov = cov_s * f[:, None] * f[None, :]
+    cov = sandwich(Hinv, G, floor_cov=Hinv)
     blocks = np.stack([cov[q * (k + 1):(q + 1) * (k + 1), q * (k + 1):(q + 1) * (k + 1)] for q in range(Q)])
     return ReferenceFit(radars, k, x[:lat0].reshape(Q, k + 1), blocks, counts[radars], n_ac[radars],
                         x[lat0:lat0 + A], x[lat0 + A:])

@@ -102,6 +102,24 @@ def aircraft_step(ne: Normal, step_full: np.ndarray) -> np.ndarray | None:
     return -(ne.g_a + ne.N_ta.T @ step_full) / ne.N_aa
 
 
+def sandwich(bread: np.ndarray, scores: np.ndarray, floor_cov: np.ndarray | None = None) -> np.ndarray:
+    """Cluster-robust covariance ``bread (S^T S) bread * C/(C-1)`` over the C rows of ``scores``.
+
+    ``scores`` (C, P): each cluster's summed score; ``bread``: the inverse
+    normal matrix.  With ``floor_cov`` (e.g. the model's own covariance) no
+    variance comes out below its diagonal (the correlations are kept): a
+    few clusters that happen to agree do not make an estimate look better
+    than its noise allows.
+    """
+    C = scores.shape[0]
+    cov = bread @ (scores.T @ scores) @ bread * (C / max(C - 1, 1))
+    if floor_cov is None:
+        return cov
+    var = np.maximum(np.diag(cov), 1e-300)
+    f = np.sqrt(np.maximum(var, np.diag(floor_cov)) / var)
+    return cov * f[:, None] * f[None, :]
+
+
 def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=None, air=None,
                          a_cur=None) -> np.ndarray:
     """Sandwich covariance of theta, clustered (score sums of groups sharing a cluster).
