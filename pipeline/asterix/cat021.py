@@ -3,9 +3,11 @@
 :func:`decode_block` is called by the decoding walk
 (:mod:`pipeline.asterix.decode`) for each CAT021 data block; it decodes the
 block with the lean pyasteryx specification (:mod:`pipeline.asterix.cat021_spec`)
-and appends, per record, the raw integers of the items read to typed arrays
-(this is a hot path: no per-record dicts kept, no Python objects per
-value).  :func:`build_table` scales them with numpy into :data:`ADSB_SCHEMA`:
+by record layout (:mod:`pipeline.asterix.cat021_layout`: per record only the
+FSPEC and the variable-length items are walked, and the record's octets are
+kept with the others of its layout; no item dicts, no Python object per
+value).  :func:`raw_columns` reads the fields of all records of a layout at
+once with numpy and :func:`build_table` scales them into :data:`ADSB_SCHEMA`:
 
 * ``aircraft_id``: I021/080 target address, six upper-case hex digits (as
   plots' ``aircraft_id`` from I048/220, so the two join);
@@ -40,10 +42,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from pipeline.asterix.cat021_layout import field_values, walk_block
+from pipeline.asterix.cat021_spec import cat021_spec
 from pipeline.asterix.columns import _digits, _fixed_width_strings, _np, FT_M
 from pipeline.asterix.dates import record_days
 
-__all__ = ["ADSB_SCHEMA", "RawAdsb", "build_table", "decode_block"]
+__all__ = ["ADSB_SCHEMA", "RawAdsb", "build_table", "decode_block", "raw_columns"]
 
 _DAY_US = 86_400_000_000
 _NONE = -(2**31)                    # marks a missing value in the int arrays
@@ -68,28 +72,25 @@ ADSB_SCHEMA = pa.schema(
 _TIME_SOURCES = pa.array(["071", "073", "077"], pa.string())
 
 
-def _ints() -> array:
-    return array("i")
-
-
 @dataclass
 class RawAdsb:
-    """Raw item values of the CAT021 records kept, one entry per record
-    (missing optional values are :data:`_NONE`)."""
+    """The CAT021 records kept, grouped by layout (:mod:`pipeline.asterix.cat021_layout`),
+    until :func:`build_table` reads their fields."""
 
-    src: array = field(default_factory=_ints)       # I021/010 SAC << 8 | SIC
-    addr: array = field(default_factory=_ints)      # I021/080
-    tod: array = field(default_factory=_ints)       # I021/071, 073 or 077, 1/128 s
-    tsrc: array = field(default_factory=lambda: array("b"))  # 0: 071, 1: 073, 2: 077
-    lat: array = field(default_factory=lambda: array("q"))   # in 180/2^30 deg (130 scaled up by 2^7)
-    lon: array = field(default_factory=lambda: array("q"))
-    hgt: array = field(default_factory=_ints)       # I021/140, 6.25 ft
-    fl: array = field(default_factory=_ints)        # I021/145, 1/4 FL
-    nuc: array = field(default_factory=_ints)       # I021/090 NUCp_or_NIC
-    nacp: array = field(default_factory=_ints)      # I021/090 NACp
-    vn: array = field(default_factory=_ints)        # I021/210 VN
-    ref: array = field(default_factory=lambda: array("d"))  # the chunk's time stamp, as RawRecords.ref
-    records: int = 0                                # CAT021 records seen (kept or not)
+    layouts: dict = field(default_factory=dict)             # FSPEC octets -> Layout
+    ref: array = field(default_factory=lambda: array("d"))  # per record kept, its chunk's time stamp, as RawRecords.ref
+    records: int = 0                                        # CAT021 records seen (kept or not)
+
+
+def _skip_reason(offsets: dict) -> str | None:
+    """Why records with these items are not kept (None: they are)."""
+    if "I021/080" not in offsets:
+        return "CAT021 record without I021/080"
+    if "I021/131" not in offsets and "I021/130" not in offsets:
+        return "CAT021 record without a position (I021/130/131)"
+    if "I021/071" not in offsets and "I021/073" not in offsets and "I021/077" not in offsets:
+        return "CAT021 record without a time (I021/071/073/077)"
+    return None
 
 
 def decode_block(spec, payload, s: int, e: int, ref: float, raw: RawAdsb, skipped) -> bool:
@@ -97,58 +98,78 @@ def decode_block(spec, payload, s: int, e: int, ref: float, raw: RawAdsb, skippe
 
     Returns False, adding nothing, when the block does not decode.
     """
-    from pipeline.asterix.decode import parse_block
-
-    messages = parse_block(spec, payload, s, e)
-    if messages is None:
+    block = bytes(payload[s:e])
+    records = walk_block(spec, block, raw.layouts, _skip_reason)
+    if records is None:
         return False
-    none = _NONE
-    for it in messages:
-        raw.records += 1
-        d080 = it.get("I021/080")
-        if d080 is None:
-            skipped["CAT021 record without I021/080"] += 1
+    raw.records += len(records)
+    kept = len(raw.ref)
+    for shape, a, b in records:
+        if shape.skip is not None:
+            skipped[shape.skip] += 1
             continue
-        d = it.get("I021/131")
-        if d is not None:
-            lat, lon = d["Lat"], d["Lon"]
-        else:
-            d = it.get("I021/130")
-            if d is None:
-                skipped["CAT021 record without a position (I021/130/131)"] += 1
-                continue
-            lat, lon = d["Lat"] << 7, d["Lon"] << 7
-        d = it.get("I021/071")
-        if d is not None:
-            tod, tsrc = d["time_applicability_position"], 0
-        else:
-            d = it.get("I021/073")
-            if d is not None:
-                tod, tsrc = d["time_reception_position"], 1
-            else:
-                d = it.get("I021/077")
-                if d is None:
-                    skipped["CAT021 record without a time (I021/071/073/077)"] += 1
-                    continue
-                tod, tsrc = d["time_report_transmission"], 2
-        d = it.get("I021/010")
-        raw.src.append(none if d is None else (d["SAC"] << 8) | d["SIC"])
-        raw.addr.append(d080["TAddr"])
-        raw.tod.append(tod)
-        raw.tsrc.append(tsrc)
-        raw.lat.append(lat)
-        raw.lon.append(lon)
-        d = it.get("I021/140")
-        raw.hgt.append(none if d is None else d["geometric_height"])
-        d = it.get("I021/145")
-        raw.fl.append(none if d is None else d["FL"])
-        d = it.get("I021/090")
-        raw.nuc.append(none if d is None else d.get("NUCp_or_NIC", none))
-        raw.nacp.append(none if d is None else d.get("NACp", none))
-        d = it.get("I021/210")
-        raw.vn.append(none if d is None else d["VN"])
+        shape.buf += block[a:b]
+        shape.seq.append(kept)
+        kept += 1
         raw.ref.append(ref)
     return True
+
+
+def _fields(spec, item_id: str, extent: int | None = None) -> dict:
+    item = spec.items[item_id]
+    return {f.name: f for f in (item.fields if extent is None else item.parts[extent].fields)}
+
+
+def _extent(spec, item_id: str, offset: int, length: int, extent: int) -> tuple[int, int] | None:
+    """(offset, length) of extent ``extent`` of an extended item, None when absent."""
+    parts = spec.items[item_id].parts
+    start = offset + sum(p.length for p in parts[:extent])
+    end = start + parts[extent].length
+    return (start, parts[extent].length) if end <= offset + length else None
+
+
+def raw_columns(raw: RawAdsb, spec) -> dict[str, np.ndarray]:
+    """The raw item values of the records kept, in record order (missing
+    optional values are :data:`_NONE`): ``src`` (I021/010 SAC << 8 | SIC),
+    ``addr`` (I021/080), ``tod`` (071, 073 or 077, 1/128 s), ``tsrc`` (0: 071,
+    1: 073, 2: 077), ``lat``/``lon`` (180/2^30 deg; I021/130 scaled up by 2^7),
+    ``hgt`` (I021/140, 6.25 ft), ``fl`` (I021/145, 1/4 FL), ``nuc``/``nacp``
+    (I021/090 NUCp_or_NIC and NACp), ``vn`` (I021/210 VN)."""
+    n = len(raw.ref)
+    out = {k: np.full(n, _NONE, dtype=np.int64) for k in
+           ("src", "addr", "tod", "tsrc", "lat", "lon", "hgt", "fl", "nuc", "nacp", "vn")}
+    for layout in raw.layouts.values():
+        for shape in layout.shapes.values():
+            if not shape.seq:
+                continue
+            rows, seq, at = shape.rows(), np.frombuffer(shape.seq, dtype=np.int64), shape.offsets
+
+            def value(item_id, name):
+                return field_values(rows, *at[item_id], _fields(spec, item_id)[name])
+
+            if "I021/010" in at:
+                out["src"][seq] = (value("I021/010", "SAC") << 8) | value("I021/010", "SIC")
+            out["addr"][seq] = value("I021/080", "TAddr")
+            for k, (iid, name) in enumerate((("I021/071", "time_applicability_position"),
+                                             ("I021/073", "time_reception_position"),
+                                             ("I021/077", "time_report_transmission"))):
+                if iid in at:
+                    out["tod"][seq], out["tsrc"][seq] = value(iid, name), k
+                    break
+            up = 0 if "I021/131" in at else 7
+            pos_id = "I021/131" if up == 0 else "I021/130"
+            out["lat"][seq] = value(pos_id, "Lat") << up
+            out["lon"][seq] = value(pos_id, "Lon") << up
+            for key, iid, name in (("hgt", "I021/140", "geometric_height"), ("fl", "I021/145", "FL"),
+                                   ("vn", "I021/210", "VN")):
+                if iid in at:
+                    out[key][seq] = value(iid, name)
+            if "I021/090" in at:
+                for key, k, name in (("nuc", 0, "NUCp_or_NIC"), ("nacp", 1, "NACp")):
+                    where = _extent(spec, "I021/090", *at["I021/090"], k)
+                    if where is not None:
+                        out[key][seq] = field_values(rows, *where, _fields(spec, "I021/090", k)[name])
+    return out
 
 
 def _small(values: np.ndarray, valid: np.ndarray) -> pa.Array:
@@ -160,7 +181,8 @@ def build_table(raw: RawAdsb, framing: str, date, skipped, stats: dict, first_st
 
     A record whose time of day is 24 h or more is dropped and counted.
     """
-    tod = _np(raw.tod, np.int32).astype(np.int64)
+    col = raw_columns(raw, cat021_spec())
+    tod = col["tod"]
     keep = tod < 86400 * 128
     if not keep.all():
         skipped["CAT021 time of day out of range"] += int(np.count_nonzero(~keep))
@@ -171,22 +193,22 @@ def build_table(raw: RawAdsb, framing: str, date, skipped, stats: dict, first_st
     stats.update({f"CAT021 {k}": v for k, v in notes.items()})
     time_us = days * _DAY_US + (tod * 15625 + 1) // 2
 
-    addr = _np(raw.addr, np.int32)[sel]
+    addr = col["addr"][sel]
     aircraft = _fixed_width_strings(_digits(addr, 4, 6), np.ones(len(sel), dtype=bool))
     scale = 180.0 / 2**30
-    lat = _np(raw.lat, np.int64)[sel] * scale
-    lon = _np(raw.lon, np.int64)[sel] * scale
+    lat = col["lat"][sel] * scale
+    lon = col["lon"][sel] * scale
 
-    hgt = _np(raw.hgt, np.int32)[sel]
+    hgt = col["hgt"][sel]
     has_h = (hgt != _NONE) & (hgt != _GREATER_THAN_140)
-    fl = _np(raw.fl, np.int32)[sel]
+    fl = col["fl"][sel]
     has_fl = fl != _NONE
-    nuc = _np(raw.nuc, np.int32)[sel]
-    nacp = _np(raw.nacp, np.int32)[sel]
-    vn = _np(raw.vn, np.int32)[sel]
+    nuc = col["nuc"][sel]
+    nacp = col["nacp"][sel]
+    vn = col["vn"][sel]
     has_nuc, has_nacp = nuc != _NONE, nacp != _NONE
     is_nic = np.where(vn != _NONE, vn >= 1, has_nacp)
-    src = _np(raw.src, np.int32)[sel]
+    src = col["src"][sel]
     has_src = src != _NONE
     columns = [
         aircraft,
@@ -200,6 +222,6 @@ def build_table(raw: RawAdsb, framing: str, date, skipped, stats: dict, first_st
         _small(nuc, has_nuc & ~is_nic),
         _small(src >> 8, has_src),
         _small(src & 0xFF, has_src),
-        _TIME_SOURCES.take(pa.array(_np(raw.tsrc, np.int8)[sel].astype(np.int32))),
+        _TIME_SOURCES.take(pa.array(col["tsrc"][sel].astype(np.int32))),
     ]
     return pa.Table.from_arrays(columns, schema=ADSB_SCHEMA)
