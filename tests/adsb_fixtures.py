@@ -114,3 +114,70 @@ def simulate_reports(n: int, seed: int = 0, start_s: float = 1.768464e9, n_aircr
         "nacp": rng.integers(5, 12, n).astype(np.int16),
         "nic": rng.integers(5, 12, n).astype(np.int16),
     })
+
+
+def mixed_cat021_records(n: int, seed: int = 0, edition: str = DEFAULT_EDITION) -> tuple[list, list[dict]]:
+    """n libasterix CAT021 records of varied layouts, and the raw values each carries.
+
+    Per record, at random: I021/010 (or not), I021/040 with one to three
+    extents, I021/080 (missing in a few), I021/131 or 130 (or neither),
+    any subset of 071, 073, 077, optional 140 (sometimes its "greater than"
+    code 0x7FFF), 145, 090 with one or two extents, 210 with VN 0 to 2, and
+    items we do not read: 161, 015, 220 (compound), 250 (repetitive), 295
+    (compound).  Returns (libasterix records, per record a dict of the raw
+    values put in: "addr", "sac", "sic", "lat", "lon" (in the item's LSBs),
+    "pos" ("131"/"130"), "071"/"073"/"077", "hgt", "fl", "nuc", "nacp", "vn";
+    keys absent when the item is).
+    """
+    spec = cat021(edition)
+    rng = np.random.default_rng(seed)
+    records, values = [], []
+    for k in range(n):
+        items, v = {}, {}
+        if rng.random() < 0.9:
+            v["sac"], v["sic"] = int(rng.integers(0, 256)), int(rng.integers(0, 256))
+            items["010"] = (("SAC", v["sac"]), ("SIC", v["sic"]))
+        items["040"] = tuple(int(x) for x in rng.integers(0, 128, int(rng.integers(1, 4))))
+        if rng.random() < 0.95:
+            v["addr"] = int(rng.integers(0, 1 << 24))
+            items["080"] = v["addr"]
+        u = rng.random()
+        if u < 0.95:
+            v["pos"] = "131" if u < 0.6 else "130"
+            bits = 30 if v["pos"] == "131" else 22    # |latitude| <= 90 deg
+            v["lat"], v["lon"] = (int(x) for x in rng.integers(-(1 << (bits - 1)), 1 << (bits - 1), 2))
+            v["lon"] *= 2
+            items[v["pos"]] = (("LAT", v["lat"]), ("LON", v["lon"]))
+        for t in ("071", "073", "077"):
+            if rng.random() < 0.45:
+                v[t] = 10 * 3600 * 128 + 64 * k + int(rng.integers(0, 64))   # from 10:00, 2 reports/s
+                items[t] = v[t]
+        if rng.random() < 0.8:
+            v["hgt"] = 0x7FFF if rng.random() < 0.05 else int(rng.integers(-200, 8000))
+            items["140"] = v["hgt"]
+        if rng.random() < 0.8:
+            v["fl"] = int(rng.integers(-48, 1700))
+            items["145"] = v["fl"]
+        if rng.random() < 0.85:
+            v["nuc"] = int(rng.integers(0, 16))
+            first = ((("NUCRNACV", 1), ("NUCPNIC", v["nuc"]), None),)
+            if rng.random() < 0.6:
+                v["nacp"] = int(rng.integers(0, 16))
+                first += ((("NICBARO", 1), ("SIL", 2), ("NACP", v["nacp"]), None),)
+            items["090"] = first
+        if rng.random() < 0.7:
+            v["vn"] = int(rng.integers(0, 3))
+            items["210"] = (0, ("VNS", 0), ("VN", v["vn"]), ("LTT", 2))
+        if rng.random() < 0.3:
+            items["161"] = int(rng.integers(0, 4096))
+        if rng.random() < 0.3:
+            items["015"] = int(rng.integers(0, 256))
+        if rng.random() < 0.3:
+            items["220"] = {"WS": int(rng.integers(0, 300)), "TMP": int(rng.integers(-200, 200))}
+        if rng.random() < 0.2:
+            items["250"] = [int(x) for x in rng.integers(0, 1 << 62, int(rng.integers(1, 4)))]
+        if rng.random() < 0.3:
+            items["295"] = {"AOS": 3, "GH": 4, "SCC": 9}
+        records.append(spec.cv_record.create(items))
+        values.append(v)
+    return records, values
