@@ -12,8 +12,14 @@ airborne, in the ``adsb_reports`` columns:
   radius (per-axis sigma = EPU / 2.448), i.e. as bad as the category allows;
 * ``geometric_altitude_m``: the true ellipsoidal height plus Gaussian noise
   of :data:`VERTICAL_SIGMA_M` (a GNSS vertical error of that size);
-* ``pressure_altitude_ft``: the same quantity the scenario's plots carry as
-  ``altitude_m`` (the true height quantised to 25 ft), in feet;
+* ``pressure_altitude_ft``: what the aircraft's altimeter reports at its true
+  position through the scenario's atmosphere (``scenario.height_model``, the
+  :class:`pipeline.estimate.heights.HeightModel` the plots' Mode C comes
+  from), quantised to the 25 ft (1/4 FL) of I021/145.  On a non-standard day
+  it differs from the true height in feet (on the realistic world's warm,
+  high-pressure day by -320 ft at sea level, -1,300 ft at 9 km).  In a
+  scenario without ``pressure_altitude`` the plots' altimeters report the
+  true height, and so does ADS-B (in feet, quantised to 25 ft);
 * ``nacp`` per flight (drawn from :data:`NACP_SHARES`), ``nic`` = 8,
   ``nucp`` NULL (DO-260B transponders).
 
@@ -33,12 +39,13 @@ import pyarrow.parquet as pq
 from pipeline import geodesy
 from pipeline.sim.config import FT_M, _rng
 
-__all__ = ["ADSB_FILE_SCHEMA", "EPU_M", "NACP_SHARES", "adsb_reports", "write_adsb"]
+__all__ = ["ADSB_FILE_SCHEMA", "EPU_M", "NACP_SHARES", "PRESSURE_QUANTUM_FT", "adsb_reports", "write_adsb"]
 
 STREAM_ADSB = 7                     # random stream key (the scenario uses 0, 1, 2)
 EPU_M = {11: 3.0, 10: 10.0, 9: 30.0, 8: 92.6, 7: 185.2}     # 95 % horizontal bound per NACp
 NACP_SHARES = {11: 0.2, 10: 0.4, 9: 0.25, 8: 0.1, 7: 0.05}  # share of equipped flights
 VERTICAL_SIGMA_M = 10.0
+PRESSURE_QUANTUM_FT = 25.0          # I021/145 flight level LSB, 1/4 FL
 _R95 = np.sqrt(-2.0 * np.log(0.05))  # 95 % radius of a 2-D Gaussian in per-axis sigmas (2.448)
 
 ADSB_FILE_SCHEMA = pa.schema([
@@ -60,7 +67,7 @@ def _equipage(scenario, fraction: float):
     return equipped, nacp, phase
 
 
-def _chunk_reports(scenario, chunk, i: int, equipped, nacp, phase, start_us: int, q_m: float) -> dict:
+def _chunk_reports(scenario, chunk, i: int, equipped, nacp, phase, start_us: int) -> dict:
     """The ADS-B reports of one traffic chunk: pieces k..k+1 of equipped, airborne flights."""
     valid = chunk.valid_interval() & equipped[chunk.cols][None, :]
     kk, jj = np.nonzero(valid)
@@ -78,7 +85,13 @@ def _chunk_reports(scenario, chunk, i: int, equipped, nacp, phase, start_us: int
     up = rng.standard_normal(len(t_s)) * VERTICAL_SIGMA_M
     x, y, z = geodesy.enu_to_ecef(east, north, up, lat, lon, h)
     lat_m, lon_m, h_m = geodesy.ecef_to_geodetic(x, y, z)
-    pressure_ft = (np.round(h / q_m) * q_m if q_m > 0 else h) / FT_M
+    # the altimeter senses the true position, not the GNSS solution; t_s is s since the
+    # scenario start, the height model's time frame (ref_time_s = 0)
+    if scenario.config.pressure_altitude:
+        pressure_ft = scenario.height_model.pressure_altitude_ft(h, lat, lon, t_s)
+    else:
+        pressure_ft = np.asarray(h) / FT_M
+    pressure_ft = np.round(pressure_ft / PRESSURE_QUANTUM_FT) * PRESSURE_QUANTUM_FT
     return dict(flight=flight, time_us=start_us + np.rint(t_s * 1e6).astype(np.int64),
                 lat=np.asarray(lat_m), lon=np.asarray(lon_m), h=np.asarray(h_m), p=pressure_ft,
                 nacp=nacp[flight], true_lat=np.asarray(lat), true_lon=np.asarray(lon), true_h=np.asarray(h))
@@ -91,7 +104,7 @@ def adsb_reports(scenario, fraction: float) -> pa.Table:
     cfg = scenario.config
     equipped, nacp, phase = _equipage(scenario, fraction)
     start_us = int(round(cfg.start_time.timestamp() * 1e6))
-    parts = [_chunk_reports(scenario, chunk, i, equipped, nacp, phase, start_us, cfg.altitude_quantum_m)
+    parts = [_chunk_reports(scenario, chunk, i, equipped, nacp, phase, start_us)
              for i, chunk in enumerate(scenario.traffic.chunks(cfg.chunk_s))]
     c = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     order = np.lexsort((c["flight"], c["time_us"]))
