@@ -91,8 +91,9 @@ def results(db: str | Path = DEFAULT_DB, run_id: int | None = None) -> dict[str,
     """The result tables of a run (default: the latest successful one) as pyarrow Tables.
 
     Keys: radar_bias, radar_noise, radar_time_offset, pair_time_offset,
-    fragment, fragment_radar, alignment_pair, run_iterations, alerts; the same
-    rows ``radalign export`` writes.  ``.to_pandas()`` gives a DataFrame.
+    fragment, fragment_radar, alignment_pair, run_iterations, height_model,
+    aircraft_range_offset, adsb_residual, alerts; the same rows ``radalign
+    export`` writes.  ``.to_pandas()`` gives a DataFrame.
     """
     from pipeline.jobs import export as export_mod
     return export_mod.read_run(db, run_id)[1]

@@ -274,7 +274,8 @@ def export(out: Path = typer.Option(..., "--out", help="Folder for the Parquet/C
            cat063_sac: Optional[int] = typer.Option(None, "--cat063-sac", help="I063/010 SAC (default: the run's setting)."),
            cat063_sic: Optional[int] = typer.Option(None, "--cat063-sic", help="I063/010 SIC (default: the run's setting)."),
            db: str = DbOption):
-    """Write the latest run's result tables as Parquet (and the biases as CSV), named run<ID>_<table>;
+    """Write the latest run's result tables as Parquet (and the biases, height model and ADS-B residuals
+    as CSV), named run<ID>_<table>;
     or its biases as CAT063, run<ID>_cat063.ast."""
     from pipeline import api
     for path in api.export(db, out, run_id, format=format, on_warning=lambda t: _echo_err(f"Warning: {t}"),

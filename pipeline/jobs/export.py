@@ -1,5 +1,7 @@
-"""Export a run's result tables as files: Parquet for every table, CSV for the biases;
-or, with ``format="cat063"``, the biases as ASTERIX CAT063 (:mod:`pipeline.jobs.cat063`)."""
+"""Export a run's result tables as files: Parquet for every table (:data:`RESULT_TABLES`),
+CSV as well for the per-radar and per-parameter summaries (:data:`CSV_TABLES`: biases, the
+height model, the residuals against ADS-B); or, with ``format="cat063"``, the biases as
+ASTERIX CAT063 (:mod:`pipeline.jobs.cat063`)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,8 +14,13 @@ from pipeline.errors import InputError
 from pipeline.store.db import connect
 
 FORMATS = ("parquet", "cat063")
+# Every table a run writes (pipeline.results.RESULT_TABLES, listed again here so that `export`
+# does not import the estimation at start-up; a test keeps the two lists equal) and its alerts.
+# adsb_residual has rows for --reference adsb runs only; the others' file is empty, with the columns.
 RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset", "fragment",
-                 "fragment_radar", "alignment_pair", "run_iterations", "alerts")
+                 "fragment_radar", "alignment_pair", "run_iterations", "height_model",
+                 "aircraft_range_offset", "adsb_residual", "alerts")
+CSV_TABLES = ("radar_bias", "height_model", "adsb_residual")
 
 
 def resolve_run(con, run_id: int | None) -> int:
@@ -71,8 +78,9 @@ def export_cat063(db_path, path: Path, run_id: int | None = None, *, on_warning=
 
 def export_run(db_path, outdir: Path, run_id: int | None = None, *, format: str = "parquet",
                on_warning=None, cat063_sac: int | None = None, cat063_sic: int | None = None) -> list[Path]:
-    """Write ``run<ID>_<table>.parquet`` for every result table and ``run<ID>_radar_bias.csv``;
-    with ``format="cat063"``, ``run<ID>_cat063.ast`` (see :func:`export_cat063`)."""
+    """Write ``run<ID>_<table>.parquet`` for every result table and ``run<ID>_<table>.csv`` for
+    those of :data:`CSV_TABLES`; with ``format="cat063"``, ``run<ID>_cat063.ast`` (see
+    :func:`export_cat063`).  Returns the paths written."""
     if format not in FORMATS:
         raise InputError(f"--format {format!r}: expected one of {', '.join(FORMATS)}")
     outdir = Path(outdir)
@@ -93,8 +101,10 @@ def export_run(db_path, outdir: Path, run_id: int | None = None, *, format: str 
         pq.write_table(data, tmp)
         tmp.replace(path)
         written.append(path)
-        if table == "radar_bias":
-            csv_path = outdir / f"run{run_id}_radar_bias.csv"
-            pacsv.write_csv(data, csv_path)
+        if table in CSV_TABLES:
+            csv_path = outdir / f"run{run_id}_{table}.csv"
+            tmp = csv_path.with_suffix(".csv.tmp")
+            pacsv.write_csv(data, tmp)
+            tmp.replace(csv_path)
             written.append(csv_path)
     return written
