@@ -181,3 +181,15 @@ def mixed_cat021_records(n: int, seed: int = 0, edition: str = DEFAULT_EDITION) 
         records.append(spec.cv_record.create(items))
         values.append(v)
     return records, values
+
+
+def simulated_adsb_store(folder: Path, sim: dict, fraction: float = 0.75, name: str = "s.duckdb") -> Path:
+    """Simulate ``sim`` (ScenarioConfig keywords) with ADS-B for ``fraction`` of the aircraft
+    into ``folder``/sim and ingest its plots and ADS-B reports into a new store; its path."""
+    from pipeline import sim as simulate
+    from pipeline.store import adsb as adsb_store, ingest
+    simulate.simulate(folder / "sim", adsb_fraction=fraction, **sim)
+    db = folder / name
+    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
+    adsb_store.ingest_adsb(db, [str(folder / "sim" / "adsb.parquet")])
+    return db

@@ -5,13 +5,11 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
+from adsb_fixtures import simulated_adsb_store
 from pipeline import results
 from pipeline import run as run_mod
-from pipeline import sim as simulate
 from pipeline.jobs import export as export_mod
 from pipeline.settings import RunSettings
-from pipeline.store import adsb as adsb_store
-from pipeline.store import ingest
 from pipeline.store.db import connect
 
 SIM = dict(seed=6, n_radars=4, hours=0.1, n_aircraft_concurrent=40, realistic=True)
@@ -20,11 +18,7 @@ SIM = dict(seed=6, n_radars=4, hours=0.1, n_aircraft_concurrent=40, realistic=Tr
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     """A store with run 1 --reference network and run 2 --reference adsb."""
-    folder = tmp_path_factory.mktemp("export")
-    simulate.simulate(folder / "sim", adsb_fraction=0.75, **SIM)
-    db = folder / "s.duckdb"
-    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
-    adsb_store.ingest_adsb(db, [str(folder / "sim" / "adsb.parquet")])
+    db = simulated_adsb_store(tmp_path_factory.mktemp("export"), SIM)
     assert run_mod.run(db, RunSettings()).status == "success"
     assert run_mod.run(db, RunSettings(reference="adsb")).status == "success"
     return db
