@@ -116,10 +116,13 @@ def simulate_reports(n: int, seed: int = 0, start_s: float = 1.768464e9, n_aircr
     })
 
 
-def mixed_cat021_records(n: int, seed: int = 0, edition: str = DEFAULT_EDITION) -> tuple[list, list[dict]]:
+def mixed_cat021_records(n: int, seed: int = 0, edition: str = DEFAULT_EDITION,
+                         share_without_010: float = 0.1) -> tuple[list, list[dict]]:
     """n libasterix CAT021 records of varied layouts, and the raw values each carries.
 
-    Per record, at random: I021/010 (or not), I021/040 with one to three
+    Per record, at random: I021/010 (missing in ``share_without_010`` of them; a
+    raw recording's blocks are found by their first record's I021/010, so
+    benchmarks that frame many blocks back to back want 0), I021/040 with one to three
     extents, I021/080 (missing in a few), I021/131 or 130 (or neither),
     any subset of 071, 073, 077, optional 140 (sometimes its "greater than"
     code 0x7FFF), 145, 090 with one or two extents, 210 with VN 0 to 2, and
@@ -134,7 +137,7 @@ def mixed_cat021_records(n: int, seed: int = 0, edition: str = DEFAULT_EDITION) 
     records, values = [], []
     for k in range(n):
         items, v = {}, {}
-        if rng.random() < 0.9:
+        if rng.random() >= share_without_010:
             v["sac"], v["sic"] = int(rng.integers(0, 256)), int(rng.integers(0, 256))
             items["010"] = (("SAC", v["sac"]), ("SIC", v["sic"]))
         items["040"] = tuple(int(x) for x in rng.integers(0, 128, int(rng.integers(1, 4))))

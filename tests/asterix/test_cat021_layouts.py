@@ -22,20 +22,24 @@ DAY_US = (DAY - dt.date(1970, 1, 1)).days * 86_400_000_000
 _TIMES = ("071", "073", "077")
 
 
-def _blocks(records, edition, rng):
-    """Data blocks of 1 to 12 records; the fourth cut short by 3 octets (its
-    length octets fixed), so that its last record runs past its end."""
+def _blocks(records, values, edition, rng):
+    """Data blocks of 1 to 12 records or more; the fourth cut short by 3 octets
+    (its length octets fixed), so that its last record runs past its end.
+    Each block after the first starts with a record carrying I021/010 (as
+    ground stations send them): the framing knows a block by it."""
     spec = cat021(edition)
     blocks, kept, i = [], [], 0
     while i < len(records):
-        k = int(rng.integers(1, 13))
-        data = spec.create(records[i:i + k]).unparse().to_bytes()
+        j = min(i + int(rng.integers(1, 13)), len(records))
+        while j < len(records) and "sac" not in values[j]:
+            j += 1
+        data = spec.create(records[i:j]).unparse().to_bytes()
         if len(blocks) == 3:
             data = data[:1] + (len(data) - 3).to_bytes(2, "big") + data[3:-3]
         else:
-            kept.extend(range(i, min(i + k, len(records))))
+            kept.extend(range(i, j))
         blocks.append(data)
-        i += k
+        i = j
     return blocks, kept
 
 
@@ -69,7 +73,7 @@ def _expected(v: dict) -> dict | str:
 def test_mixed_layouts_equal_the_encoded_values(tmp_path, edition):
     rng = np.random.default_rng(11)
     records, values = mixed_cat021_records(160, seed=7, edition=edition)
-    blocks, in_good_blocks = _blocks(records, edition, rng)
+    blocks, in_good_blocks = _blocks(records, values, edition, rng)
     path = tmp_path / "mixed.ast"
     path.write_bytes(b"".join(blocks))
     res = read_asterix(path, SITES, DAY)
@@ -101,8 +105,8 @@ def test_mixed_layouts_equal_pyasteryx_per_record():
     """Every kept record's values equal those of pyasteryx's Decoder (bundled 2.6
     specification, its own scaling) on the same bytes, record by record."""
     rng = np.random.default_rng(12)
-    records, _ = mixed_cat021_records(120, seed=8)
-    blocks, _ = _blocks(records, "Cat_021_2_6", rng)
+    records, values = mixed_cat021_records(120, seed=8)
+    blocks, _ = _blocks(records, values, "Cat_021_2_6", rng)
     good = blocks[:3] + blocks[4:]
     raw, skipped = RawAdsb(), Counter()
     for b in good:
