@@ -74,11 +74,16 @@ _TIME_SOURCES = pa.array(["071", "073", "077"], pa.string())
 
 @dataclass
 class RawAdsb:
-    """The CAT021 records kept, grouped by layout (:mod:`pipeline.asterix.cat021_layout`),
-    until :func:`build_table` reads their fields."""
+    """The CAT021 records kept: their octets back to back, each with its start
+    and its shape (:mod:`pipeline.asterix.cat021_layout`), until
+    :func:`raw_columns` reads their fields."""
 
     layouts: dict = field(default_factory=dict)             # FSPEC octets -> Layout
-    ref: array = field(default_factory=lambda: array("d"))  # per record kept, its chunk's time stamp, as RawRecords.ref
+    shapes: list = field(default_factory=list)              # every Shape, by index
+    octets: bytearray = field(default_factory=bytearray)
+    start: array = field(default_factory=lambda: array("q"))  # per record kept, its first octet in octets
+    shape: array = field(default_factory=lambda: array("i"))  # ... its shape's index
+    ref: array = field(default_factory=lambda: array("d"))  # ... its chunk's time stamp, as RawRecords.ref
     records: int = 0                                        # CAT021 records seen (kept or not)
 
 
@@ -99,33 +104,36 @@ def decode_block(spec, payload, s: int, e: int, ref: float, raw: RawAdsb, skippe
     Returns False, adding nothing, when the block does not decode.
     """
     block = bytes(payload[s:e])
-    records = walk_block(spec, block, raw.layouts, _skip_reason)
+    records = walk_block(spec, block, raw.layouts, raw.shapes, _skip_reason)
     if records is None:
         return False
     raw.records += len(records)
-    kept = len(raw.ref)
+    octets, start, shape_of, refs = raw.octets, raw.start, raw.shape, raw.ref
     for shape, a, b in records:
         if shape.skip is not None:
             skipped[shape.skip] += 1
             continue
-        shape.buf += block[a:b]
-        shape.seq.append(kept)
-        kept += 1
-        raw.ref.append(ref)
+        start.append(len(octets))
+        octets += block[a:b]
+        shape_of.append(shape.index)
+        refs.append(ref)
     return True
 
 
-def _fields(spec, item_id: str, extent: int | None = None) -> dict:
+def _field(spec, item_id: str, name: str, extent: int | None = None):
     item = spec.items[item_id]
-    return {f.name: f for f in (item.fields if extent is None else item.parts[extent].fields)}
+    return next(f for f in (item.fields if extent is None else item.parts[extent].fields) if f.name == name)
 
 
-def _extent(spec, item_id: str, offset: int, length: int, extent: int) -> tuple[int, int] | None:
-    """(offset, length) of extent ``extent`` of an extended item, None when absent."""
+def _extent_offset(spec, item_id: str, offset: int, length: int, extent: int) -> int:
+    """Offset of extent ``extent`` of an extended item at (offset, length), -1 when absent."""
     parts = spec.items[item_id].parts
     start = offset + sum(p.length for p in parts[:extent])
-    end = start + parts[extent].length
-    return (start, parts[extent].length) if end <= offset + length else None
+    return start if start + parts[extent].length <= offset + length else -1
+
+
+_TIME_ITEMS = (("I021/071", "time_applicability_position"), ("I021/073", "time_reception_position"),
+               ("I021/077", "time_report_transmission"))
 
 
 def raw_columns(raw: RawAdsb, spec) -> dict[str, np.ndarray]:
@@ -138,37 +146,52 @@ def raw_columns(raw: RawAdsb, spec) -> dict[str, np.ndarray]:
     n = len(raw.ref)
     out = {k: np.full(n, _NONE, dtype=np.int64) for k in
            ("src", "addr", "tod", "tsrc", "lat", "lon", "hgt", "fl", "nuc", "nacp", "vn")}
-    for layout in raw.layouts.values():
-        for shape in layout.shapes.values():
-            if not shape.seq:
-                continue
-            rows, seq, at = shape.rows(), np.frombuffer(shape.seq, dtype=np.int64), shape.offsets
+    if not n:
+        return out
+    octets = np.frombuffer(raw.octets, dtype=np.uint8)
+    start = np.frombuffer(raw.start, dtype=np.int64)
+    shape_of = np.frombuffer(raw.shape, dtype=np.int32)
 
-            def value(item_id, name):
-                return field_values(rows, *at[item_id], _fields(spec, item_id)[name])
+    def where(offset_in) -> tuple[np.ndarray, np.ndarray]:
+        """(records, their octet positions) where ``offset_in(shape)`` (-1: absent) is found."""
+        table = np.array([offset_in(sh) for sh in raw.shapes], dtype=np.int64)[shape_of]
+        rows = np.nonzero(table >= 0)[0]
+        return rows, start[rows] + table[rows]
 
-            if "I021/010" in at:
-                out["src"][seq] = (value("I021/010", "SAC") << 8) | value("I021/010", "SIC")
-            out["addr"][seq] = value("I021/080", "TAddr")
-            for k, (iid, name) in enumerate((("I021/071", "time_applicability_position"),
-                                             ("I021/073", "time_reception_position"),
-                                             ("I021/077", "time_report_transmission"))):
-                if iid in at:
-                    out["tod"][seq], out["tsrc"][seq] = value(iid, name), k
-                    break
-            up = 0 if "I021/131" in at else 7
-            pos_id = "I021/131" if up == 0 else "I021/130"
-            out["lat"][seq] = value(pos_id, "Lat") << up
-            out["lon"][seq] = value(pos_id, "Lon") << up
-            for key, iid, name in (("hgt", "I021/140", "geometric_height"), ("fl", "I021/145", "FL"),
-                                   ("vn", "I021/210", "VN")):
-                if iid in at:
-                    out[key][seq] = value(iid, name)
-            if "I021/090" in at:
-                for key, k, name in (("nuc", 0, "NUCp_or_NIC"), ("nacp", 1, "NACp")):
-                    where = _extent(spec, "I021/090", *at["I021/090"], k)
-                    if where is not None:
-                        out[key][seq] = field_values(rows, *where, _fields(spec, "I021/090", k)[name])
+    def item_at(item_id, also=lambda sh: True):
+        return where(lambda sh: sh.offsets[item_id][0] if item_id in sh.offsets and also(sh) else -1)
+
+    def read(rows_pos, item_id, name, extent=None):
+        rows, pos = rows_pos
+        item = spec.items[item_id]
+        length = item.length if extent is None else item.parts[extent].length
+        return rows, field_values(octets, pos, length, _field(spec, item_id, name, extent))
+
+    def put(key, rows_values, shift: int = 0) -> np.ndarray:
+        rows, values = rows_values
+        out[key][rows] = values << shift
+        return rows
+
+    at = item_at("I021/010")
+    put("src", read(at, "I021/010", "SAC"), 8)
+    out["src"][at[0]] |= read(at, "I021/010", "SIC")[1]
+    put("addr", read(item_at("I021/080"), "I021/080", "TAddr"))
+    for k, (item_id, name) in enumerate(_TIME_ITEMS):      # the first of 071, 073, 077
+        earlier = [i for i, _ in _TIME_ITEMS[:k]]
+        rows = put("tod", read(item_at(item_id, lambda sh: not any(i in sh.offsets for i in earlier)),
+                               item_id, name))
+        out["tsrc"][rows] = k
+    for item_id, up in (("I021/131", 0), ("I021/130", 7)):  # 131, else 130 in 131's LSBs
+        at = item_at(item_id, lambda sh: up == 0 or "I021/131" not in sh.offsets)
+        put("lat", read(at, item_id, "Lat"), up)
+        put("lon", read(at, item_id, "Lon"), up)
+    for key, item_id, name in (("hgt", "I021/140", "geometric_height"), ("fl", "I021/145", "FL"),
+                               ("vn", "I021/210", "VN")):
+        put(key, read(item_at(item_id), item_id, name))
+    for key, k, name in (("nuc", 0, "NUCp_or_NIC"), ("nacp", 1, "NACp")):
+        at = where(lambda sh: _extent_offset(spec, "I021/090", *sh.offsets["I021/090"], k)
+                   if "I021/090" in sh.offsets else -1)
+        put(key, read(at, "I021/090", name, k))
     return out
 
 

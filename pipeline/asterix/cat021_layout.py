@@ -10,14 +10,18 @@ read.  ADS-B ground stations send few distinct record layouts, so instead:
   the items present, in order, with the fixed lengths the specification
   gives;
 * per record, only the variable-length items (extended, compound,
-  repetitive, explicit) are walked, by pyasteryx's ``decode_item`` on their
-  specification, for their lengths; with those lengths every item's offset
-  in the record is known (a :class:`Shape`);
-* the record's octets are appended to its shape's buffer (records of a
-  shape have one length), so that at the end each shape's records are an
-  (n, length) uint8 array, and each field read is a column of it: byte
-  range, bit positions and signedness from the pyasteryx field
-  specification (:func:`field_values`).
+  repetitive, explicit) are walked, for their lengths only
+  (:func:`item_end`: FX bits, REP and length octets, with the lengths their
+  pyasteryx specification gives; decoding them into dicts with pyasteryx's
+  ``decode_item`` cost three times as much on records rich in compound
+  items); with those lengths every item's offset in the record is known (a
+  :class:`Shape`);
+* the record's octets are appended to one buffer, with its start and its
+  shape's index; at the end, an item's offset in each record is its shape's
+  (a table look-up), and each field read is gathered from the buffer for
+  all records at once: byte range, bit positions and signedness from the
+  pyasteryx field specification (:func:`field_values`).  However many
+  layouts a recording has, the work per record stays a few appends.
 
 A block any record of which does not decode (FSPEC or an item past the
 block's end, an FRN outside the UAP, a bad explicit length: pyasteryx's
@@ -26,34 +30,32 @@ DecodeError) adds nothing, as with ``parse_record``.
 
 from __future__ import annotations
 
-from array import array
-
 import numpy as np
+# pyasteryx at import: this module is loaded only to decode CAT021 (pipeline.asterix.cat021)
+from pyasteryx import DecodeError
+from pyasteryx.exceptions import InvalidLengthError, TruncatedMessageError, UnsupportedItemError
+from pyasteryx.parser import parse_fspec
+from pyasteryx.spec.model import COMPOUND, EXPLICIT, EXTENDED, FIXED, REPETITIVE
 
-__all__ = ["Layout", "Shape", "field_values", "walk_block"]
+__all__ = ["Layout", "Shape", "field_values", "item_end", "walk_block"]
 
 
 class Shape:
     """Records of one layout whose variable-length items have the same lengths.
 
     ``offsets`` maps each item present to (offset in the record in octets,
-    its length in octets); ``buf`` holds the records' octets back to back,
-    ``seq`` their indices among the records kept (the output row order).
-    ``skip``, when not None, is the reason records of this shape are not kept.
+    its length in octets); ``index`` is the shape's place in the list of
+    shapes it was registered in.  ``skip``, when not None, is the reason
+    records of this shape are not kept.
     """
 
-    __slots__ = ("offsets", "length", "buf", "seq", "skip")
+    __slots__ = ("offsets", "length", "index", "skip")
 
-    def __init__(self, offsets: dict, length: int, skip: str | None):
+    def __init__(self, offsets: dict, length: int, index: int, skip: str | None):
         self.offsets = offsets
         self.length = length
+        self.index = index
         self.skip = skip
-        self.buf = bytearray()
-        self.seq = array("q")
-
-    def rows(self) -> np.ndarray:
-        """The records as an (n, length) uint8 array (a view of ``buf``)."""
-        return np.frombuffer(self.buf, dtype=np.uint8).reshape(-1, self.length)
 
 
 class Layout:
@@ -64,10 +66,11 @@ class Layout:
     to the next variable item or the record's end).
     """
 
-    __slots__ = ("items", "head", "var", "shapes", "skip_of")
+    __slots__ = ("items", "head", "var", "shapes", "registry", "skip_of")
 
-    def __init__(self, items: list, skip_of):
+    def __init__(self, items: list, registry: list, skip_of):
         self.items = items
+        self.registry = registry          # every layout's shapes, in order of appearance
         self.skip_of = skip_of
         self.shapes: dict = {}
         self.var = []
@@ -99,15 +102,64 @@ class Layout:
                 length = next(lengths) if length is None else length
                 offsets[item.item_id] = (pos, length)
                 pos += length
-            got = self.shapes[var_lengths] = Shape(offsets, pos, self.skip_of(offsets))
+            got = Shape(offsets, pos, len(self.registry), self.skip_of(offsets))
+            self.shapes[var_lengths] = got
+            self.registry.append(got)
         return got
 
 
-def _layout(spec, key: bytes, skip_of) -> Layout:
-    from pyasteryx.exceptions import UnsupportedItemError
-    from pyasteryx.parser import parse_fspec
-    from pyasteryx.spec.model import FIXED
+def item_end(item, data: bytes, pos: int, limit: int) -> int:
+    """The end of the variable-length ``item`` (a pyasteryx ``ItemSpec``) at
+    ``pos``, from its structure alone (FX bits, the compound item's primary
+    subfield, the REP or length octet; lengths from the specification):
+    skipping by length, with pyasteryx's errors where its ``decode_item``
+    raises them, and nothing decoded."""
+    fmt = item.fmt
+    if fmt == FIXED:
+        end = pos + item.length
+    elif fmt == EXTENDED:
+        parts, k = item.parts, 0
+        while True:                         # beyond the defined extents, the last one repeats
+            end = pos + parts[min(k, len(parts) - 1)].length
+            if end > limit:
+                break
+            if not data[end - 1] & 1:
+                break
+            pos, k = end, k + 1
+    elif fmt == REPETITIVE:
+        if pos >= limit:
+            raise TruncatedMessageError(f"{item.item_id}: no REP octet")
+        end = pos + 1 + data[pos] * item.length
+    elif fmt == EXPLICIT:
+        if pos >= limit:
+            raise TruncatedMessageError(f"{item.item_id}: no length octet")
+        if data[pos] < 1:
+            raise InvalidLengthError(f"{item.item_id} declares length {data[pos]}")
+        end = pos + data[pos]
+    elif fmt == COMPOUND:
+        present, end, base = [], pos, 0
+        while True:                         # the primary subfield: 7 presence bits and FX per octet
+            if end >= limit:
+                raise TruncatedMessageError(f"{item.item_id}: primary subfield past the record end")
+            octet = data[end]
+            end += 1
+            present.extend(base + k for k in range(7) if octet & (0x80 >> k))
+            if not octet & 1:
+                break
+            base += 7
+        subfields = item.subfields
+        for k in present:
+            if k >= len(subfields):
+                raise TruncatedMessageError(f"{item.item_id}: subfield {k + 1} is not defined")
+            end = item_end(subfields[k], data, end, limit)
+    else:
+        raise TruncatedMessageError(f"{item.item_id}: unknown item format {fmt!r}")
+    if end > limit:
+        raise TruncatedMessageError(f"{item.item_id} runs past the end of the record")
+    return end
 
+
+def _layout(spec, key: bytes, registry: list, skip_of) -> Layout:
     frns, _ = parse_fspec(key, 0, len(key))
     items = []
     for frn in frns:
@@ -116,19 +168,16 @@ def _layout(spec, key: bytes, skip_of) -> Layout:
             raise UnsupportedItemError(spec.category, frn)
         item = spec.items[item_id]
         items.append((item, item.length if item.fmt == FIXED else None))
-    return Layout(items, skip_of)
+    return Layout(items, registry, skip_of)
 
 
-def walk_block(spec, block: bytes, layouts: dict, skip_of) -> list | None:
+def walk_block(spec, block: bytes, layouts: dict, shapes: list, skip_of) -> list | None:
     """The records of one data block (``block``, its 3-octet header included):
     a list of (shape, start, end) octet ranges, or None when the block does
-    not decode.  ``layouts`` caches the layouts by FSPEC octets; ``skip_of``
-    maps a shape's item offsets to the reason its records are skipped (or
-    None).
+    not decode.  ``layouts`` caches the layouts by FSPEC octets, ``shapes``
+    lists their shapes (new ones are appended); ``skip_of`` maps a shape's
+    item offsets to the reason its records are skipped (or None).
     """
-    from pyasteryx import DecodeError
-    from pyasteryx.parser.items import decode_item
-
     n = len(block)
     pos = 3
     out = []
@@ -141,12 +190,12 @@ def walk_block(spec, block: bytes, layouts: dict, skip_of) -> list | None:
             key = block[pos:q]
             layout = layouts.get(key)
             if layout is None:
-                layout = layouts[key] = _layout(spec, key, skip_of)
+                layout = layouts[key] = _layout(spec, key, shapes, skip_of)
             p = q + layout.head
             if layout.var:
                 lengths = []
                 for item, tail in layout.var:
-                    _, end = decode_item(item, block, p, n)
+                    end = item_end(item, block, p, n)
                     lengths.append(end - p)
                     p = end + tail
                 lengths = tuple(lengths)
@@ -161,18 +210,18 @@ def walk_block(spec, block: bytes, layouts: dict, skip_of) -> list | None:
     return out
 
 
-def field_values(rows: np.ndarray, offset: int, length: int, field) -> np.ndarray:
-    """The raw integer values (int64) of a pyasteryx ``FieldSpec`` in a
-    ``length``-octet item (or extent) at ``offset`` of each row of ``rows``.
+def field_values(octets: np.ndarray, pos: np.ndarray, length: int, field) -> np.ndarray:
+    """The raw integer values (int64) of a pyasteryx ``FieldSpec`` in the
+    ``length``-octet items (or extents) starting at offsets ``pos`` of the
+    uint8 array ``octets``.
 
     ASTERIX numbers an item's bits from 1, the least significant bit of its
     last octet; only the octets holding the field are read.
     """
     lo, hi = (field.bit_to - 1) // 8, (field.bit_from - 1) // 8   # octets from the item's end
-    first, last = offset + length - 1 - hi, offset + length - 1 - lo
-    value = np.zeros(rows.shape[0], dtype=np.uint64)
-    for k in range(first, last + 1):
-        value = (value << np.uint64(8)) | rows[:, k]
+    value = np.zeros(len(pos), dtype=np.uint64)
+    for k in range(length - 1 - hi, length - lo):
+        value = (value << np.uint64(8)) | octets[pos + k]
     width = field.bit_from - field.bit_to + 1
     value = (value >> np.uint64(field.bit_to - 1 - 8 * lo)) & np.uint64((1 << width) - 1)
     value = value.astype(np.int64)

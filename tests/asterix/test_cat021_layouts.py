@@ -133,3 +133,30 @@ def test_mixed_layouts_equal_pyasteryx_per_record():
         if r["geometric_altitude_m"] is not None:
             assert r["geometric_altitude_m"] / 0.3048 == pytest.approx(hgt_ft, abs=1e-9)
         assert r["pressure_altitude_ft"] == (None if fl is None else pytest.approx(fl * 100.0, abs=1e-9))
+
+
+def test_record_walk_agrees_with_pyasteryx_on_every_cut():
+    """Each block cut at every length (its length octets fixed): the layout walk
+    finds the records pyasteryx's parse_record finds, and refuses the blocks it refuses."""
+    from pipeline.asterix.cat021_layout import walk_block
+    from pipeline.asterix.decode import parse_block
+    from pyasteryx.parser import parse_record
+
+    records, _ = mixed_cat021_records(24, seed=9)
+    spec, lean = cat021("Cat_021_2_6"), cat021_spec()
+    refused = 0
+    for i in range(0, 24, 6):
+        whole = spec.create(records[i:i + 6]).unparse().to_bytes()
+        for cut in range(4, len(whole) + 1):
+            data = whole[:1] + cut.to_bytes(2, "big") + whole[3:cut]
+            ours = walk_block(lean, data, {}, [], lambda offsets: None)
+            if parse_block(lean, data, 0, len(data)) is None:
+                assert ours is None, cut
+                refused += 1
+                continue
+            ends, pos = [], 3
+            while pos < len(data):
+                pos = parse_record(lean, data, pos, len(data))[1]
+                ends.append(pos)
+            assert ours is not None and [e for _, _, e in ours] == ends, cut
+    assert refused > 100
