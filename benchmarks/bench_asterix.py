@@ -11,10 +11,18 @@ libraries on the same records (and on the real sample's records when
 /work/shared/samples/asterix is present): libasterix, pyasteryx with its
 bundled specification, and pipeline.asterix.reader end to end.
 
-and CAT021 (ADS-B) records/s of read_asterix end to end on a raw file of
-libasterix-encoded records (edition 2.6: 010, 040, 080, 071, 131, 140, 145,
-090, 210: what an ADS-B ground station sends, less the velocity items),
-beside pyasteryx with its bundled 2.6 specification.
+and CAT021 (ADS-B) records/s of read_asterix end to end (records per
+CPU-second of this process as well: wall time on a shared machine counts the
+other processes' turns) on two raw files of libasterix-encoded records,
+beside pyasteryx with its bundled 2.6 specification:
+
+* "lean": edition 2.6, 010, 040, 080, 071, 131, 140, 145, 090, 210 in every
+  record (what an ADS-B ground station sends, less the velocity items): one
+  record layout;
+* "mixed": tests/adsb_fixtures.mixed_cat021_records, every optional item
+  present or not at random, 040 with 1-3 extents, items not read (220, 295
+  compound, 250 repetitive) in a fifth to a third of the records: thousands
+  of layouts, a worst case for decoding by layout.
 
     python benchmarks/bench_asterix.py [--records 200000] [--files 4] [--workers 2] [--keep DIR]
     python benchmarks/bench_asterix.py --cat021-only [--cat021-records 200000]
@@ -151,40 +159,56 @@ def compare_libraries(name: str, blocks: list[bytes], sites: pa.Table, tmp: Path
     print(f"  pipeline.asterix.reader.read_asterix      {_rate(r.stats['CAT048 records'], s)}  -> {r.table.num_rows:,} rows")
 
 
-def bench_cat021(n_records: int, tmp: Path) -> None:
-    """CAT021: libasterix encodes 20,000 distinct records (it is slow), repeated to n_records."""
-    import datetime as dt
-
-    from adsb_fixtures import encode_cat021_blocks, simulate_reports
-    from pyasteryx import Decoder
-
-    distinct = min(n_records, 20_000)
-    path = tmp / f"cat021_{distinct}.raw"
+def _cat021_file(tmp: Path, name: str, distinct: int, encode) -> bytes:
+    """The data blocks of ``distinct`` records, encoded once (libasterix is slow) and kept in tmp."""
+    path = tmp / f"cat021_{name}_{distinct}.raw"
     if not path.exists():
         t0 = time.perf_counter()
-        blocks = encode_cat021_blocks(simulate_reports(distinct, seed=5), max_records=30)
-        path.write_bytes(b"".join(b for b, _ in blocks))
-        print(f"encoded {distinct:,} CAT021 records with libasterix in {time.perf_counter() - t0:.1f} s")
-    one = path.read_bytes()
-    repeat = max(1, n_records // distinct)
-    big = tmp / f"cat021_x{repeat}.raw"
-    big.write_bytes(one * repeat)
-    print(f"\nCAT021, {distinct * repeat:,} records ({big.stat().st_size / 1e6:.1f} MB raw), one process:")
-    best = best_cpu = None
-    for _ in range(3):
-        t0, c0 = time.perf_counter(), time.process_time()
-        r = read_asterix(big, pa.table({"radar_id": ["A"], "sac": [1], "sic": [1]}), dt.date(2026, 1, 15))
-        s, c = time.perf_counter() - t0, time.process_time() - c0
-        best = s if best is None else min(best, s)
-        best_cpu = c if best_cpu is None else min(best_cpu, c)
-    print(f"  pipeline.asterix read_asterix (best of 3)  {_rate(r.stats['CAT021 records'], best)}"
-          f"  -> {r.adsb.num_rows:,} ADS-B rows")
-    # on a shared machine wall time also counts other processes' turns; CPU time does not
-    print(f"  ... per CPU-second of this process        {_rate(r.stats['CAT021 records'], best_cpu)}")
-    dec = Decoder()
-    t0 = time.perf_counter()
-    n = sum(1 for _ in dec.iter_messages(one))
-    print(f"  pyasteryx 0.3.0 (bundled 2.6 spec)        {_rate(n, time.perf_counter() - t0)}")
+        path.write_bytes(encode(distinct))
+        print(f"encoded {distinct:,} {name} CAT021 records with libasterix in {time.perf_counter() - t0:.1f} s")
+    return path.read_bytes()
+
+
+def _lean(n: int) -> bytes:
+    from adsb_fixtures import encode_cat021_blocks, simulate_reports
+    return b"".join(b for b, _ in encode_cat021_blocks(simulate_reports(n, seed=5), max_records=30))
+
+
+def _mixed(n: int) -> bytes:
+    from adsb_fixtures import cat021, mixed_cat021_records
+    records, _ = mixed_cat021_records(n, seed=3, share_without_010=0.0)
+    spec = cat021()
+    return b"".join(spec.create(records[i:i + 30]).unparse().to_bytes() for i in range(0, n, 30))
+
+
+def bench_cat021(n_records: int, tmp: Path) -> None:
+    """CAT021: distinct records (20,000 lean, 5,000 mixed), repeated to n_records."""
+    import datetime as dt
+
+    from pyasteryx import Decoder
+
+    sites = pa.table({"radar_id": ["A"], "sac": [1], "sic": [1]})
+    for name, distinct, encode in (("lean", 20_000, _lean), ("mixed", 5_000, _mixed)):
+        distinct = min(n_records, distinct)
+        one = _cat021_file(tmp, name, distinct, encode)
+        repeat = max(1, n_records // distinct)
+        big = tmp / f"cat021_{name}_x{repeat}.raw"
+        big.write_bytes(one * repeat)
+        print(f"\nCAT021 {name}, {distinct * repeat:,} records ({big.stat().st_size / 1e6:.1f} MB raw), one process:")
+        best = best_cpu = None
+        for _ in range(3):
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = read_asterix(big, sites, dt.date(2026, 1, 15))
+            s, c = time.perf_counter() - t0, time.process_time() - c0
+            best = s if best is None else min(best, s)
+            best_cpu = c if best_cpu is None else min(best_cpu, c)
+        print(f"  pipeline.asterix read_asterix (best of 3)  {_rate(r.stats['CAT021 records'], best)}"
+              f"  -> {r.adsb.num_rows:,} ADS-B rows")
+        print(f"  ... per CPU-second of this process        {_rate(r.stats['CAT021 records'], best_cpu)}")
+        dec = Decoder()
+        t0 = time.process_time()
+        n = sum(1 for _ in dec.iter_messages(one))
+        print(f"  pyasteryx 0.3.0 per record (bundled 2.6)  {_rate(n, time.process_time() - t0)}  (CPU)")
 
 
 def main() -> None:
