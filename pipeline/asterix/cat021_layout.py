@@ -1,7 +1,7 @@
 """CAT021 records grouped by layout, their fields read column-wise with numpy.
 
 Decoding each record into item dicts (pyasteryx's ``parse_record``) costs
-about 50 us per CAT021 record, most of it building dicts of items we do not
+about 45 us per CAT021 record, most of it building dicts of items we do not
 read.  ADS-B ground stations send few distinct record layouts, so instead:
 
 * a record's FSPEC octets are its key; the first record with a key has its
@@ -13,8 +13,8 @@ read.  ADS-B ground stations send few distinct record layouts, so instead:
   repetitive, explicit) are walked, for their lengths only
   (:func:`item_end`: FX bits, REP and length octets, with the lengths their
   pyasteryx specification gives; decoding them into dicts with pyasteryx's
-  ``decode_item`` cost three times as much on records rich in compound
-  items); with those lengths every item's offset in the record is known (a
+  ``decode_item`` took twice the time, on lean records and on records rich
+  in compound items alike); with those lengths every item's offset in the record is known (a
   :class:`Shape`);
 * the record's octets are appended to one buffer, with its start and its
   shape's index; at the end, an item's offset in each record is its shape's
