@@ -148,10 +148,46 @@ def measured_network(con, settings: RunSettings) -> Network:
     return Network(sites, refraction=measurement.refraction_of(settings), height_model=height_model)
 
 
+class StorePlots:
+    """Where :func:`calibrate` reads the plots of its slice: the store open on ``con``.
+
+    Each method is one stage's access to the plots; a pooled multi-day run
+    (:mod:`pipeline.jobs.pool`) gives another object with the same methods,
+    whose days live on Dask workers.
+    """
+
+    def __init__(self, con):
+        self.con = con
+
+    def count_window(self, settings: RunSettings) -> int:
+        return self.con.execute(sqlfiles.load("run/count_window"), align_mod.window(settings)).fetchall()[0][0]
+
+    def setup(self, network: Network, settings: RunSettings, anchors) -> joint_mod.JointSetup:
+        """Form the fragments (frag_groups) and the run's joint terms."""
+        align_mod.form_groups(self.con, settings)
+        return joint_mod.setup(self.con, network, settings, anchors)
+
+    def total_plots(self) -> int:
+        return int(self.con.sql("SELECT coalesce(sum(n_plots), 0) FROM frag_groups").fetchall()[0][0])
+
+    def align(self, network: Network, biases: Biases, settings: RunSettings, **kw) -> align_mod.Alignment:
+        return align_mod.align(self.con, network, biases, settings, **kw)
+
+    def height_model_changed(self, network: Network) -> None:
+        heights.register_sql(self.con, network.height_model)
+        # The plots the alignment keeps in memory carry heights from the old model.
+        align_plots.forget(self.con)
+
+    def clock_offsets(self, network: Network, biases: Biases, al, settings: RunSettings, estimable,
+                      **kw) -> timing.TimeResult:
+        return timing.clock_offsets(self.con, network, biases, al, settings, estimable, **kw)
+
+
 def calibrate(con, network: Network, settings: RunSettings,
               log: Callable[[str], None] = lambda s: None,
               progress: ProgressFactory | None = None,
-              anchors: Anchors | Callable[..., Anchors | None] | None = None) -> results.RunOutput:
+              anchors: Anchors | Callable[..., Anchors | None] | None = None,
+              plots: StorePlots | None = None) -> results.RunOutput:
     """The computation of a run on an open (read-only) connection; writes nothing.
 
     ``progress(label, total_plots)`` returns a callback advanced by the plots
@@ -161,8 +197,11 @@ def calibrate(con, network: Network, settings: RunSettings,
     settings)`` that makes them (e.g. from ADS-B).  The run's global
     parameters (refractivity, height model) are totals on ``network``: updated
     after each solve, and the SQL height of pressure-only plots re-registered
-    so that the next alignment places plots with them.
+    so that the next alignment places plots with them.  ``plots``: where
+    the plots are read (default: the store on ``con``; a pooled run passes
+    its days, with ``con`` None and no ADS-B reference).
     """
+    plots = plots if plots is not None else StorePlots(con)
     R = len(network)
     biases = Biases.zeros(R)
     if callable(anchors):
@@ -180,13 +219,12 @@ def calibrate(con, network: Network, settings: RunSettings,
         anchors = adsb
         log(f"ADS-B reference: {len(matches)} plots matched; anchors for "
             + (", ".join(network.radar_ids[a.radar] for a in anchors.clock) or "no radar"))
-    n_window = con.execute(sqlfiles.load("run/count_window"), align_mod.window(settings)).fetchall()[0][0]
+    n_window = plots.count_window(settings)
     if n_window == 0:
         raise RadalignError(f"no plots between {settings.time_from or 'the first plot'} and "
                             f"{settings.time_to or 'the last plot'}: nothing to calibrate")
-    align_mod.form_groups(con, settings)
-    joint = joint_mod.setup(con, network, settings, anchors)
-    total = int(con.sql("SELECT coalesce(sum(n_plots), 0) FROM frag_groups").fetchall()[0][0])
+    joint = plots.setup(network, settings, anchors)
+    total = plots.total_plots()
     bar = (lambda label: progress(label, total)) if progress else (lambda label: None)
     excluded: dict[int, str] = {}
     judged = False
@@ -196,8 +234,8 @@ def calibrate(con, network: Network, settings: RunSettings,
     al = None
     raw_y = None
     for it in range(1, settings.max_iterations + 1):
-        al = align_mod.align(con, network, biases, settings, progress=bar(f"iteration {it}: alignment"),
-                             excluded_radars=_mask(excluded, R))
+        al = plots.align(network, biases, settings, progress=bar(f"iteration {it}: alignment"),
+                         excluded_radars=_mask(excluded, R))
         if al.n_groups == 0:
             raise RadalignError("no fragment has plots of two radars: nothing to align "
                                 "(check the time window and that aircraft ids match across radars)")
@@ -211,7 +249,7 @@ def calibrate(con, network: Network, settings: RunSettings,
         if it == 1:
             for name, why in inc.fixed_globals.items():
                 log(f"{name} stays at its setting: {why}")
-        global_steps = _apply_globals(con, network, inc)
+        global_steps = _apply_globals(plots, network, inc)
         newly = [r for r in range(R) if not inc.estimable[r] and r not in excluded]
         judged = judged or inc.geometry_judged
         # A verdict stays: lack of overlap does not change with the biases,
@@ -242,14 +280,14 @@ def calibrate(con, network: Network, settings: RunSettings,
         # biases for the tables and the clock offsets.  When converged, the last
         # alignment differs from that by less than the tolerances, and one pass
         # over the plots is saved.
-        al = align_mod.align(con, network, biases, settings, noise_model=al.noise_model,
-                             progress=bar("final alignment"), excluded_radars=_mask(excluded, R))
+        al = plots.align(network, biases, settings, noise_model=al.noise_model,
+                         progress=bar("final alignment"), excluded_radars=_mask(excluded, R))
     _require_two_estimable(network, inc)
     # A time reference that cannot be used tonight falls back to the mean-zero
     # gauge inside the clock stage, which says so in tres.warnings.
-    tres = timing.clock_offsets(con, network, biases, al, settings, inc.estimable, anchors=anchors,
-                                fragment_range_offset_m=inc.fragment_range_offset_m,
-                                bias_cov=inc.cov[:R * inc.k, :R * inc.k])
+    tres = plots.clock_offsets(network, biases, al, settings, inc.estimable, anchors=anchors,
+                               fragment_range_offset_m=inc.fragment_range_offset_m,
+                               bias_cov=inc.cov[:R * inc.k, :R * inc.k])
     warnings = list(tres.warnings)
     if settings.reference == "adsb" and tres.time_reference != "adsb":
         warnings.append("--reference adsb: no radar has enough plots matched to ADS-B, so clock offsets "
@@ -263,7 +301,7 @@ def calibrate(con, network: Network, settings: RunSettings,
                              adsb_residuals=residuals)
 
 
-def _apply_globals(con, network: Network, inc) -> bool:
+def _apply_globals(plots: StorePlots, network: Network, inc) -> bool:
     """Add the increment of the global parameters to the network (and the SQL height macro).
 
     True when their steps are below their tolerances (a tenth of the Jacobian steps).
@@ -273,9 +311,7 @@ def _apply_globals(con, network: Network, inc) -> bool:
         return True
     joint_mod.apply(network, names, inc.global_delta)
     if any(n in joint_mod.HEIGHT_GLOBALS for n in names):
-        heights.register_sql(con, network.height_model)
-        # The plots the alignment keeps in memory carry heights from the old model.
-        align_plots.forget(con)
+        plots.height_model_changed(network)
     tol = np.array([0.1 * joint_mod.GLOBALS[n][1] for n in names])
     return bool(np.all(np.abs(inc.global_delta) < tol))
 
@@ -295,21 +331,30 @@ def _require_two_estimable(network: Network, inc) -> None:
 
 def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,
         input_files: list[str] | None = None, log: Callable[[str], None] = lambda s: None,
-        progress: ProgressFactory | None = None) -> RunResult:
-    """Run the whole pipeline on the store and record the results under a new run_id."""
+        progress: ProgressFactory | None = None, source=None) -> RunResult:
+    """Run the whole pipeline on the store and record the results under a new run_id.
+
+    ``source``: plots from elsewhere than the store (a pooled run's days on
+    Dask, :mod:`pipeline.jobs.pool`): a context-manager factory
+    ``source(log)`` yielding ``(network, plots)`` for :func:`calibrate`.
+    """
     settings.validate()
     if not Path(db_path).exists():
         raise InputError(f"database {db_path} does not exist (run `radalign ingest` first)")
     run_id = _start(db_path, settings, workflow, input_files)
     log(f"run {run_id} started")
     try:
-        con = connect(db_path, read_only=True, memory_limit=settings.memory_limit,
-                      temp_directory=settings.temp_directory)
-        try:
-            with interruptible(con):
-                output = calibrate(con, measured_network(con, settings), settings, log, progress)
-        finally:
-            con.close()
+        if source is not None:
+            with source(log) as (network, plots):
+                output = calibrate(None, network, settings, log, progress, plots=plots)
+        else:
+            con = connect(db_path, read_only=True, memory_limit=settings.memory_limit,
+                          temp_directory=settings.temp_directory)
+            try:
+                with interruptible(con):
+                    output = calibrate(con, measured_network(con, settings), settings, log, progress)
+            finally:
+                con.close()
     except KeyboardInterrupt:
         _finish(db_path, run_id, "interrupted", "interrupted by the user (Ctrl-C)")
         raise Interrupted(f"run {run_id} interrupted; stored data is intact") from None

@@ -177,10 +177,23 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     lines (a radar with an uncorrected 5 deg bias would turn them).
     """
     cols, g_radar = _group_table(con, network)
-    g_fid = cols["fid"].astype(np.int64)
-    n_frag = int(g_fid.max()) + 1 if len(g_radar) else 0
     sums = align_plots.group_sums(con, _bind(settings), settings, network, biases, g_radar,
                                   int(cols["n_plots"].sum()), progress)
+    return assemble(network, settings, cols["fid"].astype(np.int64), g_radar, sums, _fragment_table(con),
+                    noise_model, excluded_radars)
+
+
+def assemble(network: Network, settings: RunSettings, g_fid: np.ndarray, g_radar: np.ndarray,
+             sums: np.ndarray, frags: dict, noise_model: noise.NoiseModel | None = None,
+             excluded_radars: np.ndarray | None = None) -> Alignment:
+    """The alignment from the groups' plot sums (:func:`align` once it has read the plots).
+
+    ``g_fid``, ``g_radar`` (G,): fragment and radar index of each group (gid
+    order); ``sums``: :func:`pipeline.estimate.align_plots.group_sums`;
+    ``frags``: aircraft_id, t_min, t_max per fragment (fid order).  A pooled
+    run assembles its days' sums here, on the client.
+    """
+    n_frag = int(g_fid.max()) + 1 if len(g_radar) else 0
     g_n, g_ecef, g_cov_ecef = lines.group_moments(network, g_radar, sums)
     frames = lines.fragment_frames(g_fid, g_n, g_ecef, n_frag)
     groups = lines.group_geometry(network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames)
@@ -193,7 +206,6 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     # fragment left with one usable radar still gets that radar's line (stored).
     mean = lines.mean_lines(groups, verdict.g_usable, n_frag)
     g_y, g_sigma_y, var_along = lines.cross_track(groups, mean, noise_model)
-    frags = _fragment_table(con)
     return Alignment(
         g_fid=g_fid, g_radar=g_radar, g_n=groups.n, g_ecef=groups.ecef, g_en=groups.en,
         g_cov=groups.cov, g_own_var=groups.own_var, g_expected_var=expected_own_var,

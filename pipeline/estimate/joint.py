@@ -66,14 +66,17 @@ class JointSetup:
         return {n for a in (self.anchors.height if self.anchors else []) for n in a.names}
 
 
-def setup(con, network, settings, anchors: Anchors | None = None) -> JointSetup:
-    """The run's joint terms: candidates from the settings, pressure shares of frag_groups' groups."""
+def setup(con, network, settings, anchors: Anchors | None = None, pressure: dict | None = None) -> JointSetup:
+    """The run's joint terms: candidates from the settings, pressure shares of frag_groups' groups.
+
+    ``pressure``: :func:`group_pressure` made elsewhere (a pooled run's days); ``con`` is then not read.
+    """
     share = ft = None
     cands = []
     if settings.estimate_refractivity and network.refraction is not None:
         cands.append("refractivity_n0")
-    if con is not None and (settings.estimate_height_model or anchors):
-        cols = con.execute(sqlfiles.load("estimate/joint/group_pressure"), _bind(settings)).fetchnumpy()
+    if (con is not None or pressure is not None) and (settings.estimate_height_model or anchors):
+        cols = pressure if pressure is not None else group_pressure(con, settings)
         share = np.asarray(cols["pressure_share"], dtype=float)
         ft = np.nan_to_num(np.asarray(cols["pressure_ft"], dtype=float))
         n = np.asarray(cols["n_plots"], dtype=float)
@@ -86,6 +89,11 @@ def setup(con, network, settings, anchors: Anchors | None = None) -> JointSetup:
         cands.insert(0, "refractivity_n0")
     limits = {p: float(getattr(settings, GLOBALS[p][2])) for p in GLOBALS}
     return JointSetup(share, ft, float(settings.transponder_sigma_m), anchors, cands, sigma_limit=limits)
+
+
+def group_pressure(con, settings) -> dict:
+    """Per group of frag_groups: n_plots, pressure_share, pressure_ft (sql/estimate/joint/group_pressure.sql)."""
+    return con.execute(sqlfiles.load("estimate/joint/group_pressure"), _bind(settings)).fetchnumpy()
 
 
 def _bind(settings) -> dict:

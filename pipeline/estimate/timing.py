@@ -301,8 +301,22 @@ def _per_radar(pairs, R, candidates, reference, clock_anchors=(), pair_jac=None,
     return offset, sigma, n_pairs, est, reason, notes, bool(anchors)
 
 
+def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
+    """Per (fragment, radar) power sums of the along-track fit (sql/estimate/timing/group_moments.sql)
+    of the plots on ``con``, columns as numpy arrays; the part of :func:`clock_offsets` that reads plots."""
+    masked = align_mod.Alignment(**{**al.__dict__, "g_used": al.g_used & bias_estimable[al.g_radar]})
+    pts = align_mod.along_track_points(con, network, biases, masked, settings)
+    con.register("track_points", pa.table(pts))
+    try:
+        return con.execute(sqlfiles.load("estimate/timing/group_moments"),
+                           {"t_centre_s": 0.5 * float(settings.fragment_s),
+                            "min_plots": timing_fit.MAX_DEGREE + 2}).fetchnumpy()
+    finally:
+        con.unregister("track_points")
+
+
 def clock_offsets(con, network, biases, al, settings, bias_estimable,
-                  fragment_range_offset_m=None, anchors=None, bias_cov=None) -> TimeResult:
+                  fragment_range_offset_m=None, anchors=None, bias_cov=None, moments=None) -> TimeResult:
     """Pairwise and per-radar clock offsets (s) from the final alignment.
 
     ``fragment_range_offset_m`` (F,), optional: each fragment's estimated
@@ -312,6 +326,8 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     optional: its ``clock`` entries make the offsets absolute.  ``bias_cov``
     (R*k, R*k), optional: the biases' covariance (``Increment.cov``; per radar
     azimuth deg, range m[, gain]), propagated into the offsets' sigmas.
+    ``moments``: :func:`track_moments` made elsewhere (a pooled run's days);
+    ``con`` is then not read.
     """
     R = len(network)
     reference = None
@@ -320,15 +336,7 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
         if settings.time_reference not in idx:
             raise InputError(f"--time-reference {settings.time_reference!r} is not a radar of this run")
         reference = idx[settings.time_reference]
-    masked = align_mod.Alignment(**{**al.__dict__, "g_used": al.g_used & bias_estimable[al.g_radar]})
-    pts = align_mod.along_track_points(con, network, biases, masked, settings)
-    con.register("track_points", pa.table(pts))
-    try:
-        mom = con.execute(sqlfiles.load("estimate/timing/group_moments"),
-                          {"t_centre_s": 0.5 * float(settings.fragment_s),
-                           "min_plots": timing_fit.MAX_DEGREE + 2}).fetchnumpy()
-    finally:
-        con.unregister("track_points")
+    mom = moments if moments is not None else track_moments(con, network, biases, al, settings, bias_estimable)
     g = _group_lookup(al, mom["fid"], mom["radar"], R)
     var_along = np.where(g >= 0, al.g_var_along[np.maximum(g, 0)], np.nan)
     shift = None

@@ -161,7 +161,7 @@ def _done_days(db_path, todo: dict, files: dict) -> dict[dt.date, int]:
 
 
 @contextlib.contextmanager
-def _cluster(scheduler: str | None, n_workers: int, processes: bool, log):
+def _cluster(scheduler: str | None, n_workers: int, processes: bool, log, purpose: str = "backfill"):
     """A Dask client: of the scheduler at ``scheduler``, or of a LocalCluster started here."""
     import dask
     from distributed import Client, LocalCluster
@@ -172,7 +172,7 @@ def _cluster(scheduler: str | None, n_workers: int, processes: bool, log):
                 client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
             except (OSError, TimeoutError) as exc:
                 raise RadalignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from exc
-            log(f"backfill on the Dask scheduler {scheduler} ({_threads(client)} worker threads)")
+            log(f"{purpose} on the Dask scheduler {scheduler} ({_threads(client)} worker threads)")
         else:
             # Loopback only (threads talk in-process), and the scheduler's HTTP server on a
             # free loopback port: a local cluster serves nobody else.  Dask's own
@@ -182,7 +182,7 @@ def _cluster(scheduler: str | None, n_workers: int, processes: bool, log):
                 cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
                                        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, **where)
             client = Client(cluster, set_as_default=False)
-            log(f"backfill on a local Dask cluster of {n_workers} worker{'s' * (n_workers > 1)}")
+            log(f"{purpose} on a local Dask cluster of {n_workers} worker{'s' * (n_workers > 1)}")
     except BaseException:
         if cluster is not None:
             cluster.close()
