@@ -202,11 +202,22 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
                                                           "(default: fail_on_alert in the workflow's alerts section)."),
         db: Optional[str] = typer.Option(None, "--db", help=f"DuckDB database file (default: the workflow's "
                                          f"job database, else {DEFAULT_DB})."),
+        pool_days: bool = typer.Option(False, "--pool-days", help="One solve over the days --from .. --to "
+                                       "(midnights, --to exclusive) of a date-partitioned archive (--plots), "
+                                       "the days on Dask."),
+        plots: Optional[str] = typer.Option(None, "--plots", help="--pool-days: glob of the archive's Parquet "
+                                            "files, in date=YYYY-MM-DD folders."),
+        sites: Optional[Path] = typer.Option(None, "--sites", help="--pool-days: radar sites (CSV or Parquet)."),
+        scheduler: Optional[str] = typer.Option(None, "--scheduler", help="--pool-days: Dask scheduler to use, "
+                                                "tcp://HOST:PORT (default: a local cluster)."),
+        workers: Optional[int] = typer.Option(None, "--workers", help="--pool-days: worker processes of the "
+                                              "local cluster (default: one per core, at most one per day)."),
         ):
     """Fragments, alignment, iterated bias solve and clock offsets: one run's results.
 
     With --workflow: ingest the inputs, run, check the alerts, write the outputs.
     Command-line options win over the workflow file, which wins over the defaults.
+    With --pool-days: one run over many days of an archive, the days on Dask.
     """
     from pipeline import api
     from pipeline.progress import terminal_progress
@@ -218,6 +229,13 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
         "estimator": estimator, "time_reference": time_reference,
         "reference": reference, "adsb_min_nacp": adsb_min_nacp,
         "estimate_range_gain": range_gain, "max_iterations": max_iterations}.items() if v is not None}
+    pool_options = {"--plots": plots, "--sites": sites, "--scheduler": scheduler, "--workers": workers}
+    if pool_days:
+        _run_pooled(overrides, plots, sites, scheduler, workers, workflow, date, db)
+        return
+    given = [name for name, v in pool_options.items() if v is not None]
+    if given:
+        raise InputError(f"{', '.join(given)}: only with --pool-days")
     with terminal_progress() as prog:
         outcome = api.run(db, workflow=workflow, date=date, log=prog.log, progress=prog,
                           fail_on_alert=fail_on_alert, **overrides)
@@ -227,6 +245,24 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     if outcome.fail_on_alert and outcome.alerts:
         _echo_err(f"Error: {len(outcome.alerts)} alert(s) raised by run {outcome.run_id}")
         raise typer.Exit(1)
+
+
+def _run_pooled(overrides: dict, plots, sites, scheduler, workers, workflow, date, db) -> None:
+    """`radalign run --pool-days`: parse, call :func:`pipeline.jobs.pool.pooled_run`, print the biases."""
+    from pipeline.jobs import pool
+    from pipeline.progress import terminal_progress
+    from pipeline.results import bias_summary
+    from pipeline.settings import RunSettings
+    if workflow is not None or date is not None:
+        raise InputError("--pool-days takes --from and --to, not --workflow or --date")
+    if plots is None:
+        raise InputError("--pool-days needs --plots GLOB (the archive's date=YYYY-MM-DD/*.parquet files)")
+    day_from, day_to = pool.days_of(overrides.pop("time_from", None), overrides.pop("time_to", None))
+    db = db or DEFAULT_DB
+    with terminal_progress() as prog:
+        run_id = pool.pooled_run(db, day_from, day_to, plots, sites, RunSettings(**overrides),
+                                 scheduler=scheduler, n_workers=workers, log=prog.log, progress=prog)
+    typer.echo(bias_summary(db, run_id))
 
 
 @app.command()

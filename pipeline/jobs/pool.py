@@ -104,6 +104,17 @@ def pooled_run(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots:
     return result.run_id
 
 
+def days_of(time_from: dt.datetime | None, time_to: dt.datetime | None) -> tuple[dt.date, dt.date]:
+    """``--from``/``--to`` of a pooled run as days: both given, both midnights (UTC)."""
+    if time_from is None or time_to is None:
+        raise InputError("--pool-days needs --from DAY and --to DAY (--to exclusive)")
+    for what, t in (("--from", time_from), ("--to", time_to)):
+        if t.time() != dt.time(0):
+            raise InputError(f"{what} {t.isoformat()}: --pool-days pools whole days, give a date "
+                             f"(a midnight, UTC)")
+    return time_from.date(), time_to.date()
+
+
 def pool_settings(settings: RunSettings, date_from: dt.date, date_to: dt.date) -> RunSettings:
     """The run's settings with its window D1..D2 (midnights); what a pooled run cannot do is refused."""
     if settings.reference != "network":

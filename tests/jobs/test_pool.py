@@ -1,0 +1,187 @@
+"""Pooled multi-day run (radalign run --pool-days): equal to the one-process run on the same plots,
+recovers the simulator's biases, fails whole on a bad day, Ctrl-C, the CLI round trip."""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import cli, query
+from pipeline.errors import InputError, Interrupted, RadalignError
+from pipeline.jobs import pool
+from pipeline.jobs.backfill_archive import write_daily_archive
+
+DAY1 = dt.date(2026, 1, 15)
+N_DAYS = 3
+END = DAY1 + dt.timedelta(days=N_DAYS)
+
+
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory):
+    """Three days of a 6-radar network, 0.2 h a day, in date=YYYY-MM-DD folders."""
+    root = tmp_path_factory.mktemp("archive")
+    write_daily_archive(root, DAY1, N_DAYS, hours_per_day=0.2, n_radars=6, seed=5)
+    return root
+
+
+def _glob(root) -> str:
+    return str(root / "date=*" / "*.parquet")
+
+
+def _pooled(db, root, end=END, **kw):
+    """A pooled run on a LocalCluster of threads in this process (quick to start)."""
+    kw.setdefault("n_workers", 2)
+    return pool.pooled_run(db, DAY1, end, _glob(root), root / "sites.csv", processes=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def one_process(archive, tmp_path_factory):
+    """The reference: every file ingested into one store, then what `radalign run --from D1 --to D2` runs."""
+    from pipeline import run as run_mod
+    from pipeline.settings import RunSettings
+    from pipeline.store import ingest
+    db = tmp_path_factory.mktemp("ref") / "ref.duckdb"
+    ingest.ingest(db, [_glob(archive)], archive / "sites.csv")
+    window = RunSettings(time_from=dt.datetime(2026, 1, 15), time_to=dt.datetime(2026, 1, 18))
+    return db, run_mod.run(db, window).run_id
+
+
+@pytest.fixture(scope="module")
+def pooled(archive, tmp_path_factory):
+    db = tmp_path_factory.mktemp("pool") / "pool.duckdb"
+    return db, _pooled(db, archive)
+
+
+def _biases(db, run_id):
+    return query(db, "SELECT radar_id, azimuth_bias_deg, range_bias_m, estimable FROM radar_bias "
+                     "WHERE run_id = ? ORDER BY radar_id", [run_id])
+
+
+def _clocks(db, run_id):
+    return query(db, "SELECT radar_id, time_offset_s FROM radar_time_offset WHERE run_id = ? ORDER BY radar_id",
+                 [run_id])
+
+
+def test_pooled_equals_the_one_process_run(pooled, one_process):
+    db, run_id = pooled
+    ref_db, ref_id = one_process
+    got, want = _biases(db, run_id), _biases(ref_db, ref_id)
+    assert [r[0] for r in got] == [r[0] for r in want] and len(got) == 6
+    assert [r[3] for r in got] == [r[3] for r in want] == [True] * 6
+    for g, w in zip(got, want):
+        assert abs(g[1] - w[1]) < 1e-6, (g, w)
+        assert abs(g[2] - w[2]) < 1e-3, (g, w)
+    clocks, ref_clocks = _clocks(db, run_id), _clocks(ref_db, ref_id)
+    assert len(clocks) == 6 and [c[0] for c in clocks] == [c[0] for c in ref_clocks]
+    for g, w in zip(clocks, ref_clocks):
+        assert abs(g[1] - w[1]) < 1e-6, (g, w)
+    # The same fragments and plots, the same number of iterations.
+    cols = "n_plots, n_fragments, n_fragments_used, n_iterations, time_from, time_to"
+    assert query(db, f"SELECT {cols} FROM runs WHERE run_id = ?", [run_id]) == \
+        query(ref_db, f"SELECT {cols} FROM runs WHERE run_id = ?", [ref_id])
+
+
+def test_pooled_run_row_and_tables(pooled, archive):
+    db, run_id = pooled
+    status, workflow, t_from, t_to, files = query(
+        db, "SELECT status, workflow, time_from, time_to, input_files_json FROM runs WHERE run_id = ?",
+        [run_id])[0]
+    assert (status, workflow) == ("success", "pooled")
+    assert (t_from, t_to) == (dt.datetime(2026, 1, 15), dt.datetime(2026, 1, 18))
+    # The window's day folders only (a radar whose clock runs behind puts plots into 2026-01-14's).
+    in_window = [p for k in range(N_DAYS) for p in archive.glob(f"date={DAY1 + dt.timedelta(days=k)}/*.parquet")]
+    assert sorted(json.loads(files)) == sorted(str(p.resolve()) for p in in_window)
+    # Fragments of every day, numbered once over the window.
+    days = query(db, "SELECT DISTINCT CAST(t_min AS DATE) FROM fragment WHERE run_id = ? ORDER BY 1", [run_id])
+    assert [d[0] for d in days] == [DAY1 + dt.timedelta(days=k) for k in range(N_DAYS)]
+    assert query(db, "SELECT count(DISTINCT fid) = count(*) FROM fragment WHERE run_id = ?", [run_id])[0][0]
+
+
+def test_pooled_run_recovers_the_injected_biases(pooled, archive):
+    db, run_id = pooled
+    truth = {r["radar_id"]: r for r in json.loads((archive / "truth.json").read_text())["radars"]}
+    for rid, az, rg, _ in _biases(db, run_id):
+        assert abs(az - truth[rid]["azimuth_bias_deg"]) < 0.01, rid
+        assert abs(rg - truth[rid]["range_bias_m"]) < 10.0, rid
+    # Clock offsets are relative (mean zero over the radars): compare with the truth's centred offsets.
+    clocks = dict(_clocks(db, run_id))
+    true_s = np.array([truth[r]["time_offset_s"] for r in clocks])
+    est_s = np.array(list(clocks.values()))
+    assert np.max(np.abs((est_s - est_s.mean()) - (true_s - true_s.mean()))) < 0.1
+
+
+def test_a_failing_day_fails_the_run_naming_the_day(archive, tmp_path):
+    root = tmp_path / "archive"
+    shutil.copytree(archive, root)
+    bad = DAY1 + dt.timedelta(days=1)
+    for f in (root / f"date={bad}").glob("*.parquet"):
+        f.write_bytes(b"not a parquet file")
+    db = tmp_path / "pool.duckdb"
+    with pytest.raises(RadalignError, match=f"day {bad}"):
+        _pooled(db, root)
+    status, message = query(db, "SELECT status, message FROM runs")[0]
+    assert status == "failed" and str(bad) in message
+    # Nothing half-written: no result rows at all.
+    assert query(db, "SELECT count(*) FROM radar_bias")[0][0] == 0
+    assert query(db, "SELECT count(*) FROM fragment")[0][0] == 0
+
+
+def test_a_day_without_files_is_refused_before_anything_runs(archive, tmp_path):
+    root = tmp_path / "archive"
+    shutil.copytree(archive, root)
+    gone = DAY1 + dt.timedelta(days=2)
+    shutil.rmtree(root / f"date={gone}")
+    db = tmp_path / "pool.duckdb"
+    with pytest.raises(InputError, match=str(gone)):
+        _pooled(db, root)
+    assert not db.exists() or query(db, "SELECT count(*) FROM runs")[0][0] == 0
+
+
+def test_settings_a_pooled_run_cannot_honour_are_refused():
+    from pipeline.settings import RunSettings
+    with pytest.raises(InputError, match="divides a day"):
+        pool.pool_settings(RunSettings(fragment_s=7.0), DAY1, END)
+    with pytest.raises(InputError, match="reference"):
+        pool.pool_settings(RunSettings(reference="adsb"), DAY1, END)
+    s = pool.pool_settings(RunSettings(), DAY1, END)
+    assert (s.time_from, s.time_to) == (dt.datetime(2026, 1, 15), dt.datetime(2026, 1, 18))
+
+
+def test_ctrl_c_marks_the_pooled_run_interrupted(archive, tmp_path):
+    db = tmp_path / "pool.duckdb"
+
+    def progress(label, total):
+        def advance(n):
+            raise KeyboardInterrupt
+        return advance
+    with pytest.raises(Interrupted):
+        _pooled(db, archive, end=DAY1 + dt.timedelta(days=2), progress=progress)
+    status, message = query(db, "SELECT status, message FROM runs")[0]
+    assert status == "interrupted" and "Ctrl-C" in message
+    assert query(db, "SELECT count(*) FROM radar_bias")[0][0] == 0
+
+
+def test_cli_pool_days_round_trip(archive, tmp_path, pooled):
+    """`radalign run --pool-days` on a worker process: exit 0, one pooled run, the library's biases."""
+    db = tmp_path / "cli.duckdb"
+    r = cli("run", "--pool-days", "--from", DAY1.isoformat(), "--to", END.isoformat(), "--plots", _glob(archive),
+            "--sites", archive / "sites.csv", "--workers", "1", "--db", db)
+    assert r.returncode == 0, r.stderr
+    assert "R01" in r.stdout
+    run_id, workflow, t_to = query(db, "SELECT run_id, workflow, time_to FROM runs")[0]
+    assert workflow == "pooled" and t_to == dt.datetime(2026, 1, 18)
+    for g, w in zip(_biases(db, run_id), _biases(*pooled)):
+        assert abs(g[1] - w[1]) < 1e-6 and abs(g[2] - w[2]) < 1e-3, (g, w)
+
+
+def test_cli_pool_days_usage_errors(tmp_path):
+    r = cli("run", "--pool-days", "--from", "2026-01-15", "--to", "2026-01-16", "--db", tmp_path / "x.duckdb")
+    assert r.returncode == 2 and "--plots" in r.stderr
+    r = cli("run", "--plots", "a/date=*/*.parquet", "--db", tmp_path / "x.duckdb")
+    assert r.returncode == 2 and "--pool-days" in r.stderr
+    r = cli("run", "--pool-days", "--from", "2026-01-15T06:00", "--to", "2026-01-16", "--plots", "x/*.parquet",
+            "--db", tmp_path / "x.duckdb")
+    assert r.returncode == 2 and "midnight" in r.stderr
