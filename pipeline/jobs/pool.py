@@ -155,7 +155,10 @@ class DaysOnDask:
                                      self.settings_by_day[day], actor=True, workers=[workers[i % len(workers)]],
                                      key=f"radalign-pool-{day.isoformat()}-{id(self)}")
             self.futures.append(fut)
-        self.actors = [self._result(day, fut) for day, fut in zip(self.days, self.futures)]
+        # The actors' proxies talk through the client current when they are made (ours is not
+        # the default client: a process may hold others).
+        with self.client.as_current():
+            self.actors = [self._result(day, fut) for day, fut in zip(self.days, self.futures)]
         self.tables = self._map("open", network)
         for day, t in zip(self.days, self.tables):
             if "error" in t:

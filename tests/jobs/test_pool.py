@@ -3,6 +3,7 @@ recovers the simulator's biases, fails whole on a bad day, Ctrl-C, the CLI round
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import json
 import shutil
 
@@ -21,9 +22,9 @@ END = DAY1 + dt.timedelta(days=N_DAYS)
 
 @pytest.fixture(scope="module")
 def archive(tmp_path_factory):
-    """Three days of a 6-radar network, 0.2 h a day, in date=YYYY-MM-DD folders."""
+    """Three days of a 6-radar network, 0.15 h a day, in date=YYYY-MM-DD folders."""
     root = tmp_path_factory.mktemp("archive")
-    write_daily_archive(root, DAY1, N_DAYS, hours_per_day=0.2, n_radars=6, seed=5)
+    write_daily_archive(root, DAY1, N_DAYS, hours_per_day=0.15, n_radars=6, seed=5)
     return root
 
 
@@ -65,6 +66,20 @@ def _clocks(db, run_id):
                  [run_id])
 
 
+def test_pooled_run_recovers_the_injected_biases(pooled, archive):
+    # First in the file: the module's archive and pooled run are made here, the reference in the next test.
+    db, run_id = pooled
+    truth = {r["radar_id"]: r for r in json.loads((archive / "truth.json").read_text())["radars"]}
+    for rid, az, rg, _ in _biases(db, run_id):
+        assert abs(az - truth[rid]["azimuth_bias_deg"]) < 0.01, rid
+        assert abs(rg - truth[rid]["range_bias_m"]) < 10.0, rid
+    # Clock offsets are relative (mean zero over the radars): compare with the truth's centred offsets.
+    clocks = dict(_clocks(db, run_id))
+    true_s = np.array([truth[r]["time_offset_s"] for r in clocks])
+    est_s = np.array(list(clocks.values()))
+    assert np.max(np.abs((est_s - est_s.mean()) - (true_s - true_s.mean()))) < 0.1
+
+
 def test_pooled_equals_the_one_process_run(pooled, one_process):
     db, run_id = pooled
     ref_db, ref_id = one_process
@@ -95,22 +110,9 @@ def test_pooled_run_row_and_tables(pooled, archive):
     in_window = [p for k in range(N_DAYS) for p in archive.glob(f"date={DAY1 + dt.timedelta(days=k)}/*.parquet")]
     assert sorted(json.loads(files)) == sorted(str(p.resolve()) for p in in_window)
     # Fragments of every day, numbered once over the window.
-    days = query(db, "SELECT DISTINCT CAST(t_min AS DATE) FROM fragment WHERE run_id = ? ORDER BY 1", [run_id])
+    days = query(db, "SELECT DISTINCT CAST(start_time AS DATE) FROM fragment WHERE run_id = ? ORDER BY 1", [run_id])
     assert [d[0] for d in days] == [DAY1 + dt.timedelta(days=k) for k in range(N_DAYS)]
-    assert query(db, "SELECT count(DISTINCT fid) = count(*) FROM fragment WHERE run_id = ?", [run_id])[0][0]
-
-
-def test_pooled_run_recovers_the_injected_biases(pooled, archive):
-    db, run_id = pooled
-    truth = {r["radar_id"]: r for r in json.loads((archive / "truth.json").read_text())["radars"]}
-    for rid, az, rg, _ in _biases(db, run_id):
-        assert abs(az - truth[rid]["azimuth_bias_deg"]) < 0.01, rid
-        assert abs(rg - truth[rid]["range_bias_m"]) < 10.0, rid
-    # Clock offsets are relative (mean zero over the radars): compare with the truth's centred offsets.
-    clocks = dict(_clocks(db, run_id))
-    true_s = np.array([truth[r]["time_offset_s"] for r in clocks])
-    est_s = np.array(list(clocks.values()))
-    assert np.max(np.abs((est_s - est_s.mean()) - (true_s - true_s.mean()))) < 0.1
+    assert query(db, "SELECT count(DISTINCT fragment_id) = count(*) FROM fragment WHERE run_id = ?", [run_id])[0][0]
 
 
 def test_a_failing_day_fails_the_run_naming_the_day(archive, tmp_path):
@@ -164,16 +166,28 @@ def test_ctrl_c_marks_the_pooled_run_interrupted(archive, tmp_path):
     assert query(db, "SELECT count(*) FROM radar_bias")[0][0] == 0
 
 
-def test_cli_pool_days_round_trip(archive, tmp_path, pooled):
-    """`radalign run --pool-days` on a worker process: exit 0, one pooled run, the library's biases."""
+def test_cli_pool_days_round_trip(archive, tmp_path, one_process, monkeypatch):
+    """`radalign run --pool-days` on one day: exit 0, the biases printed, one pooled run equal to the
+    one-process run of that day.  In this process, its cluster of threads (worker processes take
+    10 s to start and stop: the subprocess tests below check the exit codes)."""
+    from typer.testing import CliRunner
+    from pipeline import cli as cli_mod, run as run_mod
+    from pipeline.settings import RunSettings
+    monkeypatch.setattr(pool, "pooled_run", functools.partial(pool.pooled_run, processes=False))
     db = tmp_path / "cli.duckdb"
-    r = cli("run", "--pool-days", "--from", DAY1.isoformat(), "--to", END.isoformat(), "--plots", _glob(archive),
-            "--sites", archive / "sites.csv", "--workers", "1", "--db", db)
-    assert r.returncode == 0, r.stderr
+    end = DAY1 + dt.timedelta(days=1)
+    r = CliRunner().invoke(cli_mod.app, ["run", "--pool-days", "--from", DAY1.isoformat(), "--to", end.isoformat(),
+                                         "--plots", _glob(archive), "--sites", str(archive / "sites.csv"),
+                                         "--workers", "1", "--db", str(db)])
+    assert r.exit_code == 0, r.output
     assert "R01" in r.stdout
     run_id, workflow, t_to = query(db, "SELECT run_id, workflow, time_to FROM runs")[0]
-    assert workflow == "pooled" and t_to == dt.datetime(2026, 1, 18)
-    for g, w in zip(_biases(db, run_id), _biases(*pooled)):
+    assert workflow == "pooled" and t_to == dt.datetime(2026, 1, 16)
+    ref_db = one_process[0]
+    ref = run_mod.run(ref_db, RunSettings(time_from=dt.datetime(2026, 1, 15), time_to=dt.datetime(2026, 1, 16)))
+    got, want = _biases(db, run_id), _biases(ref_db, ref.run_id)
+    assert len(got) == len(want) == 6
+    for g, w in zip(got, want):
         assert abs(g[1] - w[1]) < 1e-6 and abs(g[2] - w[2]) < 1e-3, (g, w)
 
 
@@ -182,6 +196,11 @@ def test_cli_pool_days_usage_errors(tmp_path):
     assert r.returncode == 2 and "--plots" in r.stderr
     r = cli("run", "--plots", "a/date=*/*.parquet", "--db", tmp_path / "x.duckdb")
     assert r.returncode == 2 and "--pool-days" in r.stderr
-    r = cli("run", "--pool-days", "--from", "2026-01-15T06:00", "--to", "2026-01-16", "--plots", "x/*.parquet",
-            "--db", tmp_path / "x.duckdb")
-    assert r.returncode == 2 and "midnight" in r.stderr
+
+
+def test_pool_days_are_whole_days():
+    assert pool.days_of(dt.datetime(2026, 1, 15), dt.datetime(2026, 1, 17)) == (DAY1, dt.date(2026, 1, 17))
+    with pytest.raises(InputError, match="midnight"):
+        pool.days_of(dt.datetime(2026, 1, 15, 6), dt.datetime(2026, 1, 17))
+    with pytest.raises(InputError, match="--to"):
+        pool.days_of(dt.datetime(2026, 1, 15), None)
