@@ -3,7 +3,8 @@
 Prints, side by side, for a pooled run (``radalign run --pool-days``) on a
 LocalCluster of worker processes: wall seconds and CPU seconds (this process
 and its worker processes), per day and relative to one day, for 1, 2 and 4
-days with 1 worker; then 4 days with 1 and with 2 workers; and the
+days with 1 worker (and the CPU seconds each added day costs, the fixed
+cost of a pooled run apart); then 4 days with 1 and with 2 workers; and the
 one-process run on the same plots (every day ingested into one store, then
 ``radalign run --from D1 --to D2``), with the largest bias difference between
 the two.  Wall time is noisy on a shared machine: read the CPU columns for
@@ -97,6 +98,12 @@ def main() -> None:
         print(f"{n:>5} {w:>8} {wall:>8.1f} {cpu:>8.1f} {cpu / n:>10.2f} {cpu / (cpu_1 * n):>20.2f}")
     print(f"{MAX_DAYS:>5} {'one proc':>8} {one_wall:>8.1f} {one_cpu:>8.1f} {one_cpu / MAX_DAYS:>10.2f} "
           f"{one_cpu / (cpu_1 * MAX_DAYS):>20.2f}   (ingest + radalign run)")
+    # A pooled run has a fixed cost (cluster start, the worker's imports) and a cost per day:
+    # linear in days means equal increments.
+    c = {n: runs[(n, 1)][3] for n in (1, 2, MAX_DAYS)}
+    print(f"\nCPU s per added day (1 worker): 1->2 days {c[2] - c[1]:.1f}, "
+          f"2->{MAX_DAYS} days {(c[MAX_DAYS] - c[2]) / (MAX_DAYS - 2):.1f}; "
+          f"fixed cost {2 * c[1] - c[2]:.1f} CPU s")
     w1, w2 = runs[(MAX_DAYS, 1)][2], runs[(MAX_DAYS, 2)][2]
     print(f"\n{MAX_DAYS} days: 2 workers / 1 worker wall = {w2 / w1:.2f}")
     got = _biases(*runs[(MAX_DAYS, 2)][:2])

@@ -94,10 +94,11 @@ def pooled_run(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots:
             try:
                 pool.open(network)
                 yield network, pool
-            except BaseException:
-                pool.close(wait=False)       # Ctrl-C or a failure: drop the days' work now
+            except KeyboardInterrupt:
+                pool.close(wait=False)       # Ctrl-C: drop the days' work now
                 raise
-            pool.close()
+            finally:
+                pool.close()
 
     result = run_mod.run(db_path, base, workflow=WORKFLOW, input_files=inputs, log=log, progress=progress,
                          source=source)
