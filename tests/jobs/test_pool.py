@@ -25,7 +25,26 @@ def archive(tmp_path_factory):
     """Three days of a 6-radar network, 0.15 h a day, in date=YYYY-MM-DD folders."""
     root = tmp_path_factory.mktemp("archive")
     write_daily_archive(root, DAY1, N_DAYS, hours_per_day=0.15, n_radars=6, seed=5)
+    _fly_again(root, DAY1, DAY1 + dt.timedelta(days=1))
     return root
+
+
+def _fly_again(root, first, second, n_aircraft=40):
+    """Give ``n_aircraft`` aircraft of the ``second`` day's traffic the ids of aircraft of the
+    ``first`` day's (the simulator draws new ids each day; a real fleet flies again)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    def ids(day):
+        return {a for f in root.glob(f"date=*/sim-{day}.parquet")
+                for a in pq.read_table(f, columns=["aircraft_id"])["aircraft_id"].to_pylist()}
+    old, new = ids(first), ids(second)
+    rename = dict(zip(sorted(new - old)[:n_aircraft], sorted(old - new)[:n_aircraft]))
+    for f in root.glob(f"date=*/sim-{second}.parquet"):
+        t = pq.read_table(f)
+        i = t.schema.get_field_index("aircraft_id")
+        column = pa.array([rename.get(a, a) for a in t["aircraft_id"].to_pylist()], t.schema.field(i).type)
+        pq.write_table(t.set_column(i, t.schema.field(i), column), f)
 
 
 def _glob(root) -> str:
@@ -97,6 +116,29 @@ def test_pooled_equals_the_one_process_run(pooled, one_process):
     cols = "n_plots, n_fragments, n_fragments_used, n_iterations, time_from, time_to"
     assert query(db, f"SELECT {cols} FROM runs WHERE run_id = ?", [run_id]) == \
         query(ref_db, f"SELECT {cols} FROM runs WHERE run_id = ?", [ref_id])
+
+
+def test_an_aircraft_of_two_days_is_one_aircraft(pooled, one_process):
+    """One range offset per aircraft id over the window, as in the one-process run, and the
+    standard errors (clustered by aircraft) equal too."""
+    db, run_id = pooled
+    ref_db, ref_id = one_process
+    two_days = query(ref_db, "SELECT aircraft_id FROM fragment WHERE run_id = ? AND used GROUP BY aircraft_id "
+                             "HAVING count(DISTINCT CAST(start_time AS DATE)) > 1", [ref_id])
+    assert len(two_days) >= 5          # the archive has such aircraft: this test means something
+    sql = ("SELECT aircraft_id, range_offset_m, range_offset_sigma_m, n_fragments FROM aircraft_range_offset "
+           "WHERE run_id = ? ORDER BY aircraft_id")
+    got, want = query(db, sql, [run_id]), query(ref_db, sql, [ref_id])
+    assert len(got) == len(want) == len({g[0] for g in got}) > 0
+    assert {a for (a,) in two_days} <= {g[0] for g in got}
+    for g, w in zip(got, want):
+        assert g[0] == w[0] and g[3] == w[3]
+        assert abs(g[1] - w[1]) < 1e-3 and abs(g[2] - w[2]) < 1e-3, (g, w)
+    sigmas = ("SELECT b.radar_id, b.azimuth_bias_sigma_deg, b.range_bias_sigma_m, t.time_offset_sigma_s "
+              "FROM radar_bias b JOIN radar_time_offset t USING (run_id, radar_id) WHERE run_id = ? ORDER BY 1")
+    for g, w in zip(query(db, sigmas, [run_id]), query(ref_db, sigmas, [ref_id])):
+        assert g[0] == w[0]
+        assert abs(g[1] - w[1]) < 1e-9 and abs(g[2] - w[2]) < 1e-6 and abs(g[3] - w[3]) < 1e-9, (g, w)
 
 
 def test_pooled_run_row_and_tables(pooled, archive):
