@@ -83,21 +83,27 @@ def main() -> None:
     runs = {(n, 1): pooled(n, 1) for n in (1, 2, MAX_DAYS)}
     runs[(MAX_DAYS, 2)] = pooled(MAX_DAYS, 2)
 
-    def one_process():
-        db = tmp / "one.duckdb"
-        ingest.ingest(db, [pattern], root / "sites.csv")
-        end = FIRST_DAY + dt.timedelta(days=MAX_DAYS)
+    def one_process(n_days):
+        db = tmp / f"one-{n_days}d.duckdb"
+        end = FIRST_DAY + dt.timedelta(days=n_days)
+        ingest.ingest(db, [str(root / f"date={FIRST_DAY + dt.timedelta(days=k)}" / "*.parquet")
+                           for k in range(n_days)], root / "sites.csv")
         s = RunSettings(time_from=dt.datetime.combine(FIRST_DAY, dt.time()), time_to=dt.datetime.combine(end, dt.time()))
         return db, run_mod.run(db, s).run_id
-    (one_db, one_id), one_wall, one_cpu = _measured(one_process)
+    # In this process, its imports already made: compare CPU s per added day, not totals.
+    one_1 = _measured(lambda: one_process(1))
+    (one_db, one_id), one_wall, one_cpu = _measured(lambda: one_process(MAX_DAYS))
 
     print(f"\n{args.radars} radars, {args.hours:g} h a day")
     print(f"{'days':>5} {'workers':>8} {'wall s':>8} {'CPU s':>8} {'CPU s/day':>10} {'CPU vs 1 day x days':>20}")
     cpu_1 = runs[(1, 1)][3]
     for (n, w), (_, _, wall, cpu) in runs.items():
         print(f"{n:>5} {w:>8} {wall:>8.1f} {cpu:>8.1f} {cpu / n:>10.2f} {cpu / (cpu_1 * n):>20.2f}")
+    print(f"{1:>5} {'one proc':>8} {one_1[1]:>8.1f} {one_1[2]:>8.1f} {one_1[2]:>10.2f} "
+          f"{one_1[2] / cpu_1:>20.2f}   (ingest + radalign run, in this process)")
     print(f"{MAX_DAYS:>5} {'one proc':>8} {one_wall:>8.1f} {one_cpu:>8.1f} {one_cpu / MAX_DAYS:>10.2f} "
-          f"{one_cpu / (cpu_1 * MAX_DAYS):>20.2f}   (ingest + radalign run)")
+          f"{one_cpu / (cpu_1 * MAX_DAYS):>20.2f}   (ingest + radalign run, in this process)")
+    print(f"one process: {(one_cpu - one_1[2]) / (MAX_DAYS - 1):.1f} CPU s per added day")
     # A pooled run has a fixed cost (cluster start, the worker's imports) and a cost per day:
     # linear in days means equal increments.
     c = {n: runs[(n, 1)][3] for n in (1, 2, MAX_DAYS)}
