@@ -233,11 +233,28 @@ def test_cli_pool_days_round_trip(archive, tmp_path, one_process, monkeypatch):
         assert abs(g[1] - w[1]) < 1e-6 and abs(g[2] - w[2]) < 1e-3, (g, w)
 
 
-def test_cli_pool_days_usage_errors(tmp_path):
-    r = cli("run", "--pool-days", "--from", "2026-01-15", "--to", "2026-01-16", "--db", tmp_path / "x.duckdb")
-    assert r.returncode == 2 and "--plots" in r.stderr
-    r = cli("run", "--plots", "a/date=*/*.parquet", "--db", tmp_path / "x.duckdb")
-    assert r.returncode == 2 and "--pool-days" in r.stderr
+@pytest.mark.parametrize("args, message", [
+    (["--pool-days", "--from", "2026-01-15", "--to", "2026-01-16"],
+     "Error: --pool-days needs --plots GLOB (the archive's date=YYYY-MM-DD/*.parquet files)"),
+    (["--plots", "a/date=*/*.parquet", "--workers", "2"], "Error: --plots, --workers: only with --pool-days"),
+    (["--pool-days", "--from", "2026-01-15T06:00", "--to", "2026-01-16", "--plots", "x/*.parquet"],
+     "Error: --from 2026-01-15T06:00:00: --pool-days pools whole days, give a date (a midnight, UTC)"),
+    (["--pool-days", "--to", "2026-01-16", "--plots", "x/*.parquet"],
+     "Error: --pool-days needs --from DAY and --to DAY (--to exclusive)"),
+])
+def test_cli_pool_days_usage_errors(tmp_path, args, message):
+    from typer.testing import CliRunner
+    from pipeline import cli as cli_mod
+    r = CliRunner().invoke(cli_mod.app, ["run", *args, "--db", str(tmp_path / "x.duckdb")])
+    assert r.exit_code == 2
+    assert r.stderr.strip() == message
+
+
+def test_cli_pool_days_exit_code_of_a_real_process(tmp_path):
+    r = cli("run", "--pool-days", "--from", "2026-01-15", "--to", "2026-01-16", "--plots", tmp_path / "none/*.parquet",
+            "--sites", tmp_path / "sites.csv", "--db", tmp_path / "x.duckdb")
+    assert r.returncode == 2
+    assert r.stderr.strip() == f"Error: --plots {tmp_path / 'none/*.parquet'}: no file matches this pattern"
 
 
 def test_pool_days_are_whole_days():
