@@ -54,11 +54,7 @@ def _biases(db, run_id):
 
 def main() -> None:
     from _data import CACHE
-    from pipeline import run as run_mod
-    from pipeline.jobs import pool
     from pipeline.jobs.backfill_archive import write_daily_archive
-    from pipeline.settings import RunSettings
-    from pipeline.store import ingest
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=1.0, help="hours of traffic per day")
@@ -69,8 +65,18 @@ def main() -> None:
         t = time.perf_counter()
         write_daily_archive(root, FIRST_DAY, MAX_DAYS, hours_per_day=args.hours, n_radars=args.radars, seed=7)
         print(f"  (simulated {MAX_DAYS} days in {time.perf_counter() - t:.0f} s)", flush=True)
+    with tempfile.TemporaryDirectory(prefix="radalign-bench-pool-") as folder:
+        _measure(root, Path(folder), args)
+
+
+def _measure(root: Path, tmp: Path, args) -> None:
+    """Run and print the figures; the stores go to ``tmp``."""
+    from pipeline import run as run_mod
+    from pipeline.jobs import pool
+    from pipeline.settings import RunSettings
+    from pipeline.store import ingest
+
     pattern = str(root / "date=*" / "*.parquet")
-    tmp = Path(tempfile.mkdtemp(prefix="radalign-bench-pool-"))
 
     def pooled(n_days, n_workers):
         db = tmp / f"pool-{n_days}d-{n_workers}w.duckdb"
