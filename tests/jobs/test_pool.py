@@ -263,3 +263,37 @@ def test_pool_days_are_whole_days():
         pool.days_of(dt.datetime(2026, 1, 15, 6), dt.datetime(2026, 1, 17))
     with pytest.raises(InputError, match="--to"):
         pool.days_of(dt.datetime(2026, 1, 15), None)
+
+
+def test_realistic_days_equal_the_one_process_run(tmp_path):
+    """Pressure-only plots, refraction and transponder delays: the height model and refractivity
+    estimated over the days (each day re-places its plots when the model moves) equal the
+    one-process run's."""
+    from pipeline import run as run_mod
+    from pipeline.settings import RunSettings
+    from pipeline.store import ingest
+    root = tmp_path / "archive"
+    write_daily_archive(root, DAY1, 2, hours_per_day=0.07, n_radars=6, seed=11, realistic=True)
+    end = DAY1 + dt.timedelta(days=2)
+    # Limits wide enough that this little traffic estimates the globals (they then move between
+    # iterations); three iterations of the same solve are enough to compare (and quick).
+    wide = {"max_sigma_qnh_hpa": 1e3, "max_sigma_isa_deviation_k": 1e3, "max_sigma_refractivity_n0": 1e4,
+            "max_iterations": 3}
+    ref_db = tmp_path / "ref.duckdb"
+    ingest.ingest(ref_db, [_glob(root)], root / "sites.csv")
+    ref = run_mod.run(ref_db, RunSettings(time_from=dt.datetime(2026, 1, 15), time_to=dt.datetime(2026, 1, 17),
+                                          **wide))
+    db = tmp_path / "pool.duckdb"
+    run_id = _pooled(db, root, end=end, settings=RunSettings(**wide))
+    globals_sql = "SELECT parameter, value, source FROM height_model WHERE run_id = ? ORDER BY parameter"
+    got, want = query(db, globals_sql, [run_id]), query(ref_db, globals_sql, [ref.run_id])
+    assert got and [g[0] for g in got] == [w[0] for w in want]
+    assert {w[0] for w in want if w[2] == "estimated"} >= {"qnh_hpa", "refractivity_n0"}   # they moved
+    for g, w in zip(got, want):
+        assert g[2] == w[2] and abs(g[1] - w[1]) < 1e-6, (g, w)
+    for g, w in zip(_biases(db, run_id), _biases(ref_db, ref.run_id)):
+        assert g[0] == w[0] and g[3] == w[3]
+        if w[3]:
+            assert abs(g[1] - w[1]) < 1e-6 and abs(g[2] - w[2]) < 1e-3, (g, w)
+    for g, w in zip(_clocks(db, run_id), _clocks(ref_db, ref.run_id)):
+        assert g[0] == w[0] and abs(g[1] - w[1]) < 1e-6, (g, w)
