@@ -26,7 +26,7 @@ from pipeline.estimate import joint as joint_mod
 from pipeline.estimate import observability as obs
 from pipeline.estimate.anchors import Anchors
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.solve_base import Estimator, Problem, model
+from pipeline.estimate.solve_base import Estimator, Problem, aircraft_index, model
 from pipeline.estimate.solve_paper import PaperD2
 from pipeline.estimate.solve_robust import RobustGLS
 
@@ -173,7 +173,7 @@ def _judge_globals(network, biases, al, sel, k, settings, joint, active):
     ok = np.isfinite(e) & np.isfinite(J).all(axis=1) & np.isfinite(Jg).all(axis=1)
     w = np.where(ok, problem.base_weights(), 0.0)
     _, fid_local = np.unique(al.g_fid[sel], return_inverse=True)
-    air_index, n_air, _ = joint_mod.aircraft_index(al, sel)
+    air_index, n_air, _ = aircraft_index(al, sel)
     sigma_a = problem.transponder_sigma_m()
     air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
     anchor = joint_mod.anchor_terms(joint.anchors, network, biases, k, names) if joint.anchors else None
@@ -227,7 +227,7 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
                     global_cov=fit.cov[nRk:, nRk:].copy(), fixed_globals=dict(joint.fixed_reason),
                     fragment_range_offset_m=np.zeros(al.n_fragments))
     if fit.aircraft_offset_m is not None:
-        _, _, ids = joint_mod.aircraft_index(al, sel)
+        _, _, ids = aircraft_index(al, sel)
         out.aircraft_ids, out.aircraft_offset_m, out.aircraft_sigma_m = ids, fit.aircraft_offset_m, fit.aircraft_sigma_m
         lookup = dict(zip(ids, fit.aircraft_offset_m))
         out.fragment_range_offset_m = np.array([lookup.get(joint_mod.aircraft_key(v, f), 0.0)

@@ -25,7 +25,8 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.refraction import Refraction
+# The refraction's own radius of the frames (Refraction.chord_m's), so that the chord is the same.
+from pipeline.estimate.refraction import _frames_radius, chord_from_slant_m
 
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
@@ -131,11 +132,15 @@ def model(problem: Problem):
     y = al.g_y[sel]
     g_b = biases.range_gain[ridx]
     frames, refr = network.frames, network.refraction
-    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+    # Every evaluation places the same groups' radars: sort them by radar once.
+    order = frames.site_order(ridx)
+    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c, order=order), -1)
     slant_c = refr.slant_m(frames, ridx, r_c, az_c, h_c) if refr is not None else r_c
+    site_h = frames.h_m[ridx]
     i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
     p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
     p_share = joint.pressure_share[sel] if p_ft is not None else None
+    radius = _RadiusOfAzimuth(frames, ridx)
 
     def e(d_az, d_r, d_g, d_glob=None, a=None):
         s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
@@ -143,10 +148,14 @@ def model(problem: Problem):
         chord = s_new
         if d_glob is not None and len(names):
             h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
+        az = az_c - d_az
         if refr is not None:
             n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
-            chord = Refraction(n0, refr.scale_height_m).chord_m(frames, ridx, s_new, az_c - d_az, h_new)
-        p = np.stack(frames.polar_to_ecef(ridx, chord, az_c - d_az, h_new), -1)
+            # Refraction.chord_m, with the Euler radius of this azimuth kept for
+            # the Jacobian's columns that do not move the azimuth.
+            if n0 != 0.0:
+                chord = chord_from_slant_m(s_new, site_h, h_new, radius(d_az, az), n0, refr.scale_height_m)
+        p = np.stack(frames.polar_to_ecef(ridx, chord, az, h_new, order=order), -1)
         return y + np.einsum("gi,gi->g", p - p0, n_ecef)
 
     def jac(d_az, d_r, d_g, e0, d_glob=None, a=None):
@@ -168,6 +177,41 @@ def model(problem: Problem):
         return np.stack(cols, -1) if cols else np.zeros((len(sel), 0))
 
     return ridx, e, jac, jac_global
+
+
+class _RadiusOfAzimuth:
+    """The Euler radius of each group's corrected azimuth, kept while the azimuth increment repeats."""
+
+    def __init__(self, frames, ridx):
+        self.frames, self.ridx, self.d_az, self.value = frames, ridx, None, None
+
+    def __call__(self, d_az, az):
+        d_az = np.asarray(d_az, dtype=float)
+        if self.d_az is None or self.d_az.shape != d_az.shape or not np.array_equal(self.d_az, d_az):
+            self.d_az, self.value = d_az.copy(), _frames_radius(self.frames, self.ridx, az)
+        return self.value
+
+
+_AIRCRAFT_MEMO: list = []
+
+
+def aircraft_index(al, sel):
+    """:func:`pipeline.estimate.joint.aircraft_index` of (``al``, ``sel``), made once per selection.
+
+    A fit and the increment built from it ask for the same selection; the
+    answer (a Python pass over the groups) is kept for the last one.  The
+    entry holds the alignment's arrays, so their ids cannot be reused while
+    it is kept.
+    """
+    sel = np.asarray(sel)
+    key = (id(al.g_fid), id(al.f_aircraft), sel.shape, sel.dtype.str)
+    if _AIRCRAFT_MEMO:
+        old_key, arrays, old_sel, value = _AIRCRAFT_MEMO[0]
+        if old_key == key and np.array_equal(old_sel, sel):
+            return value
+    value = joint_mod.aircraft_index(al, sel)
+    _AIRCRAFT_MEMO[:] = [(key, (al.g_fid, al.f_aircraft), sel.copy(), value)]
+    return value
 
 
 def param_vectors(delta_p, ridx, k):

@@ -25,7 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.estimate import joint as joint_mod
-from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, model, param_vectors
+from pipeline.estimate.solve_base import (Fit, Problem, SolverBug, aircraft_index, centre_in_fragments, model,
+                                          param_vectors)
 from pipeline.estimate.solve_normal import Aircraft, aircraft_step, clustered_covariance, normal_equations
 
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
@@ -82,7 +83,7 @@ class RobustGLS:
         _, fid_local = np.unique(al.g_fid[sel], return_inverse=True)
         n_frag = int(fid_local.max()) + 1 if len(fid_local) else 0
         ridx, e_fun, jac_fun, jacg_fun = model(problem)
-        air_index, n_air, _ids = joint_mod.aircraft_index(al, sel)
+        air_index, n_air, _ids = aircraft_index(al, sel)
         sigma_a = problem.transponder_sigma_m()
         air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2 if sigma_a > 0 else 0.0)
         air = air if air.inv_prior > 0 else None
@@ -99,8 +100,8 @@ class RobustGLS:
         big_step = True
         left_out = np.zeros(len(sel), dtype=bool)    # groups left out of some step
         n_damped = 0
+        e = ev.e(delta, a)
         for it in range(30):
-            e = ev.e(delta, a)
             if big_step or J is None:
                 # The model is nearly linear once the step is small: keep the Jacobian then.
                 J, Jg = ev.jac(delta, a, e)
@@ -117,8 +118,10 @@ class RobustGLS:
             lev = np.clip(w / np.maximum(ne.W_f[fid_local], 1e-300), 0.0, 0.999)
             z = ne.e_t * np.sqrt(w0) / np.sqrt(1.0 - lev)
             rw_new = np.where(ok, _huber_weights(z, settings.huber_k), rw)
-            step, step_a, tries = self._accepted_step(ev, delta, a, mask, ne, e_ok, w, ok, fid_local, n_frag,
-                                                      air, anchor)
+            step, step_a, tries, e_next = self._accepted_step(ev, delta, a, mask, ne, e_ok, w, ok, fid_local,
+                                                              n_frag, air, anchor)
+            # The model at the accepted point was evaluated to accept it: not again.
+            e = e if e_next is None else e_next
             n_damped += tries
             delta[mask] += step
             if a is not None:
@@ -129,18 +132,20 @@ class RobustGLS:
             rw = rw_new
             if converged and it > 0:
                 break
-        return self._final(problem, ev, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out, n_damped)
+        return self._final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out,
+                           n_damped, (air_index, n_air))
 
     @staticmethod
     def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor):
-        """(step of the active parameters, step of the aircraft offsets, rejected tries).
+        """(step of the active parameters, step of the aircraft offsets, rejected tries, model there).
 
         Gauss-Newton first, damped until the cost (weighted residuals, the
         aircraft prior and the anchors) falls.  The cost is compared on the
         groups finite both now and at the trial point; a group whose model is
         not finite at the trial point is left out of this comparison, and of
         the next step (where it is counted).  A relative 1e-12 of slack allows
-        for rounding at convergence.  No acceptable trial: no step.
+        for rounding at convergence.  No acceptable trial: no step (and None
+        for the model, which is then the current one).
         """
         Nm, g = ne.N[np.ix_(mask, mask)], ne.grad[mask]
         lam = 0.0
@@ -160,16 +165,19 @@ class RobustGLS:
                 cost_try = (_weighted_cost(np.where(both, e_try, 0.0), w_both, fid_local, n_frag)
                             + _prior_cost(trial, a_try, air, anchor))
                 if cost_try <= cost_now * (1.0 + 1e-12) + 1e-12:
-                    return step, step_a, tries
+                    return step, step_a, tries, e_try
             lam = LAMBDA_FIRST if lam == 0.0 else lam * 10.0
-        return np.zeros(int(mask.sum())), (None if a is None else np.zeros(len(a))), MAX_DAMPING_TRIES + 1
+        return np.zeros(int(mask.sum())), (None if a is None else np.zeros(len(a))), MAX_DAMPING_TRIES + 1, None
 
     @staticmethod
-    def _final(problem, ev, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out, n_damped) -> Fit:
-        """Normal matrix, residuals, variance factor, covariances and Huber cost at the solution."""
+    def _final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out, n_damped,
+               aircraft) -> Fit:
+        """Normal matrix, residuals, variance factor, covariances and Huber cost at the solution.
+
+        ``e``: the model at the solution; ``aircraft``: (index, count) of the fit's aircraft.
+        """
         sel, k, mask, hk = problem.sel, problem.k, problem.mask, problem.settings.huber_k
         w0 = problem.base_weights()
-        e = ev.e(delta, a)
         J, Jg = ev.jac(delta, a, e)
         ok = _finite_rows(e, np.concatenate([J, Jg], axis=1))
         left_out |= ~ok
@@ -187,7 +195,7 @@ class RobustGLS:
         z = np.abs(e_t[ok]) * np.sqrt(w0[ok])
         cost = float(np.sum(np.where(z <= hk, 0.5 * z * z, hk * z - 0.5 * hk * hk)))
         cov_model = _covariance(ne.N, mask, s2)
-        air_idx, n_air, _ = joint_mod.aircraft_index(problem.al, sel)
+        air_idx, n_air = aircraft
         cov = cov_model
         if problem.settings.cluster_standard_errors and n_air > 1:
             cov = clustered_covariance(ne, w, air_idx, n_air, mask, None if anchor is None else anchor[0],
