@@ -22,8 +22,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
-from scipy.special import comb
 
 from pipeline.estimate import noise
 
@@ -38,6 +39,9 @@ GN_TOLERANCE_S = 1e-6
 GROUP_GATE_P = 0.9999             # chi-square quantile of a group's scatter about the fit
 GATE_ROUNDS = 4
 MIN_SPEED_MPS = 1.0
+# Binomial coefficients C(n, j), n, j <= 2 * MAX_DEGREE, as floats (exact).
+_BINOMIAL = np.array([[float(math.comb(n, j)) for j in range(2 * MAX_DEGREE + 1)]
+                      for n in range(2 * MAX_DEGREE + 1)])
 
 
 @dataclass
@@ -60,8 +64,8 @@ def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
     out = np.zeros(raw.shape[:-1] + (order + 1,))
     neg = np.where(np.arange(order + 1) % 2 == 1, -1.0, 1.0) * (d[..., None] ** np.arange(order + 1))
     for n in range(order + 1):
-        j = np.arange(n + 1)
-        out[..., n] = np.sum(comb(n, j) * neg[..., n - j] * raw[..., j], axis=-1)
+        # neg[..., n - j] for j = 0..n, as a reversed view rather than a gathered copy.
+        out[..., n] = np.sum(_BINOMIAL[n, :n + 1] * neg[..., n::-1] * raw[..., :n + 1], axis=-1)
     return out
 
 
@@ -79,14 +83,44 @@ def _inverse(H):
         return out
 
 
-def _solve_batch(Mt, St, SS, w, K):
-    """Joint fit of F fragments of m groups each.
+@dataclass
+class _Trajectory:
+    """The Gauss-Newton iterates of a batch of fragments of m groups, kept for the next gate round.
 
-    ``Mt`` (F, m, 2K+1) and ``St`` (F, m, K+1) are power sums about the
-    fragment's centre time, ``SS`` (F, m), ``w`` (F, m) inverse per-plot
-    variances.  Returns d (F, m) with d[:, 0] = 0, its covariance (F, m, m)
-    from the normal equations, per-group chi-square (F, m), and ok (F,).
+    ``p`` (F, I+1, K+1), ``d`` (F, I+1, m): the iterates (index 0 the linear
+    start); ``Hi`` (F, I, n, n) the inverse normal matrix and ``conv`` (F, I)
+    whether the step made there was below the tolerance; ``done`` (F,) the
+    iterations made; ``ok`` (F,) from the start (fast enough to time).  I = GN_ITERATIONS.
     """
+    rows: np.ndarray              # (F, m) the groups (moment rows) of each fragment
+    p: np.ndarray
+    d: np.ndarray
+    Hi: np.ndarray
+    conv: np.ndarray
+    done: np.ndarray
+    ok: np.ndarray
+
+    @classmethod
+    def empty(cls, rows, K):
+        F, m = rows.shape
+        n, it = K + m, GN_ITERATIONS
+        return cls(rows, np.full((F, it + 1, K + 1), np.nan), np.full((F, it + 1, m), np.nan),
+                   np.full((F, it, n, n), np.nan), np.zeros((F, it), bool), np.full(F, -1),
+                   np.zeros(F, bool))
+
+    def take(self, prior: "_Trajectory | None") -> None:
+        """Copy the iterates of the fragments ``prior`` holds with the same groups."""
+        if prior is None or not len(prior.rows) or not len(self.rows):
+            return
+        pos = np.clip(np.searchsorted(prior.rows[:, 0], self.rows[:, 0]), 0, len(prior.rows) - 1)
+        same = np.all(prior.rows[pos] == self.rows, axis=1)
+        mine, theirs = np.flatnonzero(same), pos[same]
+        for name in ("p", "d", "Hi", "conv", "done", "ok"):
+            getattr(self, name)[mine] = getattr(prior, name)[theirs]
+
+
+def _start(Mt, St, w, K):
+    """The linear start of fragments: (p (F, K+1), d (F, m), ok (F,))."""
     F, m = w.shape
     jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
     # Start: per-radar intercepts with shared higher terms (linear, d = 0).
@@ -106,39 +140,88 @@ def _solve_batch(Mt, St, SS, w, K):
     speed = np.where(ok, speed, 1.0)
     d = -(x[:, :m] - x[:, :1]) / speed[:, None]
     p = np.concatenate([x[:, :1], x[:, m:]], axis=1)           # (F, K+1)
-    n = K + m                                                   # K+1 coefficients, m-1 offsets
-    kk = np.arange(1, K + 1)
-    jd = np.add.outer(np.arange(K + 1), kk - 1)                 # (K+1, K): j + k - 1
-    dd = np.add.outer(kk - 1, kk - 1)
-    for _ in range(GN_ITERATIONS):
-        Mu = _shifted(Mt, d, 2 * K)
-        Su = _shifted_s(St, Mt, d, K)
-        dp = p[:, 1:] * kk                                      # P'(u) coefficients of u^(k-1)
-        H = np.zeros((F, n, n))
-        g = np.zeros((F, n))
-        H[:, :K + 1, :K + 1] = np.einsum("fr,frjk->fjk", w, Mu[:, :, jk])
-        h_pd = -w[:, :, None] * np.einsum("fk,frjk->frj", dp, Mu[:, :, jd])     # (F, m, K+1)
-        H[:, :K + 1, K + 1:] = np.swapaxes(h_pd[:, 1:], 1, 2)
-        H[:, K + 1:, :K + 1] = h_pd[:, 1:]
-        h_dd = w * np.einsum("fa,fb,frab->fr", dp, dp, Mu[:, :, dd])
-        H[:, np.arange(K + 1, n), np.arange(K + 1, n)] = h_dd[:, 1:]
-        pred = np.einsum("fk,frjk->frj", p, Mu[:, :, jk])                      # sum P(u) u^j
-        g[:, :K + 1] = np.einsum("fr,frj->fj", w, Su - pred)
-        sp = np.einsum("fa,fra->fr", dp, Su[:, :, :K])
-        pp = np.einsum("fa,fk,frak->fr", dp, p, Mu[:, :, np.add.outer(kk - 1, np.arange(K + 1))])
-        g[:, K + 1:] = (-w * (sp - pp))[:, 1:]
-        Hi = _inverse(H)
-        step = np.einsum("fij,fj->fi", Hi, g)
-        p = p + step[:, :K + 1]
-        d[:, 1:] += step[:, K + 1:]
-        if np.all(np.abs(step[ok, K + 1:]) < GN_TOLERANCE_S):
+    return p, d, ok
+
+
+def _solve_batch(Mt, St, SS, w, K, rows, prior=None):
+    """Joint fit of F fragments of m groups each.
+
+    ``Mt`` (F, m, 2K+1) and ``St`` (F, m, K+1) are power sums about the
+    fragment's centre time, ``SS`` (F, m), ``w`` (F, m) inverse per-plot
+    variances; ``rows`` (F, m) the groups' moment rows.  Returns d (F, m)
+    with d[:, 0] = 0, its covariance (F, m, m) from the normal equations,
+    per-group chi-square (F, m), ok (F,), the speed (m/s) and the iterates
+    (:class:`_Trajectory`).  ``prior``: the iterates of an earlier gate
+    round; its fragments with the same groups are not iterated again.
+
+    The batch iterates until the step of every fragment (that can be timed)
+    is below the tolerance at the same iteration; each fragment's iterates
+    depend on its own data only, so a fragment kept from ``prior`` gives
+    what iterating it again would.
+    """
+    F, m = w.shape
+    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
+    tr = _Trajectory.empty(rows, K)
+    tr.take(prior)
+    new = np.flatnonzero(tr.done < 0)
+    if new.size:
+        p0, d0, tr.ok[new] = _start(Mt[new], St[new], w[new], K)
+        tr.p[new, 0], tr.d[new, 0], tr.done[new] = p0, d0, 0
+    ok = tr.ok
+    last = GN_ITERATIONS
+    for it in range(GN_ITERATIONS):
+        # A fragment too slow to time (not ok) is not iterated: its results are not used.
+        a = np.flatnonzero(ok & (tr.done <= it))
+        if a.size:
+            Hi_a, step = _gn_step(Mt[a], St[a], w[a], tr.d[a, it], tr.p[a, it], K)
+            tr.Hi[a, it] = Hi_a
+            tr.p[a, it + 1] = tr.p[a, it] + step[:, :K + 1]
+            d_next = tr.d[a, it].copy()
+            d_next[:, 1:] += step[:, K + 1:]
+            tr.d[a, it + 1] = d_next
+            tr.conv[a, it] = np.all(np.abs(step[:, K + 1:]) < GN_TOLERANCE_S, axis=1)
+            tr.done[a] = it + 1
+        if np.all(tr.conv[ok, it]):
+            last = it + 1
             break
+    p, d, Hi = tr.p[:, last], tr.d[:, last], tr.Hi[:, last - 1]
     Mu = _shifted(Mt, d, 2 * K)
     Su = _shifted_s(St, Mt, d, K)
     chi2 = w * (SS - 2.0 * np.einsum("fk,frk->fr", p, Su) + np.einsum("fj,fk,frjk->fr", p, p, Mu[:, :, jk]))
     cov = np.zeros((F, m, m))
     cov[:, 1:, 1:] = Hi[:, K + 1:, K + 1:]
-    return d, cov, np.maximum(chi2, 0.0), ok, p[:, 1]
+    return d, cov, np.maximum(chi2, 0.0), ok, p[:, 1], tr
+
+
+def _gn_step(Mt, St, w, d, p, K):
+    """One Gauss-Newton step of fragments at (p, d): the inverse normal matrix (F, n, n) and the step (F, n).
+
+    Unknowns: the K+1 coefficients of the motion, then the offsets of groups 1..m-1.
+    """
+    F, m = w.shape
+    n = K + m
+    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
+    kk = np.arange(1, K + 1)
+    jd = np.add.outer(np.arange(K + 1), kk - 1)                 # (K+1, K): j + k - 1
+    dd = np.add.outer(kk - 1, kk - 1)
+    Mu = _shifted(Mt, d, 2 * K)
+    Su = _shifted_s(St, Mt, d, K)
+    dp = p[:, 1:] * kk                                          # P'(u) coefficients of u^(k-1)
+    H = np.zeros((F, n, n))
+    g = np.zeros((F, n))
+    H[:, :K + 1, :K + 1] = np.einsum("fr,frjk->fjk", w, Mu[:, :, jk])
+    h_pd = -w[:, :, None] * np.einsum("fk,frjk->frj", dp, Mu[:, :, jd])     # (F, m, K+1)
+    H[:, :K + 1, K + 1:] = np.swapaxes(h_pd[:, 1:], 1, 2)
+    H[:, K + 1:, :K + 1] = h_pd[:, 1:]
+    h_dd = w * np.einsum("fa,fb,frab->fr", dp, dp, Mu[:, :, dd])
+    H[:, np.arange(K + 1, n), np.arange(K + 1, n)] = h_dd[:, 1:]
+    pred = np.einsum("fk,frjk->frj", p, Mu[:, :, jk])                      # sum P(u) u^j
+    g[:, :K + 1] = np.einsum("fr,frj->fj", w, Su - pred)
+    sp = np.einsum("fa,fra->fr", dp, Su[:, :, :K])
+    pp = np.einsum("fa,fk,frak->fr", dp, p, Mu[:, :, np.add.outer(kk - 1, np.arange(K + 1))])
+    g[:, K + 1:] = (-w * (sp - pp))[:, 1:]
+    Hi = _inverse(H)
+    return Hi, np.einsum("fij,fj->fi", Hi, g)
 
 
 def _shifted_s(St, Mt, d, K):
@@ -146,13 +229,18 @@ def _shifted_s(St, Mt, d, K):
     out = np.zeros(St.shape)
     sign = np.where(np.arange(K + 1) % 2 == 1, -1.0, 1.0) * (d[..., None] ** np.arange(K + 1))
     for k in range(K + 1):
-        j = np.arange(k + 1)
-        out[..., k] = np.sum(comb(k, j) * sign[..., k - j] * St[..., j], axis=-1)
+        out[..., k] = np.sum(_BINOMIAL[k, :k + 1] * sign[..., k::-1] * St[..., :k + 1], axis=-1)
     return out
 
 
-def _fit_once(fid, Mt, St, SS, w, keep, K):
-    """All fragments with >= 2 kept groups; per-group d, per-fragment cov pieces, chi-square."""
+def _fit_once(fid, Mt, St, SS, w, keep, K, memo=None):
+    """All fragments with >= 2 kept groups; per-group d, per-fragment cov pieces, chi-square.
+
+    ``memo`` (dict, updated): the iterates of the last round per batch width
+    m (:class:`_Trajectory`); a fragment the gate left unchanged is not
+    iterated again.
+    """
+    memo = {} if memo is None else memo
     G = len(fid)
     d = np.full(G, np.nan)
     chi2 = np.full(G, np.nan)
@@ -167,7 +255,7 @@ def _fit_once(fid, Mt, St, SS, w, keep, K):
         if m < 2:
             continue
         mat = idx[starts[counts == m][:, None] + np.arange(m)[None, :]]      # (F_m, m)
-        dm, cov, c2, ok, speed = _solve_batch(Mt[mat], St[mat], SS[mat], w[mat], K)
+        dm, cov, c2, ok, speed, memo[m] = _solve_batch(Mt[mat], St[mat], SS[mat], w[mat], K, mat, memo.get(m))
         n_plots = Mt[mat][:, :, 0]
         dof = np.maximum(n_plots.sum(axis=1) - (K + m), 1)
         scale = np.maximum(c2.sum(axis=1) / dof, 1.0)
@@ -205,8 +293,9 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
     keep = np.isfinite(w) & (w > 0) & (n > K + 1)
     dof = np.maximum(n - 1, 1).astype(np.int64)
     limit = noise.chi2_ratio(gate_p, dof) * dof if gate_p is not None else np.full(len(n), np.inf)
+    memo: dict = {}
     for round_ in range(GATE_ROUNDS):
-        d, chi2, blocks = _fit_once(fid, Mt, St, SS, w, keep, K)
+        d, chi2, blocks = _fit_once(fid, Mt, St, SS, w, keep, K, memo)
         ratio = np.where(keep & np.isfinite(chi2), chi2 / limit, 0.0)
         if not (ratio > 1.0).any() or round_ == GATE_ROUNDS - 1:
             break
