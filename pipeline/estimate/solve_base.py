@@ -180,16 +180,26 @@ def model(problem: Problem):
 
 
 class _RadiusOfAzimuth:
-    """The Euler radius of each group's corrected azimuth, kept while the azimuth increment repeats."""
+    """The Euler radius of each group's corrected azimuth, kept for the last two azimuth increments.
+
+    Two: a Jacobian moves the azimuth for one column and then evaluates the
+    other columns at the current point's azimuth again.
+    """
+
+    KEEP = 2
 
     def __init__(self, frames, ridx):
-        self.frames, self.ridx, self.d_az, self.value = frames, ridx, None, None
+        self.frames, self.ridx, self.kept = frames, ridx, []
 
     def __call__(self, d_az, az):
         d_az = np.asarray(d_az, dtype=float)
-        if self.d_az is None or self.d_az.shape != d_az.shape or not np.array_equal(self.d_az, d_az):
-            self.d_az, self.value = d_az.copy(), _frames_radius(self.frames, self.ridx, az)
-        return self.value
+        for i, (old, value) in enumerate(self.kept):
+            if old.shape == d_az.shape and np.array_equal(old, d_az):
+                self.kept.insert(0, self.kept.pop(i))
+                return value
+        value = _frames_radius(self.frames, self.ridx, az)
+        self.kept = [(d_az.copy(), value)] + self.kept[:self.KEEP - 1]
+        return value
 
 
 _AIRCRAFT_MEMO: list = []

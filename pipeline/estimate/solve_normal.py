@@ -50,12 +50,15 @@ class Normal:
 def jacobian_matrix(ridx, J, Jg, k, n_params):
     """(G, P) sparse: the radar columns of each group's radar, then the dense global columns."""
     G, n_g = len(ridx), Jg.shape[1]
-    rows = np.repeat(np.arange(G), k + n_g)
     n_r = n_params - n_g
     cols = np.concatenate([ridx[:, None] * k + np.arange(k)[None, :],
                            np.broadcast_to(n_r + np.arange(n_g), (G, n_g))], axis=1).ravel()
     vals = np.concatenate([J, Jg], axis=1).ravel()
-    return sparse.csr_matrix((vals, (rows, cols)), shape=(G, n_params))
+    # k + n_g entries a row, already in row order with the columns ascending
+    # (radar columns, then the globals): the CSR arrays directly, the same
+    # matrix as through COO without its sort.
+    indptr = np.arange(0, G * (k + n_g) + 1, k + n_g)
+    return sparse.csr_matrix((vals, cols, indptr), shape=(G, n_params))
 
 
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,
