@@ -356,3 +356,25 @@ def test_half_angle_sin_cos_match_numpy():
     s, c = geodesy._sin_cos(a)
     assert np.max(np.abs(s - np.sin(a))) < 1e-15 and np.max(np.abs(c - np.cos(a))) < 1e-15
     assert np.max(np.abs(s * s + c * c - 1.0)) < 1e-15
+
+
+def test_site_frames_given_order_gives_the_same_bits():
+    """A caller's precomputed site_order (a solver's groups) places the plots as the sort made inside."""
+    rng = np.random.default_rng(12)
+    n_radars, n = 7, 2000
+    frames = geodesy.SiteFrames(rng.uniform(0, 75, n_radars), rng.uniform(-30, 40, n_radars),
+                                rng.uniform(0, 2000, n_radars))
+    idx = rng.integers(0, n_radars, n)
+    r, az, alt = rng.uniform(1e3, 450e3, n), rng.uniform(0, 360, n), rng.uniform(0, 13000, n)
+    order = frames.site_order(idx)
+    assert np.all(np.diff(idx[order]) >= 0)
+    assert np.all(np.diff(order[idx[order] == 3]) > 0)          # stable: each site's plots keep their order
+    for it in (1, 2):
+        inside = frames.polar_to_ecef(idx, r, az, alt, iterations=it)
+        given = frames.polar_to_ecef(idx, r, az, alt, iterations=it, order=order)
+        for a, b in zip(inside, given):
+            np.testing.assert_array_equal(a, b)
+    # Against a sort of the plots made by hand.
+    manual = frames.polar_to_ecef(idx[order], r[order], az[order], alt[order])
+    for a, b in zip(frames.polar_to_ecef(idx, r, az, alt, order=order), manual):
+        np.testing.assert_array_equal(a[order], b)

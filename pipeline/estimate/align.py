@@ -135,6 +135,8 @@ def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:
     """Create the temp table frag_groups for the settings' slice."""
     params = _bind(settings)
     params.update(min_plots=settings.min_plots_per_radar, min_radars=settings.min_radars)
+    # The first alignment needs scipy.special; its import overlaps this pass.
+    noise.prefetch_special()
     con.execute(sqlfiles.load("estimate/align/groups"), params)
     align_plots.forget(con)
 

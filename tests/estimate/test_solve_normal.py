@@ -68,3 +68,21 @@ def test_schur_elimination_equals_the_dense_solution():
     theta_dense, a_dense = _dense_solution(fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air, a_cur, (A_info, r0))
     assert np.allclose(step, theta_dense, atol=1e-9, rtol=1e-7)
     assert np.allclose(step_a, a_dense, atol=1e-9, rtol=1e-7)
+
+
+def test_jacobian_matrix_is_the_coo_built_matrix():
+    """The CSR arrays built directly hold the same matrix, entry for entry, as the COO construction."""
+    from scipy import sparse
+    from pipeline.estimate.solve_normal import jacobian_matrix
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=3, k=3, n_g=2)
+    Js = jacobian_matrix(ridx, J, Jg, k, P)
+    G = len(ridx)
+    rows = np.repeat(np.arange(G), k + 2)
+    cols = np.concatenate([ridx[:, None] * k + np.arange(k), np.broadcast_to(P - 2 + np.arange(2), (G, 2))],
+                          axis=1).ravel()
+    ref = sparse.csr_matrix((np.concatenate([J, Jg], axis=1).ravel(), (rows, cols)), shape=(G, P))
+    assert Js.has_sorted_indices
+    np.testing.assert_array_equal(Js.indptr, ref.indptr)
+    np.testing.assert_array_equal(Js.indices, ref.indices)
+    np.testing.assert_array_equal(Js.data, ref.data)
+    np.testing.assert_array_equal(Js.toarray()[np.arange(G), ridx * k + 1], J[:, 1])

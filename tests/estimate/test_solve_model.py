@@ -1,0 +1,89 @@
+"""The solver's exact model keeps work between evaluations (sort, Euler radius, aircraft index)
+without changing a bit of what it evaluates.  A small seeded simulation of pipeline.sim."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import run as run_mod
+from pipeline import sim
+from pipeline.estimate import align as align_mod, joint as joint_mod, solve_base
+from pipeline.estimate.model import Biases
+from pipeline.estimate.refraction import Refraction
+from pipeline.settings import RunSettings
+from pipeline.store import ingest
+from pipeline.store.db import connect
+
+
+@pytest.fixture(scope="module")
+def problem(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("model")
+    sim.simulate(folder, seed=4, n_radars=6, hours=0.25, refraction_n0=315.0)
+    db = folder / "s.duckdb"
+    ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
+    settings = RunSettings()
+    con = connect(db, read_only=True)
+    network = run_mod.measured_network(con, settings)
+    align_mod.form_groups(con, settings)
+    R = len(network)
+    biases = Biases(np.linspace(-0.05, 0.05, R), np.linspace(-20.0, 20.0, R), np.zeros(R))
+    al = align_mod.align(con, network, biases, settings)
+    sel = np.flatnonzero(al.g_used)
+    mask = np.r_[np.ones(R * 2, bool), True]
+    yield solve_base.Problem(network, biases, al, sel, 2, settings, mask, None, ["refractivity_n0"])
+    con.close()
+
+
+def _reference_e(problem, d_az, d_r, d_glob):
+    """The model as written before it kept anything: Refraction.chord_m and an unsorted polar_to_ecef."""
+    net, al, sel = problem.network, problem.al, problem.sel
+    ridx = al.g_radar[sel]
+    r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
+    frames, refr = net.frames, net.refraction
+    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+    g_b = problem.biases.range_gain[ridx]
+    s_new = (refr.slant_m(frames, ridx, r_c, az_c, h_c) * (1.0 + g_b) - d_r) / (1.0 + g_b)
+    chord = Refraction(refr.n0 + d_glob[0], refr.scale_height_m).chord_m(frames, ridx, s_new, az_c - d_az, h_c)
+    p = np.stack(frames.polar_to_ecef(ridx, chord, az_c - d_az, h_c), -1)
+    return al.g_y[sel] + np.einsum("gi,gi->g", p - p0, al.normal_ecef()[al.g_fid[sel]])
+
+
+def test_model_values_are_the_same_bits_in_any_order_of_evaluation(problem):
+    assert problem.network.refraction is not None and len(problem.sel) > 200
+    ridx, e, jac, jac_global = solve_base.model(problem)
+    G = len(ridx)
+    zero = np.zeros(G)
+    rng = np.random.default_rng(0)
+    points = [(zero, zero, np.zeros(1)), (rng.normal(0, 1e-3, G), zero, np.zeros(1)),
+              (zero, rng.normal(0, 2.0, G), np.array([3.0])), (rng.normal(0, 1e-3, G), zero, np.array([-2.0]))]
+    # Back and forth, so that the radius kept for an azimuth is used again and replaced.
+    for i in (0, 1, 0, 2, 1, 3, 0, 3, 2):
+        d_az, d_r, d_glob = points[i]
+        np.testing.assert_array_equal(e(d_az, d_r, zero, d_glob), _reference_e(problem, d_az, d_r, d_glob))
+    # The Jacobian's columns are forward differences of those same values.
+    d_az, d_r, d_glob = points[1]
+    e0 = e(d_az, d_r, zero, d_glob)
+    J = jac(d_az, d_r, zero, e0, d_glob)
+    step = solve_base.AZ_STEP_DEG
+    np.testing.assert_array_equal(J[:, 0], (_reference_e(problem, d_az + step, d_r, d_glob) - e0) / step)
+    Jg = jac_global(d_az, d_r, zero, e0, d_glob)
+    n0_step = solve_base.GLOBAL_STEPS["refractivity_n0"]
+    np.testing.assert_array_equal(Jg[:, 0], (_reference_e(problem, d_az, d_r, d_glob + n0_step) - e0) / n0_step)
+    # A range-bias increment of 1 m moves the cross-track coordinate by at most its
+    # horizontal share, 1 / cos(elevation): under 1.5 m below 48 deg.
+    assert 0.05 < np.median(np.abs(J[:, 1])) < 1.0 and np.max(np.abs(J[:, 1])) < 1.5
+
+
+def test_aircraft_index_is_made_once_per_selection(problem, monkeypatch):
+    al, sel = problem.al, problem.sel
+    calls = []
+    real = joint_mod.aircraft_index
+    monkeypatch.setattr(joint_mod, "aircraft_index", lambda a, s: calls.append(len(s)) or real(a, s))
+    first = solve_base.aircraft_index(al, sel)
+    again = solve_base.aircraft_index(al, sel.copy())
+    other = solve_base.aircraft_index(al, sel[:-5])
+    assert calls == [len(sel), len(sel) - 5]
+    assert again is first
+    for a, b in zip(first, real(al, sel)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(other[0], real(al, sel[:-5])[0])
