@@ -325,14 +325,18 @@ def test_single_radius_sphere_would_misplace_plots_by_tens_of_metres():
     assert np.max(np.abs(wrap180(az2 - az))) <= 1e-6
 
 
-def test_site_frames_same_bits_in_any_plot_order_and_for_scalars():
-    """The per-site fast path (sorted, unsorted, one site) and the generic path give the same bits."""
-    rng = np.random.default_rng(11)
-    n_radars, n = 5, 3000
+def _random_plots(seed, n_radars, n):
+    """Random sites (SiteFrames) and n plots of them: (frames, idx, range_m, azimuth_deg, alt_m)."""
+    rng = np.random.default_rng(seed)
     frames = geodesy.SiteFrames(rng.uniform(0, 75, n_radars), rng.uniform(-30, 40, n_radars),
                                 rng.uniform(0, 2000, n_radars))
     idx = rng.integers(0, n_radars, n)
-    r, az, alt = rng.uniform(1e3, 450e3, n), rng.uniform(0, 360, n), rng.uniform(0, 13000, n)
+    return frames, idx, rng.uniform(1e3, 450e3, n), rng.uniform(0, 360, n), rng.uniform(0, 13000, n)
+
+
+def test_site_frames_same_bits_in_any_plot_order_and_for_scalars():
+    """The per-site fast path (sorted, unsorted, one site) and the generic path give the same bits."""
+    frames, idx, r, az, alt = _random_plots(11, 5, 3000)
     order = np.argsort(idx, kind="stable")
     shuffled = frames.polar_to_ecef(idx, r, az, alt, relative=True)
     in_order = frames.polar_to_ecef(idx[order], r[order], az[order], alt[order], relative=True)
@@ -360,12 +364,7 @@ def test_half_angle_sin_cos_match_numpy():
 
 def test_site_frames_given_order_gives_the_same_bits():
     """A caller's precomputed site_order (a solver's groups) places the plots as the sort made inside."""
-    rng = np.random.default_rng(12)
-    n_radars, n = 7, 2000
-    frames = geodesy.SiteFrames(rng.uniform(0, 75, n_radars), rng.uniform(-30, 40, n_radars),
-                                rng.uniform(0, 2000, n_radars))
-    idx = rng.integers(0, n_radars, n)
-    r, az, alt = rng.uniform(1e3, 450e3, n), rng.uniform(0, 360, n), rng.uniform(0, 13000, n)
+    frames, idx, r, az, alt = _random_plots(12, 7, 2000)
     order = frames.site_order(idx)
     assert np.all(np.diff(idx[order]) >= 0)
     assert np.all(np.diff(order[idx[order] == 3]) > 0)          # stable: each site's plots keep their order
