@@ -201,16 +201,15 @@ class SiteFrames:
         self.inv_m = (w2 * np.sqrt(w2)) / (WGS84_A_M * (1.0 - WGS84_E2))   # 1 / meridian radius
 
     def polar_to_ecef(self, idx, range_m, azimuth_deg, alt_m, iterations: int = 2, *,
-                      relative: bool = False, order=None):
+                      relative: bool = False):
         """ECEF (x, y, z) of plots of radars ``idx`` (see :func:`polar_to_ecef`).
 
         Each Newton iteration multiplies the height error by about 1e-3: one
         leaves a few micrometres, two leave nanometres.  ``relative``: return
         ECEF components relative to each plot's own radar site (smaller
-        numbers for sums; add ``self.ecef[idx]`` for absolute ECEF).
-        ``order``: :meth:`site_order` of ``idx``, for a caller that places the
-        same plots' radars many times (a solver's iterations): the sort is
-        then made once.  The result is the same with or without it.
+        numbers for sums; add ``self.ecef[idx]`` for absolute ECEF).  A caller
+        that places the same plots many times (a solver's iterations) sorts
+        them once by :meth:`site_order` and passes them sorted.
         """
         idx = np.asarray(idx)
         r = np.asarray(range_m, dtype=float)
@@ -219,9 +218,8 @@ class SiteFrames:
         n_sites = len(self.h_m)
         if n_sites <= 64 and r.size > 8 * n_sites and idx.ndim == 1:
             # Many plots of few radars: per radar, with the site's constants as scalars.
-            if order is None and idx.size and not np.all(idx[1:] >= idx[:-1]):
+            if idx.size and not np.all(idx[1:] >= idx[:-1]):
                 order = self.site_order(idx)
-            if order is not None:
                 parts = self._per_site(idx[order], r[order], az[order], h[order], iterations, relative)
                 out = tuple(np.empty(r.shape) for _ in range(3))
                 for o, p in zip(out, parts):

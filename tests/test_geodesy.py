@@ -362,18 +362,14 @@ def test_half_angle_sin_cos_match_numpy():
     assert np.max(np.abs(s * s + c * c - 1.0)) < 1e-15
 
 
-def test_site_frames_given_order_gives_the_same_bits():
-    """A caller's precomputed site_order (a solver's groups) places the plots as the sort made inside."""
+def test_site_order_is_the_stable_sort_by_site_that_polar_to_ecef_makes():
+    """A caller that sorts its plots once by site_order (a solver's groups) gets the same bits."""
     frames, idx, r, az, alt = _random_plots(12, 7, 2000)
     order = frames.site_order(idx)
     assert np.all(np.diff(idx[order]) >= 0)
     assert np.all(np.diff(order[idx[order] == 3]) > 0)          # stable: each site's plots keep their order
     for it in (1, 2):
         inside = frames.polar_to_ecef(idx, r, az, alt, iterations=it)
-        given = frames.polar_to_ecef(idx, r, az, alt, iterations=it, order=order)
-        for a, b in zip(inside, given):
-            np.testing.assert_array_equal(a, b)
-    # Against a sort of the plots made by hand.
-    manual = frames.polar_to_ecef(idx[order], r[order], az[order], alt[order])
-    for a, b in zip(frames.polar_to_ecef(idx, r, az, alt, order=order), manual):
-        np.testing.assert_array_equal(a[order], b)
+        presorted = frames.polar_to_ecef(idx[order], r[order], az[order], alt[order], iterations=it)
+        for a, b in zip(inside, presorted):
+            np.testing.assert_array_equal(a[order], b)

@@ -18,6 +18,7 @@ range (m) and, with range gain, gain (dimensionless).
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -32,6 +33,9 @@ AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
 GAIN_STEP = 1e-6
 GLOBAL_STEPS = {name: spec[1] for name, spec in joint_mod.GLOBALS.items()}
+# The model's evaluations over many groups run in this many parts on threads.
+MODEL_THREADS = 2
+MODEL_PARALLEL_GROUPS = 20_000
 
 
 @dataclass
@@ -124,39 +128,27 @@ def model(problem: Problem):
     ``jac_global(..., e0)``: (G, n_global).  The column of ``a`` equals that of
     the range bias.
     """
-    network, biases, al, sel, k = problem.network, problem.biases, problem.al, problem.sel, problem.k
-    names, joint = problem.global_names, problem.joint
-    ridx = al.g_radar[sel]
-    r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
-    n_ecef = al.normal_ecef()[al.g_fid[sel]]
-    y = al.g_y[sel]
-    g_b = biases.range_gain[ridx]
-    frames, refr = network.frames, network.refraction
-    # Every evaluation places the same groups' radars: sort them by radar once.
-    order = frames.site_order(ridx)
-    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c, order=order), -1)
-    slant_c = refr.slant_m(frames, ridx, r_c, az_c, h_c) if refr is not None else r_c
-    site_h = frames.h_m[ridx]
-    i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
-    p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
-    p_share = joint.pressure_share[sel] if p_ft is not None else None
-    radius = _RadiusOfAzimuth(frames, ridx)
+    names, k = problem.global_names, problem.k
+    ridx = problem.al.g_radar[problem.sel]
+    # Every evaluation places the same groups' radars: sorted by radar once,
+    # and cut into parts evaluated on threads (numpy releases the GIL in its
+    # loops).  Each group's value is computed alone, so the parts give the same bits.
+    order = problem.network.frames.site_order(ridx)
+    n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
+    parts = [(rows, _part_model(problem, rows)) for rows in np.array_split(order, n_parts)]
 
     def e(d_az, d_r, d_g, d_glob=None, a=None):
-        s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
-        h_new = h_c
-        chord = s_new
-        if d_glob is not None and len(names):
-            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
-        az = az_c - d_az
-        if refr is not None:
-            n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
-            # Refraction.chord_m, with the Euler radius of this azimuth kept for
-            # the Jacobian's columns that do not move the azimuth.
-            if n0 != 0.0:
-                chord = chord_from_slant_m(s_new, site_h, h_new, radius(d_az, az), n0, refr.scale_height_m)
-        p = np.stack(frames.polar_to_ecef(ridx, chord, az, h_new, order=order), -1)
-        return y + np.einsum("gi,gi->g", p - p0, n_ecef)
+        def args(rows):
+            return [v if v is None or np.ndim(v) == 0 else np.asarray(v)[rows] for v in (d_az, d_r, d_g)] + \
+                [d_glob, None if a is None else np.asarray(a)[rows]]
+        if len(parts) == 1:
+            values = [parts[0][1](*args(parts[0][0]))]
+        else:
+            values = [f.result() for f in [_pool().submit(e_part, *args(rows)) for rows, e_part in parts]]
+        out = np.empty(len(ridx))
+        for (rows, _), v in zip(parts, values):
+            out[rows] = v
+        return out
 
     def jac(d_az, d_r, d_g, e0, d_glob=None, a=None):
         # Forward differences from the value already computed: the model is
@@ -177,6 +169,52 @@ def model(problem: Problem):
         return np.stack(cols, -1) if cols else np.zeros((len(sel), 0))
 
     return ridx, e, jac, jac_global
+
+
+def _part_model(problem: Problem, rows: np.ndarray):
+    """The exact model's ``e`` on the selected groups ``sel[rows]`` (rows sorted by radar)."""
+    network, biases, al = problem.network, problem.biases, problem.al
+    names, joint = problem.global_names, problem.joint
+    sel = problem.sel[rows]
+    ridx = al.g_radar[sel]
+    r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
+    n_ecef = al.normal_ecef()[al.g_fid[sel]]
+    y = al.g_y[sel]
+    g_b = biases.range_gain[ridx]
+    frames, refr = network.frames, network.refraction
+    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+    slant_c = refr.slant_m(frames, ridx, r_c, az_c, h_c) if refr is not None else r_c
+    site_h = frames.h_m[ridx]
+    i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
+    p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
+    p_share = joint.pressure_share[sel] if p_ft is not None else None
+    radius = _RadiusOfAzimuth(frames, ridx)
+
+    def e(d_az, d_r, d_g, d_glob=None, a=None):
+        s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
+        h_new = h_c
+        chord = s_new
+        if d_glob is not None and len(names):
+            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
+        az = az_c - d_az
+        if refr is not None:
+            n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
+            # Refraction.chord_m, with the Euler radius of this azimuth kept for
+            # the Jacobian's columns that do not move the azimuth.
+            if n0 != 0.0:
+                chord = chord_from_slant_m(s_new, site_h, h_new, radius(d_az, az), n0, refr.scale_height_m)
+        p = np.stack(frames.polar_to_ecef(ridx, chord, az, h_new), -1)
+        return y + np.einsum("gi,gi->g", p - p0, n_ecef)
+    return e
+
+
+_POOL: list = []
+
+
+def _pool() -> ThreadPoolExecutor:
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=MODEL_THREADS, thread_name_prefix="radalign-model"))
+    return _POOL[0]
 
 
 class _RadiusOfAzimuth:

@@ -48,8 +48,10 @@ def _reference_e(problem, d_az, d_r, d_glob):
     return al.g_y[sel] + np.einsum("gi,gi->g", p - p0, al.normal_ecef()[al.g_fid[sel]])
 
 
-def test_model_values_are_the_same_bits_in_any_order_of_evaluation(problem):
+@pytest.mark.parametrize("parallel_from", [10 ** 9, 0], ids=["one part", "parts on threads"])
+def test_model_values_are_the_same_bits_in_any_order_of_evaluation(problem, monkeypatch, parallel_from):
     assert problem.network.refraction is not None and len(problem.sel) > 200
+    monkeypatch.setattr(solve_base, "MODEL_PARALLEL_GROUPS", parallel_from)
     ridx, e, jac, jac_global = solve_base.model(problem)
     G = len(ridx)
     zero = np.zeros(G)
