@@ -18,6 +18,7 @@ range (m) and, with range gain, gain (dimensionless).
 """
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -208,13 +209,16 @@ def _part_model(problem: Problem, rows: np.ndarray):
     return e
 
 
-_POOL: list = []
+_POOL: dict = {}
 
 
 def _pool() -> ThreadPoolExecutor:
-    if not _POOL:
-        _POOL.append(ThreadPoolExecutor(max_workers=MODEL_THREADS, thread_name_prefix="radalign-model"))
-    return _POOL[0]
+    """The model's threads, made on first use in each process (a forked child makes its own)."""
+    pid = os.getpid()
+    if pid not in _POOL:
+        _POOL.clear()
+        _POOL[pid] = ThreadPoolExecutor(max_workers=MODEL_THREADS, thread_name_prefix="radalign-model")
+    return _POOL[pid]
 
 
 class _RadiusOfAzimuth:
