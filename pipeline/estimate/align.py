@@ -23,6 +23,8 @@ stored plots, and on any time slice.
 from __future__ import annotations
 
 import datetime as dt
+import importlib
+import threading
 from dataclasses import dataclass
 from typing import Callable
 
@@ -131,12 +133,28 @@ def _bind(settings: RunSettings) -> dict:
     return {"fragment_us": int(round(settings.fragment_s * 1e6)), **window(settings)}
 
 
+# Modules a run needs later and imports slowly: scipy.special (the chi-square
+# quantiles of the gates) and pandas (which DuckDB and pyarrow import when
+# Arrow data first crosses between them).  Most of a second each on a busy machine.
+PREFETCH_MODULES = ("scipy.special", "pandas")
+
+
+def _prefetch_imports() -> None:
+    """Import PREFETCH_MODULES on a background thread, while DuckDB (GIL released) forms the groups.
+
+    Whoever needs a module before the thread is done waits for it (Python's import lock).
+    """
+    def run():
+        for name in PREFETCH_MODULES:
+            importlib.import_module(name)
+    threading.Thread(target=run, name="radalign-import", daemon=True).start()
+
+
 def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:
     """Create the temp table frag_groups for the settings' slice."""
     params = _bind(settings)
     params.update(min_plots=settings.min_plots_per_radar, min_radars=settings.min_radars)
-    # The first alignment needs scipy.special; its import overlaps this pass.
-    noise.prefetch_special()
+    _prefetch_imports()
     con.execute(sqlfiles.load("estimate/align/groups"), params)
     align_plots.forget(con)
 

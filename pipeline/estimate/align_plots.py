@@ -96,10 +96,25 @@ def _stream(con, params: dict, batch_rows: int):
                 break
             if isinstance(item, BaseException):
                 raise item
-            yield tuple(item.column(i).to_numpy() for i in range(item.num_columns))
+            yield tuple(_numpy_of(item.column(i)) for i in range(item.num_columns))
     finally:
         stop.set()
         worker.join()
+
+
+def _numpy_of(column) -> np.ndarray:
+    """A primitive Arrow column without nulls as a numpy view of its buffer (else ``to_numpy``).
+
+    pyarrow's ``to_numpy`` imports pandas on its first call (most of a second
+    at start-up) for columns that need none of it.
+    """
+    dtype = _NUMPY_OF_ARROW.get(str(column.type))
+    if dtype is None or column.null_count:
+        return column.to_numpy()
+    return np.frombuffer(column.buffers()[1], dtype=dtype, count=len(column), offset=column.offset * dtype.itemsize)
+
+
+_NUMPY_OF_ARROW = {"int32": np.dtype(np.int32), "int64": np.dtype(np.int64), "double": np.dtype(np.float64)}
 
 
 def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,

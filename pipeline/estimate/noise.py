@@ -19,9 +19,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import importlib
-import threading
-
 import numpy as np
 
 MIN_GROUPS = 20
@@ -110,25 +107,14 @@ def _wls2(x1, x2, y, w, prior, prior_w):
     return np.array([max(b1 / a11, 0.0), 0.0])
 
 
-def prefetch_special() -> None:
-    """Import scipy.special on a background thread (a run calls this before a long DuckDB pass).
-
-    The import is Python and file work; DuckDB releases the GIL while it
-    scans, so the two overlap instead of adding up.  Whoever needs the
-    module before the thread is done waits for it (Python's import lock).
-    """
-    threading.Thread(target=importlib.import_module, args=("scipy.special",), name="radalign-import",
-                     daemon=True).start()
-
-
 def chi2_ratio(q: float, dof) -> np.ndarray:
     """``chi2.ppf(q, dof) / dof`` for integer dof arrays, computed once per distinct dof.
 
     The chi-square quantile is ``2 * gammaincinv(dof / 2, q)``, which is how
     scipy.stats computes it (same bits), without importing scipy.stats (about
     a second at start-up).  scipy.special itself (most of a second on a busy
-    machine) is imported here, on first use, unless :func:`prefetch_special`
-    has imported it meanwhile.
+    machine) is imported here, on first use, unless the alignment's
+    prefetch (:func:`pipeline.estimate.align.form_groups`) has imported it meanwhile.
     """
     from scipy.special import gammaincinv
     dof = np.asarray(dof)

@@ -384,3 +384,19 @@ def test_plot_cache_mb_is_validated():
     RunSettings(plot_cache_mb=0).validate()
     with pytest.raises(InputError, match="plot_cache_mb"):
         RunSettings(plot_cache_mb=-1).validate()
+
+
+def test_arrow_columns_become_the_same_numpy_values_without_to_numpy():
+    """Primitive columns are viewed in place (offsets of sliced batches honoured); others go to to_numpy."""
+    rng = np.random.default_rng(2)
+    batch = pa.record_batch([pa.array(rng.integers(0, 9, 50).astype(np.int32)),
+                             pa.array(rng.integers(0, 9, 50)), pa.array(rng.normal(size=50)),
+                             pa.array([1.5, None] * 25)], names=["i32", "i64", "f64", "nulls"])
+    for part in (batch, batch.slice(7, 30)):
+        for i in range(3):
+            col = part.column(i)
+            got = align_plots._numpy_of(col)
+            assert got.dtype == col.to_numpy().dtype and len(got) == len(col)
+            np.testing.assert_array_equal(got, col.to_numpy())
+        with pytest.raises(pa.ArrowInvalid):         # as to_numpy: the plots have no NULLs
+            align_plots._numpy_of(part.column(3))
