@@ -167,7 +167,7 @@ def model(problem: Problem):
             trial = np.array(d_glob, dtype=float)
             trial[i] += GLOBAL_STEPS[name]
             cols.append((e(d_az, d_r, d_g, trial, a) - e0) / GLOBAL_STEPS[name])
-        return np.stack(cols, -1) if cols else np.zeros((len(sel), 0))
+        return np.stack(cols, -1) if cols else np.zeros((len(ridx), 0))
 
     return ridx, e, jac, jac_global
 

@@ -89,3 +89,15 @@ def test_aircraft_index_is_made_once_per_selection(problem, monkeypatch):
     for a, b in zip(first, real(al, sel)):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(other[0], real(al, sel[:-5])[0])
+
+
+def test_model_without_global_parameters(problem):
+    """No global parameter: the model takes no d_glob, and its global Jacobian has no column."""
+    import dataclasses
+    bare = dataclasses.replace(problem, global_names=[], mask=problem.mask[:-1])
+    ridx, e, jac, jac_global = solve_base.model(bare)
+    zero = np.zeros(len(ridx))
+    e0 = e(zero, zero, zero)
+    np.testing.assert_array_equal(e0, e(zero, zero, zero, np.zeros(0)))
+    assert jac_global(zero, zero, zero, e0, np.zeros(0)).shape == (len(ridx), 0)
+    assert jac(zero, zero, zero, e0).shape == (len(ridx), 2)
