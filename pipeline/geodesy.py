@@ -207,7 +207,9 @@ class SiteFrames:
         Each Newton iteration multiplies the height error by about 1e-3: one
         leaves a few micrometres, two leave nanometres.  ``relative``: return
         ECEF components relative to each plot's own radar site (smaller
-        numbers for sums; add ``self.ecef[idx]`` for absolute ECEF).
+        numbers for sums; add ``self.ecef[idx]`` for absolute ECEF).  A caller
+        that places the same plots many times (a solver's iterations) sorts
+        them once by :meth:`site_order` and passes them sorted.
         """
         idx = np.asarray(idx)
         r = np.asarray(range_m, dtype=float)
@@ -217,8 +219,7 @@ class SiteFrames:
         if n_sites <= 64 and r.size > 8 * n_sites and idx.ndim == 1:
             # Many plots of few radars: per radar, with the site's constants as scalars.
             if idx.size and not np.all(idx[1:] >= idx[:-1]):
-                # One stable sort (radix, on small integers) instead of a pass over idx per radar.
-                order = np.argsort(idx.astype(np.int8), kind="stable")
+                order = self.site_order(idx)
                 parts = self._per_site(idx[order], r[order], az[order], h[order], iterations, relative)
                 out = tuple(np.empty(r.shape) for _ in range(3))
                 for o, p in zip(out, parts):
@@ -226,6 +227,13 @@ class SiteFrames:
                 return out
             return self._per_site(idx, r, az, h, iterations, relative)
         return self._solve(idx, r, az, h, iterations, relative)
+
+    @staticmethod
+    def site_order(idx) -> np.ndarray:
+        """The stable sort of plots by radar index ``idx`` that :meth:`polar_to_ecef` makes."""
+        # One stable sort (radix, on small integers) instead of a pass over idx per radar.
+        idx = np.asarray(idx)
+        return np.argsort(idx.astype(np.int8 if len(idx) == 0 or idx.max() < 127 else np.int64), kind="stable")
 
     def _per_site(self, idx, r, az, h, iterations, relative):
         """polar_to_ecef of plots sorted by site: each site's run of plots as one slice."""

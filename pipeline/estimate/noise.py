@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import gammaincinv
 
 MIN_GROUPS = 20
 EARTH_RADIUS_M = 6_371_000.0            # mean radius: ground ranges for the noise projection
@@ -113,8 +112,11 @@ def chi2_ratio(q: float, dof) -> np.ndarray:
 
     The chi-square quantile is ``2 * gammaincinv(dof / 2, q)``, which is how
     scipy.stats computes it (same bits), without importing scipy.stats (about
-    a second at start-up).
+    a second at start-up).  scipy.special itself (most of a second on a busy
+    machine) is imported here, on first use, unless the alignment's
+    prefetch (:func:`pipeline.estimate.align.form_groups`) has imported it meanwhile.
     """
+    from scipy.special import gammaincinv
     dof = np.asarray(dof)
     values, inverse = np.unique(dof, return_inverse=True)
     return (2.0 * gammaincinv(values / 2, q) / values)[inverse].reshape(dof.shape)

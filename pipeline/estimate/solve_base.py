@@ -18,6 +18,8 @@ range (m) and, with range gain, gain (dimensionless).
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -25,12 +27,16 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.refraction import Refraction
+# The refraction's own radius of the frames (Refraction.chord_m's), so that the chord is the same.
+from pipeline.estimate.refraction import _frames_radius, chord_from_slant_m
 
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
 GAIN_STEP = 1e-6
 GLOBAL_STEPS = {name: spec[1] for name, spec in joint_mod.GLOBALS.items()}
+# The model's evaluations over many groups run in this many parts on threads.
+MODEL_THREADS = 2
+MODEL_PARALLEL_GROUPS = 20_000
 
 
 @dataclass
@@ -123,31 +129,27 @@ def model(problem: Problem):
     ``jac_global(..., e0)``: (G, n_global).  The column of ``a`` equals that of
     the range bias.
     """
-    network, biases, al, sel, k = problem.network, problem.biases, problem.al, problem.sel, problem.k
-    names, joint = problem.global_names, problem.joint
-    ridx = al.g_radar[sel]
-    r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
-    n_ecef = al.normal_ecef()[al.g_fid[sel]]
-    y = al.g_y[sel]
-    g_b = biases.range_gain[ridx]
-    frames, refr = network.frames, network.refraction
-    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
-    slant_c = refr.slant_m(frames, ridx, r_c, az_c, h_c) if refr is not None else r_c
-    i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
-    p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
-    p_share = joint.pressure_share[sel] if p_ft is not None else None
+    names, k = problem.global_names, problem.k
+    ridx = problem.al.g_radar[problem.sel]
+    # Every evaluation places the same groups' radars: sorted by radar once,
+    # and cut into parts evaluated on threads (numpy releases the GIL in its
+    # loops).  Each group's value is computed alone, so the parts give the same bits.
+    order = problem.network.frames.site_order(ridx)
+    n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
+    parts = [(rows, _part_model(problem, rows)) for rows in np.array_split(order, n_parts)]
 
     def e(d_az, d_r, d_g, d_glob=None, a=None):
-        s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
-        h_new = h_c
-        chord = s_new
-        if d_glob is not None and len(names):
-            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
-        if refr is not None:
-            n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
-            chord = Refraction(n0, refr.scale_height_m).chord_m(frames, ridx, s_new, az_c - d_az, h_new)
-        p = np.stack(frames.polar_to_ecef(ridx, chord, az_c - d_az, h_new), -1)
-        return y + np.einsum("gi,gi->g", p - p0, n_ecef)
+        def args(rows):
+            return [v if v is None or np.ndim(v) == 0 else np.asarray(v)[rows] for v in (d_az, d_r, d_g)] + \
+                [d_glob, None if a is None else np.asarray(a)[rows]]
+        if len(parts) == 1:
+            values = [parts[0][1](*args(parts[0][0]))]
+        else:
+            values = [f.result() for f in [_pool().submit(e_part, *args(rows)) for rows, e_part in parts]]
+        out = np.empty(len(ridx))
+        for (rows, _), v in zip(parts, values):
+            out[rows] = v
+        return out
 
     def jac(d_az, d_r, d_g, e0, d_glob=None, a=None):
         # Forward differences from the value already computed: the model is
@@ -165,9 +167,103 @@ def model(problem: Problem):
             trial = np.array(d_glob, dtype=float)
             trial[i] += GLOBAL_STEPS[name]
             cols.append((e(d_az, d_r, d_g, trial, a) - e0) / GLOBAL_STEPS[name])
-        return np.stack(cols, -1) if cols else np.zeros((len(sel), 0))
+        return np.stack(cols, -1) if cols else np.zeros((len(ridx), 0))
 
     return ridx, e, jac, jac_global
+
+
+def _part_model(problem: Problem, rows: np.ndarray):
+    """The exact model's ``e`` on the selected groups ``sel[rows]`` (rows sorted by radar)."""
+    network, biases, al = problem.network, problem.biases, problem.al
+    names, joint = problem.global_names, problem.joint
+    sel = problem.sel[rows]
+    ridx = al.g_radar[sel]
+    r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
+    n_ecef = al.normal_ecef()[al.g_fid[sel]]
+    y = al.g_y[sel]
+    g_b = biases.range_gain[ridx]
+    frames, refr = network.frames, network.refraction
+    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+    slant_c = refr.slant_m(frames, ridx, r_c, az_c, h_c) if refr is not None else r_c
+    site_h = frames.h_m[ridx]
+    i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
+    p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
+    p_share = joint.pressure_share[sel] if p_ft is not None else None
+    radius = _RadiusOfAzimuth(frames, ridx)
+
+    def e(d_az, d_r, d_g, d_glob=None, a=None):
+        s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
+        h_new = h_c
+        chord = s_new
+        if d_glob is not None and len(names):
+            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
+        az = az_c - d_az
+        if refr is not None:
+            n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
+            # Refraction.chord_m, with the Euler radius of this azimuth kept for
+            # the Jacobian's columns that do not move the azimuth.
+            if n0 != 0.0:
+                chord = chord_from_slant_m(s_new, site_h, h_new, radius(d_az, az), n0, refr.scale_height_m)
+        p = np.stack(frames.polar_to_ecef(ridx, chord, az, h_new), -1)
+        return y + np.einsum("gi,gi->g", p - p0, n_ecef)
+    return e
+
+
+_POOL: dict = {}
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The model's threads, made on first use in each process (a forked child makes its own)."""
+    pid = os.getpid()
+    if pid not in _POOL:
+        _POOL.clear()
+        _POOL[pid] = ThreadPoolExecutor(max_workers=MODEL_THREADS, thread_name_prefix="radalign-model")
+    return _POOL[pid]
+
+
+class _RadiusOfAzimuth:
+    """The Euler radius of each group's corrected azimuth, kept for the last two azimuth increments.
+
+    Two: a Jacobian moves the azimuth for one column and then evaluates the
+    other columns at the current point's azimuth again.
+    """
+
+    KEEP = 2
+
+    def __init__(self, frames, ridx):
+        self.frames, self.ridx, self.kept = frames, ridx, []
+
+    def __call__(self, d_az, az):
+        d_az = np.asarray(d_az, dtype=float)
+        for i, (old, value) in enumerate(self.kept):
+            if old.shape == d_az.shape and np.array_equal(old, d_az):
+                self.kept.insert(0, self.kept.pop(i))
+                return value
+        value = _frames_radius(self.frames, self.ridx, az)
+        self.kept = [(d_az.copy(), value)] + self.kept[:self.KEEP - 1]
+        return value
+
+
+_AIRCRAFT_MEMO: list = []
+
+
+def aircraft_index(al, sel):
+    """:func:`pipeline.estimate.joint.aircraft_index` of (``al``, ``sel``), made once per selection.
+
+    A fit and the increment built from it ask for the same selection; the
+    answer (a Python pass over the groups) is kept for the last one.  The
+    entry holds the alignment's arrays, so their ids cannot be reused while
+    it is kept.
+    """
+    sel = np.asarray(sel)
+    key = (id(al.g_fid), id(al.f_aircraft), sel.shape, sel.dtype.str)
+    if _AIRCRAFT_MEMO:
+        old_key, arrays, old_sel, value = _AIRCRAFT_MEMO[0]
+        if old_key == key and np.array_equal(old_sel, sel):
+            return value
+    value = joint_mod.aircraft_index(al, sel)
+    _AIRCRAFT_MEMO[:] = [(key, (al.g_fid, al.f_aircraft), sel.copy(), value)]
+    return value
 
 
 def param_vectors(delta_p, ridx, k):
