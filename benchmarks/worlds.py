@@ -46,7 +46,7 @@ def settings_for(name: str, truth: dict):
     if name == "straight":
         return RunSettings(refractivity_n0=0.0, estimate_refractivity=False, estimate_height_model=False,
                            transponder_sigma_m=0.0, cluster_standard_errors=False)
-    if name in ("default", "joint"):
+    if name in ("default", "joint", "trueheight"):
         return RunSettings()
     return known_from_truth(truth)
 
@@ -86,11 +86,30 @@ def world_config(spec: dict) -> dict:
     return out
 
 
-def placed_plots(folder: Path, name: str, settings) -> Path:
+def true_heights_m(table, truth: dict):
+    """Heights (m) of the plots from the world's full atmosphere at their stored lat/lon and time.
+
+    The stored place was computed with FL x 100 ft as height (km off at most): ample for a
+    gradient's argument.  Time: the plot's time stamp (radar clock, <= 1.5 s off) since the start.
+    """
+    import datetime as dt
+    from pipeline.estimate.heights import HeightModel
+    atm = truth["effects"]["atmosphere"]
+    hm = HeightModel(**{k: float(v) for k, v in atm.items() if k in HeightModel.names()})
+    start = dt.datetime.fromisoformat(truth["start_time"].replace("Z", "+00:00")).timestamp()
+    t_s = table.column("time").cast("int64").to_numpy() * 1e-6 - start
+    return hm.height_m(table.column("pressure_altitude_ft").to_numpy(), table.column("lat_deg").to_numpy(),
+                       table.column("lon_deg").to_numpy(), t_s)
+
+
+def placed_plots(folder: Path, name: str, settings, truth: dict | None = None) -> Path:
     """The plot file to ingest: as simulated, or, for a pressure-altitude world, with
     ``altitude_m`` filled as the store cannot yet hold pressure-only plots: FL x 100 ft
     ('straight', today's ASTERIX path) or the run's uniform height model ('model');
-    'joint'/'default' ingest the pressure-only plots and estimate the height model."""
+    'joint'/'default' ingest the pressure-only plots and estimate the height model;
+    'truth' / 'trueheight' (diagnosis): altitude_m from the world's full atmosphere (with its
+    gradients and rates) at the plot's stored place and time, the refractivity known
+    ('truth') or estimated ('trueheight')."""
     import pyarrow.parquet as pq
     from pipeline.estimate.measurement import height_model_of
     src = folder / "plots.parquet"
@@ -100,7 +119,10 @@ def placed_plots(folder: Path, name: str, settings) -> Path:
     if "pressure_altitude_ft" not in table.column_names:
         return src
     ft = table.column("pressure_altitude_ft").to_numpy()
-    alt = ft * 0.3048 if name == "straight" else height_model_of(settings).height_m(ft)
+    if name in ("truth", "trueheight"):
+        alt = true_heights_m(table, truth)
+    else:
+        alt = ft * 0.3048 if name == "straight" else height_model_of(settings).height_m(ft)
     out = folder / f"plots-{name}.parquet"
     i = table.column_names.index("altitude_m")
     pq.write_table(table.set_column(i, "altitude_m", [alt]).drop(["pressure_altitude_ft"]), out)
@@ -131,7 +153,7 @@ def main() -> None:
             for name in args.settings.split(","):
                 settings = settings_for(name, truth)
                 db = folder / f"{name}.duckdb"
-                ingest.ingest(db, [str(placed_plots(folder, name, settings))], folder / "sites.csv")
+                ingest.ingest(db, [str(placed_plots(folder, name, settings, truth))], folder / "sites.csv")
                 t0 = time.process_time()
                 out = run_mod.run(db, settings).output
                 run_s = time.process_time() - t0

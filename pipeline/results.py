@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.estimate import align as align_mod
+from pipeline.estimate import joint
 from pipeline.estimate import reference
 from pipeline.store import sqlfiles
 from pipeline.store.db import connect
@@ -184,15 +185,19 @@ def height_model_table(run_id: int, out: RunOutput) -> pa.Table:
     """The measurement model that placed the plots, one row per parameter.
 
     Values are the network's after the last solve (totals); a parameter the
-    solve estimated has its standard error and source 'estimated', the others
-    are the settings' known values (sigma NULL, source 'setting').
+    solve estimated has its standard error and source 'estimated'; one held
+    near its setting by its prior has its (mostly prior) standard error and
+    source 'prior'; the others are the settings' known values (sigma NULL,
+    source 'setting'), as are the reference point and time of the gradients
+    and rates (ref_lat_deg, ref_lon_deg deg; ref_time_s s since 1970).
     """
     net, inc = out.network, out.increment
     hm, refr = getattr(net, "height_model", None), getattr(net, "refraction", None)
     rows = []
     if hm is not None:
-        rows += [("qnh_hpa", hm.qnh_hpa, "hPa"), ("isa_deviation_k", hm.isa_deviation_k, "K"),
-                 ("geoid_offset_m", hm.geoid_offset_m, "m")]
+        rows += [(n, getattr(hm, n), joint.GLOBALS[n][0]) for n in joint.HEIGHT_GLOBALS]
+        rows += [("ref_lat_deg", hm.ref_lat_deg, "deg"), ("ref_lon_deg", hm.ref_lon_deg, "deg"),
+                 ("ref_time_s", hm.ref_time_s, "s")]
     rows += [("refractivity_n0", refr.n0 if refr else 0.0, "N-units"),
              ("refractivity_scale_height_m", refr.scale_height_m if refr else None, "m")]
     names = list(getattr(inc, "global_names", []) or [])
@@ -201,7 +206,7 @@ def height_model_table(run_id: int, out: RunOutput) -> pa.Table:
         "run_id": pa.array([run_id] * len(rows), pa.int32()),
         "parameter": [r[0] for r in rows], "value": pa.array([r[1] for r in rows], pa.float64()),
         "sigma": _none_if_nan([np.nan if v is None else v for v in sigma]), "unit": [r[2] for r in rows],
-        "source": ["estimated" if r[0] in names else "setting" for r in rows]})
+        "source": [joint.source_of(names, getattr(inc, "fixed_globals", {}) or {}, r[0]) for r in rows]})
 
 
 def aircraft_offset_table(run_id: int, out: RunOutput) -> pa.Table:

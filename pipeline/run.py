@@ -273,7 +273,7 @@ def _apply_globals(con, network: Network, inc) -> bool:
         return True
     joint_mod.apply(network, names, inc.global_delta)
     if any(n in joint_mod.HEIGHT_GLOBALS for n in names):
-        heights.register_sql(con, network.height_model)
+        heights.register_sql(con, network.height_model, network)
         # The plots the alignment keeps in memory carry heights from the old model.
         align_plots.forget(con)
     tol = np.array([0.1 * joint_mod.GLOBALS[n][1] for n in names])

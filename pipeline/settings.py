@@ -51,6 +51,22 @@ class RunSettings:
     max_sigma_qnh_hpa: float = 1.0
     max_sigma_isa_deviation_k: float = 1.0
     max_sigma_geoid_offset_m: float = 5.0
+    # Height-model gradients and rates, and priors (pipeline.estimate.joint, area "heightgrad"): the
+    # limits above which a gradient or rate is not estimated, and the prior sigma that holds a
+    # measurement-model parameter near its setting when the fragments do not determine it (0: known
+    # exactly).  Defaults are a real day's spread about the standard values.
+    max_sigma_qnh_gradient_hpa_per_100km: float = 0.3
+    max_sigma_qnh_rate_hpa_per_h: float = 0.5
+    max_sigma_isa_deviation_gradient_k_per_100km: float = 0.3
+    max_sigma_isa_deviation_rate_k_per_h: float = 0.5
+    refractivity_prior_sigma_n0: float = 30.0      # N0 of a day: 315 +- 30 N-units
+    qnh_prior_sigma_hpa: float = 10.0              # QNH of a day: 1013 +- 10 hPa
+    isa_deviation_prior_sigma_k: float = 15.0      # ISA deviation of a day: +- 15 K
+    geoid_offset_prior_sigma_m: float = 30.0       # the geoid's undulation, if not set: +- 30 m
+    qnh_gradient_prior_sigma_hpa_per_100km: float = 1.0
+    qnh_rate_prior_sigma_hpa_per_h: float = 1.0
+    isa_deviation_gradient_prior_sigma_k_per_100km: float = 1.0
+    isa_deviation_rate_prior_sigma_k_per_h: float = 1.0
     # Stage 4: clock offsets
     time_reference: str | None = None    # None: offsets of estimable radars average zero
     min_time_plots: int = 50             # plots a radar pair needs for an offset
@@ -101,6 +117,17 @@ class RunSettings:
                     "max_sigma_geoid_offset_m"):
             if not getattr(self, key) > 0.0:
                 raise InputError(f"{key} must be > 0, got {getattr(self, key)}")
+        # Height-model gradients, rates and priors (area "heightgrad").
+        for key in ("max_sigma_qnh_gradient_hpa_per_100km", "max_sigma_qnh_rate_hpa_per_h",
+                    "max_sigma_isa_deviation_gradient_k_per_100km", "max_sigma_isa_deviation_rate_k_per_h"):
+            if not getattr(self, key) > 0.0:
+                raise InputError(f"{key} must be > 0, got {getattr(self, key)}")
+        for key in ("refractivity_prior_sigma_n0", "qnh_prior_sigma_hpa", "isa_deviation_prior_sigma_k",
+                    "geoid_offset_prior_sigma_m", "qnh_gradient_prior_sigma_hpa_per_100km",
+                    "qnh_rate_prior_sigma_hpa_per_h", "isa_deviation_gradient_prior_sigma_k_per_100km",
+                    "isa_deviation_rate_prior_sigma_k_per_h"):
+            if not 0.0 <= getattr(self, key) < 1000.0:
+                raise InputError(f"{key} must be in [0, 1000) (0: known exactly), got {getattr(self, key)}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations}")
         if self.plot_cache_mb < 0:

@@ -13,7 +13,9 @@ alignment (e.g. by :mod:`pipeline.estimate.reference` from ADS-B positions):
   anchor the offsets are absolute (no gauge);
 * :class:`HeightAnchor`: height-model parameters (names of
   :class:`pipeline.estimate.heights.HeightModel` fields) observed directly,
-  e.g. from aircraft reporting both pressure altitude and a geometric height.
+  e.g. from aircraft reporting both pressure altitude and a geometric height,
+  or (``prior``) the settings' prior on parameters the fragments do not
+  determine (:func:`pipeline.estimate.joint.setup`).
 
 :class:`Anchors` bundles them; an empty one changes nothing.
 """
@@ -46,6 +48,7 @@ class HeightAnchor:
     mean: np.ndarray              # (P,) their values (units as the field names say)
     cov: np.ndarray               # (P, P)
     n_obs: int = 0
+    prior: bool = False           # a prior of the settings (joint.setup), not an observation
 
 
 @dataclass

@@ -8,16 +8,22 @@ each radar's biases:
   increment on top of the values the alignment placed the plots with):
   ``refractivity_n0`` (N-units, the surface refractivity of
   :class:`pipeline.estimate.refraction.Refraction`) and, when pressure-only
-  plots are in use, the uniform height-model parameters ``qnh_hpa`` (hPa),
-  ``isa_deviation_k`` (K) and ``geoid_offset_m`` (m) of
-  :class:`pipeline.estimate.heights.HeightModel`.  Their Jacobian columns are
-  finite differences of the exact model (solve_base).  Which of them the
-  fragments determine is judged once per run (:func:`select_observable`):
-  by backward elimination, the candidate furthest above its standard-error
-  limit is fixed until the rest are all below their limits; the fixed ones
-  stay at their settings (source ``setting``).  The gradients and
-  time rates of the height model are not candidates: the SQL that places the
-  plots is uniform (:func:`pipeline.estimate.heights.register_sql`).
+  plots are in use, the height-model parameters of
+  :class:`pipeline.estimate.heights.HeightModel`: ``qnh_hpa`` (hPa),
+  ``isa_deviation_k`` (K), ``geoid_offset_m`` (m) at the reference point and
+  time (the centre of the run's pressure-only plots and their mean time, set
+  here), their east/north gradients (per 100 km) and rates (per hour).  Their
+  Jacobian columns are finite differences of the exact model (solve_base,
+  through :func:`height_shift_m`, which moves each group's height at its
+  place and time).  Which of them the fragments determine is judged once per
+  run (:func:`judge`): by backward elimination on the data's information,
+  the candidate furthest above its standard-error limit is set aside until
+  the rest are all below their limits.
+* **priors**: a parameter set aside (or not estimated by the settings) is not
+  fixed: it stays in the solve held near its setting by a Gaussian prior of
+  its ``*_prior_sigma_*`` setting (source ``prior``), so that the biases'
+  standard errors include what it can do to them.  A prior sigma of 0 marks
+  a known value: fixed at its setting (source ``setting``).
 * **per-aircraft range offsets** (the SSR transponder's reply delay: the same
   slant-range offset, m, for every radar interrogating the aircraft), a
   zero-mean nuisance with prior sigma ``transponder_sigma_m``, eliminated by a
@@ -32,18 +38,29 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.estimate.anchors import Anchors
+from pipeline.estimate.anchors import Anchors, HeightAnchor
 from pipeline.estimate.refraction import Refraction
 from pipeline.store import sqlfiles
 
-# name: (unit, finite-difference step, settings attribute of its sigma limit)
+# name: (unit, finite-difference step, settings attribute of its sigma limit, of its prior sigma)
 GLOBALS = {
-    "refractivity_n0": ("N-units", 1.0, "max_sigma_refractivity_n0"),
-    "qnh_hpa": ("hPa", 0.1, "max_sigma_qnh_hpa"),
-    "isa_deviation_k": ("K", 0.1, "max_sigma_isa_deviation_k"),
-    "geoid_offset_m": ("m", 1.0, "max_sigma_geoid_offset_m"),
+    "refractivity_n0": ("N-units", 1.0, "max_sigma_refractivity_n0", "refractivity_prior_sigma_n0"),
+    "qnh_hpa": ("hPa", 0.1, "max_sigma_qnh_hpa", "qnh_prior_sigma_hpa"),
+    "isa_deviation_k": ("K", 0.1, "max_sigma_isa_deviation_k", "isa_deviation_prior_sigma_k"),
+    "geoid_offset_m": ("m", 1.0, "max_sigma_geoid_offset_m", "geoid_offset_prior_sigma_m"),
+    "qnh_gradient_east_hpa_per_100km": ("hPa/100 km", 0.1, "max_sigma_qnh_gradient_hpa_per_100km",
+                                        "qnh_gradient_prior_sigma_hpa_per_100km"),
+    "qnh_gradient_north_hpa_per_100km": ("hPa/100 km", 0.1, "max_sigma_qnh_gradient_hpa_per_100km",
+                                         "qnh_gradient_prior_sigma_hpa_per_100km"),
+    "qnh_rate_hpa_per_h": ("hPa/h", 0.1, "max_sigma_qnh_rate_hpa_per_h", "qnh_rate_prior_sigma_hpa_per_h"),
+    "isa_deviation_gradient_east_k_per_100km": ("K/100 km", 0.1, "max_sigma_isa_deviation_gradient_k_per_100km",
+                                                "isa_deviation_gradient_prior_sigma_k_per_100km"),
+    "isa_deviation_gradient_north_k_per_100km": ("K/100 km", 0.1, "max_sigma_isa_deviation_gradient_k_per_100km",
+                                                 "isa_deviation_gradient_prior_sigma_k_per_100km"),
+    "isa_deviation_rate_k_per_h": ("K/h", 0.1, "max_sigma_isa_deviation_rate_k_per_h",
+                                   "isa_deviation_rate_prior_sigma_k_per_h"),
 }
-HEIGHT_GLOBALS = ("qnh_hpa", "isa_deviation_k", "geoid_offset_m")
+HEIGHT_GLOBALS = tuple(n for n in GLOBALS if n != "refractivity_n0")
 # Below this share of the used groups' plots placed from pressure altitude the
 # height model is not a candidate: its columns would be a few groups' worth.
 MIN_PRESSURE_SHARE = 0.05
@@ -55,37 +72,89 @@ class JointSetup:
 
     pressure_share: np.ndarray | None = None   # (G,) share of the group's plots placed from pressure altitude
     pressure_ft: np.ndarray | None = None      # (G,) mean pressure altitude of those plots, ft
+    pressure_place: np.ndarray | None = None   # (G, 4) their radar index, mean x = r sin(az), y = r cos(az)
+                                               # (m, heights.polar_fields) and mean time (s since 1970)
     transponder_sigma_m: float = 0.0           # prior sigma of the per-aircraft range offset (0: not modelled)
     anchors: Anchors | None = None
     candidates: list[str] = field(default_factory=list)   # global parameters the settings let be estimated
     names: list[str] | None = None             # those judged observable (None: not judged yet)
     fixed_reason: dict[str, str] = field(default_factory=dict)   # why a candidate stayed fixed
     sigma_limit: dict[str, float] = field(default_factory=dict)
+    prior_sigma: dict[str, float] = field(default_factory=dict)   # of the parameters in the solve with a prior
+    estimable: set[str] = field(default_factory=set)   # candidates the settings let be estimated
 
     def anchored_globals(self) -> set[str]:
-        return {n for a in (self.anchors.height if self.anchors else []) for n in a.names}
+        """Global parameters observed by an anchor (not a prior): always kept."""
+        return {n for a in (self.anchors.height if self.anchors else []) if not a.prior for n in a.names}
 
 
 def setup(con, network, settings, anchors: Anchors | None = None) -> JointSetup:
-    """The run's joint terms: candidates from the settings, pressure shares of frag_groups' groups."""
-    share = ft = None
-    cands = []
-    if settings.estimate_refractivity and network.refraction is not None:
-        cands.append("refractivity_n0")
-    if con is not None and (settings.estimate_height_model or anchors):
+    """The run's joint terms: candidates and priors from the settings, pressure plots of frag_groups' groups.
+
+    With pressure-only plots, a uniform height model of ``network`` gets its
+    reference point and time here (the centre of those plots, their mean
+    time) and the SQL height model the radars' terms
+    (:func:`pipeline.estimate.heights.register_sql`), so that its gradients
+    and rates can be estimated.
+    """
+    share = ft = place = None
+    estimable, in_solve = set(), []
+    if network.refraction is not None:
+        in_solve.append("refractivity_n0")
+        if settings.estimate_refractivity:
+            estimable.add("refractivity_n0")
+    anchored = {nm for a in (anchors.height if anchors else []) for nm in a.names}
+    if con is not None and network.height_model is not None:
         cols = con.execute(sqlfiles.load("estimate/joint/group_pressure"), _bind(settings)).fetchnumpy()
         share = np.asarray(cols["pressure_share"], dtype=float)
         ft = np.nan_to_num(np.asarray(cols["pressure_ft"], dtype=float))
         n = np.asarray(cols["n_plots"], dtype=float)
-        anchored = {nm for a in (anchors.height if anchors else []) for nm in a.names}
         if np.sum(share * n) >= MIN_PRESSURE_SHARE * max(np.sum(n), 1.0):
-            cands += [p for p in HEIGHT_GLOBALS if (settings.estimate_height_model and p != "geoid_offset_m")
-                      or p in anchored]
-    if "refractivity_n0" in {nm for a in (anchors.height if anchors else []) for nm in a.names} \
-            and network.refraction is not None and "refractivity_n0" not in cands:
-        cands.insert(0, "refractivity_n0")
+            place = _place(con, network, cols, share * n)
+            in_solve += list(HEIGHT_GLOBALS)
+            if settings.estimate_height_model:
+                estimable |= set(HEIGHT_GLOBALS)
     limits = {p: float(getattr(settings, GLOBALS[p][2])) for p in GLOBALS}
-    return JointSetup(share, ft, float(settings.transponder_sigma_m), anchors, cands, sigma_limit=limits)
+    prior = {p: float(getattr(settings, GLOBALS[p][3])) for p in in_solve}
+    # In the solve: what may be estimated, what an anchor observes, what a prior holds.
+    cands = [p for p in in_solve if p in estimable or p in anchored or prior[p] > 0.0]
+    prior = {p: v for p, v in prior.items() if p in cands and v > 0.0 and p not in anchored}
+    anchors = Anchors(list(anchors.bias), list(anchors.clock), list(anchors.height), anchors.source) \
+        if anchors else Anchors()
+    if prior:
+        names = list(prior)
+        anchors.height.append(HeightAnchor(names, current_values(network, names),
+                                           np.diag([prior[p] ** 2 for p in names]), prior=True))
+    return JointSetup(share, ft, place, float(settings.transponder_sigma_m), anchors if anchors else None,
+                      cands, sigma_limit=limits, prior_sigma=prior, estimable=estimable | anchored)
+
+
+def _place(con, network, cols, weight) -> np.ndarray:
+    """(G, 4) the groups' radar index, mean x, y (m) and time (s) of their pressure-only plots.
+
+    Sets a uniform height model's reference point and time to the weighted
+    centre of those plots (a non-uniform one keeps its own) and registers the
+    radars' terms of the SQL height model.
+    """
+    from pipeline import geodesy
+    from pipeline.estimate import heights
+    index = network.index()
+    ridx = np.array([index.get(r, -1) for r in cols["radar_id"]], dtype=np.int64)
+    x, y, t = (np.nan_to_num(np.asarray(cols[c], dtype=float)) for c in ("pressure_x_m", "pressure_y_m",
+                                                                          "pressure_time_s"))
+    w = np.where(ridx >= 0, weight, 0.0)
+    ridx = np.maximum(ridx, 0)
+    hm = network.height_model
+    if hm.is_uniform() and w.sum() > 0:
+        lat = np.array([s.lat_deg for s in network.sites])[ridx]
+        lon = np.array([s.lon_deg for s in network.sites])[ridx]
+        p = np.stack(geodesy.enu_to_ecef(x, y, np.zeros_like(x), lat, lon, 0.0), -1)
+        c = np.average(p, axis=0, weights=w)
+        ref_lat, ref_lon, _ = geodesy.ecef_to_geodetic(*c)
+        network.height_model = dataclasses.replace(hm, ref_lat_deg=float(ref_lat), ref_lon_deg=float(ref_lon),
+                                                   ref_time_s=float(np.average(t, weights=w)))
+    heights.register_sql(con, network.height_model, network)
+    return np.stack([ridx.astype(float), x, y, t], -1)
 
 
 def _bind(settings) -> dict:
@@ -116,14 +185,26 @@ def apply(network, names: list[str], delta: np.ndarray) -> None:
                                                    **{k: float(v) for k, v in values.items()})
 
 
-def height_shift_m(network, names: list[str], d_glob, pressure_ft, share):
-    """(G,) change of the groups' heights (m) when the height parameters change by ``d_glob``."""
+def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=None):
+    """(G,) change of the groups' heights (m) when the height parameters change by ``d_glob``.
+
+    ``place`` (G, 4): the groups' rows of :attr:`JointSetup.pressure_place`
+    (radar index, x, y, time), where the gradients and rates are evaluated
+    as the SQL macro does (:func:`pipeline.estimate.heights.polar_height_m`);
+    None: at the reference point and time.
+    """
+    from pipeline.estimate import heights
     changes = {n: d for n, d in zip(names, d_glob) if n in HEIGHT_GLOBALS and d != 0.0}
     if not changes or pressure_ft is None:
         return 0.0
     hm = network.height_model
     new = dataclasses.replace(hm, **{n: getattr(hm, n) + d for n, d in changes.items()})
-    return share * (new.height_m(pressure_ft) - hm.height_m(pressure_ft))
+    if place is None:
+        return share * (new.height_m(pressure_ft) - hm.height_m(pressure_ft))
+    ridx, x, y, t = place[:, 0].astype(np.int64), place[:, 1], place[:, 2], place[:, 3]
+    h0 = heights.polar_height_m(hm, heights.site_terms(hm, network), pressure_ft, ridx, x, y, t)
+    h1 = heights.polar_height_m(new, heights.site_terms(new, network), pressure_ft, ridx, x, y, t)
+    return share * (h1 - h0)
 
 
 def anchor_terms(anchors: Anchors | None, network, biases, k: int, names: list[str]):
@@ -153,6 +234,44 @@ def anchor_terms(anchors: Anchors | None, network, biases, k: int, names: list[s
         A[np.ix_(idx, idx)] += np.linalg.inv(np.asarray(a.cov, dtype=float)[np.ix_(keep, keep)])
         r0[idx] = [values[a.names[i]] - float(a.mean[i]) for i in keep]
     return A, r0
+
+
+def judge(joint: JointSetup, info: np.ndarray, mask_radar: np.ndarray) -> tuple[list[str], dict[str, str]]:
+    """(global parameters in the solve, why those not estimated are not) for ``joint.candidates``.
+
+    ``info`` (P, P): the information at the current point with every
+    candidate, anchors and priors included.  The candidates the settings let
+    be estimated are judged on the data (their priors taken out) by
+    :func:`select_observable`, the others held by their priors; a candidate
+    set aside stays in the solve when it has a prior (held near its setting),
+    else it is fixed.
+    """
+    names = list(joint.candidates)
+    nr = len(mask_radar)
+    data = np.array(info, dtype=float)
+    for j, n in enumerate(names):
+        if n in joint.prior_sigma and n in joint.estimable:
+            data[nr + j, nr + j] -= 1.0 / joint.prior_sigma[n] ** 2
+    held = {n for n in names if n not in joint.estimable}
+    kept, reasons = select_observable(data, mask_radar, names, joint.sigma_limit, joint.anchored_globals() | held)
+    out, why = [], {}
+    for n in names:
+        if n in held:
+            why[n] = f"not estimated (settings): held at its setting within its prior sigma {joint.prior_sigma[n]:g} " \
+                     f"{GLOBALS[n][0]}"
+        elif n not in kept:
+            why[n] = reasons[n] + (f"; held at its setting within its prior sigma {joint.prior_sigma[n]:g} "
+                                   f"{GLOBALS[n][0]}" if n in joint.prior_sigma else "")
+        if n in kept or n in joint.prior_sigma:
+            out.append(n)
+    return out, why
+
+
+def source_of(joint_names: list[str], fixed_reason: dict[str, str], name: str) -> str:
+    """'estimated', 'prior' (in the solve, held by its prior) or 'setting' (fixed) for a global parameter."""
+    if name not in joint_names:
+        return "setting"
+    return "prior" if name in fixed_reason else "estimated"
 
 
 def select_observable(info: np.ndarray, mask_radar: np.ndarray, names: list[str], limits: dict,

@@ -181,8 +181,7 @@ def _judge_globals(network, biases, al, sel, k, settings, joint, active):
     ne = normal_equations(fid_local, ridx, Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0),
                           w, int(fid_local.max()) + 1 if len(sel) else 0, problem.n_params, k, air,
                           np.zeros(n_air), anchor, np.zeros(problem.n_params))
-    return joint_mod.select_observable(ne.N, np.repeat(active, k), names, joint.sigma_limit,
-                                       joint.anchored_globals())
+    return joint_mod.judge(joint, ne.N, np.repeat(active, k))
 
 
 def _radar_information(N: np.ndarray, mask: np.ndarray, nRk: int) -> np.ndarray:

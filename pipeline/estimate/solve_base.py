@@ -136,13 +136,14 @@ def model(problem: Problem):
     i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
     p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
     p_share = joint.pressure_share[sel] if p_ft is not None else None
+    p_place = joint.pressure_place[sel] if p_ft is not None and joint.pressure_place is not None else None
 
     def e(d_az, d_r, d_g, d_glob=None, a=None):
         s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
         h_new = h_c
         chord = s_new
         if d_glob is not None and len(names):
-            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
+            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share, p_place)
         if refr is not None:
             n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
             chord = Refraction(n0, refr.scale_height_m).chord_m(frames, ridx, s_new, az_c - d_az, h_new)

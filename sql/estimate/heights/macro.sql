@@ -22,11 +22,30 @@ CREATE OR REPLACE TEMP MACRO pressure_height_m(ft, qnh_hpa, isa_deviation_k, geo
     / (6356766.0 - level_geopotential_m(isa_pressure_hpa(ft), qnh_hpa, 288.15 + isa_deviation_k))
     + geoid_offset_m;
 -- The run's height of a plot: its geometric height when given, else the height
--- model's (uniform: the one row of the temp table height_model_params, made
--- by estimate/heights/params).  On the run's connection this temp macro takes
+-- model's.  With (site, range_m, azimuth_deg, time_s), where its radar saw it
+-- (gradients and rates): site is the radar's row of the temp table
+-- height_model_sites (estimate/heights/sites, joined by radar_id; NULL: the
+-- model at its reference point and time), range_m the slant range (m),
+-- azimuth_deg as measured, time_s s since 1970.  The slant range along the
+-- measured azimuth stands for the ground offset: a few km off at most, ample
+-- for a gradient's argument (pipeline.estimate.heights; polar_fields is the
+-- Python twin).  With two arguments: at the model's reference point and
+-- time (height_model_params).  On the run's connection this temp macro takes
 -- the place of the store's provisional plot_height_m (FL x 100 ft as height).
 CREATE OR REPLACE TEMP MACRO plot_height_m(altitude_m, pressure_altitude_ft) AS
     coalesce(altitude_m, pressure_height_m(CAST(pressure_altitude_ft AS DOUBLE),
                                            (SELECT qnh_hpa FROM height_model_params),
                                            (SELECT isa_deviation_k FROM height_model_params),
-                                           (SELECT geoid_offset_m FROM height_model_params)));
+                                           (SELECT geoid_offset_m FROM height_model_params))),
+    (altitude_m, pressure_altitude_ft, site, range_m, azimuth_deg, time_s) AS
+    coalesce(altitude_m, pressure_height_m(
+        CAST(pressure_altitude_ft AS DOUBLE),
+        coalesce(site.qnh_hpa + site.qnh_per_x * range_m * sin(radians(azimuth_deg))
+                 + site.qnh_per_y * range_m * cos(radians(azimuth_deg))
+                 + site.qnh_rate_hpa_per_s * (time_s - site.ref_time_s),
+                 (SELECT qnh_hpa FROM height_model_params)),
+        coalesce(site.isa_deviation_k + site.isa_per_x * range_m * sin(radians(azimuth_deg))
+                 + site.isa_per_y * range_m * cos(radians(azimuth_deg))
+                 + site.isa_deviation_rate_k_per_s * (time_s - site.ref_time_s),
+                 (SELECT isa_deviation_k FROM height_model_params)),
+        (SELECT geoid_offset_m FROM height_model_params)));
