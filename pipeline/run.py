@@ -276,8 +276,7 @@ def _apply_globals(con, network: Network, inc) -> bool:
         heights.register_sql(con, network.height_model, network)
         # The plots the alignment keeps in memory carry heights from the old model.
         align_plots.forget(con)
-    tol = np.array([0.1 * joint_mod.GLOBALS[n][1] for n in names])
-    return bool(np.all(np.abs(inc.global_delta) < tol))
+    return joint_mod.steps_negligible(inc)
 
 
 def _require_two_estimable(network: Network, inc) -> None:

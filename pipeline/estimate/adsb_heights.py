@@ -165,9 +165,8 @@ def height_anchor(con, start: HeightModel, settings, centre_lat_deg: float,
 def calibrated_network(con, network, settings):
     """(network, anchor): the network whose SQL height model is the ADS-B-calibrated one.
 
-    The fitted model's uniform part (QNH, ISA deviation at the reference point
-    and time; SQL places plots with a uniform model) replaces the settings'
-    on ``con`` for the pressure-only plots that ADS-B does not place itself;
+    The fitted model (with its gradients and rates about its reference point
+    and time) replaces the settings' on ``con`` for the pressure-only plots that ADS-B does not place itself;
     the full fit is returned as a HeightAnchor for a solve that estimates the
     height model.  Unchanged (and None) when too few aircraft report both heights.
     """
@@ -178,9 +177,8 @@ def calibrated_network(con, network, settings):
     anchor, model = height_anchor(con, start, settings, lat, lon)
     if model is None:
         return network, None
-    uniform = uniform_part(model)
-    heights.register_sql(con, uniform)
-    return dataclasses.replace(network, height_model=uniform), anchor
+    heights.register_sql(con, model, network)
+    return dataclasses.replace(network, height_model=model), anchor
 
 
 def uniform_part(model: HeightModel) -> HeightModel:

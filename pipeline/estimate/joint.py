@@ -162,6 +162,17 @@ def _bind(settings) -> dict:
     return {"fragment_us": int(round(settings.fragment_s * 1e6)), **align_mod.window(settings)}
 
 
+def steps_negligible(inc) -> bool:
+    """The increment's global steps are below their tolerances.
+
+    A tenth of the Jacobian step, or a twentieth of the parameter's standard
+    error when that is larger: a parameter held by its prior (sigma of hPa)
+    need not settle to a hundredth of a hPa.
+    """
+    tol = np.array([max(0.1 * GLOBALS[n][1], 0.05 * np.nan_to_num(inc.global_sigma(n))) for n in inc.global_names])
+    return bool(np.all(np.abs(inc.global_delta) < tol))
+
+
 def current_values(network, names: list[str]) -> np.ndarray:
     """Totals of the global parameters ``names`` the network places plots with now."""
     out = []
@@ -202,9 +213,36 @@ def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=
     if place is None:
         return share * (new.height_m(pressure_ft) - hm.height_m(pressure_ft))
     ridx, x, y, t = place[:, 0].astype(np.int64), place[:, 1], place[:, 2], place[:, 3]
-    h0 = heights.polar_height_m(hm, heights.site_terms(hm, network), pressure_ft, ridx, x, y, t)
+    # The current model's heights are the same for every trial of a solve: kept for the last one.
+    key = (tuple(hm.to_dict().values()), hash(place.tobytes()), hash(np.asarray(pressure_ft).tobytes()))
+    if _LAST_HEIGHTS.get("key") != key:
+        _LAST_HEIGHTS.update(key=key, h0=heights.polar_height_m(hm, heights.site_terms(hm, network), pressure_ft,
+                                                                ridx, x, y, t))
     h1 = heights.polar_height_m(new, heights.site_terms(new, network), pressure_ft, ridx, x, y, t)
-    return share * (h1 - h0)
+    return share * (h1 - _LAST_HEIGHTS["h0"])
+
+
+_LAST_HEIGHTS: dict = {}
+
+
+def height_jacobian_m(network, names: list[str], d_glob, pressure_ft, share, place, which: list[int]):
+    """(G, len(which)) metres of group height per unit of the height parameters ``names[which]``.
+
+    Forward differences of :func:`height_shift_m` at ``d_glob`` with the
+    solve's steps (as its own columns would be); None when there are none or
+    no pressure-only plots.
+    """
+    if not which or pressure_ft is None:
+        return None
+    d0 = np.asarray(d_glob, dtype=float)
+    base = height_shift_m(network, names, d0, pressure_ft, share, place)
+    cols = []
+    for i in which:
+        trial = d0.copy()
+        trial[i] += GLOBALS[names[i]][1]
+        cols.append((height_shift_m(network, names, trial, pressure_ft, share, place) - base)
+                    / GLOBALS[names[i]][1])
+    return np.stack(cols, -1) * np.ones((len(pressure_ft), 1))
 
 
 def anchor_terms(anchors: Anchors | None, network, biases, k: int, names: list[str]):

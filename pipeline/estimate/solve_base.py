@@ -138,12 +138,12 @@ def model(problem: Problem):
     p_share = joint.pressure_share[sel] if p_ft is not None else None
     p_place = joint.pressure_place[sel] if p_ft is not None and joint.pressure_place is not None else None
 
-    def e(d_az, d_r, d_g, d_glob=None, a=None):
+    def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
         s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
-        h_new = h_c
+        h_new = h_c + extra_h_m
         chord = s_new
         if d_glob is not None and len(names):
-            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share, p_place)
+            h_new = h_new + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share, p_place)
         if refr is not None:
             n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
             chord = Refraction(n0, refr.scale_height_m).chord_m(frames, ridx, s_new, az_c - d_az, h_new)
@@ -161,8 +161,17 @@ def model(problem: Problem):
         return np.stack(cols, -1)      # (G, k)
 
     def jac_global(d_az, d_r, d_g, e0, d_glob, a=None):
+        # Height-model parameters move e only through the groups' heights: their
+        # columns are de/dh (one difference of 1 m) times dh/dtheta of the model
+        # (joint.height_jacobian_m), not one pass of the geometry each.
+        heights_of = [i for i, n in enumerate(names) if n in joint_mod.HEIGHT_GLOBALS]
+        dh = joint_mod.height_jacobian_m(network, names, d_glob, p_ft, p_share, p_place, heights_of)
+        de_dh = (e(d_az, d_r, d_g, d_glob, a, extra_h_m=1.0) - e0) if dh is not None else None
         cols = []
         for i, name in enumerate(names):
+            if dh is not None and i in heights_of:
+                cols.append(de_dh * dh[:, heights_of.index(i)])
+                continue
             trial = np.array(d_glob, dtype=float)
             trial[i] += GLOBAL_STEPS[name]
             cols.append((e(d_az, d_r, d_g, trial, a) - e0) / GLOBAL_STEPS[name])
