@@ -90,9 +90,10 @@ def test_file_with_neither_height_column_is_refused_naming_both(tmp_path, db, si
 
 def test_plot_height_is_decided_in_one_place():
     # The run (alignment, clock offsets) and the report read heights through plot_height_m only.
+    # (The alignment's call also passes where the radar saw the plot, for the height model's gradients.)
     for name in ("estimate/align/plots", "report/fragment_plots"):
         text = sqlfiles.load(name)
-        assert "plot_height_m(p.altitude_m, p.pressure_altitude_ft)" in text
+        assert "plot_height_m(p.altitude_m, p.pressure_altitude_ft" in text
         assert "p.altitude_m," not in text.replace("plot_height_m(p.altitude_m,", "")
 
 
