@@ -2,15 +2,12 @@
 priors of what the fragments do not determine widening the biases' standard errors."""
 from __future__ import annotations
 
-import json
-
 import duckdb
 import numpy as np
 import pyarrow as pa
 import pytest
 
 from pipeline import geodesy
-from pipeline import run as run_mod
 from pipeline import sim
 from pipeline.estimate import heights, joint
 from pipeline.estimate.anchors import Anchors, HeightAnchor
@@ -18,8 +15,8 @@ from pipeline.estimate.heights import HeightModel
 from pipeline.estimate.model import Network
 from pipeline.settings import RunSettings
 from pipeline.store import ingest
-from pipeline.store.db import connect
 from pipeline.store.sites import Site
+from tests.estimate.test_solve_joint import _calibrate
 
 WEATHER = dict(qnh_hpa=1021.0, isa_deviation_k=8.0, geoid_offset_m=14.0, qnh_gradient_east_hpa_per_100km=0.8,
                qnh_gradient_north_hpa_per_100km=-0.5, qnh_rate_hpa_per_h=-0.6,
@@ -98,14 +95,6 @@ def test_height_shift_of_a_gradient_is_the_sql_replacement():
     moved = HeightModel(**{**WEATHER, "qnh_gradient_north_hpa_per_100km": -0.2, "isa_deviation_rate_k_per_h": -0.2})
     np.testing.assert_allclose(shift, _sql_heights(moved, net, p)[:, 0] - _sql_heights(model, net, p)[:, 0],
                                atol=1e-6)
-
-
-def _calibrate(db, settings, anchors=None):
-    con = connect(db, read_only=True)
-    try:
-        return run_mod.calibrate(con, run_mod.measured_network(con, settings), settings, anchors=anchors)
-    finally:
-        con.close()
 
 
 def test_injected_qnh_gradient_and_isa_rate_recovered_within_three_sigma(tmp_path):
