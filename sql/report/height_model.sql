@@ -1,6 +1,6 @@
 -- Produces: the measurement model of run $run_id (table height_model), one row
 -- per parameter: parameter, value, sigma (NULL: a known value), unit, source
--- ('setting' or 'estimated'), in a fixed order.
+-- ('setting', 'estimated' or 'prior'), ordered by the report (pipeline/report/height_model.py).
 SELECT parameter, value, sigma, unit, source
 FROM height_model
 WHERE run_id = $run_id
