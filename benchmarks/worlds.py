@@ -6,7 +6,7 @@ measurement model with known values, and the shipped default that estimates it
 jointly).  Prints one row per (world, settings, seed): RMS errors, RMS of
 error/sigma for azimuth and range, CPU seconds of the run, and the estimated
 refractivity N0 and QNH / ISA deviation against the truth ('=' after a value:
-kept at its setting, not estimated).
+kept at its setting, not estimated; '~': held near its setting by its prior).
 
 Usage: python benchmarks/worlds.py [--seeds 1] [--radars 8] [--hours 0.5]
        [--worlds nominal,refraction,...] [--settings straight,model,joint]
@@ -68,13 +68,16 @@ def model_figures(output, truth: dict) -> str:
     true_n0 = float(eff.get("refraction", {}).get("n0", 0.0))
     atm = eff.get("atmosphere", {}) if eff.get("pressure_altitude") else {}
     est = set(inc.global_names)
-    mark = lambda n: "" if n in est else "="
+    # '=': kept at its setting (known); '~': held near it by its prior (not determined by the fragments).
+    mark = lambda n: "=" if n not in est else "~" if n in inc.fixed_globals else ""
     n0 = net.refraction.n0 if net.refraction is not None else 0.0
     out = f"N0 {n0:6.1f}{mark('refractivity_n0'):1s}/{true_n0:5.1f}"
     if atm:
         hm = net.height_model
         out += (f"  QNH {hm.qnh_hpa:7.2f}{mark('qnh_hpa'):1s}/{float(atm['qnh_hpa']):7.2f}"
                 f"  dT {hm.isa_deviation_k:5.2f}{mark('isa_deviation_k'):1s}/{float(atm['isa_deviation_k']):5.2f}")
+        for name, short in (("qnh_gradient_east_hpa_per_100km", "dQNH/dE"), ("isa_deviation_rate_k_per_h", "dT/dt")):
+            out += f"  {short} {getattr(hm, name):5.2f}{mark(name):1s}/{float(atm.get(name, 0.0)):5.2f}"
     return out
 
 
