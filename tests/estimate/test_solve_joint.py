@@ -57,7 +57,10 @@ def test_height_model_and_refractivity_recovered_with_the_biases(tmp_path):
     db = tmp_path / "s.duckdb"
     ingest.ingest(db, [str(tmp_path / "plots.parquet")], tmp_path / "sites.csv")
     truth = json.loads((tmp_path / "truth.json").read_text())
-    settings = RunSettings(refractivity_n0=290.0, transponder_sigma_m=0.0, max_sigma_refractivity_n0=50.0)
+    # A uniform world: the gradients and rates have no prior (estimated only where determined, here not).
+    settings = RunSettings(refractivity_n0=290.0, transponder_sigma_m=0.0, max_sigma_refractivity_n0=50.0,
+                           **{f: 0.0 for f in RunSettings.__dataclass_fields__
+                              if "_prior_sigma_" in f and ("gradient" in f or "rate" in f)})
     out = _calibrate(db, settings)
     inc = out.increment
     assert "refractivity_n0" in inc.global_names and "isa_deviation_k" in inc.global_names
