@@ -19,11 +19,13 @@ each radar's biases:
   run (:func:`judge`): by backward elimination on the data's information,
   the candidate furthest above its standard-error limit is set aside until
   the rest are all below their limits.
-* **priors**: a parameter set aside (or not estimated by the settings) is not
-  fixed: it stays in the solve held near its setting by a Gaussian prior of
-  its ``*_prior_sigma_*`` setting (source ``prior``), so that the biases'
-  standard errors include what it can do to them.  A prior sigma of 0 marks
-  a known value: fixed at its setting (source ``setting``).
+* **priors**: a parameter set aside is not fixed: it stays in the solve held
+  near its setting by a Gaussian prior of its ``*_prior_sigma_*`` setting
+  (source ``prior``), so that the biases' standard errors include what it
+  can do to them; with a prior sigma of 0 it is fixed at its setting (source
+  ``setting``).  Parameters the settings do not let be estimated
+  (``estimate_refractivity``, ``estimate_height_model`` false) are known
+  values: fixed, unless an anchor observes them.
 * **per-aircraft range offsets** (the SSR transponder's reply delay: the same
   slant-range offset, m, for every radar interrogating the aircraft), a
   zero-mean nuisance with prior sigma ``transponder_sigma_m``, eliminated by a
@@ -81,7 +83,6 @@ class JointSetup:
     fixed_reason: dict[str, str] = field(default_factory=dict)   # why a candidate stayed fixed
     sigma_limit: dict[str, float] = field(default_factory=dict)
     prior_sigma: dict[str, float] = field(default_factory=dict)   # of the parameters in the solve with a prior
-    estimable: set[str] = field(default_factory=set)   # candidates the settings let be estimated
 
     def anchored_globals(self) -> set[str]:
         """Global parameters observed by an anchor (not a prior): always kept."""
@@ -103,6 +104,7 @@ def setup(con, network, settings, anchors: Anchors | None = None) -> JointSetup:
         in_solve.append("refractivity_n0")
         if settings.estimate_refractivity:
             estimable.add("refractivity_n0")
+    # Not estimated by the settings: known values (exact), unless an anchor observes them.
     anchored = {nm for a in (anchors.height if anchors else []) for nm in a.names}
     if con is not None and network.height_model is not None:
         cols = con.execute(sqlfiles.load("estimate/joint/group_pressure"), _bind(settings)).fetchnumpy()
@@ -116,9 +118,9 @@ def setup(con, network, settings, anchors: Anchors | None = None) -> JointSetup:
                 estimable |= set(HEIGHT_GLOBALS)
     limits = {p: float(getattr(settings, GLOBALS[p][2])) for p in GLOBALS}
     prior = {p: float(getattr(settings, GLOBALS[p][3])) for p in in_solve}
-    # In the solve: what may be estimated, what an anchor observes, what a prior holds.
-    cands = [p for p in in_solve if p in estimable or p in anchored or prior[p] > 0.0]
-    prior = {p: v for p, v in prior.items() if p in cands and v > 0.0 and p not in anchored}
+    # In the solve: what may be estimated (a prior holds it where the fragments do not), what an anchor observes.
+    cands = [p for p in in_solve if p in estimable or p in anchored]
+    prior = {p: v for p, v in prior.items() if p in estimable and v > 0.0 and p not in anchored}
     anchors = Anchors(list(anchors.bias), list(anchors.clock), list(anchors.height), anchors.source) \
         if anchors else Anchors()
     if prior:
@@ -126,7 +128,7 @@ def setup(con, network, settings, anchors: Anchors | None = None) -> JointSetup:
         anchors.height.append(HeightAnchor(names, current_values(network, names),
                                            np.diag([prior[p] ** 2 for p in names]), prior=True))
     return JointSetup(share, ft, place, float(settings.transponder_sigma_m), anchors if anchors else None,
-                      cands, sigma_limit=limits, prior_sigma=prior, estimable=estimable | anchored)
+                      cands, sigma_limit=limits, prior_sigma=prior)
 
 
 def _place(con, network, cols, weight) -> np.ndarray:
@@ -280,24 +282,20 @@ def judge(joint: JointSetup, info: np.ndarray, mask_radar: np.ndarray) -> tuple[
     ``info`` (P, P): the information at the current point with every
     candidate, anchors and priors included.  The candidates the settings let
     be estimated are judged on the data (their priors taken out) by
-    :func:`select_observable`, the others held by their priors; a candidate
-    set aside stays in the solve when it has a prior (held near its setting),
-    else it is fixed.
+    :func:`select_observable`; the others (observed by an anchor only) are
+    kept.  A candidate set aside stays in the solve when it has a prior
+    (held near its setting), else it is fixed.
     """
     names = list(joint.candidates)
     nr = len(mask_radar)
     data = np.array(info, dtype=float)
     for j, n in enumerate(names):
-        if n in joint.prior_sigma and n in joint.estimable:
+        if n in joint.prior_sigma:
             data[nr + j, nr + j] -= 1.0 / joint.prior_sigma[n] ** 2
-    held = {n for n in names if n not in joint.estimable}
-    kept, reasons = select_observable(data, mask_radar, names, joint.sigma_limit, joint.anchored_globals() | held)
+    kept, reasons = select_observable(data, mask_radar, names, joint.sigma_limit, joint.anchored_globals())
     out, why = [], {}
     for n in names:
-        if n in held:
-            why[n] = f"not estimated (settings): held at its setting within its prior sigma {joint.prior_sigma[n]:g} " \
-                     f"{GLOBALS[n][0]}"
-        elif n not in kept:
+        if n not in kept:
             why[n] = reasons[n] + (f"; held at its setting within its prior sigma {joint.prior_sigma[n]:g} "
                                    f"{GLOBALS[n][0]}" if n in joint.prior_sigma else "")
         if n in kept or n in joint.prior_sigma:

@@ -34,7 +34,7 @@ def known_from_truth(truth: dict, base: RunSettings | None = None) -> RunSetting
 
     The uniform part of its atmosphere (QNH, dT, geoid offset; the gradients and
     drift are not settings) and its refractivity, as known values (not
-    estimated, prior sigmas 0: the gradients and rates then stay zero); a world without the ``effects`` record is the paper's:
+    estimated: the gradients and rates then stay zero); a world without the ``effects`` record is the paper's:
     geometric heights, straight rays.
     """
     eff = truth.get("effects", {})
@@ -47,5 +47,4 @@ def known_from_truth(truth: dict, base: RunSettings | None = None) -> RunSetting
         geoid_offset_m=float(atm.get("geoid_offset_m", base.geoid_offset_m)),
         refractivity_n0=float(ref.get("n0", 0.0)),
         refractivity_scale_height_m=float(ref.get("scale_height_m", base.refractivity_scale_height_m)),
-        estimate_refractivity=False, estimate_height_model=False,
-        **{f.name: 0.0 for f in dataclasses.fields(RunSettings) if "_prior_sigma_" in f.name})
+        estimate_refractivity=False, estimate_height_model=False)

@@ -120,16 +120,20 @@ def test_injected_qnh_gradient_and_isa_rate_recovered_within_three_sigma(tmp_pat
 
 
 def test_a_parameter_held_by_its_prior_widens_the_bias_sigmas(tmp_path):
-    """Same store, the height model not estimated: with QNH known exactly (prior 0) and with QNH
-    held at its setting by a prior of 10 hPa.  The range biases' standard errors include the second;
-    QNH itself is reported with source 'prior' and a sigma no wider than its prior."""
-    sim.simulate(tmp_path, seed=2, n_radars=6, hours=0.25, n_aircraft_concurrent=120, pressure_altitude=True,
+    """Same store, the height model at the world's true uniform values, the fragments made unable to
+    determine any of it (limits of 1e-9): with no priors every parameter is fixed at its setting;
+    with QNH's prior of 10 hPa QNH stays in the solve, held near its setting.  The range biases'
+    standard errors include it; QNH is reported with source 'prior' and a sigma no wider than its
+    prior."""
+    sim.simulate(tmp_path, seed=2, n_radars=6, hours=0.25, n_aircraft_concurrent=80, pressure_altitude=True,
                  atmosphere={"qnh_hpa": 1018.0, "isa_deviation_k": 5.0})
     db = tmp_path / "s.duckdb"
     ingest.ingest(db, [str(tmp_path / "plots.parquet")], tmp_path / "sites.csv")
-    zero = {f: 0.0 for f in RunSettings.__dataclass_fields__ if "_prior_sigma_" in f}
-    base = dict(refractivity_n0=0.0, transponder_sigma_m=0.0, estimate_height_model=False, qnh_hpa=1018.0,
-                isa_deviation_k=5.0)
+    fields = RunSettings.__dataclass_fields__
+    zero = {f: 0.0 for f in fields if "_prior_sigma_" in f}
+    base = dict(refractivity_n0=0.0, transponder_sigma_m=0.0, qnh_hpa=1018.0, isa_deviation_k=5.0,
+                **{f: 1e-9 for f in fields if f.startswith("max_sigma_") and f not in ("max_sigma_azimuth_deg",
+                                                                                       "max_sigma_range_m")})
     known = _calibrate(db, RunSettings(**base, **zero))
     held = _calibrate(db, RunSettings(**base, **{**zero, "qnh_prior_sigma_hpa": 10.0}))
     assert known.increment.global_names == [] and held.increment.global_names == ["qnh_hpa"]
