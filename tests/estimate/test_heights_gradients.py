@@ -43,7 +43,7 @@ def _sql_heights(model, net, p):
                                 "time_s": p["time_s"], "ft": p["ft"]}))
     rows = con.execute("SELECT plot_height_m(NULL::DOUBLE, ft, hs, range_m, azimuth_deg, time_s), "
                        "plot_height_m(1234.5, ft, hs, range_m, azimuth_deg, time_s) "
-                       "FROM p LEFT JOIN height_model_sites hs USING (radar_id) ORDER BY i").fetchall()
+                       "FROM p LEFT JOIN height_model_sites_of() hs USING (radar_id) ORDER BY i").fetchall()
     return np.array(rows, dtype=float)
 
 

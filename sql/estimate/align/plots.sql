@@ -3,7 +3,7 @@
 -- height_m (the height that places the plot: plot_height_m, the one place
 -- that decides it, sql/store/schema/002_measured_height.sql; where the radar
 -- saw it, for the height model's gradients and rates: hs, the radar's row of
--- height_model_sites) and time_s
+-- height_model_sites_of(), empty on a store alone) and time_s
 -- (seconds since 1970, the radar's own clock; used by the clock-offset stage).  The join keeps only plots of kept
 -- (fragment, radar) groups.
 SELECT g.gid, p.range_m, p.azimuth_deg, plot_height_m(p.altitude_m, p.pressure_altitude_ft, hs, p.range_m,
@@ -14,5 +14,5 @@ JOIN frag_groups g
   ON g.aircraft_id = p.aircraft_id
  AND g.radar_id = p.radar_id
  AND g.win = CAST(floor(epoch_us(p.time) / $fragment_us) AS BIGINT)
-LEFT JOIN height_model_sites hs ON hs.radar_id = p.radar_id
+LEFT JOIN height_model_sites_of() hs ON hs.radar_id = p.radar_id
 WHERE p.associable AND p.time >= $t_from AND p.time < $t_to;

@@ -49,3 +49,6 @@ CREATE OR REPLACE TEMP MACRO plot_height_m(altitude_m, pressure_altitude_ft) AS
                  + site.isa_deviation_rate_k_per_s * (time_s - site.ref_time_s),
                  (SELECT isa_deviation_k FROM height_model_params)),
         (SELECT geoid_offset_m FROM height_model_params)));
+-- The radars' rows of the temp table height_model_sites (estimate/heights/sites),
+-- as the plot query reads them (the store's own form, schema 9, is empty).
+CREATE OR REPLACE TEMP MACRO height_model_sites_of() AS TABLE SELECT * FROM height_model_sites;

@@ -6,8 +6,9 @@
 -- with qnh_hpa / isa_deviation_k here the model's value at the radar's site
 -- and reference time (hPa, K; the per_x/per_y gradients hPa/m, K/m; from
 -- pipeline.estimate.heights.site_terms), and geoid_offset_m (m).  The plot
--- query joins it by radar_id (estimate/align/plots) and passes the row to the
--- temp macro plot_height_m.  Empty when the run has no network yet.
+-- query joins it by radar_id (estimate/align/plots, through the temp table
+-- macro height_model_sites_of) and passes the row to the temp macro
+-- plot_height_m.  Empty when the run has no network yet.
 CREATE OR REPLACE TEMP TABLE height_model_sites AS
 SELECT unnest(CAST($radar_ids AS VARCHAR[])) AS radar_id,
        unnest(CAST($qnh_hpa AS DOUBLE[])) AS qnh_hpa,
