@@ -156,6 +156,8 @@ def _place(con, network, cols, weight) -> np.ndarray:
         network.height_model = dataclasses.replace(hm, ref_lat_deg=float(ref_lat), ref_lon_deg=float(ref_lon),
                                                    ref_time_s=float(np.average(t, weights=w)))
     heights.register_sql(con, network.height_model, network)
+    # A group without pressure-only plots has no place: the reference time keeps its fields finite.
+    t = np.where(weight > 0, t, network.height_model.ref_time_s)
     return np.stack([ridx.astype(float), x, y, t], -1)
 
 
@@ -221,7 +223,8 @@ def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=
         _LAST_HEIGHTS.update(key=key, h0=heights.polar_height_m(hm, heights.site_terms(hm, network), pressure_ft,
                                                                 ridx, x, y, t))
     h1 = heights.polar_height_m(new, heights.site_terms(new, network), pressure_ft, ridx, x, y, t)
-    return share * (h1 - _LAST_HEIGHTS["h0"])
+    # Groups placed by geometric heights do not move (and their fields are not needed).
+    return np.where(share > 0, share * (h1 - _LAST_HEIGHTS["h0"]), 0.0)
 
 
 _LAST_HEIGHTS: dict = {}

@@ -145,3 +145,14 @@ def test_a_parameter_held_by_its_prior_widens_the_bias_sigmas(tmp_path):
     ok = known.increment.estimable & held.increment.estimable
     assert np.all(s_held[ok] > s_known[ok]) and np.sqrt(np.mean((s_held[ok] / s_known[ok]) ** 2)) > 1.05, \
         (s_known, s_held)
+
+
+def test_groups_placed_by_geometric_heights_do_not_move():
+    """Mixed runs (ADS-B-placed or geometric plots beside pressure-only ones): a group without
+    pressure-only plots keeps its height, finite, whatever its (empty) place says."""
+    net = _network()
+    net.height_model = HeightModel(**WEATHER)
+    place = np.array([[0.0, 1e5, 2e5, 1.7e9 + 3600.0], [1.0, 0.0, 0.0, 0.0]])
+    shift = joint.height_shift_m(net, ["qnh_rate_hpa_per_h"], [0.5], np.array([30000.0, 0.0]),
+                                 np.array([1.0, 0.0]), place)
+    assert np.isfinite(shift).all() and shift[1] == 0.0 and abs(shift[0]) > 0.1
