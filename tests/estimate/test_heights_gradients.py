@@ -151,7 +151,8 @@ def test_groups_placed_by_geometric_heights_do_not_move():
     """Mixed runs (ADS-B-placed or geometric plots beside pressure-only ones): a group without
     pressure-only plots keeps its height, finite, whatever its (empty) place says."""
     net = _network()
-    net.height_model = HeightModel(**WEATHER)
+    # A rising QNH: at t = 0 (an empty place's time) it would be negative, the height NaN.
+    net.height_model = HeightModel(**{**WEATHER, "qnh_rate_hpa_per_h": 0.6})
     place = np.array([[0.0, 1e5, 2e5, 1.7e9 + 3600.0], [1.0, 0.0, 0.0, 0.0]])
     shift = joint.height_shift_m(net, ["qnh_rate_hpa_per_h"], [0.5], np.array([30000.0, 0.0]),
                                  np.array([1.0, 0.0]), place)
