@@ -219,10 +219,11 @@ def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=
     ridx, x, y, t = place[:, 0].astype(np.int64), place[:, 1], place[:, 2], place[:, 3]
     # The current model's heights are the same for every trial of a solve: kept for the last one.
     key = (tuple(hm.to_dict().values()), hash(place.tobytes()), hash(np.asarray(pressure_ft).tobytes()))
-    if _LAST_HEIGHTS.get("key") != key:
-        _LAST_HEIGHTS.update(key=key, h0=heights.polar_height_m(hm, heights.site_terms(hm, network), pressure_ft,
-                                                                ridx, x, y, t))
-    h1 = heights.polar_height_m(new, heights.site_terms(new, network), pressure_ft, ridx, x, y, t)
+    with np.errstate(invalid="ignore"):      # groups without pressure-only plots: masked below
+        if _LAST_HEIGHTS.get("key") != key:
+            _LAST_HEIGHTS.update(key=key, h0=heights.polar_height_m(hm, heights.site_terms(hm, network),
+                                                                    pressure_ft, ridx, x, y, t))
+        h1 = heights.polar_height_m(new, heights.site_terms(new, network), pressure_ft, ridx, x, y, t)
     # Groups placed by geometric heights do not move (and their fields are not needed).
     return np.where(share > 0, share * (h1 - _LAST_HEIGHTS["h0"]), 0.0)
 
