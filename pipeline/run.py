@@ -174,7 +174,7 @@ class StorePlots:
         return align_mod.align(self.con, network, biases, settings, **kw)
 
     def height_model_changed(self, network: Network) -> None:
-        heights.register_sql(self.con, network.height_model)
+        heights.register_sql(self.con, network.height_model, network)
         # The plots the alignment keeps in memory carry heights from the old model.
         align_plots.forget(self.con)
 
@@ -312,8 +312,7 @@ def _apply_globals(plots: StorePlots, network: Network, inc) -> bool:
     joint_mod.apply(network, names, inc.global_delta)
     if any(n in joint_mod.HEIGHT_GLOBALS for n in names):
         plots.height_model_changed(network)
-    tol = np.array([0.1 * joint_mod.GLOBALS[n][1] for n in names])
-    return bool(np.all(np.abs(inc.global_delta) < tol))
+    return joint_mod.steps_negligible(inc)
 
 
 def _require_two_estimable(network: Network, inc) -> None:

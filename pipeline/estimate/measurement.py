@@ -34,7 +34,7 @@ def known_from_truth(truth: dict, base: RunSettings | None = None) -> RunSetting
 
     The uniform part of its atmosphere (QNH, dT, geoid offset; the gradients and
     drift are not settings) and its refractivity, as known values (not
-    estimated); a world without the ``effects`` record is the paper's:
+    estimated: the gradients and rates then stay zero); a world without the ``effects`` record is the paper's:
     geometric heights, straight rays.
     """
     eff = truth.get("effects", {})

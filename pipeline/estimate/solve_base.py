@@ -119,7 +119,7 @@ class Estimator(Protocol):
 def model(problem: Problem):
     """Functions of the exact model on the selected groups: (ridx, e, jac, jac_global).
 
-    ``e(d_az, d_r, d_g, d_glob=None, a=None)``: cross-track coordinates (m)
+    ``e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0)``: cross-track coordinates (m)
     after an increment of the biases (per group, its radar's), of the global
     parameters ``d_glob`` and a per-group slant-range offset ``a`` (m, the
     aircraft's transponder offset).  The centroid's measured slant range is
@@ -129,19 +129,22 @@ def model(problem: Problem):
     ``jac_global(..., e0)``: (G, n_global).  The column of ``a`` equals that of
     the range bias.
     """
-    names, k = problem.global_names, problem.k
-    ridx = problem.al.g_radar[problem.sel]
+    names, k, joint, sel, network = problem.global_names, problem.k, problem.joint, problem.sel, problem.network
+    ridx = problem.al.g_radar[sel]
+    p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
+    p_share = joint.pressure_share[sel] if p_ft is not None else None
+    p_place = joint.pressure_place[sel] if p_ft is not None and joint.pressure_place is not None else None
     # Every evaluation places the same groups' radars: sorted by radar once,
     # and cut into parts evaluated on threads (numpy releases the GIL in its
     # loops).  Each group's value is computed alone, so the parts give the same bits.
-    order = problem.network.frames.site_order(ridx)
+    order = network.frames.site_order(ridx)
     n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
     parts = [(rows, _part_model(problem, rows)) for rows in np.array_split(order, n_parts)]
 
-    def e(d_az, d_r, d_g, d_glob=None, a=None):
+    def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
         def args(rows):
             return [v if v is None or np.ndim(v) == 0 else np.asarray(v)[rows] for v in (d_az, d_r, d_g)] + \
-                [d_glob, None if a is None else np.asarray(a)[rows]]
+                [d_glob, None if a is None else np.asarray(a)[rows], extra_h_m]
         if len(parts) == 1:
             values = [parts[0][1](*args(parts[0][0]))]
         else:
@@ -162,8 +165,17 @@ def model(problem: Problem):
         return np.stack(cols, -1)      # (G, k)
 
     def jac_global(d_az, d_r, d_g, e0, d_glob, a=None):
+        # Height-model parameters move e only through the groups' heights: their
+        # columns are de/dh (one difference of 1 m) times dh/dtheta of the model
+        # (joint.height_jacobian_m), not one pass of the geometry each.
+        heights_of = [i for i, n in enumerate(names) if n in joint_mod.HEIGHT_GLOBALS]
+        dh = joint_mod.height_jacobian_m(network, names, d_glob, p_ft, p_share, p_place, heights_of)
+        de_dh = (e(d_az, d_r, d_g, d_glob, a, extra_h_m=1.0) - e0) if dh is not None else None
         cols = []
         for i, name in enumerate(names):
+            if dh is not None and i in heights_of:
+                cols.append(de_dh * dh[:, heights_of.index(i)])
+                continue
             trial = np.array(d_glob, dtype=float)
             trial[i] += GLOBAL_STEPS[name]
             cols.append((e(d_az, d_r, d_g, trial, a) - e0) / GLOBAL_STEPS[name])
@@ -189,14 +201,15 @@ def _part_model(problem: Problem, rows: np.ndarray):
     i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
     p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
     p_share = joint.pressure_share[sel] if p_ft is not None else None
+    p_place = joint.pressure_place[sel] if p_ft is not None and joint.pressure_place is not None else None
     radius = _RadiusOfAzimuth(frames, ridx)
 
-    def e(d_az, d_r, d_g, d_glob=None, a=None):
+    def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
         s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
-        h_new = h_c
+        h_new = h_c + extra_h_m
         chord = s_new
         if d_glob is not None and len(names):
-            h_new = h_c + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share)
+            h_new = h_new + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share, p_place)
         az = az_c - d_az
         if refr is not None:
             n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)

@@ -85,7 +85,7 @@ class PoolDay:
         cols, self.g_radar = align_mod._group_table(self.con, network)
         self.n_plots = int(cols["n_plots"].sum())
         frags = align_mod._fragment_table(self.con)
-        pressure = joint.group_pressure(self.con, s) if s.estimate_height_model else None
+        pressure = joint.group_pressure(self.con, s) if network.height_model is not None else None
         return {"n_window": n_window, "fid": np.asarray(cols["fid"], np.int64), "radar_idx": self.g_radar,
                 "n_plots": np.asarray(cols["n_plots"], np.int64),
                 "frags": {k: np.asarray(frags[k]) for k in ("aircraft_id", "t_min", "t_max")},
@@ -95,7 +95,7 @@ class PoolDay:
         """Place pressure-only plots with the network's height model (the solve moves it)."""
         from pipeline.estimate import align_plots, heights
         if network.height_model != self.height_model:
-            heights.register_sql(self.con, network.height_model)
+            heights.register_sql(self.con, network.height_model, network)
             # The plots kept in memory carry heights from the old model.
             align_plots.forget(self.con)
             self.height_model = network.height_model
