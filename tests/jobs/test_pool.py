@@ -2,6 +2,7 @@
 recovers the simulator's biases, fails whole on a bad day, Ctrl-C, the CLI round trip."""
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import functools
 import json
@@ -65,14 +66,22 @@ def one_process(archive, tmp_path_factory):
     from pipeline.store import ingest
     db = tmp_path_factory.mktemp("ref") / "ref.duckdb"
     ingest.ingest(db, [_glob(archive)], archive / "sites.csv")
-    window = RunSettings(time_from=dt.datetime(2026, 1, 15), time_to=dt.datetime(2026, 1, 18))
+    window = dataclasses.replace(_world(archive), time_from=dt.datetime(2026, 1, 15),
+                                 time_to=dt.datetime(2026, 1, 18))
     return db, run_mod.run(db, window).run_id
+
+
+def _world(archive):
+    """Settings with the archive's measurement model (the nominal world has straight rays: a run
+    that assumed a standard atmosphere, held there by its prior, would measure that, not the pool)."""
+    from pipeline.estimate.measurement import known_from_truth
+    return known_from_truth(json.loads((archive / "truth.json").read_text()))
 
 
 @pytest.fixture(scope="module")
 def pooled(archive, tmp_path_factory):
     db = tmp_path_factory.mktemp("pool") / "pool.duckdb"
-    return db, _pooled(db, archive)
+    return db, _pooled(db, archive, settings=_world(archive))
 
 
 def _biases(db, run_id):
@@ -288,7 +297,8 @@ def test_realistic_days_equal_the_one_process_run(tmp_path):
     globals_sql = "SELECT parameter, value, source FROM height_model WHERE run_id = ? ORDER BY parameter"
     got, want = query(db, globals_sql, [run_id]), query(ref_db, globals_sql, [ref.run_id])
     assert got and [g[0] for g in got] == [w[0] for w in want]
-    assert {w[0] for w in want if w[2] == "estimated"} >= {"qnh_hpa", "refractivity_n0"}   # they moved
+    # In the solve (estimated, or held near the setting by a prior): they move between iterations.
+    assert {w[0] for w in want if w[2] in ("estimated", "prior")} >= {"qnh_hpa", "refractivity_n0"}
     for g, w in zip(got, want):
         assert g[2] == w[2] and abs(g[1] - w[1]) < 1e-6, (g, w)
     for g, w in zip(_biases(db, run_id), _biases(ref_db, ref.run_id)):
