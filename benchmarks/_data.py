@@ -28,6 +28,17 @@ def simulated_db(hours: float, seed: int = 7) -> Path:
     return db
 
 
+def daily_archive(name: str, first_day, n_days: int, hours: float, radars: int, seed: int = 7) -> Path:
+    """A cached date=YYYY-MM-DD archive of ``n_days`` simulated days (backfill and pooled runs)."""
+    from pipeline.jobs.backfill_archive import write_daily_archive
+    root = CACHE / f"{name}-{radars}r-{n_days}d-{hours:g}h"
+    if not (root / "sites.csv").exists():
+        t = time.perf_counter()
+        write_daily_archive(root, first_day, n_days, hours_per_day=hours, n_radars=radars, seed=seed)
+        print(f"  (simulated {n_days} days in {time.perf_counter() - t:.0f} s)", flush=True)
+    return root
+
+
 def peak_rss_mb_of(fn_path: str, *args: str) -> tuple[float, str]:
     """Run ``python fn_path args`` in a child; (its peak RSS in MB, its stdout)."""
     import resource

@@ -26,9 +26,9 @@ FIRST_DAY = dt.date(2026, 1, 15)
 
 
 def main() -> None:
-    from _data import CACHE
+    from _data import CACHE, daily_archive
     from pipeline.jobs import backfill as bf
-    from pipeline.jobs.backfill_archive import files_by_day, write_daily_archive
+    from pipeline.jobs.backfill_archive import files_by_day
     from pipeline.jobs.backfill_day import compute_day
     from pipeline.settings import RunSettings
     from pipeline.store.sites import read_sites
@@ -38,11 +38,7 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0, help="hours of traffic per day")
     ap.add_argument("--radars", type=int, default=12)
     args = ap.parse_args()
-    root = CACHE / f"backfill-{args.radars}r-{args.days}d-{args.hours:g}h"
-    if not (root / "sites.csv").exists():
-        t = time.perf_counter()
-        write_daily_archive(root, FIRST_DAY, args.days, hours_per_day=args.hours, n_radars=args.radars, seed=7)
-        print(f"  (simulated {args.days} days in {time.perf_counter() - t:.0f} s)", flush=True)
+    root = daily_archive("backfill", FIRST_DAY, args.days, args.hours, args.radars)
     pattern = str(root / "date=*" / "*.parquet")
     days = [FIRST_DAY + dt.timedelta(days=k) for k in range(args.days)]
     files = files_by_day(pattern)

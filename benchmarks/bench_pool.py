@@ -53,18 +53,13 @@ def _biases(db, run_id):
 
 
 def main() -> None:
-    from _data import CACHE
-    from pipeline.jobs.backfill_archive import write_daily_archive
+    from _data import daily_archive
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=1.0, help="hours of traffic per day")
     ap.add_argument("--radars", type=int, default=12)
     args = ap.parse_args()
-    root = CACHE / f"pool-{args.radars}r-{MAX_DAYS}d-{args.hours:g}h"
-    if not (root / "sites.csv").exists():
-        t = time.perf_counter()
-        write_daily_archive(root, FIRST_DAY, MAX_DAYS, hours_per_day=args.hours, n_radars=args.radars, seed=7)
-        print(f"  (simulated {MAX_DAYS} days in {time.perf_counter() - t:.0f} s)", flush=True)
+    root = daily_archive("pool", FIRST_DAY, MAX_DAYS, args.hours, args.radars)
     with tempfile.TemporaryDirectory(prefix="radalign-bench-pool-") as folder:
         _measure(root, Path(folder), args)
 

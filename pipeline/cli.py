@@ -25,6 +25,19 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 DbOption = typer.Option(DEFAULT_DB, "--db", help="DuckDB database file.")
 
 
+# The Dask options shared by backfill and pooled runs (help prefixed by the command's own words).
+def _sites_option(what: str):
+    return typer.Option(None, "--sites", help=f"{what} (CSV or Parquet).")
+
+
+def _scheduler_option(what: str):
+    return typer.Option(None, "--scheduler", help=f"{what} to use, tcp://HOST:PORT (default: a local cluster).")
+
+
+def _workers_option(help_text: str):
+    return typer.Option(None, "--workers", help=help_text)
+
+
 def _echo_err(text: str) -> None:
     typer.echo(text, err=True)
 
@@ -207,11 +220,10 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
                                        "the days on Dask."),
         plots: Optional[str] = typer.Option(None, "--plots", help="--pool-days: glob of the archive's Parquet "
                                             "files, in date=YYYY-MM-DD folders."),
-        sites: Optional[Path] = typer.Option(None, "--sites", help="--pool-days: radar sites (CSV or Parquet)."),
-        scheduler: Optional[str] = typer.Option(None, "--scheduler", help="--pool-days: Dask scheduler to use, "
-                                                "tcp://HOST:PORT (default: a local cluster)."),
-        workers: Optional[int] = typer.Option(None, "--workers", help="--pool-days: worker processes of the "
-                                              "local cluster (default: one per core, at most one per day)."),
+        sites: Optional[Path] = _sites_option("--pool-days: radar sites"),
+        scheduler: Optional[str] = _scheduler_option("--pool-days: Dask scheduler"),
+        workers: Optional[int] = _workers_option("--pool-days: worker processes of the local cluster "
+                                                 "(default: one per core, at most one per day)."),
         ):
     """Fragments, alignment, iterated bias solve and clock offsets: one run's results.
 
@@ -271,11 +283,10 @@ def backfill(date_from: str = typer.Option(..., "--from", help="First day (UTC),
              date_to: str = typer.Option(..., "--to", help="Day after the last one (exclusive, as in run)."),
              plots: str = typer.Option(..., "--plots", help="Glob of the archive's Parquet files, in "
                                        "date=YYYY-MM-DD folders, e.g. 'archive/date=*/*.parquet'."),
-             sites: Optional[Path] = typer.Option(None, "--sites", help="Radar sites (CSV or Parquet)."),
-             scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler to use, "
-                                                     "tcp://HOST:PORT (default: a local cluster)."),
-             workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes of the local "
-                                                   "cluster (default: one per core)."),
+             sites: Optional[Path] = _sites_option("Radar sites"),
+             scheduler: Optional[str] = _scheduler_option("Dask scheduler"),
+             workers: Optional[int] = _workers_option("Worker processes of the local cluster "
+                                                      "(default: one per core)."),
              force: bool = typer.Option(False, "--force", help="Redo days already backfilled with the "
                                         "same settings and files."),
              db: str = DbOption):
