@@ -129,7 +129,8 @@ def window(settings: RunSettings) -> dict:
     return {"t_from": settings.time_from or FAR_PAST, "t_to": settings.time_to or FAR_FUTURE}
 
 
-def _bind(settings: RunSettings) -> dict:
+def window_params(settings: RunSettings) -> dict:
+    """The plot queries' bound parameters: the fragment length (us) and the run's window."""
     return {"fragment_us": int(round(settings.fragment_s * 1e6)), **window(settings)}
 
 
@@ -152,20 +153,20 @@ def _prefetch_imports() -> None:
 
 def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:
     """Create the temp table frag_groups for the settings' slice."""
-    params = _bind(settings)
+    params = window_params(settings)
     params.update(min_plots=settings.min_plots_per_radar, min_radars=settings.min_radars)
     _prefetch_imports()
     con.execute(sqlfiles.load("estimate/align/groups"), params)
     align_plots.forget(con)
 
 
-def _group_table(con, network: Network):
+def group_table(con, network: Network):
     """Numeric per-group columns of frag_groups (gid order) and the radar index of each."""
     cols = con.execute(sqlfiles.load("estimate/align/group_table"), {"radars": network.radar_ids}).fetchnumpy()
     return cols, cols["radar_idx"].astype(np.int32)
 
 
-def _fragment_table(con):
+def fragment_table(con):
     """Per-fragment aircraft_id, first and last plot time (fid order)."""
     return con.sql(sqlfiles.load("estimate/align/fragment_table")).fetchnumpy()
 
@@ -196,10 +197,10 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     estimable; their plots, not corrected, are kept out of the fragments'
     lines (a radar with an uncorrected 5 deg bias would turn them).
     """
-    cols, g_radar = _group_table(con, network)
-    sums = align_plots.group_sums(con, _bind(settings), settings, network, biases, g_radar,
+    cols, g_radar = group_table(con, network)
+    sums = align_plots.group_sums(con, window_params(settings), settings, network, biases, g_radar,
                                   int(cols["n_plots"].sum()), progress)
-    return assemble(network, settings, cols["fid"].astype(np.int64), g_radar, sums, _fragment_table(con),
+    return assemble(network, settings, cols["fid"].astype(np.int64), g_radar, sums, fragment_table(con),
                     noise_model, excluded_radars)
 
 
@@ -342,7 +343,7 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
         along = (x - c[:, 0]) * dv[:, 0] + (y - c[:, 1]) * dv[:, 1] + (z - c[:, 2]) * dv[:, 2]
         return fid.astype(np.int32), idx.astype(np.int16), t_s - t_start[fid], along
 
-    blocks = align_plots.plot_blocks(con, _bind(settings), settings, al.g_radar, int(al.g_n.sum()))
+    blocks = align_plots.plot_blocks(con, window_params(settings), settings, al.g_radar, int(al.g_n.sum()))
     parts = list(zip(*align_plots.map_blocks(along_block, blocks)))
     return {k: (np.concatenate(parts[i]) if parts else np.zeros(0))
             for i, k in enumerate(("fid", "radar", "time_s", "along_m"))}

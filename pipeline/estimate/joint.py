@@ -167,12 +167,9 @@ def _place(con, network, cols, weight) -> np.ndarray:
 def group_pressure(con, settings) -> dict:
     """Per group of frag_groups: n_plots, pressure_share, pressure_ft and the mean place and time of
     its pressure-only plots (sql/estimate/joint/group_pressure.sql)."""
-    return con.execute(sqlfiles.load("estimate/joint/group_pressure"), _bind(settings)).fetchnumpy()
-
-
-def _bind(settings) -> dict:
     from pipeline.estimate import align as align_mod
-    return {"fragment_us": int(round(settings.fragment_s * 1e6)), **align_mod.window(settings)}
+    params = align_mod.window_params(settings)
+    return con.execute(sqlfiles.load("estimate/joint/group_pressure"), params).fetchnumpy()
 
 
 def steps_negligible(inc) -> bool:

@@ -102,7 +102,7 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
         raise InputError(f"database {db_path} does not exist: give --sites SITES to create it")
     files = files_by_day(plots)
     base = (settings or RunSettings()).validate()
-    sites = _store_sites(db_path, sites_path)
+    sites = client_sites(db_path, sites_path)
     todo = {d: day_settings(base, d) for d in days}
     summary = BackfillSummary()
     done = {} if force else _done_days(db_path, todo, files)
@@ -115,7 +115,7 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
     if pending:
         # No more local workers than days to compute: each costs a process start.
         n_local = min(n_workers or os.cpu_count() or 1, len(pending))
-        with _cluster(scheduler, n_local, processes, log) as client:
+        with dask_client(scheduler, n_local, processes, log) as client:
             driver = _Driver(db_path, client, sites, todo, files, summary, log, advance)
             driver.run(pending)
     summary.days.sort(key=lambda r: r.day)
@@ -123,7 +123,7 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
     return summary
 
 
-def _store_sites(db_path, sites_path) -> list:
+def client_sites(db_path, sites_path) -> list:
     """Store the sites file's radars (as ingest does) and return every stored site."""
     from pipeline.store.sites import load_sites, read_sites, store_sites
     rows = read_sites(Path(sites_path)) if sites_path else None
@@ -161,7 +161,7 @@ def _done_days(db_path, todo: dict, files: dict) -> dict[dt.date, int]:
 
 
 @contextlib.contextmanager
-def _cluster(scheduler: str | None, n_workers: int, processes: bool, log, purpose: str = "backfill"):
+def dask_client(scheduler: str | None, n_workers: int, processes: bool, log, purpose: str = "backfill"):
     """A Dask client: of the scheduler at ``scheduler``, or of a LocalCluster started here."""
     import dask
     from distributed import Client, LocalCluster

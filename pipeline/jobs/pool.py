@@ -79,7 +79,7 @@ def pooled_run(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots:
     if missing:
         raise InputError(f"--plots {plots}: no files for day{'s' * (len(missing) > 1)} {', '.join(missing)} "
                          f"(a pooled run needs every day of --from .. --to)")
-    sites = bf._store_sites(db_path, sites_path)
+    sites = bf.client_sites(db_path, sites_path)
     day_files = {d: [str(p) for p in files[d]] for d in days}
     inputs = [f for d in days for f in day_files[d]]
     # No more local workers than days: each costs a process start.
@@ -87,7 +87,7 @@ def pooled_run(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots:
 
     @contextlib.contextmanager
     def source(log_):
-        with bf._cluster(scheduler, n_local, processes, log_, purpose="pooled run") as client:
+        with bf.dask_client(scheduler, n_local, processes, log_, purpose="pooled run") as client:
             network = Network(sites, refraction=measurement.refraction_of(base),
                               height_model=measurement.height_model_of(base))
             pool = DaysOnDask(client, {d: bf.day_settings(base, d) for d in days}, day_files, sites)

@@ -82,9 +82,9 @@ class PoolDay:
         if n_window == 0:
             raise InputError("no plots in the day's window")
         store.setup(network, s, None)        # frag_groups
-        cols, self.g_radar = align_mod._group_table(self.con, network)
+        cols, self.g_radar = align_mod.group_table(self.con, network)
         self.n_plots = int(cols["n_plots"].sum())
-        frags = align_mod._fragment_table(self.con)
+        frags = align_mod.fragment_table(self.con)
         pressure = joint.group_pressure(self.con, s) if network.height_model is not None else None
         return {"n_window": n_window, "fid": np.asarray(cols["fid"], np.int64), "radar_idx": self.g_radar,
                 "n_plots": np.asarray(cols["n_plots"], np.int64),
@@ -106,7 +106,7 @@ class PoolDay:
         from pipeline.estimate import align as align_mod, align_plots
         self._use_height_model(network)
         s = self.settings
-        return align_plots.group_sums(self.con, align_mod._bind(s), s, network, biases, self.g_radar,
+        return align_plots.group_sums(self.con, align_mod.window_params(s), s, network, biases, self.g_radar,
                                       self.n_plots)
 
     def moments(self, network, biases, al, bias_estimable) -> dict:
