@@ -93,13 +93,8 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
     ``processes``) is started and stopped here.
     """
     t0 = time.perf_counter()
-    if scheduler and n_workers:
-        raise InputError("give --scheduler or --workers, not both (the workers of a scheduler are its own)")
-    if n_workers is not None and n_workers < 1:
-        raise InputError(f"--workers must be >= 1, got {n_workers}")
+    check_cluster_options(db_path, sites_path, scheduler, n_workers)
     days = day_range(date_from, date_to)
-    if sites_path is None and not Path(db_path).exists():
-        raise InputError(f"database {db_path} does not exist: give --sites SITES to create it")
     files = files_by_day(plots)
     base = (settings or RunSettings()).validate()
     sites = client_sites(db_path, sites_path)
@@ -121,6 +116,16 @@ def backfill(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots: s
     summary.days.sort(key=lambda r: r.day)
     summary.wall_s = time.perf_counter() - t0
     return summary
+
+
+def check_cluster_options(db_path, sites_path, scheduler: str | None, n_workers: int | None) -> None:
+    """The options of a job on Dask (backfill, pooled run) that cannot work together: InputError."""
+    if scheduler and n_workers:
+        raise InputError("give --scheduler or --workers, not both (the workers of a scheduler are its own)")
+    if n_workers is not None and n_workers < 1:
+        raise InputError(f"--workers must be >= 1, got {n_workers}")
+    if sites_path is None and not Path(db_path).exists():
+        raise InputError(f"database {db_path} does not exist: give --sites SITES to create it")
 
 
 def client_sites(db_path, sites_path) -> list:

@@ -66,14 +66,9 @@ def pooled_run(db_path: str | Path, date_from: dt.date, date_to: dt.date, plots:
     message naming the day, and no results are written.  Ctrl-C cancels the
     cluster's work and records the run as interrupted.
     """
-    if scheduler and n_workers:
-        raise InputError("give --scheduler or --workers, not both (the workers of a scheduler are its own)")
-    if n_workers is not None and n_workers < 1:
-        raise InputError(f"--workers must be >= 1, got {n_workers}")
+    bf.check_cluster_options(db_path, sites_path, scheduler, n_workers)
     days = bf.day_range(date_from, date_to)
     base = pool_settings(settings or RunSettings(), date_from, date_to)
-    if sites_path is None and not Path(db_path).exists():
-        raise InputError(f"database {db_path} does not exist: give --sites SITES to create it")
     files = files_by_day(plots)
     missing = [d.isoformat() for d in days if d not in files]
     if missing:
