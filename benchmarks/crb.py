@@ -43,7 +43,7 @@ sqrt(bound) (target <= 1.2) and of its own sigma over sqrt(bound); and, per
 seed, the common mode of the range biases (their mean over the radars): its
 error against the bound's and the run's sigma of it.
 
-Usage: python benchmarks/crb.py [--seeds 3] [--hours 1.0] [--radars 12] [--aircraft 200]
+Usage: python benchmarks/crb.py [--seeds 3] [--first-seed 1] [--hours 1.0] [--radars 12] [--aircraft 200]
                                 [--worlds realistic,nominal] [--prior-meat]
 
 ``--prior-meat``: the run's clustered sandwich with the aircraft prior's
@@ -213,6 +213,7 @@ def rms(v) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--radars", type=int, default=12)
     ap.add_argument("--aircraft", type=int, default=200)
@@ -230,7 +231,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for world in args.worlds.split(","):
             pooled = {k: {"err": [], "sigma": [], "plot": [], "solve": []} for k in KINDS}
-            for seed in range(1, args.seeds + 1):
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
                 r = one_seed(Path(tmp) / f"{world}-{seed}", seed, args, world == "realistic")
                 for k in KINDS:
                     for key in pooled[k]:
