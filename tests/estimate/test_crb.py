@@ -91,3 +91,39 @@ def test_bound_is_the_spread_of_the_least_squares_estimate():
     spread = np.var(est - theta, axis=0)
     # 400 draws: the variance is known to about +-7 % (1 sigma); 25 % is ~3.5 sigma.
     assert np.all(np.abs(spread / np.diag(cov) - 1.0) < 0.25), spread / np.diag(cov)
+
+
+def test_bound_with_aircraft_offsets_is_the_spread_over_draws_of_the_offsets():
+    """Offsets drawn N(0, sigma_a^2) each draw: the bound (prior information 1/sigma_a^2) is the
+    spread of the estimate with that prior, including its direction the data cannot see (all
+    parameters up and all offsets down, where J's columns sum to the offsets' column)."""
+    rng = np.random.default_rng(6)
+    n_frag, R, n_air, sigma_a = 80, 4, 10, 25.0
+    sizes = rng.integers(2, R + 1, n_frag)
+    fid = np.repeat(np.arange(n_frag), sizes)
+    radar = np.concatenate([rng.choice(R, s, replace=False) for s in sizes])
+    G = len(fid)
+    ja = rng.uniform(-1.0, 1.0, G)
+    J = np.zeros((G, R))
+    J[np.arange(G), radar] = ja          # each radar's range bias: the offset's column on its groups
+    air = rng.integers(0, n_air, n_frag)[fid]
+    w = rng.uniform(0.5, 2.0, G) / 10.0 ** 2
+    info = obs.line_information(fid, J, w, ja=ja, air_index=air, n_air=n_air, air_inv_prior=1 / sigma_a ** 2)
+    cov = obs.bound_covariance(info, np.ones(R, bool))
+    # GLS with every unknown explicit: theta, mu_f, a_c, and the prior rows a_c = 0.
+    X = np.concatenate([J, np.eye(n_frag)[fid], np.eye(n_air)[air] * ja[:, None]], axis=1)
+    Xw = np.concatenate([X * np.sqrt(w)[:, None],
+                         np.concatenate([np.zeros((n_air, R + n_frag)), np.eye(n_air) / sigma_a], axis=1)])
+    gls = np.linalg.pinv(Xw)[:R]
+    n_draws = 3000
+    a = rng.normal(size=(n_draws, n_air)) * sigma_a
+    mu = rng.normal(size=(n_draws, n_frag)) * 100.0
+    y = mu[:, fid] + a[:, air] * ja + rng.normal(size=(n_draws, G)) / np.sqrt(w)
+    est = np.concatenate([y * np.sqrt(w), np.zeros((n_draws, n_air))], axis=1) @ gls.T
+    common = est.mean(axis=1)
+    v = np.full(R, 1.0 / R)
+    # 3000 draws: a variance to about +-2.6 % (1 sigma); 10 % is ~4 sigma.
+    assert abs(np.var(common) / (v @ cov @ v) - 1.0) < 0.1
+    assert np.all(np.abs(np.var(est, axis=0) / np.diag(cov) - 1.0) < 0.1)
+    # The common mode is the offsets' mean, known only through their prior: about sigma_a^2 / n_air.
+    assert v @ cov @ v > 0.5 * sigma_a ** 2 / n_air
