@@ -19,8 +19,13 @@ b = R + h1 and chord r, the point at fraction u of the chord is at distance
     |P(u)|^2 = (1-u) a^2 + u b^2 - u (1-u) r^2
 
 from the sphere's centre (exact for the sphere), so z(u) = |P(u)| - R; the
-integral is Gauss-Legendre in u.  Tests check it against the exact WGS84
-heights of points along the chord.
+integral is Gauss-Legendre in u (six nodes).  Tests check it against the exact
+WGS84 heights of points along the chord.
+
+The inverse (a plot's chord from its measured slant range, once per plot on
+every alignment pass) is one Newton step with the excess's slope from the same
+nodes: six exponentials per plot, where the first fixed point took twelve.
+The first forms stay here, private, as the tests' reference.
 """
 from __future__ import annotations
 
@@ -35,6 +40,7 @@ SCALE_HEIGHT_DEFAULT_M = 7350.0
 GAUSS_NODES = 6                     # 3e-7 m from the converged integral (checked: 8, 12, 16 nodes)
 _U, _W = np.polynomial.legendre.leggauss(GAUSS_NODES)
 _U, _W = 0.5 * (_U + 1.0), 0.5 * _W  # on [0, 1]
+# Five nodes are 1.3 mm off six at a 450 km grazing chord: six stay.
 
 
 def euler_radius_m(lat_deg, azimuth_deg):
@@ -50,12 +56,141 @@ def euler_radius_m(lat_deg, azimuth_deg):
 def slant_excess_m(chord_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
                    scale_height_m=SCALE_HEIGHT_DEFAULT_M):
     """Range excess (m) of the slant range over the straight chord (m) between the heights."""
+    return _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope=False)[0]
+
+
+def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
+                       scale_height_m=SCALE_HEIGHT_DEFAULT_M, newton_steps: int = 1):
+    """Straight chord (m) whose slant range (m) was measured: solves chord + excess = slant.
+
+    Newton with the excess's exact slope (from the same nodes), from the
+    chord whose excess is that of a uniform atmosphere at the height of the
+    chord's midpoint (the mean of the ends' heights less the sag r^2 / 8R):
+    that start is within ~100 m, and one step then leaves < 1e-4 m over the
+    inputs' whole range (0.5-450 km, -500 m to 15 km, N0 to 450, H 5-10 km;
+    swept by the tests against the reference fixed point).
+    """
+    slant = np.asarray(slant_m, dtype=float)
+    h0, h1 = np.asarray(site_h_m, dtype=float), np.asarray(target_h_m, dtype=float)
+    k = 1e-6 * np.asarray(n0, dtype=float)
+    z_mid = slant * slant
+    z_mid /= -8.0 * np.asarray(radius_m, dtype=float)
+    z_mid += 0.5 * (h0 + h1)
+    z_mid *= -1.0 / scale_height_m
+    chord = np.exp(z_mid, out=z_mid)
+    chord *= k
+    chord += 1.0
+    np.divide(slant, chord, out=chord)
+    for _ in range(newton_steps):
+        excess, slope = _excess_m(chord, h0, h1, radius_m, n0, scale_height_m, slope=True)
+        excess -= slant
+        excess += chord                       # chord + excess - slant
+        slope += 1.0
+        excess /= slope
+        chord = chord - excess
+    return chord
+
+
+def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope: bool):
+    """(excess (m), d excess / d chord or None): Gauss-Legendre over the chord, in place.
+
+    Per node the squared distance from the sphere's centre is
+    R^2 + d2(u) with d2 = A + u (D + u r^2), A = h0 (2R + h0), D = h1 (2R + h1)
+    - A - r^2 (the exact |P(u)|^2 - R^2 of the module docstring, made once
+    per plot and then two operations per node; no cancellation: each term is
+    at most ~2e11 m^2 and z = d2 / (R + sqrt(R^2 + d2)) needs 1e-4 m^2).
+    The slope: dz/dr = -u (1-u) r / (R + z), so
+    d excess / dr = 1e-6 N0 (sum w e + r^2 / H sum w u (1-u) e / (R + z)),
+    e = exp(-z / H).
+    """
     r, radius, h0, h1 = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in
                                               (chord_m, radius_m, site_h_m, target_h_m)))
-    # Node by node on arrays of the plots' shape (a (plots, nodes) array of
-    # temporaries per operation costs 3x more in memory traffic); per node
-    # the same operations as |P|^2 - R^2 without cancellation:
-    # a^2 - R^2 = h0 (2R + h0).
+    shape = r.shape
+    r, radius, h0, h1 = (np.atleast_1d(v) for v in (r, radius, h0, h1))
+    r2 = r * r
+    two_r = radius + radius
+    a = two_r + h0
+    a *= h0
+    d = two_r + h1
+    d *= h1
+    d -= a
+    d -= r2
+    ra = radius * radius
+    ra += a
+    minus_inv_h = -1.0 / scale_height_m
+    integral = np.zeros(r.shape)
+    moment = np.zeros(r.shape) if slope else None
+    t, s, e = np.empty(r.shape), np.empty(r.shape), two_r   # two_r's buffer is free
+    for u, w in zip(_U.tolist(), _W.tolist()):
+        np.multiply(r2, u, out=t)
+        t += d
+        t *= u                                # d2 - A
+        np.add(t, ra, out=s)
+        np.sqrt(s, out=s)                     # R + z
+        t += a                                # d2
+        np.add(s, radius, out=e)
+        np.divide(t, e, out=e)                # z
+        e *= minus_inv_h
+        np.exp(e, out=e)
+        e *= w
+        integral += e
+        if slope:
+            e *= u * (1.0 - u)
+            e /= s
+            moment += e
+    k = 1e-6 * n0
+    excess = np.multiply(r, integral)
+    excess *= k
+    if not slope:
+        return excess.reshape(shape)[()], None
+    moment *= r2
+    moment *= -minus_inv_h
+    moment += integral
+    moment *= k
+    return excess.reshape(shape)[()], moment.reshape(shape)[()]
+
+
+@dataclass(frozen=True)
+class Refraction:
+    """The run's refractivity profile: surface ``n0`` (N-units), ``scale_height_m``."""
+
+    n0: float = N0_DEFAULT
+    scale_height_m: float = SCALE_HEIGHT_DEFAULT_M
+
+    def chord_m(self, frames: geodesy.SiteFrames, idx, slant_m, azimuth_deg, target_h_m):
+        """Chords of plots of radars ``idx`` (``frames``) from their bias-corrected slant ranges."""
+        if self.n0 == 0.0:
+            return np.asarray(slant_m, dtype=float)
+        radius = _frames_radius(frames, idx, azimuth_deg)
+        return chord_from_slant_m(slant_m, frames.h_m[idx], target_h_m, radius, self.n0,
+                                  self.scale_height_m)
+
+    def slant_m(self, frames: geodesy.SiteFrames, idx, chord_m, azimuth_deg, target_h_m):
+        """Slant ranges the radars ``idx`` measure for true chords (the forward model)."""
+        radius = _frames_radius(frames, idx, azimuth_deg)
+        return np.asarray(chord_m, dtype=float) + slant_excess_m(
+            chord_m, frames.h_m[idx], target_h_m, radius, self.n0, self.scale_height_m)
+
+
+def _frames_radius(frames: geodesy.SiteFrames, idx, azimuth_deg):
+    """Euler radius (m) in ``azimuth_deg`` at the sites ``idx``: 1/R = 1/N + cos^2(A) (1/M - 1/N).
+
+    cos^2 = 1 / (1 + tan^2): numpy's float64 tan is vectorised, its sin and cos
+    are not (six times the cost of the whole formula).
+    """
+    inv_n = frames.inv_n[idx]
+    t = np.tan(np.radians(azimuth_deg))
+    return 1.0 / (inv_n + (frames.inv_m[idx] - inv_n) / (1.0 + t * t))
+
+
+# The reference the tests hold the fast forms to (within 1 mm over the inputs' whole range).
+
+def _reference_slant_excess_m(chord_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
+                              scale_height_m=SCALE_HEIGHT_DEFAULT_M):
+    """The six-node integral as first written (node by node, |P|^2 - R^2 per node): the tests' reference."""
+    r, radius, h0, h1 = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in
+                                              (chord_m, radius_m, site_h_m, target_h_m)))
+    # Per node |P|^2 - R^2 without cancellation: a^2 - R^2 = h0 (2R + h0).
     span0, span1 = 2.0 * radius + h0, 2.0 * radius + h1
     radius2 = radius * radius
     integral = np.zeros(r.shape)
@@ -82,43 +217,12 @@ def slant_excess_m(chord_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
     return 1e-6 * n0 * r * integral
 
 
-def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
-                       scale_height_m=SCALE_HEIGHT_DEFAULT_M, iterations: int = 2):
-    """Straight chord (m) whose slant range (m) was measured: solves chord + excess = slant.
-
-    Fixed point: d(excess)/d(chord) is below N0 * 1e-6 = 3e-4, so each iteration
-    shrinks the error by that factor (two leave < 1e-5 m from 70 m of excess).
-    """
+def _reference_chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
+                                  scale_height_m=SCALE_HEIGHT_DEFAULT_M, iterations: int = 2):
+    """The fixed point first used (the tests' reference): each iteration shrinks the error by
+    d(excess)/d(chord) < N0 * 1e-6; two leave < 1e-5 m from 70 m of excess."""
     slant = np.asarray(slant_m, dtype=float)
     chord = slant
     for _ in range(iterations):
-        chord = slant - slant_excess_m(chord, site_h_m, target_h_m, radius_m, n0, scale_height_m)
+        chord = slant - _reference_slant_excess_m(chord, site_h_m, target_h_m, radius_m, n0, scale_height_m)
     return chord
-
-
-@dataclass(frozen=True)
-class Refraction:
-    """The run's refractivity profile: surface ``n0`` (N-units), ``scale_height_m``."""
-
-    n0: float = N0_DEFAULT
-    scale_height_m: float = SCALE_HEIGHT_DEFAULT_M
-
-    def chord_m(self, frames: geodesy.SiteFrames, idx, slant_m, azimuth_deg, target_h_m):
-        """Chords of plots of radars ``idx`` (``frames``) from their bias-corrected slant ranges."""
-        if self.n0 == 0.0:
-            return np.asarray(slant_m, dtype=float)
-        radius = _frames_radius(frames, idx, azimuth_deg)
-        return chord_from_slant_m(slant_m, frames.h_m[idx], target_h_m, radius, self.n0,
-                                  self.scale_height_m)
-
-    def slant_m(self, frames: geodesy.SiteFrames, idx, chord_m, azimuth_deg, target_h_m):
-        """Slant ranges the radars ``idx`` measure for true chords (the forward model)."""
-        radius = _frames_radius(frames, idx, azimuth_deg)
-        return np.asarray(chord_m, dtype=float) + slant_excess_m(
-            chord_m, frames.h_m[idx], target_h_m, radius, self.n0, self.scale_height_m)
-
-
-def _frames_radius(frames: geodesy.SiteFrames, idx, azimuth_deg):
-    a = np.radians(azimuth_deg)
-    ca, sa = np.cos(a), np.sin(a)
-    return 1.0 / (ca * ca * frames.inv_m[idx] + sa * sa * frames.inv_n[idx])

@@ -69,3 +69,57 @@ def test_refraction_on_site_frames_round_trip():
     assert np.all(slant - chord > 5.0)
     np.testing.assert_allclose(model.chord_m(frames, idx, slant, az, h), chord, atol=1e-3)
     assert np.all(rf.Refraction(n0=0.0).chord_m(frames, idx, slant, az, h) == slant)
+
+
+def _input_range():
+    """The inputs' whole range on a grid: chord 0.5-450 km, target -500 m to 15 km, site -100 m
+    to 3 km, N0 0-450, H 5-10 km, two Euler radii; only chords at least the height difference."""
+    grid = np.meshgrid(np.geomspace(500.0, 450e3, 40), np.linspace(-500.0, 15000.0, 17),
+                       np.linspace(-100.0, 3000.0, 5), np.array([0.0, 150.0, 315.0, 450.0]),
+                       np.array([5000.0, 7350.0, 10000.0]), np.array([6.335e6, 6.39e6]), indexing="ij")
+    r, h1, h0, n0, scale, radius = (g.ravel() for g in grid)
+    ok = np.abs(h1 - h0) <= r
+    return r[ok], h1[ok], h0[ok], n0[ok], scale[ok], radius[ok]
+
+
+def _by_scale_height(fn, scale, *arrays):
+    """fn(*arrays, H) per scale height (a scalar argument of the functions), joined in input order."""
+    out = np.empty(len(scale))
+    for h in np.unique(scale):
+        m = scale == h
+        out[m] = fn(*(a[m] for a in arrays), h)
+    return out
+
+
+def test_fast_excess_is_the_reference_integral_over_the_input_range():
+    r, h1, h0, n0, scale, radius = _input_range()
+    fast = _by_scale_height(rf.slant_excess_m, scale, r, h0, h1, radius, n0)
+    ref = _by_scale_height(rf._reference_slant_excess_m, scale, r, h0, h1, radius, n0)
+    assert ref.max() > 300.0                                  # the grazing 450 km chords are in
+    assert np.max(np.abs(fast - ref)) < 1e-9
+
+
+def test_newton_chord_is_the_reference_root_over_the_input_range():
+    """One Newton step from the midpoint-height start: < 1e-4 m from the reference's exact root.
+
+    (The first fixed point, two iterations from the slant range, is itself up to 1.2 mm from
+    that root at the grazing 450 km corner with N0 = 450, H = 5 km.)"""
+    r, h1, h0, n0, scale, radius = _input_range()
+    slant = r + _by_scale_height(rf._reference_slant_excess_m, scale, r, h0, h1, radius, n0)
+    fast = _by_scale_height(rf.chord_from_slant_m, scale, slant, h0, h1, radius, n0)
+    converged = _by_scale_height(lambda *a: rf._reference_chord_from_slant_m(*a, iterations=5),
+                                 scale, slant, h0, h1, radius, n0)
+    assert np.max(np.abs(converged - r)) < 1e-8               # the reference root is the true chord
+    assert np.max(np.abs(fast - r)) < 1e-4
+    two = _by_scale_height(rf._reference_chord_from_slant_m, scale, slant, h0, h1, radius, n0)
+    assert np.max(np.abs(fast - two)) < 1.5e-3
+    assert np.all(fast[n0 == 0.0] == slant[n0 == 0.0])
+
+
+def test_frames_radius_is_the_euler_radius():
+    frames = geodesy.SiteFrames([55.0, -20.0], [37.0, 140.0], [200.0, 10.0])
+    az = np.concatenate([np.random.default_rng(4).uniform(-360.0, 720.0, 2000), np.arange(0.0, 361.0, 45.0)])
+    for k, lat in enumerate((55.0, -20.0)):
+        np.testing.assert_allclose(rf._frames_radius(frames, np.full(len(az), k), az),
+                                   rf.euler_radius_m(lat, az), rtol=1e-14)
+        assert rf._frames_radius(frames, k, 30.0) == pytest.approx(float(rf.euler_radius_m(lat, 30.0)), rel=1e-14)
