@@ -332,16 +332,16 @@ def along_track_points(con, network: Network, biases: Biases, al: Alignment, set
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
 
-    def along_block(gid, rng, az, alt, t_s):
+    def along_block(gid, radar, rng, az, alt, t_s):
         keep = al.g_used[gid]
         gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
-        idx = al.g_radar[gid]
+        idx = radar if np.ndim(radar) == 0 else radar[keep]
         fid = al.g_fid[gid]
         x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
         c = centre_ecef[fid]
         dv = d_ecef[fid]
         along = (x - c[:, 0]) * dv[:, 0] + (y - c[:, 1]) * dv[:, 1] + (z - c[:, 2]) * dv[:, 2]
-        return fid.astype(np.int32), idx.astype(np.int16), t_s - t_start[fid], along
+        return fid.astype(np.int32), np.broadcast_to(np.int16(idx), fid.shape), t_s - t_start[fid], along
 
     blocks = align_plots.plot_blocks(con, window_params(settings), settings, al.g_radar, int(al.g_n.sum()))
     parts = list(zip(*align_plots.map_blocks(along_block, blocks)))

@@ -8,10 +8,10 @@ Every iteration of a run aligns the same plots (those of ``frag_groups``)
 corrected by other biases.  The first pass streams them from DuckDB
 (``sql/estimate/align/plots.sql``) and, when they fit in
 ``RunSettings.plot_cache_mb``, keeps them in memory for the next passes,
-ordered by radar with each radar's plots in stream (time) order: a block of
-them then belongs to one or two radars (the geometry runs per radar on
-contiguous slices) and spans a narrow range of groups (gids are numbered
-window-major, so the sums stay local).
+ordered by radar, then group (gid), each group's plots in stream order: a
+block of them then belongs to one radar (the geometry runs with the site's
+constants as scalars, no per-plot look-ups) and its groups are contiguous
+runs (the sums touch a few consecutive accumulator columns).
 The cache belongs to the connection and is dropped when ``frag_groups`` is
 formed again (:func:`forget`).  Larger sets are streamed on every pass.
 """
@@ -39,7 +39,7 @@ _BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, tim
 
 @dataclass
 class _Cached:
-    """The plots of frag_groups for one set of bind parameters, ordered by radar, then time."""
+    """The plots of frag_groups for one set of bind parameters, ordered by radar, then gid."""
 
     params: dict
     gid: np.ndarray            # int32
@@ -47,11 +47,14 @@ class _Cached:
     azimuth_deg: np.ndarray
     height_m: np.ndarray
     time_s: np.ndarray         # s since 1970, the radar's own clock
+    radar_start: np.ndarray    # (R + 1,) first row of each radar's plots, then the row count
 
     def blocks(self, rows: int) -> Iterator[tuple]:
-        for lo in range(0, len(self.gid), rows):
-            s = slice(lo, lo + rows)
-            yield self.gid[s], self.range_m[s], self.azimuth_deg[s], self.height_m[s], self.time_s[s]
+        for radar in range(len(self.radar_start) - 1):
+            for lo in range(int(self.radar_start[radar]), int(self.radar_start[radar + 1]), rows):
+                s = slice(lo, min(lo + rows, int(self.radar_start[radar + 1])))
+                yield (self.gid[s], radar, self.range_m[s], self.azimuth_deg[s], self.height_m[s],
+                       self.time_s[s])
 
 
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -119,11 +122,13 @@ _NUMPY_OF_ARROW = {"int32": np.dtype(np.int32), "int64": np.dtype(np.int64), "do
 
 def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
                 n_plots: int) -> Iterator[tuple]:
-    """(gid, range_m, azimuth_deg, height_m, time_s) blocks of all plots of frag_groups.
+    """(gid, radar, range_m, azimuth_deg, height_m, time_s) blocks of all plots of frag_groups.
 
-    From memory when they are kept for ``con`` with these ``params``;
-    otherwise streamed, and kept (if ``n_plots`` fit in ``plot_cache_mb``)
-    for the next pass.
+    ``radar``: the radar index of every plot of the block, an int when they
+    are all one radar's (kept plots: a block per radar's run of at most
+    BLOCK_ROWS), else an int32 array (streamed plots).  From memory when they
+    are kept for ``con`` with these ``params``; otherwise streamed, and kept
+    (if ``n_plots`` fit in ``plot_cache_mb``) for the next pass.
     """
     cached = _CACHE.get(con)
     if cached is not None and cached.params == params:
@@ -131,10 +136,10 @@ def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
         return
     keep = n_plots * _BYTES_PER_PLOT <= settings.plot_cache_mb * 2 ** 20
     parts = []
-    for batch in _stream(con, params, settings.batch_rows):
+    for gid, *rest in _stream(con, params, settings.batch_rows):
         if keep:
-            parts.append(batch)
-        yield batch
+            parts.append((gid, *rest))
+        yield (gid, g_radar[gid], *rest)
     if keep:
         _CACHE[con] = _sorted_cache(params, parts, g_radar)
 
@@ -145,11 +150,14 @@ def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
     parts.clear()
     gid = np.concatenate(columns[0]).astype(np.int32) if columns[0] else np.zeros(0, np.int32)
     columns[0] = None
-    # Stable (a radix sort on small integers): each radar's plots keep their
-    # stream (time) order, so each group's sums add its plots in the same order.
-    key = g_radar[gid].astype(np.int16 if len(g_radar) and g_radar.max() < 2 ** 15 else np.int64)
-    order = np.argsort(key, kind="stable")
-    del key
+    # Each group's rank in (radar, gid) order; a stable sort on it keeps each
+    # group's plots in stream order, so its sums add them in the same order.
+    by_radar = np.argsort(g_radar, kind="stable")
+    rank = np.empty(len(g_radar), np.int32)
+    rank[by_radar] = np.arange(len(g_radar), dtype=np.int32)
+    order = np.argsort(rank[gid], kind="stable")
+    n_radars = int(g_radar.max()) + 1 if len(g_radar) else 0
+    radar_start = np.cumsum(np.r_[0, np.bincount(g_radar[gid], minlength=n_radars)])
     sorted_cols = [gid[order]]
     del gid
     for i in range(1, 5):
@@ -157,7 +165,7 @@ def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
         columns[i] = None
         sorted_cols.append(col[order])
         del col
-    return _Cached(params, *sorted_cols)
+    return _Cached(params, *sorted_cols, radar_start=radar_start)
 
 
 def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = None) -> Iterator:
@@ -190,28 +198,30 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
     Each thread adds into its own accumulator; they are
     summed at the end (sums of the same plots in another order differ only
     in the last bits).  A block touches a narrow gid range (plots stream in
-    time order, kept ones by radar and then time, and gids are numbered
-    window-major): the sums are made over that range only.
+    time order and gids are numbered window-major; kept ones are in gid
+    order): the sums are made over that range only.
     """
     n_groups = len(g_radar)
     accumulators = []
     lock = threading.Lock()
     local = threading.local()
 
-    def reduce_block(gid, rng, az, alt, _time_s):
+    def reduce_block(gid, radar, rng, az, alt, _time_s):
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((10, n_groups))
             with lock:
                 accumulators.append(acc)
-        idx = g_radar[gid]
-        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt, relative=True)
+        x, y, z = corrected_ecef(network, biases, radar, rng, az, alt, relative=True)
         # A correction can leave a plot geometrically impossible (range shorter
         # than the height difference): it drops out of its group.
         ok = np.isfinite(x)
         if not ok.all():
             gid, x, y, z = gid[ok], x[ok], y[ok], z[ok]
         if gid.size == 0:
+            return
+        if np.all(gid[1:] >= gid[:-1]):
+            _add_runs(acc, gid, x, y, z)
             return
         lo, hi = int(gid.min()), int(gid.max()) + 1
         g = gid - lo
@@ -226,3 +236,19 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
     for acc in accumulators:
         sums += acc
     return sums
+
+
+def _add_runs(acc: np.ndarray, gid: np.ndarray, x, y, z) -> None:
+    """Add the moments of plots whose groups are contiguous runs (``gid`` sorted) into ``acc``.
+
+    One ``reduceat`` over the nine products stacked (a third of the cost of
+    nine weighted ``bincount`` calls, which scatter every plot).
+    """
+    starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
+    m = np.empty((9, len(gid)))
+    m[0], m[1], m[2] = x, y, z
+    for k, (a, b) in enumerate(((x, x), (y, y), (z, z), (x, y), (x, z), (y, z)), start=3):
+        np.multiply(a, b, out=m[k])
+    g = gid[starts]
+    acc[:9, g] += np.add.reduceat(m, starts, axis=1)
+    acc[9, g] += np.diff(np.r_[starts, len(gid)])

@@ -361,8 +361,13 @@ def test_plots_kept_in_memory_align_as_streamed(tmp_path):
         streamed = align.align(con, net, biases, settings)
         cached = align_plots._CACHE.get(con)
         kept = align.align(con, net, biases, settings)
-        # Ordered by radar, each radar's plots in time order.
+        # Ordered by radar, then group: each block one radar's, its groups contiguous runs.
         assert np.all(np.diff(streamed.g_radar[cached.gid]) >= 0)
+        for k in range(3):
+            assert np.all(np.diff(cached.gid[cached.radar_start[k]:cached.radar_start[k + 1]]) >= 0)
+            assert np.all(streamed.g_radar[cached.gid[cached.radar_start[k]:cached.radar_start[k + 1]]] == k)
+        blocks = list(cached.blocks(align_plots.BLOCK_ROWS))
+        assert all(np.ndim(b[1]) == 0 for b in blocks) and sum(len(b[0]) for b in blocks) == len(cached.gid)
         assert len(cached.gid) == streamed.g_n.sum() > 0.8 * plots.num_rows
         # Forming the groups again drops them; with no memory for them none are kept.
         none = RunSettings(plot_cache_mb=0)
