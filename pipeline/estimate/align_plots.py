@@ -127,21 +127,19 @@ def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
     ``radar``: the radar index of every plot of the block, an int when they
     are all one radar's (kept plots: a block per radar's run of at most
     BLOCK_ROWS), else an int32 array (streamed plots).  From memory when they
-    are kept for ``con`` with these ``params``; otherwise streamed, and kept
-    (if ``n_plots`` fit in ``plot_cache_mb``) for the next pass.
+    are kept for ``con`` with these ``params``.  Otherwise, when ``n_plots``
+    fit in ``plot_cache_mb``, read whole and kept first (the first pass
+    then computes on sorted blocks too: half the CPU of computing on the
+    streamed batches, whose radars interleave), else streamed.
     """
     cached = _CACHE.get(con)
-    if cached is not None and cached.params == params:
-        yield from cached.blocks(BLOCK_ROWS)
-        return
-    keep = n_plots * _BYTES_PER_PLOT <= settings.plot_cache_mb * 2 ** 20
-    parts = []
-    for gid, *rest in _stream(con, params, settings.batch_rows):
-        if keep:
-            parts.append((gid, *rest))
-        yield (gid, g_radar[gid], *rest)
-    if keep:
-        _CACHE[con] = _sorted_cache(params, parts, g_radar)
+    if cached is None or cached.params != params:
+        if n_plots * _BYTES_PER_PLOT > settings.plot_cache_mb * 2 ** 20:
+            for gid, *rest in _stream(con, params, settings.batch_rows):
+                yield (gid, g_radar[gid], *rest)
+            return
+        cached = _CACHE[con] = _sorted_cache(params, list(_stream(con, params, settings.batch_rows)), g_radar)
+    yield from cached.blocks(BLOCK_ROWS)
 
 
 def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
