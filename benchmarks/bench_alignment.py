@@ -1,18 +1,28 @@
-"""Alignment-stage benchmark (issue: SQL fragments + PCA on Arrow/numpy batches).
+"""Alignment-stage benchmark: CPU seconds of each pass over the plots, against the floor.
 
-Prints, measured side by side in one run on the same database (best of three
-runs each, alternating):
+On simulated 12-radar archives (default 1 h and 6 h, seed 7) it measures, in a
+child process per source tree (alternating, best of ``--repeats``), with the
+run's measurement model (refraction N0 = 315, the SQL height macros):
   * the floor: one plain DuckDB pass computing per (aircraft, window, radar)
     the count, averages and covariance of the plots;
-  * the whole stage: stored plots -> fragment groups (SQL) -> corrected ECEF,
-    ENU, PCA, gate, cross-track offsets (numpy);
-  * the ratio stage / floor, plots/s, peak RSS, and the 10M / 1M time ratio.
-Usage: python benchmarks/bench_alignment.py [--hours-big 24] [--hours-small 2.4]
+  * forming the fragment groups (SQL, ``align.form_groups``);
+  * the first alignment pass (``align.align``: plots read from DuckDB, kept in
+    memory, corrected by biases of a first iteration, refraction chord,
+    ECEF, sums, PCA, gate), a later pass on the kept plots, and of that the
+    pass over the plots alone (``align_plots.group_sums``: the rest is per
+    group);
+CPU seconds (process user + system, all threads) and wall seconds of each,
+plots/s of a kept pass, peak RSS.  ``--base TREE`` (a checkout of another
+version, e.g. ``git worktree add --detach /tmp/base main``) measures that
+tree's package too and prints this/base CPU ratios side by side.
+Usage: python benchmarks/bench_alignment.py [--hours 1,6] [--repeats 2] [--base TREE]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -26,56 +36,93 @@ SELECT aircraft_id, CAST(floor(epoch_us(time) / 150000000) AS BIGINT) AS win, ra
        var_pop(lat_deg), var_pop(lon_deg), covar_pop(lat_deg, lon_deg)
 FROM plots GROUP BY ALL
 """
+STAGES = ("floor", "groups", "first_pass", "kept_pass", "kept_sums")
 
 
-def measure(db: Path) -> dict:
+def _timed(fn):
+    """(result, cpu_s, wall_s) of ``fn()``; CPU of the whole process (DuckDB's and numpy's threads)."""
+    c, w = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, time.process_time() - c, time.perf_counter() - w
+
+
+def measure(db: Path, repeats: int) -> dict:
+    """Best-of-``repeats`` CPU and wall seconds of each stage on ``db`` (read-only), in this process."""
     import numpy as np
-    from pipeline.estimate import align
-    from pipeline.store import db as store
+    from pipeline.estimate import align, align_plots, heights
+    from pipeline.estimate.measurement import height_model_of, refraction_of
     from pipeline.estimate.model import Biases, Network
     from pipeline.settings import RunSettings
+    from pipeline.store import db as store
     from pipeline.store.sites import load_sites
     con = store.connect(db, read_only=True)
-    n = con.sql("SELECT count(*) FROM plots").fetchall()[0][0]
-    con.sql(FLOOR_SQL).fetchall()          # warm the buffer pool for both
-    floor_s = stage_s = t_groups = float("inf")
-    net = Network(load_sites(con))
     settings = RunSettings()
-    # Biases of a few degrees, as in a first iteration: the correction is not free.
+    heights.register_sql(con, height_model_of(settings))
+    net = Network(load_sites(con), refraction=refraction_of(settings))
+    n = con.sql("SELECT count(*) FROM plots").fetchall()[0][0]
+    con.sql(FLOOR_SQL).fetchall()          # warm the buffer pool for all
+    # Biases of a few tenths of a degree and 100 m, as in a first iteration: the correction is not free.
     rng = np.random.default_rng(0)
-    b = Biases(rng.uniform(-5, 5, len(net)), rng.uniform(-1000, 1000, len(net)), np.zeros(len(net)))
-    # Best of three each, alternating, so both see the same machine.
-    for _ in range(3):
-        t = time.perf_counter()
-        con.sql(FLOOR_SQL).fetchall()
-        floor_s = min(floor_s, time.perf_counter() - t)
-        t = time.perf_counter()
-        align.form_groups(con, settings)
-        t_groups = min(t_groups, time.perf_counter() - t)
-        al = align.align(con, net, b, settings)
-        stage_s = min(stage_s, time.perf_counter() - t)
+    b = Biases(rng.uniform(-0.3, 0.3, len(net)), rng.uniform(-100, 100, len(net)), np.zeros(len(net)))
+    best = {k: (float("inf"), float("inf")) for k in STAGES}
+
+    def sums():
+        cols, g_radar = align.group_table(con, net)
+        return align_plots.group_sums(con, align.window_params(settings), settings, net, b, g_radar,
+                                      int(cols["n_plots"].sum()))
+    for _ in range(repeats):
+        steps = {"floor": lambda: con.sql(FLOOR_SQL).fetchall(),
+                 "groups": lambda: align.form_groups(con, settings),
+                 "first_pass": lambda: align.align(con, net, b, settings),
+                 "kept_pass": lambda: align.align(con, net, b, settings), "kept_sums": sums}
+        for k in STAGES:
+            out, cpu, wall = _timed(steps[k])
+            if k == "kept_pass":
+                al = out
+            best[k] = (min(best[k][0], cpu), min(best[k][1], wall))
     con.close()
-    return {"plots": n, "floor_s": floor_s, "stage_s": stage_s, "groups_s": t_groups,
-            "fragments": al.n_fragments, "used": int(al.f_used.sum())}
+    return {"plots": n, "aligned_plots": int(al.g_n.sum()), "fragments": al.n_fragments,
+            "used": int(al.f_used.sum()), "cpu_s": {k: v[0] for k, v in best.items()},
+            "wall_s": {k: v[1] for k, v in best.items()},
+            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def _child(tree: str | None, db: Path, repeats: int) -> dict:
+    """:func:`measure` in a child process on ``tree``'s package (None: this tree's)."""
+    # This module puts its own tree first on import: ``tree`` goes before it afterwards.
+    code = (f"import sys, json; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
+            f"import bench_alignment as b; " + (f"sys.path.insert(0, {tree!r}); " if tree else "") +
+            f"import pipeline; from pathlib import Path; "
+            f"print(json.dumps({{**b.measure(Path({str(db)!r}), {repeats}), 'package': pipeline.__file__}}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if out.returncode:
+        raise SystemExit(f"the measurement of {tree or 'this tree'} failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
     from _data import simulated_db
     ap = argparse.ArgumentParser()
-    ap.add_argument("--hours-big", type=float, default=24.0)
-    ap.add_argument("--hours-small", type=float, default=2.4)
+    ap.add_argument("--hours", default="1,6")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--base", default=None, help="another source tree to measure side by side")
     args = ap.parse_args()
-    small = simulated_db(args.hours_small)
-    big = simulated_db(args.hours_big)
-    rs = measure(small)
-    rb = measure(big)
-    for name, r in (("small", rs), ("big", rb)):
-        print(f"{name}: {r['plots']:,} plots; floor pass {r['floor_s']:.2f} s; stage {r['stage_s']:.2f} s "
-              f"(SQL fragments {r['groups_s']:.2f} s) = {r['plots'] / r['stage_s'] / 1e6:.2f} M plots/s; "
-              f"stage/floor = {r['stage_s'] / r['floor_s']:.2f}; {r['fragments']:,} fragments, {r['used']:,} used")
-    print(f"linearity: time(big)/time(small) = {rb['stage_s'] / rs['stage_s']:.2f} "
-          f"for {rb['plots'] / rs['plots']:.1f}x the plots")
-    print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    trees = [("base", args.base), ("this", None)] if args.base else [("this", None)]
+    for hours in (float(h) for h in args.hours.split(",")):
+        db = simulated_db(hours)
+        rows = {name: _child(tree, db, args.repeats) for name, tree in trees}
+        for name, r in rows.items():
+            c, w = r["cpu_s"], r["wall_s"]
+            print(f"{hours:g} h {name} ({Path(r['package']).parents[1]}): {r['plots']:,} plots ({r['aligned_plots']:,} aligned); CPU s: floor "
+                  f"{c['floor']:.2f}, groups {c['groups']:.2f}, first pass {c['first_pass']:.2f}, kept pass "
+                  f"{c['kept_pass']:.2f}, of which the sums over the kept plots {c['kept_sums']:.2f} (wall "
+                  f"{w['kept_sums']:.2f} s = {r['aligned_plots'] / w['kept_sums'] / 1e6:.2f} M plots/s); kept "
+                  f"pass / floor CPU {c['kept_pass'] / c['floor']:.2f}; {r['fragments']:,} fragments, {r['used']:,} used; "
+                  f"peak RSS {r['rss_mb']:.0f} MB", flush=True)
+        if args.base:
+            b, t = rows["base"]["cpu_s"], rows["this"]["cpu_s"]
+            print(f"{hours:g} h this/base CPU: " + ", ".join(f"{k.replace('_', ' ')} {t[k] / b[k]:.2f}"
+                                                          for k in STAGES[1:]), flush=True)
 
 
 if __name__ == "__main__":
