@@ -148,12 +148,19 @@ def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
     parts.clear()
     gid = np.concatenate(columns[0]).astype(np.int32) if columns[0] else np.zeros(0, np.int32)
     columns[0] = None
-    # Each group's rank in (radar, gid) order; a stable sort on it keeps each
-    # group's plots in stream order, so its sums add them in the same order.
+    # Each group's rank in (radar, gid) order; sorted stably on it, each
+    # group's plots stay in stream order, so its sums add them in the same
+    # order.  Stable as one plain sort of (rank, row) packed in an int64
+    # (numpy's vectorised sort: a third cheaper than a stable argsort of int32;
+    # rows < 2^32, far beyond plot_cache_mb).
     by_radar = np.argsort(g_radar, kind="stable")
-    rank = np.empty(len(g_radar), np.int32)
-    rank[by_radar] = np.arange(len(g_radar), dtype=np.int32)
-    order = np.argsort(rank[gid], kind="stable")
+    rank = np.empty(len(g_radar), np.int64)
+    rank[by_radar] = np.arange(len(g_radar))
+    order = rank[gid]
+    order <<= 32
+    order |= np.arange(len(gid), dtype=np.int64)
+    order.sort()
+    order &= 0xFFFFFFFF
     n_radars = int(g_radar.max()) + 1 if len(g_radar) else 0
     radar_start = np.cumsum(np.r_[0, np.bincount(g_radar[gid], minlength=n_radars)])
     sorted_cols = [gid[order]]

@@ -405,3 +405,21 @@ def test_arrow_columns_become_the_same_numpy_values_without_to_numpy():
             np.testing.assert_array_equal(got, col.to_numpy())
         with pytest.raises(pa.ArrowInvalid):         # as to_numpy: the plots have no NULLs
             align_plots._numpy_of(part.column(3))
+
+
+def test_kept_plots_are_sorted_stably_by_radar_then_group():
+    """_sorted_cache: radar-major, then gid, each group's plots in stream order (a stable sort)."""
+    rng = np.random.default_rng(8)
+    g_radar = rng.integers(0, 5, 300).astype(np.int32)
+    parts = []
+    for lo in range(0, 5000, 1200):
+        n = min(1200, 5000 - lo)
+        t = np.arange(lo, lo + n, dtype=float)           # the stream order, as a column
+        parts.append((rng.integers(0, 300, n).astype(np.int32), t + 0.25, t + 0.5, t + 0.75, t))
+    gid_all = np.concatenate([p[0] for p in parts])
+    order = np.lexsort((np.arange(len(gid_all)), gid_all, g_radar[gid_all]))
+    kept = align_plots._sorted_cache({}, parts, g_radar)
+    np.testing.assert_array_equal(kept.gid, gid_all[order])
+    np.testing.assert_array_equal(kept.time_s, order.astype(float))
+    np.testing.assert_array_equal(kept.range_m, order + 0.25)
+    np.testing.assert_array_equal(kept.radar_start, np.r_[0, np.cumsum(np.bincount(g_radar[gid_all], minlength=5))])
