@@ -1,7 +1,8 @@
 """Alignment-stage benchmark: CPU seconds of each pass over the plots, against the floor.
 
 On simulated 12-radar archives (default 1 h and 6 h, seed 7) it measures, in a
-child process per source tree (alternating, best of ``--repeats``), with the
+child process per source tree and repeat (the trees alternating; best of
+``--repeats`` per stage), with the
 run's measurement model (refraction N0 = 315, the SQL height macros):
   * the floor: one plain DuckDB pass computing per (aircraft, window, radar)
     the count, averages and covariance of the plots;
@@ -110,7 +111,15 @@ def main() -> None:
     trees = [("base", args.base), ("this", None)] if args.base else [("this", None)]
     for hours in (float(h) for h in args.hours.split(",")):
         db = simulated_db(hours)
-        rows = {name: _child(tree, db, args.repeats) for name, tree in trees}
+        rows: dict = {}
+        for _ in range(args.repeats):          # the trees alternate, so both see the same machine
+            for name, tree in trees:
+                r = _child(tree, db, 1)
+                if name in rows:
+                    for key in ("cpu_s", "wall_s"):
+                        r[key] = {k: min(v, rows[name][key][k]) for k, v in r[key].items()}
+                    r["rss_mb"] = max(r["rss_mb"], rows[name]["rss_mb"])
+                rows[name] = r
         for name, r in rows.items():
             c, w = r["cpu_s"], r["wall_s"]
             print(f"{hours:g} h {name} ({Path(r['package']).parents[1]}): {r['plots']:,} plots ({r['aligned_plots']:,} aligned); CPU s: floor "
