@@ -56,6 +56,10 @@ def measure(db: Path, repeats: int) -> dict:
     from pipeline.settings import RunSettings
     from pipeline.store import db as store
     from pipeline.store.sites import load_sites
+    # What the run imports on a thread while the groups form (align.PREFETCH_MODULES), imported
+    # here first: otherwise its CPU lands in the stage that happens to run beside it.
+    for name in ("scipy.special", "pandas"):
+        __import__(name)
     con = store.connect(db, read_only=True)
     settings = RunSettings()
     heights.register_sql(con, height_model_of(settings))
