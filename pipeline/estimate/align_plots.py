@@ -5,10 +5,10 @@ plots corrected by a set of biases) and :func:`plot_blocks` (the plots
 themselves, block by block, for the clock stage).
 
 Every iteration of a run aligns the same plots (those of ``frag_groups``)
-corrected by other biases.  The first pass streams them from DuckDB
+corrected by other biases.  The first pass reads them from DuckDB
 (``sql/estimate/align/plots.sql``) and, when they fit in
-``RunSettings.plot_cache_mb``, keeps them in memory for the next passes,
-ordered by radar, then group (gid), each group's plots in stream order: a
+``RunSettings.plot_cache_mb``, keeps them in memory (first: that pass then
+computes on them as the next passes do), ordered by radar, then group (gid), each group's plots in stream order: a
 block of them then belongs to one radar (the geometry runs with the site's
 constants as scalars, no per-plot look-ups) and its groups are contiguous
 runs (the sums touch a few consecutive accumulator columns).
@@ -129,8 +129,8 @@ def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
     BLOCK_ROWS), else an int32 array (streamed plots).  From memory when they
     are kept for ``con`` with these ``params``.  Otherwise, when ``n_plots``
     fit in ``plot_cache_mb``, read whole and kept first (the first pass
-    then computes on sorted blocks too: half the CPU of computing on the
-    streamed batches, whose radars interleave), else streamed.
+    then computes on sorted blocks too, not on the streamed batches, whose
+    radars and groups interleave), else streamed.
     """
     cached = _CACHE.get(con)
     if cached is None or cached.params != params:
