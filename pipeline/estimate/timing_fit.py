@@ -11,7 +11,11 @@ exact, not a bias: the plot at time stamp ``t`` of radar r is at
 fragment, with the first radar's ``d`` held at zero (only differences are
 observed inside a fragment), gives every pair's offset ``d_a - d_b`` and its
 covariance.  The normal equations need only power sums of each group's
-plots (``sql/estimate/timing/group_moments.sql``).
+plots (:func:`pipeline.estimate.timing.track_moments`).  They are an
+arrowhead (the offsets' block is diagonal), solved for all fragments at
+once on flat per-group arrays by eliminating the offsets (a Schur
+complement of the K+1 motion coefficients per fragment); each fragment
+iterates until its own step is below GN_TOLERANCE_S.
 
 Groups whose scatter about the fitted motion fails a chi-square test against
 their modelled noise (an unmodelled manoeuvre, a gross along-track outlier)
@@ -60,13 +64,22 @@ class FragmentOffsets:
 
 
 def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
-    """Power sums about a shifted origin: sum (u - d)^n = sum_j C(n, j) (-d)^(n-j) sum u^j, n <= order."""
-    out = np.zeros(raw.shape[:-1] + (order + 1,))
-    neg = np.where(np.arange(order + 1) % 2 == 1, -1.0, 1.0) * (d[..., None] ** np.arange(order + 1))
+    """Power sums about a shifted origin, per group: sum (u - d)^n = sum_j C(n, j) (-d)^(n-j) sum u^j.
+
+    ``raw`` (G, >= order+1) the sums of u^j, ``d`` (G,); returns (G, order+1), n <= order.
+    """
+    cols = [np.ascontiguousarray(raw[:, j]) for j in range(order + 1)]
+    neg = [np.ones_like(d), -d]
+    for _ in range(2, order + 1):
+        neg.append(neg[-1] * neg[1])
+    out = np.empty((order + 1, len(d)))
     for n in range(order + 1):
-        # neg[..., n - j] for j = 0..n, as a reversed view rather than a gathered copy.
-        out[..., n] = np.sum(_BINOMIAL[n, :n + 1] * neg[..., n::-1] * raw[..., :n + 1], axis=-1)
-    return out
+        acc = out[n]
+        np.multiply(cols[n], 1.0, out=acc)
+        for j in range(n):
+            # C(n, j) (-d)^(n-j) sum u^j, added in place (no temporaries of the whole stack).
+            acc += _BINOMIAL[n, j] * neg[n - j] * cols[j]
+    return out.T
 
 
 def _inverse(H):
@@ -84,198 +97,188 @@ def _inverse(H):
 
 
 @dataclass
-class _Trajectory:
-    """The Gauss-Newton iterates of a batch of fragments of m groups, kept for the next gate round.
+class _Groups:
+    """The kept groups of some fragments, flat: rows of the moments, contiguous per fragment.
 
-    ``p`` (F, I+1, K+1), ``d`` (F, I+1, m): the iterates (index 0 the linear
-    start); ``Hi`` (F, I, n, n) the inverse normal matrix and ``conv`` (F, I)
-    whether the step made there was below the tolerance; ``done`` (F,) the
-    iterations made; ``ok`` (F,) from the start (fast enough to time).  I = GN_ITERATIONS.
+    ``seg`` (F,): where each fragment's groups start in ``rows``; ``fr`` (G,)
+    the fragment (0..F-1) of each group; ``ref`` (G,) True for the first
+    group of each fragment, whose offset is held at zero.
     """
-    rows: np.ndarray              # (F, m) the groups (moment rows) of each fragment
-    p: np.ndarray
-    d: np.ndarray
-    Hi: np.ndarray
-    conv: np.ndarray
-    done: np.ndarray
-    ok: np.ndarray
+    rows: np.ndarray
+    seg: np.ndarray
+    fr: np.ndarray
+    ref: np.ndarray
 
     @classmethod
-    def empty(cls, rows, K):
-        F, m = rows.shape
-        n, it = K + m, GN_ITERATIONS
-        return cls(rows, np.full((F, it + 1, K + 1), np.nan), np.full((F, it + 1, m), np.nan),
-                   np.full((F, it, n, n), np.nan), np.zeros((F, it), bool), np.full(F, -1),
-                   np.zeros(F, bool))
+    def of(cls, rows: np.ndarray, fid: np.ndarray) -> "_Groups":
+        f = fid[rows]
+        first = np.r_[True, f[1:] != f[:-1]] if len(f) else np.zeros(0, bool)
+        return cls(rows, np.flatnonzero(first), np.cumsum(first) - 1, first)
 
-    def take(self, prior: "_Trajectory | None") -> None:
-        """Copy the iterates of the fragments ``prior`` holds with the same groups."""
-        if prior is None or not len(prior.rows) or not len(self.rows):
-            return
-        pos = np.clip(np.searchsorted(prior.rows[:, 0], self.rows[:, 0]), 0, len(prior.rows) - 1)
-        same = np.all(prior.rows[pos] == self.rows, axis=1)
-        mine, theirs = np.flatnonzero(same), pos[same]
-        for name in ("p", "d", "Hi", "conv", "done", "ok"):
-            getattr(self, name)[mine] = getattr(prior, name)[theirs]
+    def sub(self, frag_mask: np.ndarray) -> "_Groups":
+        """The groups of the fragments ``frag_mask`` (F,) selects, renumbered."""
+        g = frag_mask[self.fr]
+        ref = self.ref[g]
+        return _Groups(self.rows[g], np.flatnonzero(ref), np.cumsum(ref) - 1, ref)
+
+    def per_fragment(self, x: np.ndarray) -> np.ndarray:
+        """Sum over each fragment's groups of ``x`` (G, ...)."""
+        return np.add.reduceat(x, self.seg, axis=0)
 
 
-def _start(Mt, St, w, K):
-    """The linear start of fragments: (p (F, K+1), d (F, m), ok (F,))."""
-    F, m = w.shape
-    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
-    # Start: per-radar intercepts with shared higher terms (linear, d = 0).
-    n0 = m + K
-    H = np.zeros((F, n0, n0))
-    g = np.zeros((F, n0))
-    r = np.arange(m)
-    H[:, r, r] = w * Mt[:, :, 0]
-    H[:, :m, m:] = w[:, :, None] * Mt[:, :, 1:K + 1]
-    H[:, m:, :m] = np.swapaxes(H[:, :m, m:], 1, 2)
-    H[:, m:, m:] = np.einsum("fr,frjk->fjk", w, Mt[:, :, jk[1:, 1:]])
-    g[:, :m] = w * St[:, :, 0]
-    g[:, m:] = np.einsum("fr,frk->fk", w, St[:, :, 1:])
-    x = np.einsum("fij,fj->fi", _inverse(H), g)
-    speed = x[:, m]
+def _schur(gr: _Groups, A, g_p, b, D, g_d, held):
+    """Solve the arrowhead normal equations of fragments by eliminating their diagonal block.
+
+    Per fragment ``[[A, B], [B^T, diag(D)]] [x_p; x_d] = [g_p; g_d]``: ``A``
+    (F, k, k), ``g_p`` (F, k) summed over its groups; B's columns the groups'
+    couplings ``b`` (G, k), ``D`` and ``g_d`` (G,); groups ``held`` (a
+    fragment's reference) are not unknowns.  Returns x_p (F, k), x_d (G,) (0
+    where held), the Schur complement's inverse ``S^-1`` (F, k, k), 1/D and
+    ``v = b / D`` (G, k) (0 where held): the inverse normal matrix's offset
+    block is ``diag(1/D) + V S^-1 V^T`` (V the fragment's rows of v).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_d = np.where(held, 0.0, 1.0 / np.where(held, 1.0, D))
+    v = b * inv_d[:, None]
+    S = A - gr.per_fragment(v[:, :, None] * b[:, None, :])
+    Si = _inverse(S)
+    x_p = np.einsum("fij,fj->fi", Si, g_p - gr.per_fragment(v * g_d[:, None]))
+    x_d = inv_d * g_d - np.einsum("gk,gk->g", v, x_p[gr.fr])
+    return x_p, x_d, Si, inv_d, v
+
+
+def _start(gr: _Groups, Mt, St, w, K):
+    """The linear start: per-radar intercepts with shared higher terms (d = 0).
+
+    Returns p (F, K+1), d (G,), ok (F,): fast enough to time.
+    """
+    jk = np.add.outer(np.arange(1, K + 1), np.arange(1, K + 1))
+    # Every group's intercept is an unknown of the start: none is held.
+    h, c, _, _, _ = _schur(gr, gr.per_fragment(w[:, None, None] * Mt[:, jk]),
+                           gr.per_fragment(w[:, None] * St[:, 1:]), w[:, None] * Mt[:, 1:K + 1],
+                           w * Mt[:, 0], w * St[:, 0], np.zeros(len(w), bool))
+    speed = h[:, 0]
     ok = np.abs(speed) > MIN_SPEED_MPS
     speed = np.where(ok, speed, 1.0)
-    d = -(x[:, :m] - x[:, :1]) / speed[:, None]
-    p = np.concatenate([x[:, :1], x[:, m:]], axis=1)           # (F, K+1)
-    return p, d, ok
+    c_ref = c[gr.seg]
+    d = -(c - c_ref[gr.fr]) / speed[gr.fr]
+    return np.concatenate([c_ref[:, None], h], axis=1), d, ok
 
 
-def _solve_batch(Mt, St, SS, w, K, rows, prior=None):
-    """Joint fit of F fragments of m groups each.
+def _gn_terms(Mt, St, w, d, p, K):
+    """One Gauss-Newton linearisation of groups at (p per group (G, K+1), d (G,)).
 
-    ``Mt`` (F, m, 2K+1) and ``St`` (F, m, K+1) are power sums about the
-    fragment's centre time, ``SS`` (F, m), ``w`` (F, m) inverse per-plot
-    variances; ``rows`` (F, m) the groups' moment rows.  Returns d (F, m)
-    with d[:, 0] = 0, its covariance (F, m, m) from the normal equations,
-    per-group chi-square (F, m), ok (F,), the speed (m/s) and the iterates
-    (:class:`_Trajectory`).  ``prior``: the iterates of an earlier gate
-    round; its fragments with the same groups are not iterated again.
-
-    The batch iterates until the step of every fragment (that can be timed)
-    is below the tolerance at the same iteration; each fragment's iterates
-    depend on its own data only, so a fragment kept from ``prior`` gives
-    what iterating it again would.
+    Unknowns: the K+1 coefficients of the motion (shared by a fragment's
+    groups), then each group's offset.  Returns each group's share of the
+    coefficients' block ``A`` (G, K+1, K+1) and right-hand side (G, K+1), its
+    coupling ``b`` (G, K+1), its offset's curvature ``D`` (G,) and right-hand
+    side (G,).
     """
-    F, m = w.shape
-    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
-    tr = _Trajectory.empty(rows, K)
-    tr.take(prior)
-    new = np.flatnonzero(tr.done < 0)
-    if new.size:
-        p0, d0, tr.ok[new] = _start(Mt[new], St[new], w[new], K)
-        tr.p[new, 0], tr.d[new, 0], tr.done[new] = p0, d0, 0
-    ok = tr.ok
-    last = GN_ITERATIONS
-    for it in range(GN_ITERATIONS):
-        # A fragment too slow to time (not ok) is not iterated: its results are not used.
-        a = np.flatnonzero(ok & (tr.done <= it))
-        if a.size:
-            Hi_a, step = _gn_step(Mt[a], St[a], w[a], tr.d[a, it], tr.p[a, it], K)
-            tr.Hi[a, it] = Hi_a
-            tr.p[a, it + 1] = tr.p[a, it] + step[:, :K + 1]
-            d_next = tr.d[a, it].copy()
-            d_next[:, 1:] += step[:, K + 1:]
-            tr.d[a, it + 1] = d_next
-            tr.conv[a, it] = np.all(np.abs(step[:, K + 1:]) < GN_TOLERANCE_S, axis=1)
-            tr.done[a] = it + 1
-        if np.all(tr.conv[ok, it]):
-            last = it + 1
-            break
-    p, d, Hi = tr.p[:, last], tr.d[:, last], tr.Hi[:, last - 1]
-    Mu = _shifted(Mt, d, 2 * K)
-    Su = _shifted_s(St, Mt, d, K)
-    chi2 = w * (SS - 2.0 * np.einsum("fk,frk->fr", p, Su) + np.einsum("fj,fk,frjk->fr", p, p, Mu[:, :, jk]))
-    cov = np.zeros((F, m, m))
-    cov[:, 1:, 1:] = Hi[:, K + 1:, K + 1:]
-    return d, cov, np.maximum(chi2, 0.0), ok, p[:, 1], tr
-
-
-def _gn_step(Mt, St, w, d, p, K):
-    """One Gauss-Newton step of fragments at (p, d): the inverse normal matrix (F, n, n) and the step (F, n).
-
-    Unknowns: the K+1 coefficients of the motion, then the offsets of groups 1..m-1.
-    """
-    F, m = w.shape
-    n = K + m
     jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
     kk = np.arange(1, K + 1)
     jd = np.add.outer(np.arange(K + 1), kk - 1)                 # (K+1, K): j + k - 1
     dd = np.add.outer(kk - 1, kk - 1)
     Mu = _shifted(Mt, d, 2 * K)
-    Su = _shifted_s(St, Mt, d, K)
+    Su = _shifted(St, d, K)
     dp = p[:, 1:] * kk                                          # P'(u) coefficients of u^(k-1)
-    H = np.zeros((F, n, n))
-    g = np.zeros((F, n))
-    H[:, :K + 1, :K + 1] = np.einsum("fr,frjk->fjk", w, Mu[:, :, jk])
-    h_pd = -w[:, :, None] * np.einsum("fk,frjk->frj", dp, Mu[:, :, jd])     # (F, m, K+1)
-    H[:, :K + 1, K + 1:] = np.swapaxes(h_pd[:, 1:], 1, 2)
-    H[:, K + 1:, :K + 1] = h_pd[:, 1:]
-    h_dd = w * np.einsum("fa,fb,frab->fr", dp, dp, Mu[:, :, dd])
-    H[:, np.arange(K + 1, n), np.arange(K + 1, n)] = h_dd[:, 1:]
-    pred = np.einsum("fk,frjk->frj", p, Mu[:, :, jk])                      # sum P(u) u^j
-    g[:, :K + 1] = np.einsum("fr,frj->fj", w, Su - pred)
-    sp = np.einsum("fa,fra->fr", dp, Su[:, :, :K])
-    pp = np.einsum("fa,fk,frak->fr", dp, p, Mu[:, :, np.add.outer(kk - 1, np.arange(K + 1))])
-    g[:, K + 1:] = (-w * (sp - pp))[:, 1:]
-    Hi = _inverse(H)
-    return Hi, np.einsum("fij,fj->fi", Hi, g)
+    A = w[:, None, None] * Mu[:, jk]
+    b = -w[:, None] * np.einsum("gk,gjk->gj", dp, Mu[:, jd])
+    D = w * np.einsum("ga,gb,gab->g", dp, dp, Mu[:, dd])
+    pred = np.einsum("gk,gjk->gj", p, Mu[:, jk])                # sum P(u) u^j
+    g_p = w[:, None] * (Su - pred)
+    sp = np.einsum("ga,ga->g", dp, Su[:, :K])
+    pp = np.einsum("ga,gk,gak->g", dp, p, Mu[:, np.add.outer(kk - 1, np.arange(K + 1))])
+    return A, g_p, b, D, -w * (sp - pp)
 
 
-def _shifted_s(St, Mt, d, K):
-    """sum s (u - d)^k, k <= K, from sum s u^j (binomial), for each group."""
-    out = np.zeros(St.shape)
-    sign = np.where(np.arange(K + 1) % 2 == 1, -1.0, 1.0) * (d[..., None] ** np.arange(K + 1))
-    for k in range(K + 1):
-        out[..., k] = np.sum(_BINOMIAL[k, :k + 1] * sign[..., k::-1] * St[..., :k + 1], axis=-1)
-    return out
+@dataclass
+class _State:
+    """A fit of fragments: per group (G,) offset s, chi-square, 1/D, V (G, K+1) (NaN where not
+    fitted); per fragment S^-1, covariance scale, speed (m/s), good.  In :func:`fit`, the gate
+    rounds' fit so far (groups by moment row, fragments by fid)."""
+    d: np.ndarray
+    chi2: np.ndarray
+    inv_d: np.ndarray
+    v: np.ndarray
+    Si: np.ndarray
+    scale: np.ndarray
+    speed: np.ndarray
+    good: np.ndarray
+
+    @classmethod
+    def empty(cls, G: int, F: int, K: int) -> "_State":
+        return cls(np.full(G, np.nan), np.full(G, np.nan), np.full(G, np.nan), np.full((G, K + 1), np.nan),
+                   np.full((F, K + 1, K + 1), np.nan), np.full(F, np.nan), np.full(F, np.nan), np.zeros(F, bool))
+
+    def refit(self, frags, keep, fid, Mt, St, SS, w, K) -> None:
+        """Fit again the fragments ``frags`` (by fid) on their kept groups (those with >= 2)."""
+        mine = frags[fid]
+        for a in (self.d, self.chi2, self.inv_d, self.v):
+            a[mine] = np.nan
+        self.good[frags] = False
+        sel = keep & mine
+        count = np.bincount(fid[sel], minlength=len(frags))
+        rows = np.flatnonzero(sel & (count[fid] >= 2))
+        if rows.size == 0:
+            return
+        gr = _Groups.of(rows, fid)
+        res = _fit_fragments(gr, Mt, St, SS, w, K)
+        g_ok = res.good[gr.fr]
+        at = rows[g_ok]
+        self.d[at], self.chi2[at], self.inv_d[at], self.v[at] = res.d[g_ok], res.chi2[g_ok], res.inv_d[g_ok], \
+            res.v[g_ok]
+        f = fid[rows[gr.seg]]
+        self.Si[f], self.scale[f], self.speed[f], self.good[f] = res.Si, res.scale, res.speed, res.good
 
 
-def _fit_once(fid, Mt, St, SS, w, keep, K, memo=None):
-    """All fragments with >= 2 kept groups; per-group d, per-fragment cov pieces, chi-square.
+def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
+    """Gauss-Newton per fragment from the linear start, each until its own step is below the tolerance.
 
-    ``memo`` (dict, updated): the iterates of the last round per batch width
-    m (:class:`_Trajectory`); a fragment the gate left unchanged is not
-    iterated again.
+    A fragment stops at the first step whose offsets all move less than
+    GN_TOLERANCE_S (or after GN_ITERATIONS); its covariance is that of the
+    normal equations of its last step.  Each fragment's result depends on
+    its own groups only, so fitting a subset gives what fitting all would.
     """
-    memo = {} if memo is None else memo
-    G = len(fid)
-    d = np.full(G, np.nan)
-    chi2 = np.full(G, np.nan)
-    blocks = []                                    # (group index matrix (F, m), cov (F, m, m), speed (F,))
-    idx = np.flatnonzero(keep)
-    if idx.size == 0:
-        return d, chi2, blocks
-    f = fid[idx]
-    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
-    counts = np.diff(np.r_[starts, idx.size])
-    for m in np.unique(counts):
-        if m < 2:
-            continue
-        mat = idx[starts[counts == m][:, None] + np.arange(m)[None, :]]      # (F_m, m)
-        dm, cov, c2, ok, speed, memo[m] = _solve_batch(Mt[mat], St[mat], SS[mat], w[mat], K, mat, memo.get(m))
-        n_plots = Mt[mat][:, :, 0]
-        dof = np.maximum(n_plots.sum(axis=1) - (K + m), 1)
-        scale = np.maximum(c2.sum(axis=1) / dof, 1.0)
-        good = ok & np.isfinite(dm).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
-        d[mat[good]] = dm[good]
-        chi2[mat[good]] = c2[good]
-        blocks.append((mat[good], cov[good] * scale[good, None, None], np.abs(speed[good])))
-    return d, chi2, blocks
+    F, G = len(gr.seg), len(gr.rows)
+    Mt, St, SS, w = Mt[gr.rows], St[gr.rows], SS[gr.rows], w[gr.rows]
+    p, d, ok = _start(gr, Mt, St, w, K)
+    Si = np.full((F, K + 1, K + 1), np.nan)
+    inv_d = np.full(G, np.nan)
+    v = np.full((G, K + 1), np.nan)
+    # A fragment too slow to time (not ok) is not iterated: its results are not used.
+    active = ok.copy()
+    for _ in range(GN_ITERATIONS):
+        if not active.any():
+            break
+        sub = gr.sub(active)
+        fa = np.flatnonzero(active)
+        ga = np.flatnonzero(active[gr.fr])
+        A, g_p, b, D, g_d = _gn_terms(Mt[ga], St[ga], w[ga], d[ga], p[fa][sub.fr], K)
+        x_p, x_d, Si_a, inv_d_a, v_a = _schur(sub, sub.per_fragment(A), sub.per_fragment(g_p), b, D, g_d, sub.ref)
+        p[fa] += x_p
+        d[ga] += x_d
+        Si[fa], inv_d[ga], v[ga] = Si_a, inv_d_a, v_a
+        # A NaN step (a singular fragment) stops it too: its offsets stay NaN and are not used.
+        failed = np.logical_or.reduceat(~np.isfinite(x_d), sub.seg)
+        moving = np.logical_or.reduceat(np.abs(x_d) >= GN_TOLERANCE_S, sub.seg)
+        active[fa] = moving & ~failed
+    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
+    pg = p[gr.fr]
+    Mu = _shifted(Mt, d, 2 * K)
+    Su = _shifted(St, d, K)
+    chi2 = w * (SS - 2.0 * np.einsum("gk,gk->g", pg, Su) + np.einsum("gj,gk,gjk->g", pg, pg, Mu[:, jk]))
+    chi2 = np.maximum(chi2, 0.0)
+    m = np.diff(np.r_[gr.seg, G])
+    dof = np.maximum(gr.per_fragment(Mt[:, 0]) - (K + m), 1)
+    scale = np.maximum(gr.per_fragment(chi2) / dof, 1.0)
+    finite_g = np.isfinite(d) & np.isfinite(inv_d) & np.isfinite(v).all(axis=1)
+    good = ok & np.isfinite(Si).all(axis=(1, 2)) & (np.add.reduceat((~finite_g).astype(int), gr.seg) == 0)
+    return _State(d, chi2, inv_d, v, Si, scale, np.abs(p[:, 1]), good)
 
 
-def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
-        degree: int = DEGREE, gate_p: float | None = GROUP_GATE_P) -> FragmentOffsets:
-    """Pair offsets per fragment from group power sums (rows sorted by fid, radar).
-
-    ``var_along_m2`` (G,): per-plot along-track noise variance of each group,
-    m^2.  ``shift_m`` (G,): an along-track displacement of all of a group's
-    plots to remove first (e.g. a transponder range offset seen along the
-    track), m.  ``gate_p``: chi-square quantile of the group gate (None: no
-    gate, every group kept).
-    """
+def _inputs(mom: dict, var_along_m2, shift_m, degree: int, gate_p):
+    """:func:`fit`'s arguments as arrays: K, fid, radar, n, time sums Mt (G, 2K+1), along sums
+    St (G, K+1) (shifted by ``shift_m``), SS, weights w (1/m^2), groups kept, gate limits."""
     if not 1 <= degree <= MAX_DEGREE:
         raise ValueError(f"degree must be in 1..{MAX_DEGREE}")
     K = degree
@@ -293,31 +296,64 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
     keep = np.isfinite(w) & (w > 0) & (n > K + 1)
     dof = np.maximum(n - 1, 1).astype(np.int64)
     limit = noise.chi2_ratio(gate_p, dof) * dof if gate_p is not None else np.full(len(n), np.inf)
-    memo: dict = {}
+    return K, fid, radar, n, Mt, St, SS, w, keep, limit
+
+
+def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
+        degree: int = DEGREE, gate_p: float | None = GROUP_GATE_P) -> FragmentOffsets:
+    """Pair offsets per fragment from group power sums (rows sorted by fid, radar).
+
+    ``var_along_m2`` (G,): per-plot along-track noise variance of each group,
+    m^2.  ``shift_m`` (G,): an along-track displacement of all of a group's
+    plots to remove first (e.g. a transponder range offset seen along the
+    track), m.  ``gate_p``: chi-square quantile of the group gate (None: no
+    gate, every group kept).  A gate round refits only the fragments it
+    took a group from (a fragment's fit depends on its own groups only).
+    """
+    K, fid, radar, n, Mt, St, SS, w, keep, limit = _inputs(mom, var_along_m2, shift_m, degree, gate_p)
+    state = _State.empty(len(fid), int(fid.max()) + 1 if len(fid) else 0, K)
+    refit = np.ones(len(state.good), bool)
     for round_ in range(GATE_ROUNDS):
-        d, chi2, blocks = _fit_once(fid, Mt, St, SS, w, keep, K, memo)
-        ratio = np.where(keep & np.isfinite(chi2), chi2 / limit, 0.0)
+        state.refit(refit, keep, fid, Mt, St, SS, w, K)
+        ratio = np.where(keep & np.isfinite(state.chi2), state.chi2 / limit, 0.0)
         if not (ratio > 1.0).any() or round_ == GATE_ROUNDS - 1:
             break
         # Only each fragment's worst group goes: one bad group inflates the
         # others' residuals too, until it is out.
         worst = np.zeros(int(fid.max()) + 1)
         np.maximum.at(worst, fid, ratio)
-        keep = keep & ~((ratio > 1.0) & (ratio == worst[fid]))
+        drop = (ratio > 1.0) & (ratio == worst[fid])
+        keep = keep & ~drop
+        refit = np.zeros(len(state.good), bool)
+        refit[fid[drop]] = True
     n_gated = int(np.sum(np.isfinite(w) & (n > K + 1) & ~keep))
+    return _pairs(state, keep, fid, radar, n, n_gated)
+
+
+def _pairs(state: _State, keep, fid, radar, n, n_gated) -> FragmentOffsets:
+    """Every pair a < b of the kept groups of each good fragment, by fragment width, then fid."""
+    rows = np.flatnonzero(keep & state.good[fid])
     out = {k: [] for k in ("fid", "a", "b", "o", "v", "n", "ga", "gb", "speed")}
-    for mat, cov, speed in blocks:
-        m = mat.shape[1]
-        ia, ib = np.triu_indices(m, 1)
-        out["fid"].append(np.repeat(fid[mat[:, 0]], len(ia)))
-        out["a"].append(radar[mat[:, ia]].ravel())
-        out["b"].append(radar[mat[:, ib]].ravel())
-        out["o"].append((d[mat[:, ia]] - d[mat[:, ib]]).ravel())
-        out["v"].append((cov[:, ia, ia] + cov[:, ib, ib] - 2.0 * cov[:, ia, ib]).ravel())
-        out["n"].append((n[mat[:, ia]] + n[mat[:, ib]]).ravel())
-        out["ga"].append(mat[:, ia].ravel())
-        out["gb"].append(mat[:, ib].ravel())
-        out["speed"].append(np.repeat(speed, len(ia)))
+    if rows.size:
+        f = fid[rows]
+        starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
+        counts = np.diff(np.r_[starts, rows.size])
+        for m in np.unique(counts):
+            mat = rows[starts[counts == m][:, None] + np.arange(m)[None, :]]      # (F_m, m)
+            ia, ib = np.triu_indices(m, 1)
+            ff = fid[mat[:, 0]]
+            ga, gb = mat[:, ia], mat[:, ib]
+            dv = state.v[ga] - state.v[gb]                                       # (F_m, pairs, K+1)
+            var = state.inv_d[ga] + state.inv_d[gb] + np.einsum("fpi,fij,fpj->fp", dv, state.Si[ff], dv)
+            out["fid"].append(np.repeat(ff, len(ia)))
+            out["a"].append(radar[ga].ravel())
+            out["b"].append(radar[gb].ravel())
+            out["o"].append((state.d[ga] - state.d[gb]).ravel())
+            out["v"].append((var * state.scale[ff][:, None]).ravel())
+            out["n"].append((n[ga] + n[gb]).ravel())
+            out["ga"].append(ga.ravel())
+            out["gb"].append(gb.ravel())
+            out["speed"].append(np.repeat(state.speed[ff], len(ia)))
     cat = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
     return FragmentOffsets(cat["fid"].astype(np.int64), cat["a"].astype(np.int64), cat["b"].astype(np.int64),
                            cat["o"], cat["v"], cat["n"], cat["ga"].astype(np.int64), cat["gb"].astype(np.int64),

@@ -88,8 +88,8 @@ def test_a_group_with_a_gross_along_track_outlier_is_gated():
     assert np.sum(fo.fid == 4) == 1                       # radars 0 and 1 keep their pair
 
 
-def test_gate_rounds_reuse_the_iterates_of_fragments_they_leave_unchanged(monkeypatch):
-    """Re-iterating only the fragments the gate changed gives the same bits as refitting all."""
+def test_gate_rounds_refit_only_the_fragments_they_change(monkeypatch):
+    """Refitting only the fragments the gate changed gives the same bits as refitting all."""
     pts, noise_m = _track_points(0.3, n_frag=24, seed=5)
     # Gross outliers in two radars of several fragments: the gate needs more than one round.
     for fid, radar, size in [(3, 2, 2500.0), (7, 1, 1800.0), (7, 2, 900.0), (15, 0, 2200.0), (20, 2, 700.0)]:
@@ -99,16 +99,18 @@ def test_gate_rounds_reuse_the_iterates_of_fragments_they_leave_unchanged(monkey
     mom = con.execute(sqlfiles.load("estimate/timing/group_moments"),
                       {"t_centre_s": FRAGMENT_S / 2, "min_plots": 5}).fetchnumpy()
     var = np.full(len(mom["fid"]), noise_m ** 2)
-    steps = []
-    real_step = timing_fit._gn_step
-    monkeypatch.setattr(timing_fit, "_gn_step", lambda Mt, *a: steps.append(len(Mt)) or real_step(Mt, *a))
+    fitted = []
+    real_fit = timing_fit._fit_fragments
+    monkeypatch.setattr(timing_fit, "_fit_fragments", lambda gr, *a: fitted.append(len(gr.rows)) or real_fit(gr, *a))
     reused = timing_fit.fit(mom, var)
-    n_reused = sum(steps)
-    steps.clear()
-    monkeypatch.setattr(timing_fit._Trajectory, "take", lambda self, prior: None)
+    n_reused = sum(fitted)
+    fitted.clear()
+    real_refit = timing_fit._State.refit
+    monkeypatch.setattr(timing_fit._State, "refit",
+                        lambda self, frags, *a: real_refit(self, np.ones_like(frags), *a))
     fresh = timing_fit.fit(mom, var)
     assert reused.n_groups_gated == fresh.n_groups_gated >= 2
     for name in ("fid", "radar_a", "radar_b", "offset_s", "var_s2", "n_plots", "speed_mps"):
         assert np.array_equal(getattr(reused, name), getattr(fresh, name)), name
-    # The fragments the gate left alone were not iterated again.
-    assert n_reused < 0.7 * sum(steps)
+    # The fragments the gate left alone were not fitted again.
+    assert n_reused < 0.7 * sum(fitted)

@@ -8,6 +8,10 @@
 -- and more), shifted by the radar's clock offset d_r.  Its normal equations
 -- and residuals need only these sums, shifted by d_r with the binomial
 -- theorem, so the plots are read once.
+-- The run computes the same sums in numpy, block by block on the alignment's
+-- plot blocks (pipeline/estimate/timing.py track_moments), without a table of
+-- points; this query is their definition on a table of points, used by the
+-- tests (synthetic tracks, and the check of track_moments against it).
 -- Reads the registered table track_points (fid, radar, time_s from the
 -- fragment start, along_m) of the used groups of straight, corrected fragments.
 WITH p AS (

@@ -1,0 +1,106 @@
+"""The clock stage's fast path against the previous computation, on a seeded simulation.
+
+The previous computation: the along-track points of every plot
+(``align.along_track_points``) summed by DuckDB (sql/estimate/timing/group_moments.sql),
+then main's batched Gauss-Newton fit (tests/estimate/timing_fit_reference.py).
+The library sums each plot block on the compute threads and fits all
+fragments at once, each until its own step is below the tolerance.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from pipeline import run as run_mod, sim as simulate
+from pipeline.estimate import align as align_mod, timing, timing_fit
+from pipeline.settings import RunSettings
+from pipeline.store import ingest, sqlfiles
+from pipeline.store.db import connect
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import timing_fit_reference  # noqa: E402  (the previous fit, kept for this comparison)
+
+SIM = dict(seed=5, n_radars=8, hours=0.5)
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("clockfast")
+    simulate.simulate(folder / "sim", **SIM)
+    db = folder / "db.duckdb"
+    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
+    settings = RunSettings()
+    con = connect(db, read_only=True)
+    out = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings)
+    yield con, out, settings
+    con.close()
+
+
+def _reference_moments(con, network, biases, al, settings, bias_estimable):
+    masked = align_mod.Alignment(**{**al.__dict__, "g_used": al.g_used & bias_estimable[al.g_radar]})
+    pts = align_mod.along_track_points(con, network, biases, masked, settings)
+    con.register("track_points", pa.table(pts))
+    try:
+        return con.execute(sqlfiles.load("estimate/timing/group_moments"),
+                           {"t_centre_s": 0.5 * float(settings.fragment_s),
+                            "min_plots": timing_fit.MAX_DEGREE + 2}).fetchnumpy()
+    finally:
+        con.unregister("track_points")
+
+
+def _clocks(calibrated):
+    con, out, settings = calibrated
+    inc, R = out.increment, len(out.network)
+    return timing.clock_offsets(con, out.network, out.biases, out.alignment, settings, inc.estimable,
+                                fragment_range_offset_m=inc.fragment_range_offset_m,
+                                bias_cov=inc.cov[:R * inc.k, :R * inc.k])
+
+
+def test_block_sums_equal_the_sql_sums_of_the_along_track_points(calibrated):
+    con, out, settings = calibrated
+    args = (con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
+    new, ref = timing.track_moments(*args), _reference_moments(*args)
+    assert len(new["fid"]) > 500
+    for name in ("fid", "radar", "n"):
+        assert np.array_equal(np.asarray(new[name], np.int64), np.asarray(ref[name], np.int64)), name
+    for name in timing.MOMENT_COLUMNS[1:]:
+        a, b = np.asarray(new[name]), np.asarray(ref[name], dtype=float)
+        # Sums of the same products in another order: equal to rounding.
+        scale = np.maximum(np.abs(b), 1e-9 * np.max(np.abs(b)))
+        assert np.max(np.abs(a - b) / scale) < 1e-9, name
+
+
+def test_clock_offsets_and_sigmas_equal_the_previous_computation(calibrated, monkeypatch):
+    new = _clocks(calibrated)
+    monkeypatch.setattr(timing, "track_moments", _reference_moments)
+    monkeypatch.setattr(timing.timing_fit, "fit", timing_fit_reference.fit)
+    ref = _clocks(calibrated)
+    assert new.estimable.sum() == len(new.estimable) and np.array_equal(new.estimable, ref.estimable)
+    assert new.n_groups_gated == ref.n_groups_gated
+    assert np.max(np.abs(new.offset_s - ref.offset_s)) < 1e-6
+    assert np.max(np.abs(new.sigma_s / ref.sigma_s - 1.0)) < 1e-3
+    assert np.array_equal(new.pair_a, ref.pair_a) and np.array_equal(new.pair_b, ref.pair_b)
+    assert np.array_equal(new.pair_n_fragments, ref.pair_n_fragments)
+    assert np.max(np.abs(new.pair_offset_s - ref.pair_offset_s)) < 1e-6
+    assert np.max(np.abs(new.pair_sigma_s / ref.pair_sigma_s - 1.0)) < 1e-3
+    # What the run stored is the fast path's.
+    assert np.array_equal(calibrated[1].timing.offset_s, new.offset_s)
+
+
+def test_fit_per_fragment_equals_the_batched_reference(calibrated):
+    """Fragment by fragment: same pairs, offsets within a tenth of the step tolerance per fragment."""
+    con, out, settings = calibrated
+    mom = timing.track_moments(con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
+    g = timing._group_lookup(out.alignment, mom["fid"], mom["radar"], len(out.network))
+    var = out.alignment.g_var_along[g]
+    new, ref = timing_fit.fit(mom, var), timing_fit_reference.fit(mom, var)
+    for name in ("fid", "radar_a", "radar_b", "n_plots", "group_a", "group_b"):
+        assert np.array_equal(getattr(new, name), getattr(ref, name)), name
+    assert new.n_groups_gated == ref.n_groups_gated
+    assert np.max(np.abs(new.offset_s - ref.offset_s)) < timing_fit.GN_TOLERANCE_S
+    assert np.max(np.abs(new.var_s2 / ref.var_s2 - 1.0)) < 1e-3
+    assert np.max(np.abs(new.speed_mps / ref.speed_mps - 1.0)) < 1e-6
