@@ -83,17 +83,25 @@ def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
 
 
 def _inverse(H):
-    """Inverses of a stack of normal matrices; a singular one (a degenerate fragment) gives NaN."""
-    try:
-        return np.linalg.inv(H)
-    except np.linalg.LinAlgError:
-        out = np.full(H.shape, np.nan)
-        for i in range(len(H)):              # rare: find the singular fragments one by one
-            try:
-                out[i] = np.linalg.inv(H[i])
-            except np.linalg.LinAlgError:
-                pass
-        return out
+    """Inverses of a stack (F, k, k) of small symmetric positive definite matrices; NaN where one is not.
+
+    Gauss-Jordan on the whole stack at once (k steps of array operations,
+    no pivoting: a positive definite matrix needs none): for the few
+    unknowns of a fragment this is many times faster than a LAPACK call per
+    matrix.  A non-positive pivot (a degenerate fragment) gives NaN.
+    """
+    F, k, _ = H.shape
+    aug = np.concatenate([H, np.broadcast_to(np.eye(k), (F, k, k))], axis=2)
+    bad = np.zeros(F, bool)
+    for i in range(k):
+        piv = aug[:, i, i].copy()
+        bad |= ~(piv > 0)
+        row = aug[:, i, :] / np.where(bad, 1.0, piv)[:, None]
+        aug -= aug[:, :, i, None] * row[:, None, :]
+        aug[:, i, :] = row
+    out = aug[:, :, k:]
+    out[bad] = np.nan
+    return out
 
 
 @dataclass

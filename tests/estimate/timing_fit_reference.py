@@ -2,7 +2,7 @@
 :mod:`pipeline.estimate.timing_fit` (batches of fragments of one width, each batch iterated
 until all its fragments converge at the same iteration), kept so that
 tests/estimate/test_clock_fast.py compares the library against the previous computation.
-The unchanged pieces (constants, FragmentOffsets, _inputs, _inverse) are the library's.
+The unchanged pieces (constants, FragmentOffsets, _inputs) are the library's.
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.estimate.timing_fit import (_BINOMIAL, DEGREE, GATE_ROUNDS, GN_ITERATIONS, GN_TOLERANCE_S,
-                                          GROUP_GATE_P, MAX_DEGREE, MIN_SPEED_MPS, FragmentOffsets, _inputs, _inverse)
+                                          GROUP_GATE_P, MAX_DEGREE, MIN_SPEED_MPS, FragmentOffsets, _inputs)
 
 
 def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
@@ -22,6 +22,20 @@ def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
         # neg[..., n - j] for j = 0..n, as a reversed view rather than a gathered copy.
         out[..., n] = np.sum(_BINOMIAL[n, :n + 1] * neg[..., n::-1] * raw[..., :n + 1], axis=-1)
     return out
+
+
+def _inverse(H):
+    """Inverses of a stack of normal matrices; a singular one (a degenerate fragment) gives NaN."""
+    try:
+        return np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        out = np.full(H.shape, np.nan)
+        for i in range(len(H)):              # rare: find the singular fragments one by one
+            try:
+                out[i] = np.linalg.inv(H[i])
+            except np.linalg.LinAlgError:
+                pass
+        return out
 
 
 @dataclass
