@@ -77,20 +77,21 @@ def _group_geometry(network, al, g):
     return radial, al.direction_en()[fid], ground, dg_dr, al.g_polar[g, 0]
 
 
-def transponder_along_shift_m(network, al, g, fragment_range_offset_m):
+def transponder_along_shift_m(network, al, g, fragment_range_offset_m, geometry=None):
     """Along-track displacement (m) of group ``g``'s plots by its aircraft's range offset.
 
     A transponder offset rho lengthens every radar's slant range alike; on
     the ground the plot moves outward by rho * d(ground)/d(slant) along the
     radial direction, which projected on the track direction differs from
     radar to radar and would otherwise read as a clock offset of rho * cos / v.
+    ``geometry``: :func:`_group_geometry` of ``g``, when the caller has it.
     """
-    radial, direction, _, dg_dr, _ = _group_geometry(network, al, g)
+    radial, direction, _, dg_dr, _ = geometry or _group_geometry(network, al, g)
     rho = np.asarray(fragment_range_offset_m, dtype=float)[al.g_fid[g]]
     return rho * dg_dr * np.einsum("gi,gi->g", radial, direction)
 
 
-def bias_sensitivity_m(network, al, g, k):
+def bias_sensitivity_m(network, al, g, k, geometry=None):
     """(G, k) along-track displacement (m) of group ``g``'s plots per unit error of its radar's biases.
 
     Columns: azimuth (per deg: g * pi/180 across the radial, projected on the
@@ -99,7 +100,7 @@ def bias_sensitivity_m(network, al, g, k):
     common to all its fragments, so its effect on the clocks is not in their
     scatter: it is propagated from the solve's covariance.
     """
-    radial, direction, ground, dg_dr, slant = _group_geometry(network, al, g)
+    radial, direction, ground, dg_dr, slant = geometry or _group_geometry(network, al, g)
     along_radial = np.einsum("gi,gi->g", radial, direction)
     across = radial[:, 1] * direction[:, 0] - radial[:, 0] * direction[:, 1]   # clockwise tangent . track
     cols = [ground * np.radians(1.0) * across, dg_dr * along_radial, slant * dg_dr * along_radial]
@@ -406,9 +407,12 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     g = _group_lookup(al, mom["fid"], mom["radar"], R)
     var_along = np.where(g >= 0, al.g_var_along[np.maximum(g, 0)], np.nan)
     shift = None
+    # Both corrections below need the same per-group geometry: made once.
+    geometry = _group_geometry(network, al, np.maximum(g, 0)) if len(g) and (
+        fragment_range_offset_m is not None or bias_cov is not None) else None
     if fragment_range_offset_m is not None and len(g):
         shift = np.where(g >= 0, transponder_along_shift_m(network, al, np.maximum(g, 0),
-                                                           fragment_range_offset_m), 0.0)
+                                                           fragment_range_offset_m, geometry), 0.0)
     fo = timing_fit.fit(mom, var_along, shift)
     # Fragments of one aircraft are one cluster of the standard errors.
     _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
@@ -417,7 +421,7 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     pair_jac = None
     if bias_cov is not None and pairs:
         k = int(np.shape(bias_cov)[0]) // R
-        sens = bias_sensitivity_m(network, al, np.maximum(g, 0), k)
+        sens = bias_sensitivity_m(network, al, np.maximum(g, 0), k, geometry)
         pair_jac = _pair_jacobians(pairs, fo, sens, R, k)
     offset, sigma, n_pairs, est, reason, notes, absolute = _per_radar(pairs, R, bias_estimable, reference, clock,
                                                                       pair_jac, bias_cov)
