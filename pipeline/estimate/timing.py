@@ -1,10 +1,10 @@
 """Clock offsets (method stage 4): per-fragment along-track fits, then per radar.
 
 Entry point: :func:`clock_offsets`.  On corrected, straight fragments each
-radar's plots are summed in DuckDB (``sql/estimate/timing/group_moments.sql``)
-and :mod:`pipeline.estimate.timing_fit` fits one along-track motion per
-fragment, a polynomial in true time shared by its radars (exact under
-constant acceleration), shifted by each radar's clock offset; groups whose
+radar's plots are summed (:mod:`pipeline.estimate.timing_sums`) and
+:mod:`pipeline.estimate.timing_fit` fits one along-track motion per fragment,
+a polynomial in true time shared by its radars (exact under constant
+acceleration), shifted by each radar's clock offset; groups whose
 scatter about it fails a chi-square test are dropped.  A pair's offset is
 pooled over fragments (outlying fragments dropped by a median/MAD test),
 each weighted by its modelled variance, with a standard error from that
@@ -18,15 +18,13 @@ offsets are then absolute, radar time stamp minus GNSS time.
 """
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from pipeline import geodesy
-from pipeline.estimate import align as align_mod, align_plots
 from pipeline.estimate import noise, timing_fit
-from pipeline.estimate.model import corrected_ecef
+from pipeline.estimate.timing_sums import track_moments
 from pipeline.errors import InputError
 
 MIN_PAIR_FRAGMENTS = 3
@@ -300,86 +298,6 @@ def _per_radar(pairs, R, candidates, reference, clock_anchors=(), pair_jac=None,
     est = np.zeros(R, bool)
     est[members] = True
     return offset, sigma, n_pairs, est, reason, notes, bool(anchors)
-
-
-MOMENT_COLUMNS = ("n", "t1", "t2", "t3", "t4", "t5", "t6", "s0", "s1", "s2", "s3", "ss")
-
-
-def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
-    """Per (fragment, radar) power sums of the along-track fit, columns as numpy arrays.
-
-    Rows sorted by (fid, radar), groups of at least ``timing_fit.MAX_DEGREE +
-    2`` plots: fid, radar, n, t1..t6 = sum u^k (u: the plot's time stamp minus
-    its fragment's centre time, s), s0..s3 = sum along_m * u^k (m s^k), ss =
-    sum along_m^2 (m^2); ``along_m`` the corrected plot's position along the
-    fragment's mean line from its centre (fragment frame, m).  Why sums: the
-    fit models every radar's plots of a fragment as one motion shifted by the
-    radar's clock offset, and needs only these (:mod:`timing_fit`).  The part
-    of :func:`clock_offsets` that reads plots: one pass over the alignment's
-    plot blocks (in memory when the alignment kept them), each block's sums
-    made on the compute threads.
-    """
-    used = al.g_used & bias_estimable[al.g_radar]
-    sums = _along_sums(con, network, biases, al, settings, used)
-    g = np.flatnonzero(used & (sums[0] >= timing_fit.MAX_DEGREE + 2))
-    g = g[np.lexsort((al.g_radar[g], al.g_fid[g]))]
-    out = {"fid": al.g_fid[g].astype(np.int32), "radar": al.g_radar[g].astype(np.int16),
-           "n": sums[0, g].astype(np.int64)}
-    out.update({name: sums[i, g] for i, name in enumerate(MOMENT_COLUMNS) if i})
-    return out
-
-
-def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
-    """(12, G) sums of MOMENT_COLUMNS over the plots of each group ``used`` selects (0 elsewhere)."""
-    t_start = al.f_t_min.astype("datetime64[us]").astype(np.int64) * 1e-6
-    t_centre_s = 0.5 * float(settings.fragment_s)
-    basis = al.f_basis
-    d_en = al.direction_en()
-    centre_ecef = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)
-    # Along-track unit vector in ECEF, per fragment.
-    d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
-    G = len(al.g_fid)
-    accumulators = []
-    lock = threading.Lock()
-    local = threading.local()
-
-    def reduce_block(gid, rng, az, alt, t_s):
-        keep = used[gid]
-        if not keep.any():
-            return
-        gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
-        acc = getattr(local, "acc", None)
-        if acc is None:
-            acc = local.acc = np.zeros((len(MOMENT_COLUMNS), G))
-            with lock:
-                accumulators.append(acc)
-        fid = al.g_fid[gid]
-        x, y, z = corrected_ecef(network, biases, al.g_radar[gid], rng, az, alt)
-        c, dv = centre_ecef[fid], d_ecef[fid]
-        s = (x - c[:, 0]) * dv[:, 0] + (y - c[:, 1]) * dv[:, 1] + (z - c[:, 2]) * dv[:, 2]
-        u = (t_s - t_start[fid]) - t_centre_s
-        # A block spans a narrow gid range (plots by radar, then time): sum over that range only.
-        lo, hi = int(gid.min()), int(gid.max()) + 1
-        k = gid - lo
-        part = acc[:, lo:hi]
-        part[0] += np.bincount(k, minlength=hi - lo)
-        power = u
-        for i in range(1, 7):                         # u, u^2, ..., u^6
-            part[i] += np.bincount(k, weights=power, minlength=hi - lo)
-            power = power * u
-        power = s
-        for i in range(7, 11):                        # s, s u, s u^2, s u^3
-            part[i] += np.bincount(k, weights=power, minlength=hi - lo)
-            power = power * u
-        part[11] += np.bincount(k, weights=s * s, minlength=hi - lo)
-
-    blocks = align_plots.plot_blocks(con, align_mod.window_params(settings), settings, al.g_radar, int(al.g_n.sum()))
-    for _ in align_plots.map_blocks(reduce_block, blocks):
-        pass
-    sums = np.zeros((len(MOMENT_COLUMNS), G))
-    for acc in accumulators:
-        sums += acc
-    return sums
 
 
 def clock_offsets(con, network, biases, al, settings, bias_estimable,

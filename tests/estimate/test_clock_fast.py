@@ -16,7 +16,7 @@ import pyarrow as pa
 import pytest
 
 from pipeline import run as run_mod, sim as simulate
-from pipeline.estimate import align as align_mod, timing, timing_fit
+from pipeline.estimate import align as align_mod, timing, timing_fit, timing_sums
 from pipeline.settings import RunSettings
 from pipeline.store import ingest, sqlfiles
 from pipeline.store.db import connect
@@ -67,7 +67,7 @@ def test_block_sums_equal_the_sql_sums_of_the_along_track_points(calibrated):
     assert len(new["fid"]) > 500
     for name in ("fid", "radar", "n"):
         assert np.array_equal(np.asarray(new[name], np.int64), np.asarray(ref[name], np.int64)), name
-    for name in timing.MOMENT_COLUMNS[1:]:
+    for name in timing_sums.MOMENT_COLUMNS[1:]:
         a, b = np.asarray(new[name]), np.asarray(ref[name], dtype=float)
         # Sums of the same products in another order: equal to rounding.
         scale = np.maximum(np.abs(b), 1e-9 * np.max(np.abs(b)))

@@ -1,0 +1,102 @@
+"""The clock stage's pass over the plots: per (fragment, radar) power sums of time and along-track position.
+
+Entry point: :func:`track_moments` (called by
+:func:`pipeline.estimate.timing.clock_offsets`, and by a pooled run's days).
+The sums are those ``sql/estimate/timing/group_moments.sql`` defines on a
+table of points; here they are made block by block on the alignment's plot
+blocks (:func:`pipeline.estimate.align_plots.plot_blocks`, in memory when the
+alignment kept them) on its compute threads, with no table of points.
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from pipeline import geodesy
+from pipeline.estimate import align as align_mod, align_plots, timing_fit
+from pipeline.estimate.model import corrected_ecef
+
+MOMENT_COLUMNS = ("n", "t1", "t2", "t3", "t4", "t5", "t6", "s0", "s1", "s2", "s3", "ss")
+
+
+def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
+    """Per (fragment, radar) power sums of the along-track fit, columns as numpy arrays.
+
+    Rows sorted by (fid, radar), groups of at least ``timing_fit.MAX_DEGREE +
+    2`` plots: fid, radar, n, t1..t6 = sum u^k (u: the plot's time stamp minus
+    its fragment's centre time, s), s0..s3 = sum along_m * u^k (m s^k), ss =
+    sum along_m^2 (m^2); ``along_m`` the corrected plot's position along the
+    fragment's mean line from its centre (fragment frame, m).  Why sums: the
+    fit models every radar's plots of a fragment as one motion shifted by the
+    radar's clock offset, and needs only these (:mod:`timing_fit`).  The part
+    of :func:`clock_offsets` that reads plots: one pass over the alignment's
+    plot blocks (in memory when the alignment kept them), each block's sums
+    made on the compute threads.
+    """
+    used = al.g_used & bias_estimable[al.g_radar]
+    sums = _along_sums(con, network, biases, al, settings, used)
+    g = np.flatnonzero(used & (sums[0] >= timing_fit.MAX_DEGREE + 2))
+    g = g[np.lexsort((al.g_radar[g], al.g_fid[g]))]
+    out = {"fid": al.g_fid[g].astype(np.int32), "radar": al.g_radar[g].astype(np.int16),
+           "n": sums[0, g].astype(np.int64)}
+    out.update({name: sums[i, g] for i, name in enumerate(MOMENT_COLUMNS) if i})
+    return out
+
+
+def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
+    """(12, G) sums of MOMENT_COLUMNS over the plots of each group ``used`` selects (0 elsewhere)."""
+    t_start = al.f_t_min.astype("datetime64[us]").astype(np.int64) * 1e-6
+    t_centre_s = 0.5 * float(settings.fragment_s)
+    basis = al.f_basis
+    d_en = al.direction_en()
+    centre_ecef = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)
+    # Along-track unit vector in ECEF, per fragment.
+    d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
+    # Per group, one array per component: a plot's values are one 1-D gather each.
+    g_centre = [np.ascontiguousarray(centre_ecef[al.g_fid, i]) for i in range(3)]
+    g_dir = [np.ascontiguousarray(d_ecef[al.g_fid, i]) for i in range(3)]
+    g_t_start = t_start[al.g_fid]
+    G = len(al.g_fid)
+    accumulators = []
+    lock = threading.Lock()
+    local = threading.local()
+
+    def reduce_block(gid, rng, az, alt, t_s):
+        keep = used[gid]
+        if not keep.any():
+            return
+        gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
+        acc = getattr(local, "acc", None)
+        if acc is None:
+            acc = local.acc = np.zeros((len(MOMENT_COLUMNS), G))
+            with lock:
+                accumulators.append(acc)
+        x, y, z = corrected_ecef(network, biases, al.g_radar[gid], rng, az, alt)
+        s = (x - g_centre[0][gid]) * g_dir[0][gid]
+        s += (y - g_centre[1][gid]) * g_dir[1][gid]
+        s += (z - g_centre[2][gid]) * g_dir[2][gid]
+        u = (t_s - g_t_start[gid]) - t_centre_s
+        # A block spans a narrow gid range (plots by radar, then time): sum over that range only.
+        lo, hi = int(gid.min()), int(gid.max()) + 1
+        k = gid - lo
+        part = acc[:, lo:hi]
+        part[0] += np.bincount(k, minlength=hi - lo)
+        power = u.copy()
+        for i in range(1, 7):                         # u, u^2, ..., u^6
+            part[i] += np.bincount(k, weights=power, minlength=hi - lo)
+            power *= u
+        power = s.copy()
+        for i in range(7, 11):                        # s, s u, s u^2, s u^3
+            part[i] += np.bincount(k, weights=power, minlength=hi - lo)
+            power *= u
+        s *= s
+        part[11] += np.bincount(k, weights=s, minlength=hi - lo)
+
+    blocks = align_plots.plot_blocks(con, align_mod.window_params(settings), settings, al.g_radar, int(al.g_n.sum()))
+    for _ in align_plots.map_blocks(reduce_block, blocks):
+        pass
+    sums = np.zeros((len(MOMENT_COLUMNS), G))
+    for acc in accumulators:
+        sums += acc
+    return sums
