@@ -37,6 +37,11 @@ class RunOutput:
     adsb_residuals: object = None     # reference.AdsbResiduals of an ADS-B-referenced run (adsb_residual)
 
 
+def _labels(names, index) -> pa.Array:
+    """``names[index]`` as an Arrow string column, made in Arrow (a ``take``) rather than from Python strings."""
+    return pa.array(list(names), pa.string()).take(pa.array(np.asarray(index, dtype=np.int64)))
+
+
 def _none_if_nan(values):
     arr = np.asarray(values, dtype=float)
     return pa.array(arr, mask=~np.isfinite(arr))
@@ -106,7 +111,6 @@ def time_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table]:
 def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa.Table]:
     al, net = out.alignment, out.network
     F, G = al.n_fragments, al.n_groups
-    ids = np.array(net.radar_ids, dtype=object)
     frag = pa.table({
         "run_id": pa.array(np.full(F, run_id, np.int32)),
         "fragment_id": pa.array(np.arange(F, dtype=np.int64)),
@@ -128,7 +132,7 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
     fr = pa.table({
         "run_id": pa.array(np.full(G, run_id, np.int32)),
         "fragment_id": pa.array(al.g_fid.astype(np.int64)),
-        "radar_id": pa.array(list(ids[al.g_radar]) if G else [], pa.string()),
+        "radar_id": _labels(net.radar_ids, al.g_radar),
         "n_plots": pa.array(al.g_n.astype(np.int64)),
         "centroid_range_m": pa.array(al.g_polar[:, 0]),
         "centroid_azimuth_deg": pa.array(al.g_polar[:, 1]),
@@ -146,8 +150,8 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
     pairs = pa.table({
         "run_id": pa.array(np.full(len(fid), run_id, np.int32)),
         "fragment_id": pa.array(fid.astype(np.int64)),
-        "radar_a": pa.array(list(ids[al.g_radar[ga]]) if len(fid) else [], pa.string()),
-        "radar_b": pa.array(list(ids[al.g_radar[gb]]) if len(fid) else [], pa.string()),
+        "radar_a": _labels(net.radar_ids, al.g_radar[ga]),
+        "radar_b": _labels(net.radar_ids, al.g_radar[gb]),
         "d_m": pa.array(raw[ga] - raw[gb]),
         "d_var_m2": pa.array(al.g_sigma_y[ga] ** 2 + al.g_sigma_y[gb] ** 2),
         "n_a": pa.array(al.g_n[ga].astype(np.int64)),

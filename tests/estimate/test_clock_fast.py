@@ -104,3 +104,17 @@ def test_fit_per_fragment_equals_the_batched_reference(calibrated):
     assert np.max(np.abs(new.offset_s - ref.offset_s)) < timing_fit.GN_TOLERANCE_S
     assert np.max(np.abs(new.var_s2 / ref.var_s2 - 1.0)) < 1e-3
     assert np.max(np.abs(new.speed_mps / ref.speed_mps - 1.0)) < 1e-6
+
+
+def test_result_tables_name_each_row_s_radars(calibrated):
+    """The radar id columns (made by an Arrow take) name the radars of the rows' groups."""
+    from pipeline import results
+    _, out, _ = calibrated
+    al, ids = out.alignment, np.array(out.network.radar_ids, dtype=object)
+    tables = results.result_tables(7, out)
+    assert tables["fragment_radar"].column("radar_id").to_pylist() == list(ids[al.g_radar])
+    fid, ga, gb = align_mod.pairs(al)
+    pairs = tables["alignment_pair"]
+    assert len(fid) > 1000 and pairs.column("radar_a").type == pa.string()
+    assert pairs.column("radar_a").to_pylist() == list(ids[al.g_radar[ga]])
+    assert pairs.column("radar_b").to_pylist() == list(ids[al.g_radar[gb]])
