@@ -182,8 +182,9 @@ def _cluster_variance(pairs, sel, A, w, Ni, x):
     fids = np.concatenate(fids)
     contrib = np.concatenate(contrib)
     uniq, inv = np.unique(fids, return_inverse=True)
-    S = np.zeros((len(uniq), G.shape[0]))
-    np.add.at(S, inv, contrib)
+    # Per aircraft sums, one bincount per member (np.add.at on rows is many times slower).
+    S = np.stack([np.bincount(inv, weights=contrib[:, j], minlength=len(uniq)) for j in range(G.shape[0])], -1) \
+        if G.shape[0] else np.zeros((len(uniq), 0))
     F = len(uniq)
     return np.einsum("fi,fi->i", S, S) * (F / max(F - 1, 1))
 

@@ -291,6 +291,8 @@ def _inputs(mom: dict, var_along_m2, shift_m, degree: int, gate_p):
         raise ValueError(f"degree must be in 1..{MAX_DEGREE}")
     K = degree
     fid = np.asarray(mom["fid"], dtype=np.int64)
+    if np.any(np.diff(fid) < 0):
+        raise ValueError("the moments' rows must be sorted by fid (each fragment's groups together)")
     radar = np.asarray(mom["radar"], dtype=np.int64)
     n = np.asarray(mom["n"], dtype=float)
     Mt = np.stack([n] + [np.asarray(mom[f"t{k}"], dtype=float) for k in range(1, 2 * K + 1)], -1)
@@ -328,9 +330,10 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
             break
         # Only each fragment's worst group goes: one bad group inflates the
         # others' residuals too, until it is out.
-        worst = np.zeros(int(fid.max()) + 1)
-        np.maximum.at(worst, fid, ratio)
-        drop = (ratio > 1.0) & (ratio == worst[fid])
+        # Rows are sorted by fid: each fragment's worst is a reduction over its segment.
+        seg = np.flatnonzero(np.r_[True, fid[1:] != fid[:-1]])
+        worst = np.repeat(np.maximum.reduceat(ratio, seg), np.diff(np.r_[seg, len(fid)]))
+        drop = (ratio > 1.0) & (ratio == worst)
         keep = keep & ~drop
         refit = np.zeros(len(state.good), bool)
         refit[fid[drop]] = True
