@@ -8,6 +8,9 @@ fragments at once, each until its own step is below the tolerance.
 """
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -36,7 +39,7 @@ def calibrated(tmp_path_factory):
     settings = RunSettings()
     con = connect(db, read_only=True)
     out = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings)
-    yield con, out, settings
+    yield con, out, settings, db
     con.close()
 
 
@@ -53,7 +56,7 @@ def _reference_moments(con, network, biases, al, settings, bias_estimable):
 
 
 def _clocks(calibrated):
-    con, out, settings = calibrated
+    con, out, settings, _ = calibrated
     inc, R = out.increment, len(out.network)
     return timing.clock_offsets(con, out.network, out.biases, out.alignment, settings, inc.estimable,
                                 fragment_range_offset_m=inc.fragment_range_offset_m,
@@ -61,7 +64,7 @@ def _clocks(calibrated):
 
 
 def test_block_sums_equal_the_sql_sums_of_the_along_track_points(calibrated):
-    con, out, settings = calibrated
+    con, out, settings, _ = calibrated
     args = (con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
     new, ref = timing.track_moments(*args), _reference_moments(*args)
     assert len(new["fid"]) > 500
@@ -93,7 +96,7 @@ def test_clock_offsets_and_sigmas_equal_the_previous_computation(calibrated, mon
 
 def test_fit_per_fragment_equals_the_batched_reference(calibrated):
     """Fragment by fragment: same pairs, offsets within a tenth of the step tolerance per fragment."""
-    con, out, settings = calibrated
+    con, out, settings, _ = calibrated
     mom = timing.track_moments(con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
     g = timing._group_lookup(out.alignment, mom["fid"], mom["radar"], len(out.network))
     var = out.alignment.g_var_along[g]
@@ -109,7 +112,7 @@ def test_fit_per_fragment_equals_the_batched_reference(calibrated):
 def test_result_tables_name_each_row_s_radars(calibrated):
     """The radar id columns (made by an Arrow take) name the radars of the rows' groups."""
     from pipeline import results
-    _, out, _ = calibrated
+    _, out, _, _ = calibrated
     al, ids = out.alignment, np.array(out.network.radar_ids, dtype=object)
     tables = results.result_tables(7, out)
     assert tables["fragment_radar"].column("radar_id").to_pylist() == list(ids[al.g_radar])
@@ -118,3 +121,21 @@ def test_result_tables_name_each_row_s_radars(calibrated):
     assert len(fid) > 1000 and pairs.column("radar_a").type == pa.string()
     assert pairs.column("radar_a").to_pylist() == list(ids[al.g_radar[ga]])
     assert pairs.column("radar_b").to_pylist() == list(ids[al.g_radar[gb]])
+
+
+# Modules a `radalign run` has no use for (the report, ASTERIX, Dask, the simulator, heavy extras).
+NOT_ON_THE_RUN_PATH = ("pipeline.report", "pipeline.asterix", "pipeline.sim", "pipeline.jobs.backfill",
+                       "pipeline.jobs.pool", "dask", "distributed", "matplotlib", "scipy.stats", "pyproj", "rich")
+
+
+def test_a_run_imports_nothing_it_does_not_use(calibrated, tmp_path):
+    """The whole `radalign run` command, lazy imports included (process start is part of its cost)."""
+    db = tmp_path / "copy.duckdb"
+    shutil.copy(calibrated[3], db)
+    probe = (f"import json, sys\nfrom pipeline.cli import main\ncode = None\nsys.argv = ['radalign', 'run', '--db', {str(db)!r}]\n"
+             f"try:\n    main()\nexcept SystemExit as exc:\n    code = exc.code\n"
+             f"print(json.dumps([code, [m for m in {NOT_ON_THE_RUN_PATH!r} if m in sys.modules]]))")
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    code, found = json.loads(run.stdout.strip().splitlines()[-1])
+    assert code in (0, None), run.stderr[-2000:]
+    assert found == []
