@@ -183,19 +183,18 @@ def _gn_terms(Mt, St, w, d, p, K):
     side (G,).
     """
     jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
-    kk = np.arange(1, K + 1)
-    jd = np.add.outer(np.arange(K + 1), kk - 1)                 # (K+1, K): j + k - 1
-    dd = np.add.outer(kk - 1, kk - 1)
     Mu = _shifted(Mt, d, 2 * K)
     Su = _shifted(St, d, K)
-    dp = p[:, 1:] * kk                                          # P'(u) coefficients of u^(k-1)
+    dp = p[:, 1:] * np.arange(1, K + 1)                        # P'(u) coefficients of u^(k-1)
+    # Sums over k of a coefficient times Mu[j + k] are Hankel products: slices of Mu, no gathers.
+    pred = sum(p[:, k, None] * Mu[:, k:k + K + 1] for k in range(K + 1))            # sum P(u) u^j
+    dpm = sum(dp[:, k, None] * Mu[:, k:k + K + 1] for k in range(K))                # sum P'(u) u^j
     A = w[:, None, None] * Mu[:, jk]
-    b = -w[:, None] * np.einsum("gk,gjk->gj", dp, Mu[:, jd])
-    D = w * np.einsum("ga,gb,gab->g", dp, dp, Mu[:, dd])
-    pred = np.einsum("gk,gjk->gj", p, Mu[:, jk])                # sum P(u) u^j
+    b = -w[:, None] * dpm
+    D = w * np.einsum("ga,ga->g", dp, dpm[:, :K])
     g_p = w[:, None] * (Su - pred)
     sp = np.einsum("ga,ga->g", dp, Su[:, :K])
-    pp = np.einsum("ga,gk,gak->g", dp, p, Mu[:, np.add.outer(kk - 1, np.arange(K + 1))])
+    pp = np.einsum("ga,ga->g", dp, pred[:, :K])
     return A, g_p, b, D, -w * (sp - pp)
 
 
