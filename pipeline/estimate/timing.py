@@ -1,10 +1,10 @@
 """Clock offsets (method stage 4): per-fragment along-track fits, then per radar.
 
 Entry point: :func:`clock_offsets`.  On corrected, straight fragments each
-radar's plots are summed in DuckDB (``sql/estimate/timing/group_moments.sql``)
-and :mod:`pipeline.estimate.timing_fit` fits one along-track motion per
-fragment, a polynomial in true time shared by its radars (exact under
-constant acceleration), shifted by each radar's clock offset; groups whose
+radar's plots are summed (:mod:`pipeline.estimate.timing_sums`) and
+:mod:`pipeline.estimate.timing_fit` fits one along-track motion per fragment,
+a polynomial in true time shared by its radars (exact under constant
+acceleration), shifted by each radar's clock offset; groups whose
 scatter about it fails a chi-square test are dropped.  A pair's offset is
 pooled over fragments (outlying fragments dropped by a median/MAD test),
 each weighted by its modelled variance, with a standard error from that
@@ -21,12 +21,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pyarrow as pa
 
 from pipeline import geodesy
-from pipeline.estimate import align as align_mod
 from pipeline.estimate import noise, timing_fit
-from pipeline.store import sqlfiles
+from pipeline.estimate.timing_sums import track_moments
 from pipeline.errors import InputError
 
 MIN_PAIR_FRAGMENTS = 3
@@ -77,20 +75,21 @@ def _group_geometry(network, al, g):
     return radial, al.direction_en()[fid], ground, dg_dr, al.g_polar[g, 0]
 
 
-def transponder_along_shift_m(network, al, g, fragment_range_offset_m):
+def transponder_along_shift_m(network, al, g, fragment_range_offset_m, geometry=None):
     """Along-track displacement (m) of group ``g``'s plots by its aircraft's range offset.
 
     A transponder offset rho lengthens every radar's slant range alike; on
     the ground the plot moves outward by rho * d(ground)/d(slant) along the
     radial direction, which projected on the track direction differs from
     radar to radar and would otherwise read as a clock offset of rho * cos / v.
+    ``geometry``: :func:`_group_geometry` of ``g``, when the caller has it.
     """
-    radial, direction, _, dg_dr, _ = _group_geometry(network, al, g)
+    radial, direction, _, dg_dr, _ = geometry or _group_geometry(network, al, g)
     rho = np.asarray(fragment_range_offset_m, dtype=float)[al.g_fid[g]]
     return rho * dg_dr * np.einsum("gi,gi->g", radial, direction)
 
 
-def bias_sensitivity_m(network, al, g, k):
+def bias_sensitivity_m(network, al, g, k, geometry=None):
     """(G, k) along-track displacement (m) of group ``g``'s plots per unit error of its radar's biases.
 
     Columns: azimuth (per deg: g * pi/180 across the radial, projected on the
@@ -99,7 +98,7 @@ def bias_sensitivity_m(network, al, g, k):
     common to all its fragments, so its effect on the clocks is not in their
     scatter: it is propagated from the solve's covariance.
     """
-    radial, direction, ground, dg_dr, slant = _group_geometry(network, al, g)
+    radial, direction, ground, dg_dr, slant = geometry or _group_geometry(network, al, g)
     along_radial = np.einsum("gi,gi->g", radial, direction)
     across = radial[:, 1] * direction[:, 0] - radial[:, 0] * direction[:, 1]   # clockwise tangent . track
     cols = [ground * np.radians(1.0) * across, dg_dr * along_radial, slant * dg_dr * along_radial]
@@ -183,8 +182,9 @@ def _cluster_variance(pairs, sel, A, w, Ni, x):
     fids = np.concatenate(fids)
     contrib = np.concatenate(contrib)
     uniq, inv = np.unique(fids, return_inverse=True)
-    S = np.zeros((len(uniq), G.shape[0]))
-    np.add.at(S, inv, contrib)
+    # Per aircraft sums, one bincount per member (np.add.at on rows is many times slower).
+    S = np.stack([np.bincount(inv, weights=contrib[:, j], minlength=len(uniq)) for j in range(G.shape[0])], -1) \
+        if G.shape[0] else np.zeros((len(uniq), 0))
     F = len(uniq)
     return np.einsum("fi,fi->i", S, S) * (F / max(F - 1, 1))
 
@@ -301,20 +301,6 @@ def _per_radar(pairs, R, candidates, reference, clock_anchors=(), pair_jac=None,
     return offset, sigma, n_pairs, est, reason, notes, bool(anchors)
 
 
-def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
-    """Per (fragment, radar) power sums of the along-track fit (sql/estimate/timing/group_moments.sql)
-    of the plots on ``con``, columns as numpy arrays; the part of :func:`clock_offsets` that reads plots."""
-    masked = align_mod.Alignment(**{**al.__dict__, "g_used": al.g_used & bias_estimable[al.g_radar]})
-    pts = align_mod.along_track_points(con, network, biases, masked, settings)
-    con.register("track_points", pa.table(pts))
-    try:
-        return con.execute(sqlfiles.load("estimate/timing/group_moments"),
-                           {"t_centre_s": 0.5 * float(settings.fragment_s),
-                            "min_plots": timing_fit.MAX_DEGREE + 2}).fetchnumpy()
-    finally:
-        con.unregister("track_points")
-
-
 def clock_offsets(con, network, biases, al, settings, bias_estimable,
                   fragment_range_offset_m=None, anchors=None, bias_cov=None, moments=None) -> TimeResult:
     """Pairwise and per-radar clock offsets (s) from the final alignment.
@@ -340,9 +326,12 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     g = _group_lookup(al, mom["fid"], mom["radar"], R)
     var_along = np.where(g >= 0, al.g_var_along[np.maximum(g, 0)], np.nan)
     shift = None
+    # Both corrections below need the same per-group geometry: made once.
+    geometry = _group_geometry(network, al, np.maximum(g, 0)) if len(g) and (
+        fragment_range_offset_m is not None or bias_cov is not None) else None
     if fragment_range_offset_m is not None and len(g):
         shift = np.where(g >= 0, transponder_along_shift_m(network, al, np.maximum(g, 0),
-                                                           fragment_range_offset_m), 0.0)
+                                                           fragment_range_offset_m, geometry), 0.0)
     fo = timing_fit.fit(mom, var_along, shift)
     # Fragments of one aircraft are one cluster of the standard errors.
     _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
@@ -351,7 +340,7 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     pair_jac = None
     if bias_cov is not None and pairs:
         k = int(np.shape(bias_cov)[0]) // R
-        sens = bias_sensitivity_m(network, al, np.maximum(g, 0), k)
+        sens = bias_sensitivity_m(network, al, np.maximum(g, 0), k, geometry)
         pair_jac = _pair_jacobians(pairs, fo, sens, R, k)
     offset, sigma, n_pairs, est, reason, notes, absolute = _per_radar(pairs, R, bias_estimable, reference, clock,
                                                                       pair_jac, bias_cov)
