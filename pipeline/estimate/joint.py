@@ -206,13 +206,15 @@ def apply(network, names: list[str], delta: np.ndarray) -> None:
                                                    **{k: float(v) for k, v in values.items()})
 
 
-def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=None):
+def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=None, current_m=None):
     """(G,) change of the groups' heights (m) when the height parameters change by ``d_glob``.
 
     ``place`` (G, 4): the groups' rows of :attr:`JointSetup.pressure_place`
     (radar index, x, y, time), where the gradients and rates are evaluated
     as the SQL macro does (:func:`pipeline.estimate.heights.polar_height_m`);
-    None: at the reference point and time.
+    None: at the reference point and time.  ``current_m`` (G,): the current
+    model's heights at ``place`` (the same polar_height_m), when the caller
+    keeps them for many shifts (a solve's trials); None: computed here.
     """
     from pipeline.estimate import heights
     changes = {n: d for n, d in zip(names, d_glob) if n in HEIGHT_GLOBALS and d != 0.0}
@@ -223,18 +225,12 @@ def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=
     if place is None:
         return share * (new.height_m(pressure_ft) - hm.height_m(pressure_ft))
     ridx, x, y, t = place[:, 0].astype(np.int64), place[:, 1], place[:, 2], place[:, 3]
-    # The current model's heights are the same for every trial of a solve: kept for the last one.
-    key = (tuple(hm.to_dict().values()), hash(place.tobytes()), hash(np.asarray(pressure_ft).tobytes()))
     with np.errstate(invalid="ignore"):      # groups without pressure-only plots: masked below
-        if _LAST_HEIGHTS.get("key") != key:
-            _LAST_HEIGHTS.update(key=key, h0=heights.polar_height_m(hm, heights.site_terms(hm, network),
-                                                                    pressure_ft, ridx, x, y, t))
+        h0 = (heights.polar_height_m(hm, heights.site_terms(hm, network), pressure_ft, ridx, x, y, t)
+              if current_m is None else current_m)
         h1 = heights.polar_height_m(new, heights.site_terms(new, network), pressure_ft, ridx, x, y, t)
     # Groups placed by geometric heights do not move (and their fields are not needed).
-    return np.where(share > 0, share * (h1 - _LAST_HEIGHTS["h0"]), 0.0)
-
-
-_LAST_HEIGHTS: dict = {}
+    return np.where(share > 0, share * (h1 - h0), 0.0)
 
 
 def height_jacobian_m(network, names: list[str], d_glob, pressure_ft, share, place, which: list[int]):

@@ -29,6 +29,7 @@ from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
 # The refraction's own radius of the frames (Refraction.chord_m's), so that the chord is the same.
 from pipeline.estimate.refraction import _frames_radius, chord_from_slant_m
+from pipeline.estimate.solve_jacobian import PointState, model_derivatives
 
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
@@ -37,6 +38,10 @@ GLOBAL_STEPS = {name: spec[1] for name, spec in joint_mod.GLOBALS.items()}
 # The model's evaluations over many groups run in this many parts on threads.
 MODEL_THREADS = 2
 MODEL_PARALLEL_GROUPS = 20_000
+# How the model's Jacobian is formed: "analytic" (solve_jacobian) or "differences" (the
+# forward differences of the releases before it, kept to check it against).
+JACOBIAN = "analytic"
+KEEP_STATES = 2            # evaluations kept for their derivatives: the current point and the last trial
 
 
 @dataclass
@@ -116,7 +121,7 @@ class Estimator(Protocol):
         """The increment of the active parameters that minimises this estimator's cost."""
 
 
-def model(problem: Problem):
+def model(problem: Problem, jacobian: str | None = None):
     """Functions of the exact model on the selected groups: (ridx, e, jac, jac_global).
 
     ``e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0)``: cross-track coordinates (m)
@@ -127,9 +132,13 @@ def model(problem: Problem):
     turned back into a chord with the new refractivity at the new height.
     ``jac(..., e0)``: (G, k) columns of the radar's parameters;
     ``jac_global(..., e0)``: (G, n_global).  The column of ``a`` equals that of
-    the range bias.
+    the range bias.  ``jacobian`` (default :data:`JACOBIAN`): "analytic", the
+    derivatives at the point ``e0`` was evaluated at, from what that
+    evaluation computed (:mod:`pipeline.estimate.solve_jacobian`), or
+    "differences", forward differences of ``e`` (one evaluation per column).
     """
     names, k, joint, sel, network = problem.global_names, problem.k, problem.joint, problem.sel, problem.network
+    jacobian = jacobian or JACOBIAN
     ridx = problem.al.g_radar[sel]
     p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
     p_share = joint.pressure_share[sel] if p_ft is not None else None
@@ -139,22 +148,47 @@ def model(problem: Problem):
     # loops).  Each group's value is computed alone, so the parts give the same bits.
     order = network.frames.site_order(ridx)
     n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
-    parts = [(rows, _part_model(problem, rows)) for rows in np.array_split(order, n_parts)]
+    parts = [(rows, _PartModel(problem, rows)) for rows in np.array_split(order, n_parts)]
+    kept: list = []        # (value, point, part states) of the last evaluations, for "analytic"
 
-    def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
-        def args(rows):
-            return [v if v is None or np.ndim(v) == 0 else np.asarray(v)[rows] for v in (d_az, d_r, d_g)] + \
-                [d_glob, None if a is None else np.asarray(a)[rows], extra_h_m]
+    def on_parts(method, per_part):
+        """``method`` of every part on its arguments (a list per part), on threads when there are several."""
         if len(parts) == 1:
-            values = [parts[0][1](*args(parts[0][0]))]
-        else:
-            values = [f.result() for f in [_pool().submit(e_part, *args(rows)) for rows, e_part in parts]]
-        out = np.empty(len(ridx))
+            return [getattr(parts[0][1], method)(*per_part[0])]
+        return [f.result() for f in [_pool().submit(getattr(part, method), *args)
+                                     for (_, part), args in zip(parts, per_part)]]
+
+    def gather(values, width=None):
+        out = np.empty(len(ridx) if width is None else (len(ridx), width))
         for (rows, _), v in zip(parts, values):
             out[rows] = v
         return out
 
+    def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
+        point = (d_az, d_r, d_g, d_glob, a, extra_h_m)
+        per_part = [[v if v is None or np.ndim(v) == 0 or i == 3 else np.asarray(v)[rows]
+                     for i, v in enumerate(point)] for rows, _ in parts]
+        results = on_parts("e", per_part)
+        out = gather([v for v, _ in results])
+        if jacobian == "analytic" and extra_h_m == 0.0:
+            kept[:] = [_Kept(out, _copied(point), [st for _, st in results])] + kept[:KEEP_STATES - 1]
+        return out
+
+    def derivatives(d_az, d_r, d_g, e0, d_glob, a):
+        """(G, k + 2): the radar columns, de/dh and de/dN0 at the point of ``e0`` (made once per point)."""
+        point = (d_az, d_r, d_g, d_glob, a, 0.0)
+        entry = next((x for x in kept if x.value is e0 and _same_point(x.point, point)), None)
+        if entry is None:           # not the value of a kept evaluation: evaluate the point again
+            e(d_az, d_r, d_g, d_glob, a)
+            entry = kept[0]
+        if entry.columns is None:
+            cols = gather(on_parts("derivatives", [[st] for st in entry.states]), 5)
+            entry.columns = cols[:, [0, 1, 2][:k] + [3, 4]]
+        return entry.columns
+
     def jac(d_az, d_r, d_g, e0, d_glob=None, a=None):
+        if jacobian == "analytic":
+            return derivatives(d_az, d_r, d_g, e0, d_glob, a)[:, :k]
         # Forward differences from the value already computed: the model is
         # smooth, and its second-order term over these steps is below 1e-6 m.
         cols = []
@@ -166,60 +200,104 @@ def model(problem: Problem):
 
     def jac_global(d_az, d_r, d_g, e0, d_glob, a=None):
         # Height-model parameters move e only through the groups' heights: their
-        # columns are de/dh (one difference of 1 m) times dh/dtheta of the model
-        # (joint.height_jacobian_m), not one pass of the geometry each.
+        # columns are de/dh times dh/dtheta of the model (joint.height_jacobian_m),
+        # not one pass of the geometry each.
         heights_of = [i for i, n in enumerate(names) if n in joint_mod.HEIGHT_GLOBALS]
         dh = joint_mod.height_jacobian_m(network, names, d_glob, p_ft, p_share, p_place, heights_of)
-        de_dh = (e(d_az, d_r, d_g, d_glob, a, extra_h_m=1.0) - e0) if dh is not None else None
+        analytic = derivatives(d_az, d_r, d_g, e0, d_glob, a) if jacobian == "analytic" and names else None
+        if analytic is not None:
+            de_dh = analytic[:, k]
+        else:
+            de_dh = (e(d_az, d_r, d_g, d_glob, a, extra_h_m=1.0) - e0) if dh is not None else None
         cols = []
         for i, name in enumerate(names):
             if dh is not None and i in heights_of:
                 cols.append(de_dh * dh[:, heights_of.index(i)])
-                continue
-            trial = np.array(d_glob, dtype=float)
-            trial[i] += GLOBAL_STEPS[name]
-            cols.append((e(d_az, d_r, d_g, trial, a) - e0) / GLOBAL_STEPS[name])
+            elif analytic is not None:          # the refractivity, the only other global
+                cols.append(analytic[:, k + 1])
+            else:
+                trial = np.array(d_glob, dtype=float)
+                trial[i] += GLOBAL_STEPS[name]
+                cols.append((e(d_az, d_r, d_g, trial, a) - e0) / GLOBAL_STEPS[name])
         return np.stack(cols, -1) if cols else np.zeros((len(ridx), 0))
 
     return ridx, e, jac, jac_global
 
 
-def _part_model(problem: Problem, rows: np.ndarray):
-    """The exact model's ``e`` on the selected groups ``sel[rows]`` (rows sorted by radar)."""
-    network, biases, al = problem.network, problem.biases, problem.al
-    names, joint = problem.global_names, problem.joint
-    sel = problem.sel[rows]
-    ridx = al.g_radar[sel]
-    r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
-    n_ecef = al.normal_ecef()[al.g_fid[sel]]
-    y = al.g_y[sel]
-    g_b = biases.range_gain[ridx]
-    frames, refr = network.frames, network.refraction
-    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
-    slant_c = refr.slant_m(frames, ridx, r_c, az_c, h_c) if refr is not None else r_c
-    site_h = frames.h_m[ridx]
-    i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
-    p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
-    p_share = joint.pressure_share[sel] if p_ft is not None else None
-    p_place = joint.pressure_place[sel] if p_ft is not None and joint.pressure_place is not None else None
-    radius = _RadiusOfAzimuth(frames, ridx)
+class _PartModel:
+    """The exact model on the selected groups ``sel[rows]`` (rows sorted by radar).
 
-    def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
-        s_new = (slant_c * (1.0 + g_b) - d_r - (0.0 if a is None else a)) / (1.0 + g_b + d_g)
-        h_new = h_c + extra_h_m
+    :meth:`e` returns the values and the state its derivatives are formed
+    from (:meth:`derivatives`).
+    """
+
+    def __init__(self, problem: Problem, rows: np.ndarray):
+        network, biases, al = problem.network, problem.biases, problem.al
+        names, joint = problem.global_names, problem.joint
+        sel = problem.sel[rows]
+        self.network, self.names = network, names
+        self.ridx = ridx = al.g_radar[sel]
+        r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
+        self.az_c, self.h_c = az_c, h_c
+        self.n_ecef = al.normal_ecef()[al.g_fid[sel]]
+        self.y = al.g_y[sel]
+        self.g_b = biases.range_gain[ridx]
+        frames, self.refr = network.frames, network.refraction
+        self.p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+        self.slant_c = self.refr.slant_m(frames, ridx, r_c, az_c, h_c) if self.refr is not None else r_c
+        self.site_h = frames.h_m[ridx]
+        self.i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
+        self.p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
+        self.p_share = joint.pressure_share[sel] if self.p_ft is not None else None
+        self.p_place = (joint.pressure_place[sel] if self.p_ft is not None and joint.pressure_place is not None
+                        else None)
+        # The current height model's heights of the groups: the same for every trial of the solve.
+        self.h_model_m = (_model_heights_m(network, self.p_ft, self.p_place)
+                          if self.p_place is not None and any(n in joint_mod.HEIGHT_GLOBALS for n in names)
+                          else None)
+        self.radius = _RadiusOfAzimuth(frames, ridx)
+
+    def e(self, d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
+        names, refr, frames = self.names, self.refr, self.network.frames
+        den = 1.0 + self.g_b + d_g
+        s_new = (self.slant_c * (1.0 + self.g_b) - d_r - (0.0 if a is None else a)) / den
+        h_new = self.h_c + extra_h_m
         chord = s_new
         if d_glob is not None and len(names):
-            h_new = h_new + joint_mod.height_shift_m(network, names, d_glob, p_ft, p_share, p_place)
-        az = az_c - d_az
+            h_new = h_new + joint_mod.height_shift_m(self.network, names, d_glob, self.p_ft, self.p_share,
+                                                     self.p_place, current_m=self.h_model_m)
+        az = self.az_c - d_az
+        radius = n0 = None
         if refr is not None:
-            n0 = refr.n0 + (d_glob[i_n0] if i_n0 is not None and d_glob is not None else 0.0)
+            n0 = refr.n0 + (d_glob[self.i_n0] if self.i_n0 is not None and d_glob is not None else 0.0)
             # Refraction.chord_m, with the Euler radius of this azimuth kept for
             # the Jacobian's columns that do not move the azimuth.
+            radius = self.radius(d_az, az)
             if n0 != 0.0:
-                chord = chord_from_slant_m(s_new, site_h, h_new, radius(d_az, az), n0, refr.scale_height_m)
-        p = np.stack(frames.polar_to_ecef(ridx, chord, az, h_new), -1)
-        return y + np.einsum("gi,gi->g", p - p0, n_ecef)
-    return e
+                chord = chord_from_slant_m(s_new, self.site_h, h_new, radius, n0, refr.scale_height_m)
+        p = np.stack(frames.polar_to_ecef(self.ridx, chord, az, h_new), -1)
+        value = self.y + np.einsum("gi,gi->g", p - self.p0, self.n_ecef)
+        shape = s_new.shape
+        return value, PointState(p, np.broadcast_to(chord, shape), s_new, np.broadcast_to(h_new, shape),
+                                 np.broadcast_to(az, shape), np.broadcast_to(den, shape), radius, n0)
+
+    def derivatives(self, st: PointState) -> np.ndarray:
+        """(G, 5): de/d_az, de/d_r, de/d_g, de/dh, de/dN0 at the point of ``st``."""
+        scale_h = self.refr.scale_height_m if self.refr is not None else 0.0
+        return np.stack(model_derivatives(st, self.network.frames, self.ridx, self.n_ecef, scale_h,
+                                          self.i_n0 is not None), -1)
+
+
+def _model_heights_m(network, pressure_ft, place):
+    """(G,) the network's height model's heights (m) of pressure altitudes ``pressure_ft`` at ``place``.
+
+    What :func:`pipeline.estimate.joint.height_shift_m` shifts from, made once per solve.
+    """
+    from pipeline.estimate import heights
+    hm = network.height_model
+    with np.errstate(invalid="ignore"):      # groups without pressure-only plots: not moved by the shift
+        return heights.polar_height_m(hm, heights.site_terms(hm, network), pressure_ft,
+                                      place[:, 0].astype(np.int64), place[:, 1], place[:, 2], place[:, 3])
 
 
 _POOL: dict = {}
@@ -232,6 +310,30 @@ def _pool() -> ThreadPoolExecutor:
         _POOL.clear()
         _POOL[pid] = ThreadPoolExecutor(max_workers=MODEL_THREADS, thread_name_prefix="radalign-model")
     return _POOL[pid]
+
+
+@dataclass
+class _Kept:
+    """One evaluation of the model kept for its derivatives: its value, its point, its parts' states."""
+
+    value: np.ndarray
+    point: tuple
+    states: list
+    columns: np.ndarray | None = None
+
+
+def _copied(point):
+    return tuple(np.array(v, dtype=float) if isinstance(v, np.ndarray) else v for v in point)
+
+
+def _same_point(a, b) -> bool:
+    """Two model arguments (d_az, d_r, d_g, d_glob, a, extra_h_m) with the same values."""
+    for x, y in zip(a, b):
+        if (x is None) != (y is None):
+            return False
+        if x is not None and not (np.shape(x) == np.shape(y) and np.array_equal(x, y)):
+            return False
+    return True
 
 
 class _RadiusOfAzimuth:

@@ -41,10 +41,15 @@ class Normal:
     grad: np.ndarray          # (P,) reduced half-gradient
     e_t: np.ndarray           # (G,) centred residuals, m
     W_f: np.ndarray           # (F,) fragment weights
-    Js: object                # (G, P) sparse Jacobian of theta
+    jacobian: tuple           # (ridx, J, Jg, k, P): the Jacobian of theta (sparse as `Js`)
     N_ta: np.ndarray | None   # (P, A) theta-aircraft block
     N_aa: np.ndarray | None   # (A,) aircraft diagonal (prior included)
     g_a: np.ndarray | None    # (A,) aircraft half-gradient (prior included)
+
+    @property
+    def Js(self):
+        """(G, P) sparse Jacobian of theta (:func:`jacobian_matrix`)."""
+        return jacobian_matrix(*self.jacobian)
 
 
 def jacobian_matrix(ridx, J, Jg, k, n_params):
@@ -61,6 +66,47 @@ def jacobian_matrix(ridx, J, Jg, k, n_params):
     return sparse.csr_matrix((vals, cols, indptr), shape=(G, n_params))
 
 
+@dataclass
+class _Pairs:
+    """The pairs of different groups in one fragment (g < h), and the bins of their radar blocks."""
+
+    g: np.ndarray             # (Q,) first group of each pair
+    h: np.ndarray             # (Q,) second group
+    bins: np.ndarray          # (k*k*Q,) flat (P x P) index of J_g[i] J_h[j] in the radar block, (i, j) major
+    diag_bins: np.ndarray     # (k*k*G,) flat index of J_g[i] J_g[j] in the group's own radar block
+    radar_cols: np.ndarray    # (k*G,) flat index of J_g[i] in theta, i major
+
+
+_PAIRS_MEMO: list = []
+
+
+def _pairs(fid_local, ridx, n_frag, k, n_params) -> _Pairs:
+    """The fragments' pairs of groups, made once per selection (a solve's iterations share it)."""
+    key = (id(fid_local), id(ridx), len(fid_local), n_frag, k, n_params)
+    if _PAIRS_MEMO and _PAIRS_MEMO[0][0] == key:
+        return _PAIRS_MEMO[0][2]
+    order = np.argsort(fid_local, kind="stable")
+    counts = np.bincount(fid_local, minlength=n_frag)
+    starts = np.cumsum(counts) - counts
+    # Each group of a fragment with every later one: for the group at position j of
+    # its fragment (sorted), partners at positions j+1 .. count-1.
+    f_sorted = fid_local[order]
+    pos = np.arange(len(order)) - starts[f_sorted]
+    n_later = counts[f_sorted] - pos - 1
+    g = np.repeat(order, n_later)
+    first = np.repeat(np.arange(len(order)) + 1, n_later)
+    offset = np.arange(len(g)) - np.repeat(np.cumsum(n_later) - n_later, n_later)
+    h = order[first + offset]
+    kk = np.arange(k)[:, None]
+    col_g, col_h, col_d = ridx[g] * k + kk, ridx[h] * k + kk, ridx * k + kk      # (k, Q), (k, Q), (k, G)
+    bins = (col_g[:, None, :] * n_params + col_h[None, :, :]).ravel()
+    diag_bins = (col_d[:, None, :] * n_params + col_d[None, :, :]).ravel()
+    value = _Pairs(g, h, bins, diag_bins, col_d.ravel())
+    # The entry holds the arrays of its key, so that their ids are not reused while it is kept.
+    _PAIRS_MEMO[:] = [(key, (fid_local, ridx), value)]
+    return value
+
+
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,
                      a_cur=None, anchor=None, delta=None) -> Normal:
     """Reduced normal equations at the current point.
@@ -69,19 +115,46 @@ def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air:
     the aircraft column (that of the range bias), ``e`` residuals, ``w``
     weights; ``a_cur`` (A,) the current aircraft offsets; ``anchor`` (A_info,
     r0) the anchors' quadratic cost on theta with ``delta`` the current increment.
+
+    With ``x_g`` a group's Jacobian row and ``x~_g`` the same centred in its
+    fragment, ``N = sum_g w_g x_g x~_g^T``.  Its radar-radar blocks need the
+    centring's cross terms of different groups of a fragment
+    (``-w_g w_h / W_f J_g J_h^T``, over the fragment's pairs, :func:`_pairs`);
+    every block with a global column takes the centred global columns group
+    by group.  Sums by ``bincount`` over the blocks' entries (no sparse products).
     """
-    G = len(ridx)
+    G, P, n_g = len(ridx), n_params, Jg.shape[1]
+    n_r = P - n_g
     e_t, W_f = centre_in_fragments(fid_local, w, e, n_frag)
-    Js = jacobian_matrix(ridx, J, Jg, k, n_params)
-    Aw = sparse.csr_matrix((w, (fid_local, np.arange(G))), shape=(n_frag, G))
-    # The centring term sum_f W_f Jbar_f Jbar_f^T with Jbar_f = S_f / W_f, S = Aw Js, kept
-    # sparse: a fragment row of S touches only its own radars' columns (and the globals),
-    # where a dense (F, P) Jbar cost O(F P^2) per step on a large network.
-    S = (Aw @ Js).tocsr()
-    JtW = Js.T.multiply(w[None, :]).tocsr()
-    centring = S.T @ sparse.diags(1.0 / np.maximum(W_f, 1e-300)) @ S
-    N = (JtW @ Js).toarray() - centring.toarray()
-    grad = JtW @ e_t
+    inv_W = 1.0 / np.maximum(W_f, 1e-300)
+    pairs = _pairs(fid_local, ridx, n_frag, k, P)
+    own = w - w * w * inv_W[fid_local]           # w_g - w_g^2 / W_f: the group with itself
+    cross = -(w[pairs.g] * w[pairs.h]) * inv_W[fid_local[pairs.g]]
+    Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
+    own_J = [own * c for c in Jc]
+    cross_Jg = [cross * c[pairs.g] for c in Jc]
+    Jh = [c[pairs.h] for c in Jc]
+    # Column by column (k^2 products of (Q,) arrays): numpy's broadcasting over
+    # (Q, k, k) with k = 2 costs several times more.
+    own_rr = np.bincount(pairs.diag_bins, weights=np.concatenate([a * b for a in own_J for b in Jc]),
+                         minlength=P * P).reshape(P, P)
+    # The pairs summed one way (g before h): their transposes are the other half.
+    cross_rr = np.bincount(pairs.bins, weights=np.concatenate([a * b for a in cross_Jg for b in Jh]),
+                           minlength=P * P).reshape(P, P)
+    N = own_rr + cross_rr + cross_rr.T
+    we = w * e_t
+    grad = np.zeros(P)
+    grad[:n_r] = np.bincount(pairs.radar_cols, weights=np.concatenate([we * c for c in Jc]), minlength=n_r)
+    if n_g:
+        # Contiguous (n_g, G) rows: a matrix product of strided columns misses BLAS.
+        Jg_rows = np.ascontiguousarray(Jg.T)
+        wJg_t = (Jg_rows - _fragment_means(fid_local, w, Jg_rows, inv_W)) * w
+        rg = np.stack([np.bincount(pairs.radar_cols, weights=np.concatenate([c * wJg_t[j] for c in Jc]),
+                                   minlength=n_r) for j in range(n_g)], -1)
+        N[:n_r, n_r:] = rg
+        N[n_r:, :n_r] = rg.T
+        N[n_r:, n_r:] = Jg_rows @ wJg_t.T
+        grad[n_r:] = Jg_rows @ we
     if anchor is not None:
         A_info, r0 = anchor
         N = N + A_info
@@ -89,13 +162,24 @@ def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air:
     N_ta = N_aa = g_a = None
     if air is not None and air.inv_prior > 0.0:
         ja_t, _ = centre_in_fragments(fid_local, w, ja, n_frag)
-        M = sparse.csr_matrix((w * ja_t, (np.arange(G), air.index)), shape=(G, air.n))
-        N_ta = (Js.T @ M).toarray()
-        N_aa = np.bincount(air.index, weights=w * ja_t * ja_t, minlength=air.n) + air.inv_prior
-        g_a = np.bincount(air.index, weights=w * ja_t * e_t, minlength=air.n) + air.inv_prior * a_cur
+        wa = w * ja_t
+        N_ta = np.zeros((P, air.n))
+        N_ta[:n_r] = np.bincount(pairs.radar_cols * air.n + np.tile(air.index, k),
+                                 weights=np.concatenate([c * wa for c in Jc]),
+                                 minlength=n_r * air.n).reshape(n_r, air.n)
+        for j in range(n_g):
+            N_ta[n_r + j] = np.bincount(air.index, weights=Jg_rows[j] * wa, minlength=air.n)
+        N_aa = np.bincount(air.index, weights=wa * ja_t, minlength=air.n) + air.inv_prior
+        g_a = np.bincount(air.index, weights=wa * e_t, minlength=air.n) + air.inv_prior * a_cur
         N = N - (N_ta / N_aa[None, :]) @ N_ta.T
         grad = grad - N_ta @ (g_a / N_aa)
-    return Normal(N, grad, e_t, W_f, Js, N_ta, N_aa, g_a)
+    return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
+
+
+def _fragment_means(fid_local, w, rows, inv_W):
+    """(n, G) each group's fragment's w-weighted mean of the rows of ``rows`` (n, G)."""
+    n_frag = len(inv_W)
+    return np.stack([(np.bincount(fid_local, weights=w * x, minlength=n_frag) * inv_W)[fid_local] for x in rows])
 
 
 def aircraft_step(ne: Normal, step_full: np.ndarray) -> np.ndarray | None:

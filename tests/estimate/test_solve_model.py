@@ -52,7 +52,7 @@ def _reference_e(problem, d_az, d_r, d_glob):
 def test_model_values_are_the_same_bits_in_any_order_of_evaluation(problem, monkeypatch, parallel_from):
     assert problem.network.refraction is not None and len(problem.sel) > 200
     monkeypatch.setattr(solve_base, "MODEL_PARALLEL_GROUPS", parallel_from)
-    ridx, e, jac, jac_global = solve_base.model(problem)
+    ridx, e, jac, jac_global = solve_base.model(problem, jacobian="differences")
     G = len(ridx)
     zero = np.zeros(G)
     rng = np.random.default_rng(0)
@@ -74,6 +74,45 @@ def test_model_values_are_the_same_bits_in_any_order_of_evaluation(problem, monk
     # A range-bias increment of 1 m moves the cross-track coordinate by at most its
     # horizontal share, 1 / cos(elevation): under 1.5 m below 48 deg.
     assert 0.05 < np.median(np.abs(J[:, 1])) < 1.0 and np.max(np.abs(J[:, 1])) < 1.5
+
+
+@pytest.mark.parametrize("parallel_from", [10 ** 9, 0], ids=["one part", "parts on threads"])
+def test_analytic_jacobian_is_the_derivative_of_the_model(problem, monkeypatch, parallel_from):
+    """Every analytic column (with range gain, refractivity, height) against central differences
+    of the exact model, whose truncation error over these steps is ~1e-9 of a column."""
+    import dataclasses
+    monkeypatch.setattr(solve_base, "MODEL_PARALLEL_GROUPS", parallel_from)
+    gain = dataclasses.replace(problem, k=3, mask=np.r_[np.ones(len(problem.network) * 3, bool), True])
+    ridx, e, jac, jac_global = solve_base.model(gain, jacobian="analytic")
+    G = len(ridx)
+    rng = np.random.default_rng(3)
+    d_az, d_r, d_g = rng.normal(0, 1e-3, G), rng.normal(0, 2.0, G), rng.normal(0, 1e-5, G)
+    d_glob, a = np.array([4.0]), rng.normal(0, 3.0, G)
+    e0 = e(d_az, d_r, d_g, d_glob, a)
+    J, Jg = jac(d_az, d_r, d_g, e0, d_glob, a), jac_global(d_az, d_r, d_g, e0, d_glob, a)
+
+    def central(i, h):
+        args = [d_az, d_r, d_g, d_glob]
+        up, down = list(args), list(args)
+        up[i], down[i] = args[i] + h, args[i] - h
+        return (e(*up, a) - e(*down, a)) / (2 * h)
+
+    for col, ref in ((J[:, 0], central(0, 1e-4)), (J[:, 1], central(1, 0.1)), (J[:, 2], central(2, 1e-6)),
+                     (Jg[:, 0], central(3, 1.0))):
+        assert np.max(np.abs(col - ref)) < 1e-6 * np.max(np.abs(ref))
+    # The aircraft offset's column is that of the range bias.
+    np.testing.assert_allclose((e(d_az, d_r, d_g, d_glob, a + 0.1) - e(d_az, d_r, d_g, d_glob, a - 0.1)) / 0.2,
+                               J[:, 1], rtol=0, atol=1e-6 * np.max(np.abs(J[:, 1])))
+    # de/dh (the height parameters' columns are it times dh/dtheta) from a part's own derivatives.
+    part = solve_base._PartModel(gain, np.arange(G))
+    _, state = part.e(d_az, d_r, d_g, d_glob, a)
+    de_dh = part.derivatives(state)[:, 3]
+    ref = (part.e(d_az, d_r, d_g, d_glob, a, 0.5)[0] - part.e(d_az, d_r, d_g, d_glob, a, -0.5)[0]) / 1.0
+    assert np.max(np.abs(de_dh - ref)) < 1e-6 * np.max(np.abs(ref))
+    # Asked at a point other than the last evaluations', it evaluates that point itself.
+    e(np.zeros(G), np.zeros(G), np.zeros(G), d_glob, a)
+    e(np.zeros(G), np.ones(G), np.zeros(G), d_glob, a)
+    np.testing.assert_allclose(jac(d_az, d_r, d_g, e0, d_glob, a), J, rtol=1e-12, atol=0)
 
 
 def test_aircraft_index_is_made_once_per_selection(problem, monkeypatch):

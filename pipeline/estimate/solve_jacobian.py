@@ -1,0 +1,152 @@
+"""Analytic Jacobian of the solver's exact model (:func:`pipeline.estimate.solve_base.model`).
+
+The model places each group's corrected polar point ``P(chord, az, h)`` on
+WGS84 (:meth:`pipeline.geodesy.SiteFrames.polar_to_ecef`: the elevation is
+solved so that the point at ``chord`` along the ray has ellipsoidal height
+``h``) and projects it on the fragment normal ``n``: ``e = y + <P - P0, n>``.
+Its derivatives follow from the point already placed, without placing it
+again:
+
+* the ray ``u = (P - O) / chord`` from the site ``O``, its elevation
+  derivative ``T = chord du/del = chord (U - sin(el) u) / cos(el)`` and its
+  azimuth derivative ``A = chord du/daz = chord cos(el) (cos az E - sin az N)``
+  (site east, north, up ``E, N, U``; per radian);
+* the constraint ``h(P) = h`` with ``grad h = nu`` (the unit ellipsoid normal
+  at P) gives the elevation's change, so at fixed height
+  ``dP/dchord = u - T <nu, u>/<nu, T>``, ``dP/daz = A - T <nu, A>/<nu, T>``
+  and ``dP/dh = T / <nu, T>``;
+* the chord solves ``chord + X(chord, h, R(az), N0) = slant``
+  (:func:`pipeline.estimate.refraction.chord_from_slant_m`; ``X`` the
+  tropospheric excess, ``R`` the Euler radius in the azimuth), so
+  ``dchord = (dslant - X_h dh - X_R dR - X/N0 dN0) / (1 + X_chord)``.
+
+Entry point: :func:`model_derivatives`.  The forward differences of the
+model (``solve_base.JACOBIAN = "differences"``) agree with these to their own
+truncation error (checked in the tests).  Units: metres, degrees of azimuth,
+N-units.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import geodesy
+from pipeline.estimate import refraction as refr_mod
+
+_DEG = np.pi / 180.0
+
+
+@dataclass
+class PointState:
+    """What one exact evaluation of a part of the model computed (arrays over its groups)."""
+
+    p_ecef: np.ndarray            # (G, 3) the corrected point, ECEF m
+    chord_m: np.ndarray           # (G,) the straight chord placed
+    slant_m: np.ndarray           # (G,) the corrected slant range it came from
+    h_m: np.ndarray               # (G,) the height the point was placed at
+    az_deg: np.ndarray            # (G,) the corrected azimuth
+    gain_denominator: np.ndarray  # (G,) 1 + range gain (current + increment)
+    radius_m: np.ndarray | None   # (G,) Euler radius of the azimuth (None: no refraction)
+    n0: float | None              # refractivity used (None: no refraction in the network)
+
+
+def ellipsoid_normal(x, y, z):
+    """Unit normal (three (G,) components) of WGS84 through ECEF points (m): one Bowring step.
+
+    Below 1e-9 rad from the exact normal within 50 km of the surface.
+    """
+    p = np.hypot(x, y)
+    t = (geodesy.WGS84_A_M / geodesy.WGS84_B_M) * z / p
+    cb = 1.0 / np.sqrt(1.0 + t * t)
+    sb = t * cb
+    num = z + (geodesy.WGS84_EP2 * geodesy.WGS84_B_M) * sb * sb * sb
+    den = p - (geodesy.WGS84_E2 * geodesy.WGS84_A_M) * cb * cb * cb
+    inv = 1.0 / np.hypot(num, den)
+    clat_p = den * inv / p
+    return clat_p * x, clat_p * y, num * inv
+
+
+def excess_derivatives(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m):
+    """(X, dX/dchord, dX/dh_target, dX/dradius) of :func:`refraction.slant_excess_m` (m, 1, 1, 1).
+
+    The same Gauss-Legendre sum differentiated node by node: with
+    ``d2(u) = (1-u) h0 (2R + h0) + u h1 (2R + h1) - u (1-u) c^2`` and
+    ``q = sqrt(R^2 + d2)`` each node's ``exp(-(q - R)/H)`` moves by
+    ``-exp(..)/(2 H q)`` per unit of d2; the sums over the nodes of that
+    factor, and of it times ``u`` and ``u (1-u)``, give every derivative.
+    """
+    c, h0, h1, R = chord_m, site_h_m, target_h_m, radius_m
+    H = scale_height_m
+    a0, a1, c2, R2 = h0 * (2.0 * R + h0), h1 * (2.0 * R + h1), c * c, R * R
+    s0, s1, su, suu = (np.zeros(c.shape) for _ in range(4))
+    d2, q = np.empty(c.shape), np.empty(c.shape)
+    for u, w in zip(refr_mod._U.tolist(), refr_mod._W.tolist()):
+        np.multiply(1.0 - u, a0, out=d2)
+        d2 += u * a1
+        d2 -= (u * (1.0 - u)) * c2
+        np.add(R2, d2, out=q)
+        np.sqrt(q, out=q)
+        we = d2 / (q + R)
+        we *= -1.0 / H
+        np.exp(we, out=we)
+        we *= w
+        s0 += we
+        we /= q                                  # w exp(..) / q
+        s1 += we
+        su += u * we
+        suu += (u * (1.0 - u)) * we
+    K = 1e-6 * n0
+    x_c = K * (s0 + c2 * suu / H)
+    x_h = K * c * (-(h1 + R) / H) * su
+    x_r = K * c * (-(h0 * (s1 - su) + h1 * su + R * s1 - s0) / H)
+    return K * c * s0, x_c, x_h, x_r
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def model_derivatives(st: PointState, frames, ridx, n_ecef, scale_height_m, with_n0: bool):
+    """(de/d_az per deg, de/d_range_bias per m, de/d_gain, de/dh per m, de/dN0 per N-unit), each (G,).
+
+    ``frames`` the network's :class:`~pipeline.geodesy.SiteFrames`, ``ridx``
+    each group's radar, ``n_ecef`` (G, 3) its fragment normal; ``with_n0``:
+    the refractivity is a parameter (else its column is zero).
+    """
+    c = st.chord_m
+    inv_c = 1.0 / c
+    p = (st.p_ecef[:, 0], st.p_ecef[:, 1], st.p_ecef[:, 2])
+    u = tuple((p[i] - frames.ecef[ridx, i]) * inv_c for i in range(3))
+    up = tuple(frames.up[ridx, i] for i in range(3))
+    n = (n_ecef[:, 0], n_ecef[:, 1], n_ecef[:, 2])
+    sin_el = _dot(u, up)
+    cos_el = np.sqrt(np.maximum(1.0 - sin_el * sin_el, 1e-30))
+    t_scale = c / cos_el
+    T = tuple((up[i] - sin_el * u[i]) * t_scale for i in range(3))
+    az = st.az_deg * _DEG
+    ca, sa = np.cos(az), np.sin(az)
+    a_scale = c * cos_el
+    A = tuple((ca * frames.east[ridx, i] - sa * frames.north[ridx, i]) * a_scale for i in range(3))
+    nu = ellipsoid_normal(*p)
+    inv_nu_t = 1.0 / _dot(nu, T)
+    n_t = _dot(n, T)
+    e_c = _dot(n, u) - n_t * _dot(nu, u) * inv_nu_t
+    e_az = _dot(n, A) - n_t * _dot(nu, A) * inv_nu_t
+    e_h = n_t * inv_nu_t
+    e_n0 = np.zeros(len(c))
+    if st.n0 is not None:
+        n0 = st.n0 if st.n0 != 0.0 else 1.0       # at N0 = 0 the excess per N-unit is that of N0 = 1
+        X, X_c, X_h, X_r = excess_derivatives(c, frames.h_m[ridx], st.h_m, st.radius_m, n0, scale_height_m)
+        if st.n0 == 0.0:
+            X_c = X_h = X_r = np.zeros(len(c))
+        e_c = e_c / (1.0 + X_c)
+        # dR/daz of R = 1 / (cos^2 az / M + sin^2 az / N), per radian.
+        dr_daz = -st.radius_m ** 2 * 2.0 * sa * ca * (frames.inv_n[ridx] - frames.inv_m[ridx])
+        e_az = e_az - e_c * X_r * dr_daz
+        e_h = e_h - e_c * X_h
+        if with_n0:
+            e_n0 = -e_c * X / n0
+    # slant = (slant_c (1 + g_b) - d_r - a) / (1 + g_b + d_g); azimuth = az_c - d_az.
+    e_r = -e_c / st.gain_denominator
+    return -_DEG * e_az, e_r, e_r * st.slant_m, e_h, e_n0
