@@ -27,9 +27,8 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
-# The refraction's own radius of the frames (Refraction.chord_m's), so that the chord is the same.
-from pipeline.estimate.refraction import _frames_radius, chord_from_slant_m
-from pipeline.estimate.solve_jacobian import PointState, model_derivatives
+from pipeline.estimate.refraction import chord_from_slant_m
+from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, model_derivatives
 
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
@@ -354,7 +353,7 @@ class _RadiusOfAzimuth:
             if old.shape == d_az.shape and np.array_equal(old, d_az):
                 self.kept.insert(0, self.kept.pop(i))
                 return value
-        value = _frames_radius(self.frames, self.ridx, az)
+        value = euler_radius_m(self.frames, self.ridx, az)
         self.kept = [(d_az.copy(), value)] + self.kept[:self.KEEP - 1]
         return value
 

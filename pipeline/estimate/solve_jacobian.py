@@ -35,6 +35,13 @@ from pipeline import geodesy
 from pipeline.estimate import refraction as refr_mod
 
 _DEG = np.pi / 180.0
+# The excess's derivatives are corrections of a few 1e-4 (chord), 1e-2 (height) to
+# the geometry's columns: four Gauss-Legendre nodes leave ~1e-6 of them, ~1e-8 of a
+# column.  The excess itself (the refractivity's column) is the evaluation's own,
+# slant minus chord.
+DERIVATIVE_NODES = 4
+_U3, _W3 = np.polynomial.legendre.leggauss(DERIVATIVE_NODES)
+_U3, _W3 = 0.5 * (_U3 + 1.0), 0.5 * _W3
 
 
 @dataclass
@@ -56,21 +63,21 @@ def ellipsoid_normal(x, y, z):
 
     Below 1e-9 rad from the exact normal within 50 km of the surface.
     """
-    p = np.hypot(x, y)
+    p = np.sqrt(x * x + y * y)
     t = (geodesy.WGS84_A_M / geodesy.WGS84_B_M) * z / p
     cb = 1.0 / np.sqrt(1.0 + t * t)
     sb = t * cb
     num = z + (geodesy.WGS84_EP2 * geodesy.WGS84_B_M) * sb * sb * sb
     den = p - (geodesy.WGS84_E2 * geodesy.WGS84_A_M) * cb * cb * cb
-    inv = 1.0 / np.hypot(num, den)
+    inv = 1.0 / np.sqrt(num * num + den * den)
     clat_p = den * inv / p
     return clat_p * x, clat_p * y, num * inv
 
 
 def excess_derivatives(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m):
-    """(X, dX/dchord, dX/dh_target, dX/dradius) of :func:`refraction.slant_excess_m` (m, 1, 1, 1).
+    """(dX/dchord, dX/dh_target, dX/dradius) of the excess X of :func:`refraction.slant_excess_m`.
 
-    The same Gauss-Legendre sum differentiated node by node: with
+    Its Gauss-Legendre sum (on DERIVATIVE_NODES nodes) differentiated node by node: with
     ``d2(u) = (1-u) h0 (2R + h0) + u h1 (2R + h1) - u (1-u) c^2`` and
     ``q = sqrt(R^2 + d2)`` each node's ``exp(-(q - R)/H)`` moves by
     ``-exp(..)/(2 H q)`` per unit of d2; the sums over the nodes of that
@@ -81,7 +88,7 @@ def excess_derivatives(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height
     a0, a1, c2, R2 = h0 * (2.0 * R + h0), h1 * (2.0 * R + h1), c * c, R * R
     s0, s1, su, suu = (np.zeros(c.shape) for _ in range(4))
     d2, q = np.empty(c.shape), np.empty(c.shape)
-    for u, w in zip(refr_mod._U.tolist(), refr_mod._W.tolist()):
+    for u, w in zip(_U3.tolist(), _W3.tolist()):
         np.multiply(1.0 - u, a0, out=d2)
         d2 += u * a1
         d2 -= (u * (1.0 - u)) * c2
@@ -100,7 +107,25 @@ def excess_derivatives(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height
     x_c = K * (s0 + c2 * suu / H)
     x_h = K * c * (-(h1 + R) / H) * su
     x_r = K * c * (-(h0 * (s1 - su) + h1 * su + R * s1 - s0) / H)
-    return K * c * s0, x_c, x_h, x_r
+    return x_c, x_h, x_r
+
+
+def sin_cos_deg(angle_deg):
+    """(sin, cos) of angles in degrees from one tangent of the half angle (numpy's tan is
+    vectorised where its sin and cos are not); within a few 1e-16 of them."""
+    t = np.tan((0.5 * _DEG) * np.asarray(angle_deg, dtype=float))
+    inv = 1.0 / (1.0 + t * t)
+    return 2.0 * t * inv, (1.0 - t * t) * inv
+
+
+def euler_radius_m(frames, ridx, angle_deg):
+    """Euler radius of curvature (m) of WGS84 at each radar ``ridx`` in azimuth ``angle_deg``.
+
+    :func:`pipeline.estimate.refraction._frames_radius` with the sine and
+    cosine from :func:`sin_cos_deg` (a few 1e-16 relative apart).
+    """
+    s, c = sin_cos_deg(angle_deg)
+    return 1.0 / (c * c * frames.inv_m[ridx] + s * s * frames.inv_n[ridx])
 
 
 def _dot(a, b):
@@ -124,8 +149,7 @@ def model_derivatives(st: PointState, frames, ridx, n_ecef, scale_height_m, with
     cos_el = np.sqrt(np.maximum(1.0 - sin_el * sin_el, 1e-30))
     t_scale = c / cos_el
     T = tuple((up[i] - sin_el * u[i]) * t_scale for i in range(3))
-    az = st.az_deg * _DEG
-    ca, sa = np.cos(az), np.sin(az)
+    sa, ca = sin_cos_deg(st.az_deg)
     a_scale = c * cos_el
     A = tuple((ca * frames.east[ridx, i] - sa * frames.north[ridx, i]) * a_scale for i in range(3))
     nu = ellipsoid_normal(*p)
@@ -136,9 +160,12 @@ def model_derivatives(st: PointState, frames, ridx, n_ecef, scale_height_m, with
     e_h = n_t * inv_nu_t
     e_n0 = np.zeros(len(c))
     if st.n0 is not None:
-        n0 = st.n0 if st.n0 != 0.0 else 1.0       # at N0 = 0 the excess per N-unit is that of N0 = 1
-        X, X_c, X_h, X_r = excess_derivatives(c, frames.h_m[ridx], st.h_m, st.radius_m, n0, scale_height_m)
-        if st.n0 == 0.0:
+        site_h = frames.h_m[ridx]
+        if st.n0 != 0.0:
+            n0, X = st.n0, st.slant_m - c
+            X_c, X_h, X_r = excess_derivatives(c, site_h, st.h_m, st.radius_m, n0, scale_height_m)
+        else:                     # the chord is the slant range: the excess per N-unit is that of N0 = 1
+            n0, X = 1.0, refr_mod.slant_excess_m(c, site_h, st.h_m, st.radius_m, 1.0, scale_height_m)
             X_c = X_h = X_r = np.zeros(len(c))
         e_c = e_c / (1.0 + X_c)
         # dR/daz of R = 1 / (cos^2 az / M + sin^2 az / N), per radian.

@@ -29,6 +29,14 @@ from pipeline.estimate.solve_base import (Fit, Problem, SolverBug, aircraft_inde
                                           param_vectors)
 from pipeline.estimate.solve_normal import Aircraft, aircraft_step, clustered_covariance, normal_equations
 
+# Steps below LINEAR_STEP_LIMIT tolerances (2e-3 deg, 5 m) on the model's linear
+# prediction instead of an exact evaluation each: its second-order term there is below
+# 1e-3 m, 1e-4 of a group's sigma.  False: every step evaluated (the releases before).
+LINEAR_STEPS = True
+LINEAR_STEP_LIMIT = 100.0
+AGREEMENT_SIGMA = 1e-3           # exact and predicted model within this many modelled sigmas: converged
+CONVERGED_STEP = 0.05           # converged: the step below this many tolerances ...
+CONVERGED_WEIGHTS = 1e-2        # ... and no Huber weight moved by more than this
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
 
@@ -96,15 +104,19 @@ class RobustGLS:
         delta = np.zeros(P)
         a = np.zeros(n_air) if air is not None else None
         rw = np.ones(len(sel))
-        J = Jg = None
+        J = Jg = j_at = None             # the Jacobian and the point it was made at
         big_step = True
         left_out = np.zeros(len(sel), dtype=bool)    # groups left out of some step
         n_damped = 0
         e = ev.e(delta, a)
+        exact = True                     # e is the exact model at delta (else its linear prediction)
         for it in range(30):
-            if big_step or J is None:
-                # The model is nearly linear once the step is small: keep the Jacobian then.
+            moved = np.inf if j_at is None else np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0)
+            # (Without linear steps: a new Jacobian after each step above a tolerance, as before them.)
+            if (exact and moved > 1.0) if LINEAR_STEPS else (big_step or J is None):
+                # The model is nearly linear within a tolerance: keep the Jacobian then.
                 J, Jg = ev.jac(delta, a, e)
+                j_at = delta.copy()
             ok = _finite_rows(e, np.concatenate([J, Jg], axis=1))
             left_out |= ~ok
             w = np.where(ok, w0 * rw, 0.0)
@@ -118,26 +130,45 @@ class RobustGLS:
             lev = np.clip(w / np.maximum(ne.W_f[fid_local], 1e-300), 0.0, 0.999)
             z = ne.e_t * np.sqrt(w0) / np.sqrt(1.0 - lev)
             rw_new = np.where(ok, _huber_weights(z, settings.huber_k), rw)
-            step, step_a, tries, e_next = self._accepted_step(ev, delta, a, mask, ne, e_ok, w, ok, fid_local,
-                                                              n_frag, air, anchor)
+            linear = (J, Jg, scale[mask]) if LINEAR_STEPS and ok.all() else None
+            step, step_a, tries, e_next, exact_next = self._accepted_step(
+                ev, delta, a, mask, ne, e_ok, w, ok, fid_local, n_frag, air, anchor, linear)
             # The model at the accepted point was evaluated to accept it: not again.
-            e = e if e_next is None else e_next
+            if e_next is not None:
+                e, exact = e_next, exact_next
             n_damped += tries
             delta[mask] += step
             if a is not None:
                 a = a + step_a
             step_scaled = np.max(np.abs(step) * scale[mask], initial=0.0)
             big_step = step_scaled > 1.0
-            converged = step_scaled < 0.05 and np.max(np.abs(rw_new - rw), initial=0.0) < 1e-2
+            converged = step_scaled < CONVERGED_STEP and np.max(np.abs(rw_new - rw), initial=0.0) < CONVERGED_WEIGHTS
             rw = rw_new
             if converged and it > 0:
+                # Converged on predictions: the exact model decides.  The iterations go
+                # on from it, with its Jacobian, unless it agrees with the prediction
+                # and the Jacobian was made within a tolerance of this point.
+                if not exact:
+                    e_lin, e = e, ev.e(delta, a)
+                    exact = True
+                    converged = _agrees(e, e_lin, w0)
+                converged = converged and np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= 1.0
+            if converged and it > 0:
                 break
+        if not exact:
+            e = ev.e(delta, a)
         return self._final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out,
                            n_damped, (air_index, n_air))
 
     @staticmethod
-    def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor):
-        """(step of the active parameters, step of the aircraft offsets, rejected tries, model there).
+    def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor, linear=None):
+        """(step of the active parameters, step of the aircraft offsets, rejected tries, model there,
+        whether that model is exact).
+
+        ``linear`` (J, Jg, scale of the active parameters): a Gauss-Newton step
+        below LINEAR_STEP_LIMIT tolerances is taken without evaluating the model, which
+        is then its linear prediction ``e + J step`` (the cost of the linearised
+        model falls by construction).  Otherwise:
 
         Gauss-Newton first, damped until the cost (weighted residuals, the
         aircraft prior and the anchors) falls.  The cost is compared on the
@@ -157,6 +188,9 @@ class RobustGLS:
                 full = np.zeros(len(delta))
                 full[mask] = step
                 step_a = aircraft_step(ne, full)
+                if (linear is not None and tries == 0
+                        and np.max(np.abs(step) * linear[2], initial=0.0) <= LINEAR_STEP_LIMIT):
+                    return step, step_a, 0, ev.predict(e, linear[0], linear[1], full, step_a), False
                 a_try = None if a is None else a + step_a
                 e_try = ev.e(trial, a_try)
                 both = ok & np.isfinite(e_try)
@@ -165,9 +199,10 @@ class RobustGLS:
                 cost_try = (_weighted_cost(np.where(both, e_try, 0.0), w_both, fid_local, n_frag)
                             + _prior_cost(trial, a_try, air, anchor))
                 if cost_try <= cost_now * (1.0 + 1e-12) + 1e-12:
-                    return step, step_a, tries, e_try
+                    return step, step_a, tries, e_try, True
             lam = LAMBDA_FIRST if lam == 0.0 else lam * 10.0
-        return np.zeros(int(mask.sum())), (None if a is None else np.zeros(len(a))), MAX_DAMPING_TRIES + 1, None
+        return (np.zeros(int(mask.sum())), (None if a is None else np.zeros(len(a))), MAX_DAMPING_TRIES + 1,
+                None, True)
 
     @staticmethod
     def _final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out, n_damped,
@@ -223,6 +258,21 @@ class _Evaluator:
     def jac(self, delta, a, e0):
         args, d_glob, a_g = self._args(delta, a)
         return self.jac_fun(*args, e0, d_glob, a_g), self.jacg_fun(*args, e0, d_glob, a_g)
+
+    def predict(self, e, J, Jg, step, step_a):
+        """The model's linear prediction after a step (theta ``step`` (P,), aircraft ``step_a``)."""
+        d = step[:self.nR].reshape(-1, self.k)[self.ridx]
+        out = e + np.einsum("gk,gk->g", J, d) + Jg @ step[self.nR:]
+        if step_a is not None:
+            out += J[:, 1] * step_a[self.air.index]
+        return out
+
+
+def _agrees(e_exact, e_predicted, w0) -> bool:
+    """The exact model and its prediction agree within AGREEMENT_SIGMA modelled sigmas where finite."""
+    d = np.abs(e_exact - e_predicted) * np.sqrt(w0)
+    return bool(np.all(np.isfinite(e_exact) == np.isfinite(e_predicted))
+                and np.max(d[np.isfinite(d)], initial=0.0) < AGREEMENT_SIGMA)
 
 
 def _prior_cost(delta, a, air, anchor) -> float:
