@@ -1,0 +1,64 @@
+"""The fast robust solve (analytic Jacobian, linear steps) against the path it replaced, on a seeded
+simulation of pipeline.sim (8 radars, 0.5 h): the same estimates to the convergence tolerance.
+
+The reference is the previous release's path run in the test: forward-difference
+Jacobian (``solve_base.JACOBIAN = "differences"``) and every step evaluated exactly
+(``solve_robust.LINEAR_STEPS = False``).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import run as run_mod
+from pipeline import sim
+from pipeline.estimate import solve_base, solve_robust
+from pipeline.settings import RunSettings
+from pipeline.store import ingest
+from pipeline.store.db import connect
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fast")
+    sim.simulate(folder, seed=5, n_radars=8, hours=0.5)
+    db = folder / "s.duckdb"
+    ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
+    return db
+
+
+def _calibrated(db, monkeypatch, reference: bool):
+    """(calibration output, exact model evaluations) with the reference path or the default one."""
+    with monkeypatch.context() as m:
+        if reference:
+            m.setattr(solve_base, "JACOBIAN", "differences")
+            m.setattr(solve_robust, "LINEAR_STEPS", False)
+        calls = []
+        real = solve_base._PartModel.e
+        m.setattr(solve_base._PartModel, "e", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
+        settings = RunSettings()
+        con = connect(db, read_only=True)
+        try:
+            out = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings)
+        finally:
+            con.close()
+    return out, len(calls)
+
+
+def test_fast_solve_estimates_what_the_previous_path_does(store, monkeypatch):
+    ref, n_ref = _calibrated(store, monkeypatch, reference=True)
+    new, n_new = _calibrated(store, monkeypatch, reference=False)
+    est = ref.increment.estimable
+    assert est.sum() >= 6 and np.array_equal(est, new.increment.estimable)
+    assert np.max(np.abs(new.biases.azimuth_deg - ref.biases.azimuth_deg)) < 1e-6
+    assert np.max(np.abs(new.biases.range_m - ref.biases.range_m)) < 1e-3
+    k = ref.increment.k
+    sig_ref = np.sqrt(np.diag(ref.increment.cov)).reshape(-1, k)[est]
+    sig_new = np.sqrt(np.diag(new.increment.cov)).reshape(-1, k)[est]
+    np.testing.assert_allclose(sig_new, sig_ref, rtol=0.01)
+    np.testing.assert_allclose(new.increment.global_delta, ref.increment.global_delta, rtol=0, atol=0.05)
+    clocks = np.isfinite(ref.timing.offset_s)
+    assert clocks.sum() >= 6 and np.array_equal(clocks, np.isfinite(new.timing.offset_s))
+    assert np.max(np.abs(new.timing.offset_s[clocks] - ref.timing.offset_s[clocks])) < 1e-4
+    # Fewer exact evaluations: the Jacobian is not differences, small steps are predictions.
+    assert n_new < 0.5 * n_ref
