@@ -21,7 +21,9 @@ this tree's on the same archive, and prints both with their CPU ratio;
 ``--check`` first runs both trees' calibration on a small seeded
 simulation (8 radars, 0.5 h, seed 5) and prints the largest differences of
 their biases, covariances, global parameters and clock offsets.
-Usage: python benchmarks/bench_run.py [--hours 6,24] [--repeats 1] [--base TREE [--check]]
+``--check-hours H`` compares on the H-hour archive instead.  Both print the
+CPU seconds of the two trees' bias solves (``solve_increment``) side by side.
+Usage: python benchmarks/bench_run.py [--hours 6,24] [--repeats 1] [--base TREE [--check [--check-hours H]]]
 """
 from __future__ import annotations
 
@@ -88,6 +90,17 @@ def results_child(tree: str, db: str) -> None:
     from pipeline import run as run_mod
     from pipeline.settings import RunSettings
     from pipeline.store.db import connect
+    from pipeline.estimate import solve
+    solve_cpu = [0.0]
+    real_solve = solve.solve_increment
+
+    def timed_solve(*args, **kwargs):       # CPU seconds of the bias solves (all threads)
+        c = time.process_time()
+        try:
+            return real_solve(*args, **kwargs)
+        finally:
+            solve_cpu[0] += time.process_time() - c
+    solve.solve_increment = timed_solve
     con = connect(db, read_only=True)
     s = RunSettings()
     out = run_mod.calibrate(con, run_mod.measured_network(con, s), s)
@@ -97,17 +110,19 @@ def results_child(tree: str, db: str) -> None:
                       "global_delta": inc.global_delta.tolist(), "clock_s": np.nan_to_num(t.offset_s).tolist(),
                       "clock_sigma_s": np.nan_to_num(t.sigma_s).tolist(),
                       "pair_offset_s": np.nan_to_num(t.pair_offset_s).tolist(),
-                      "iterations": len(out.iterations), "fragments_used": int(inc.n_fragments_used)}))
+                      "iterations": len(out.iterations), "fragments_used": int(inc.n_fragments_used),
+                      "solve_cpu_s": solve_cpu[0]}))
 
 
-def check(base: str) -> None:
-    """Both trees' results on a small seeded simulation, and their largest differences."""
+def check(base: str, hours: float | None = None) -> None:
+    """Both trees' results on a small seeded simulation (or the ``hours`` archive), and their
+    largest differences; the CPU seconds of their bias solves side by side."""
     import numpy as np
-    from _data import CACHE
+    from _data import CACHE, simulated_db
     from pipeline import sim
     from pipeline.store import ingest
     folder = CACHE / "check-8r-0.5h-seed5"
-    db = folder / "radalign.duckdb"
+    db = folder / "radalign.duckdb" if hours is None else simulated_db(hours)
     if not db.exists():
         sim.simulate(folder, seed=5, n_radars=8, hours=0.5)
         ingest.ingest(folder / "building.duckdb", [str(folder / "plots.parquet")], folder / "sites.csv")
@@ -115,7 +130,9 @@ def check(base: str) -> None:
     here = str(Path(__file__).resolve().parents[1])
     res = [json.loads(_measured([sys.executable, __file__, "--results", t, str(db)])["stdout"].splitlines()[-1])
            for t in (base, here)]
-    print(f"results, base {res[0]['package']} against {res[1]['package']}: largest |difference|")
+    print(f"results on {db}, base {res[0]['package']} against {res[1]['package']}: largest |difference|")
+    cpu = [r.pop("solve_cpu_s", float("nan")) for r in res]
+    print(f"  bias solve CPU s: base {cpu[0]:.2f}, this {cpu[1]:.2f}, this/base {cpu[1] / cpu[0]:.2f}")
     for key in res[0]:
         if key == "package":
             continue
@@ -151,6 +168,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--base", default=None, help="another source tree to measure side by side")
     ap.add_argument("--check", action="store_true", help="with --base: compare results first")
+    ap.add_argument("--check-hours", type=float, default=None,
+                    help="with --check: compare on the HOURS archive instead of the small simulation")
     ap.add_argument("--floor", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--results", nargs=2, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -161,7 +180,7 @@ def main() -> None:
         results_child(*args.results)
         return
     if args.check and args.base:
-        check(args.base)
+        check(args.base, args.check_hours)
     print(f"radalign run vs the floor (one DuckDB aggregation pass), 12 radars; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"{'hours':>5} {'plots':>11} {'run wall':>8} {'run cpu':>7} {'kplots/s':>8} {'RSS MB':>6} "

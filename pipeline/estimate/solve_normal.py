@@ -75,6 +75,8 @@ class _Pairs:
     bins: np.ndarray          # (k*k*Q,) flat (P x P) index of J_g[i] J_h[j] in the radar block, (i, j) major
     diag_bins: np.ndarray     # (k*k*G,) flat index of J_g[i] J_g[j] in the group's own radar block
     radar_cols: np.ndarray    # (k*G,) flat index of J_g[i] in theta, i major
+    f: np.ndarray             # (Q,) fragment of each pair
+    products: list            # [J, its columns, (k*k, G) J_g[i] J_g[j], (k*k, Q) J_g[i] J_h[j]] for the last J
 
 
 _PAIRS_MEMO: list = []
@@ -101,10 +103,29 @@ def _pairs(fid_local, ridx, n_frag, k, n_params) -> _Pairs:
     col_g, col_h, col_d = ridx[g] * k + kk, ridx[h] * k + kk, ridx * k + kk      # (k, Q), (k, Q), (k, G)
     bins = (col_g[:, None, :] * n_params + col_h[None, :, :]).ravel()
     diag_bins = (col_d[:, None, :] * n_params + col_d[None, :, :]).ravel()
-    value = _Pairs(g, h, bins, diag_bins, col_d.ravel())
+    value = _Pairs(g, h, bins, diag_bins, col_d.ravel(), fid_local[g], [])
     # The entry holds the arrays of its key, so that their ids are not reused while it is kept.
     _PAIRS_MEMO[:] = [(key, (fid_local, ridx), value)]
     return value
+
+
+def _products(pairs: _Pairs, J, k):
+    """(J's columns, (k*k, G) products J_g[i] J_g[j], (k*k, Q) products J_g[i] J_h[j] of the pairs).
+
+    Kept for the last J (a solve's steps on its linear prediction keep the
+    Jacobian; only the weights change): compared by value, which costs one pass.
+    """
+    kept = pairs.products
+    if kept and kept[0].shape == J.shape and np.array_equal(kept[0], J):
+        return kept[1], kept[2], kept[3]
+    Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
+    Jg, Jh = [c[pairs.g] for c in Jc], [c[pairs.h] for c in Jc]
+    # Column by column (k^2 products of (Q,) arrays): numpy's broadcasting over
+    # (Q, k, k) with k = 2 costs several times more.
+    own = np.stack([a * b for a in Jc for b in Jc])
+    cross = np.stack([a * b for a in Jg for b in Jh])
+    pairs.products[:] = [J.copy(), Jc, own, cross]
+    return Jc, own, cross
 
 
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,
@@ -129,18 +150,11 @@ def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air:
     inv_W = 1.0 / np.maximum(W_f, 1e-300)
     pairs = _pairs(fid_local, ridx, n_frag, k, P)
     own = w - w * w * inv_W[fid_local]           # w_g - w_g^2 / W_f: the group with itself
-    cross = -(w[pairs.g] * w[pairs.h]) * inv_W[fid_local[pairs.g]]
-    Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
-    own_J = [own * c for c in Jc]
-    cross_Jg = [cross * c[pairs.g] for c in Jc]
-    Jh = [c[pairs.h] for c in Jc]
-    # Column by column (k^2 products of (Q,) arrays): numpy's broadcasting over
-    # (Q, k, k) with k = 2 costs several times more.
-    own_rr = np.bincount(pairs.diag_bins, weights=np.concatenate([a * b for a in own_J for b in Jc]),
-                         minlength=P * P).reshape(P, P)
+    cross = -(w[pairs.g] * w[pairs.h]) * inv_W[pairs.f]
+    Jc, own_prod, cross_prod = _products(pairs, J, k)
+    own_rr = np.bincount(pairs.diag_bins, weights=(own_prod * own).ravel(), minlength=P * P).reshape(P, P)
     # The pairs summed one way (g before h): their transposes are the other half.
-    cross_rr = np.bincount(pairs.bins, weights=np.concatenate([a * b for a in cross_Jg for b in Jh]),
-                           minlength=P * P).reshape(P, P)
+    cross_rr = np.bincount(pairs.bins, weights=(cross_prod * cross).ravel(), minlength=P * P).reshape(P, P)
     N = own_rr + cross_rr + cross_rr.T
     we = w * e_t
     grad = np.zeros(P)
