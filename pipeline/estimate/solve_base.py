@@ -375,7 +375,11 @@ def aircraft_index(al, sel):
         old_key, arrays, old_sel, value = _AIRCRAFT_MEMO[0]
         if old_key == key and np.array_equal(old_sel, sel):
             return value
-    value = joint_mod.aircraft_index(al, sel)
+    # A fragment's groups share its aircraft: the (Python) pass runs over one group
+    # of each fragment, and the groups take their fragment's index.
+    _, first, of_group = np.unique(al.g_fid[sel], return_index=True, return_inverse=True)
+    index, n, ids = joint_mod.aircraft_index(al, sel[first])
+    value = (index[of_group] if len(sel) else index, n, ids)
     _AIRCRAFT_MEMO[:] = [(key, (al.g_fid, al.f_aircraft), sel.copy(), value)]
     return value
 

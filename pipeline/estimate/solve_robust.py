@@ -33,7 +33,7 @@ from pipeline.estimate.solve_normal import Aircraft, aircraft_step, clustered_co
 # prediction instead of an exact evaluation each: its second-order term there is below
 # 1e-3 m, 1e-4 of a group's sigma.  False: every step evaluated (the releases before).
 LINEAR_STEPS = True
-LINEAR_STEP_LIMIT = 100.0
+LINEAR_STEP_LIMIT = 1000.0
 AGREEMENT_SIGMA = 1e-3           # exact and predicted model within this many modelled sigmas: converged
 CONVERGED_STEP = 0.05           # converged: the step below this many tolerances ...
 CONVERGED_WEIGHTS = 1e-2        # ... and no Huber weight moved by more than this
@@ -261,8 +261,13 @@ class _Evaluator:
 
     def predict(self, e, J, Jg, step, step_a):
         """The model's linear prediction after a step (theta ``step`` (P,), aircraft ``step_a``)."""
-        d = step[:self.nR].reshape(-1, self.k)[self.ridx]
-        out = e + np.einsum("gk,gk->g", J, d) + Jg @ step[self.nR:]
+        per_radar = step[:self.nR].reshape(-1, self.k)
+        out = e.copy()
+        # Column by column: an einsum over (G, k) costs several times more.
+        for i in range(self.k):
+            out += J[:, i] * per_radar[self.ridx, i]
+        for j in range(Jg.shape[1]):
+            out += Jg[:, j] * step[self.nR + j]
         if step_a is not None:
             out += J[:, 1] * step_a[self.air.index]
         return out

@@ -123,7 +123,9 @@ def test_aircraft_index_is_made_once_per_selection(problem, monkeypatch):
     first = solve_base.aircraft_index(al, sel)
     again = solve_base.aircraft_index(al, sel.copy())
     other = solve_base.aircraft_index(al, sel[:-5])
-    assert calls == [len(sel), len(sel) - 5]
+    # Once per selection, over one group of each of its fragments.
+    n_frag = [len(np.unique(al.g_fid[s])) for s in (sel, sel[:-5])]
+    assert calls == n_frag and n_frag[0] < len(sel)
     assert again is first
     for a, b in zip(first, real(al, sel)):
         np.testing.assert_array_equal(a, b)
