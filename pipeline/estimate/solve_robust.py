@@ -29,9 +29,10 @@ from pipeline.estimate.solve_base import (Fit, Problem, SolverBug, aircraft_inde
                                           param_vectors)
 from pipeline.estimate.solve_normal import Aircraft, aircraft_step, clustered_covariance, normal_equations
 
-# Steps below LINEAR_STEP_LIMIT tolerances (2e-3 deg, 5 m) on the model's linear
-# prediction instead of an exact evaluation each: its second-order term there is below
-# 1e-3 m, 1e-4 of a group's sigma.  False: every step evaluated (the releases before).
+# Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
+# prediction instead of an exact evaluation each: its second-order term there is about
+# 1 cm, a few 1e-3 of the smallest modelled sigma of a group (the exact model decides
+# at convergence).  False: every step evaluated (the releases before).
 LINEAR_STEPS = True
 LINEAR_STEP_LIMIT = 1000.0
 AGREEMENT_SIGMA = 1e-3           # exact and predicted model within this many modelled sigmas: converged
