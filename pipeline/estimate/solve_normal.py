@@ -76,7 +76,7 @@ class _Pairs:
     diag_bins: np.ndarray     # (k*k*G,) flat index of J_g[i] J_g[j] in the group's own radar block
     radar_cols: np.ndarray    # (k*G,) flat index of J_g[i] in theta, i major
     f: np.ndarray             # (Q,) fragment of each pair
-    products: list            # [J, its columns, (k*k, G) J_g[i] J_g[j], (k*k, Q) J_g[i] J_h[j]] for the last J
+    products: tuple = ()      # (J, its columns, (k*k, G) J_g[i] J_g[j], (k*k, Q) J_g[i] J_h[j]) for the last J
 
 
 _PAIRS_MEMO: list = []
@@ -85,8 +85,9 @@ _PAIRS_MEMO: list = []
 def _pairs(fid_local, ridx, n_frag, k, n_params) -> _Pairs:
     """The fragments' pairs of groups, made once per selection (a solve's iterations share it)."""
     key = (id(fid_local), id(ridx), len(fid_local), n_frag, k, n_params)
-    if _PAIRS_MEMO and _PAIRS_MEMO[0][0] == key:
-        return _PAIRS_MEMO[0][2]
+    kept = _PAIRS_MEMO[0] if _PAIRS_MEMO else None      # one read: other threads may replace it
+    if kept is not None and kept[0] == key:
+        return kept[2]
     order = np.argsort(fid_local, kind="stable")
     counts = np.bincount(fid_local, minlength=n_frag)
     starts = np.cumsum(counts) - counts
@@ -103,7 +104,7 @@ def _pairs(fid_local, ridx, n_frag, k, n_params) -> _Pairs:
     col_g, col_h, col_d = ridx[g] * k + kk, ridx[h] * k + kk, ridx * k + kk      # (k, Q), (k, Q), (k, G)
     bins = (col_g[:, None, :] * n_params + col_h[None, :, :]).ravel()
     diag_bins = (col_d[:, None, :] * n_params + col_d[None, :, :]).ravel()
-    value = _Pairs(g, h, bins, diag_bins, col_d.ravel(), fid_local[g], [])
+    value = _Pairs(g, h, bins, diag_bins, col_d.ravel(), fid_local[g])
     # The entry holds the arrays of its key, so that their ids are not reused while it is kept.
     _PAIRS_MEMO[:] = [(key, (fid_local, ridx), value)]
     return value
@@ -115,7 +116,7 @@ def _products(pairs: _Pairs, J, k):
     Kept for the last J (a solve's steps on its linear prediction keep the
     Jacobian; only the weights change): compared by value, which costs one pass.
     """
-    kept = pairs.products
+    kept = pairs.products                 # a tuple, replaced whole: safe to read while another thread does
     if kept and kept[0].shape == J.shape and np.array_equal(kept[0], J):
         return kept[1], kept[2], kept[3]
     Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
@@ -124,7 +125,7 @@ def _products(pairs: _Pairs, J, k):
     # (Q, k, k) with k = 2 costs several times more.
     own = np.stack([a * b for a in Jc for b in Jc])
     cross = np.stack([a * b for a in Jg for b in Jh])
-    pairs.products[:] = [J.copy(), Jc, own, cross]
+    pairs.products = (J.copy(), Jc, own, cross)
     return Jc, own, cross
 
 
