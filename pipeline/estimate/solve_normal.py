@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import sparse
 
 from pipeline.estimate.solve_base import centre_in_fragments
 
@@ -54,6 +53,7 @@ class Normal:
 
 def jacobian_matrix(ridx, J, Jg, k, n_params):
     """(G, P) sparse: the radar columns of each group's radar, then the dense global columns."""
+    from scipy import sparse         # only here: the solve itself sums without sparse products
     G, n_g = len(ridx), Jg.shape[1]
     n_r = n_params - n_g
     cols = np.concatenate([ridx[:, None] * k + np.arange(k)[None, :],
@@ -234,10 +234,15 @@ def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=
     """
     P = ne.N.shape[0]
     cov = np.full((P, P), np.nan)
-    G = len(w)
-    C = sparse.csr_matrix((np.ones(G), (np.arange(G), clusters)), shape=(G, n_clusters))
-    S = (ne.Js.T.multiply((w * ne.e_t)[None, :]) @ C)      # (P, C) per-cluster score sums
-    S = np.asarray(S.todense()) if sparse.issparse(S) else np.asarray(S)
+    ridx, J, Jg, k, _ = ne.jacobian
+    we = w * ne.e_t
+    n_r = P - Jg.shape[1]
+    # (P, C) per-cluster score sums: each group's radar columns, then its global columns.
+    S = np.empty((P, n_clusters))
+    S[:n_r] = np.bincount(((ridx * k)[None, :] + np.arange(k)[:, None]).ravel() * n_clusters + np.tile(clusters, k),
+                          weights=(J.T * we).ravel(), minlength=n_r * n_clusters).reshape(n_r, n_clusters)
+    for j in range(Jg.shape[1]):
+        S[n_r + j] = np.bincount(clusters, weights=Jg[:, j] * we, minlength=n_clusters)
     if ne.N_aa is not None:
         g_data = ne.g_a - air.inv_prior * a_cur
         S = S - ne.N_ta * (g_data / ne.N_aa)[None, :]

@@ -86,3 +86,22 @@ def test_jacobian_matrix_is_the_coo_built_matrix():
     np.testing.assert_array_equal(Js.indices, ref.indices)
     np.testing.assert_array_equal(Js.data, ref.data)
     np.testing.assert_array_equal(Js.toarray()[np.arange(G), ridx * k + 1], J[:, 1])
+
+
+def test_clustered_covariance_is_the_sandwich_of_the_sparse_scores():
+    """The per-cluster score sums by bincount against the sparse product Js^T diag(w e_t) C."""
+    from scipy import sparse
+    from pipeline.estimate.solve_normal import clustered_covariance
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=2, k=3)
+    a_cur = np.random.default_rng(1).normal(size=air.n)
+    ne = normal_equations(fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air, a_cur)
+    cov = clustered_covariance(ne, w, air.index, air.n, np.ones(P, bool), None, air, a_cur)
+    G = len(w)
+    C = sparse.csr_matrix((np.ones(G), (np.arange(G), air.index)), shape=(G, air.n))
+    S = np.asarray((ne.Js.T.multiply((w * ne.e_t)[None, :]) @ C).todense())
+    S = S - ne.N_ta * ((ne.g_a - air.inv_prior * a_cur) / ne.N_aa)[None, :]
+    used = np.count_nonzero(np.abs(S).sum(axis=0) > 0)
+    Ni = np.linalg.inv(ne.N)
+    ref = Ni @ (S @ S.T * (used / (used - 1))) @ Ni
+    assert used == air.n
+    np.testing.assert_allclose(cov, ref, rtol=1e-10, atol=1e-12 * np.max(np.abs(ref)))
