@@ -82,6 +82,11 @@ class _Pairs:
 _PAIRS_MEMO: list = []
 
 
+def release() -> None:
+    """Drop the kept pairs and products (tens of MB on a day's groups) once a solve is done."""
+    _PAIRS_MEMO.clear()
+
+
 def _pairs(fid_local, ridx, n_frag, k, n_params) -> _Pairs:
     """The fragments' pairs of groups, made once per selection (a solve's iterations share it)."""
     key = (id(fid_local), id(ridx), len(fid_local), n_frag, k, n_params)

@@ -28,6 +28,7 @@ from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import (Fit, Problem, SolverBug, aircraft_index, centre_in_fragments, model,
                                           param_vectors)
 from pipeline.estimate.solve_normal import Aircraft, aircraft_step, clustered_covariance, normal_equations
+from pipeline.estimate.solve_normal import release as release_normal_memos
 
 # Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
 # prediction instead of an exact evaluation each: its second-order term there is about
@@ -158,8 +159,10 @@ class RobustGLS:
                 break
         if not exact:
             e = ev.e(delta, a)
-        return self._final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out,
-                           n_damped, (air_index, n_air))
+        fit = self._final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out,
+                          n_damped, (air_index, n_air))
+        release_normal_memos()
+        return fit
 
     @staticmethod
     def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor, linear=None):
