@@ -4,7 +4,7 @@ the RMS of error/sigma (target within [0.7, 1.4]) and the share of estimates wit
 
 Usage: python benchmarks/coverage.py [--seeds 10] [--hours 1.0] [--radars 12]
                                      [--aircraft 200] [--realistic] [--known-from-truth]
-                                     [--prior-meat] [--first-seed 1]
+                                     [--first-seed 1]
 
 ``--realistic``: the simulator's realistic world (pressure altitude in a
 non-standard atmosphere, refraction, transponder delays, speed changes).
@@ -14,9 +14,6 @@ refractivity) where the run does not estimate it; the default (paper's)
 world is always run so (straight rays, as ``make demo``).  With clock anchors absent
 the clock truth is compared in the run's gauge (mean zero over the estimable
 radars).
-``--prior-meat`` (a proposal for ``solve_normal.clustered_covariance``, patched
-in here): the aircraft offsets' prior adds its variance to the sandwich's meat
-(:func:`prior_meat`), as the anchors do.
 """
 from __future__ import annotations
 
@@ -31,35 +28,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 KINDS = ("azimuth", "range", "clock")
-
-
-def prior_meat(ne, air):
-    """(P, P) what the aircraft offsets' own randomness adds to the clustered sandwich's meat (chi^2 units).
-
-    The residuals cannot show the offsets' common part (the fit absorbs it, so
-    the score sums miss it): with the offsets a_c ~ N(0, 1/ip) profiled out,
-    theta's error carries ``N_ta,c (ip / N_aa,c) a_c`` of each aircraft, of
-    which the residuals show the share ``ip / N_aa,c``; the rest,
-    ``N_ta,c N_ta,c^T ip (N_aa,c - ip) / N_aa,c^3``, is added (``N_aa``
-    with the prior, ``N_ta`` the data's, as :class:`solve_normal.Normal` holds them).
-    """
-    if ne.N_aa is None or air is None:
-        return 0.0
-    ip = air.inv_prior
-    f = ip * (ne.N_aa - ip) / ne.N_aa ** 3
-    return (ne.N_ta * f[None, :]) @ ne.N_ta.T
-
-
-def patch_prior_meat() -> None:
-    """Make the solve's clustered covariance add :func:`prior_meat` (passed in as anchor information)."""
-    from pipeline.estimate import solve_robust
-    original = solve_robust.clustered_covariance
-
-    def clustered(ne, w, clusters, n_clusters, mask, anchor_info=None, air=None, a_cur=None):
-        extra = prior_meat(ne, air)
-        info = extra if anchor_info is None else anchor_info + extra
-        return original(ne, w, clusters, n_clusters, mask, None if np.ndim(info) == 0 else info, air, a_cur)
-    solve_robust.clustered_covariance = clustered
 
 
 def one_seed(folder: Path, seed: int, args) -> tuple[dict, dict]:
@@ -106,11 +74,7 @@ def main() -> None:
     ap.add_argument("--realistic", action="store_true", help="the simulator's realistic world")
     ap.add_argument("--known-from-truth", action="store_true",
                     help="run with the world's measurement model (atmosphere, refractivity) as known values")
-    ap.add_argument("--prior-meat", action="store_true",
-                    help="patch the clustered sandwich to add the aircraft prior's variance (a proposal)")
     args = ap.parse_args()
-    if args.prior_meat:
-        patch_prior_meat()
     z = {k: [] for k in KINDS}
     rms_all = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,8 +88,7 @@ def main() -> None:
                   + ", ".join(f"{k} {np.sqrt(np.mean(np.square(zs[k]))):.2f}" for k in KINDS), flush=True)
     world = "realistic" if args.realistic else "default"
     print(f"{world} world, {args.seeds} seeds, {args.hours} h, {args.radars} radars"
-          + (", measurement model known from the truth" if args.known_from_truth or not args.realistic else "")
-          + (", sandwich with the aircraft prior's meat (patched)" if args.prior_meat else ""))
+          + (", measurement model known from the truth" if args.known_from_truth or not args.realistic else ""))
     for k in KINDS:
         v = np.abs(np.array(z[k]))
         rms_z = np.sqrt(np.mean(v ** 2))

@@ -44,10 +44,8 @@ seed, the common mode of the range biases (their mean over the radars): its
 error against the bound's and the run's sigma of it.
 
 Usage: python benchmarks/crb.py [--seeds 3] [--first-seed 1] [--hours 1.0] [--radars 12] [--aircraft 200]
-                                [--worlds realistic,nominal] [--prior-meat]
+                                [--worlds realistic,nominal]
 
-``--prior-meat``: the run's clustered sandwich with the aircraft prior's
-variance added (``coverage.patch_prior_meat``, a proposal for the solve).
 """
 from __future__ import annotations
 
@@ -218,16 +216,7 @@ def main() -> None:
     ap.add_argument("--radars", type=int, default=12)
     ap.add_argument("--aircraft", type=int, default=200)
     ap.add_argument("--worlds", default="realistic,nominal")
-    ap.add_argument("--prior-meat", action="store_true",
-                    help="patch the clustered sandwich to add the aircraft prior's variance (a proposal)")
     args = ap.parse_args()
-    if args.prior_meat:
-        # By path: the name 'coverage' is also the test-coverage package's.
-        import importlib.util
-        spec = importlib.util.spec_from_file_location("bench_coverage", Path(__file__).with_name("coverage.py"))
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        mod.patch_prior_meat()
     with tempfile.TemporaryDirectory() as tmp:
         for world in args.worlds.split(","):
             pooled = {k: {"err": [], "sigma": [], "plot": [], "solve": []} for k in KINDS}

@@ -233,22 +233,23 @@ def height_shift_m(network, names: list[str], d_glob, pressure_ft, share, place=
     return np.where(share > 0, share * (h1 - h0), 0.0)
 
 
-def height_jacobian_m(network, names: list[str], d_glob, pressure_ft, share, place, which: list[int]):
+def height_jacobian_m(network, names: list[str], d_glob, pressure_ft, share, place, which: list[int],
+                      current_m=None):
     """(G, len(which)) metres of group height per unit of the height parameters ``names[which]``.
 
     Forward differences of :func:`height_shift_m` at ``d_glob`` with the
     solve's steps (as its own columns would be); None when there are none or
-    no pressure-only plots.
+    no pressure-only plots.  ``current_m``: as for :func:`height_shift_m`.
     """
     if not which or pressure_ft is None:
         return None
     d0 = np.asarray(d_glob, dtype=float)
-    base = height_shift_m(network, names, d0, pressure_ft, share, place)
+    base = height_shift_m(network, names, d0, pressure_ft, share, place, current_m)
     cols = []
     for i in which:
         trial = d0.copy()
         trial[i] += GLOBALS[names[i]][1]
-        cols.append((height_shift_m(network, names, trial, pressure_ft, share, place) - base)
+        cols.append((height_shift_m(network, names, trial, pressure_ft, share, place, current_m) - base)
                     / GLOBALS[names[i]][1])
     return np.stack(cols, -1) * np.ones((len(pressure_ft), 1))
 

@@ -142,6 +142,9 @@ def model(problem: Problem, jacobian: str | None = None):
     p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
     p_share = joint.pressure_share[sel] if p_ft is not None else None
     p_place = joint.pressure_place[sel] if p_ft is not None and joint.pressure_place is not None else None
+    # The current height model's heights: what every global column's height shift starts from.
+    h_model_m = (_model_heights_m(network, p_ft, p_place)
+                 if p_place is not None and any(n in joint_mod.HEIGHT_GLOBALS for n in names) else None)
     # Every evaluation places the same groups' radars: sorted by radar once,
     # and cut into parts evaluated on threads (numpy releases the GIL in its
     # loops).  Each group's value is computed alone, so the parts give the same bits.
@@ -202,7 +205,8 @@ def model(problem: Problem, jacobian: str | None = None):
         # columns are de/dh times dh/dtheta of the model (joint.height_jacobian_m),
         # not one pass of the geometry each.
         heights_of = [i for i, n in enumerate(names) if n in joint_mod.HEIGHT_GLOBALS]
-        dh = joint_mod.height_jacobian_m(network, names, d_glob, p_ft, p_share, p_place, heights_of)
+        dh = joint_mod.height_jacobian_m(network, names, d_glob, p_ft, p_share, p_place, heights_of,
+                                         h_model_m)
         analytic = derivatives(d_az, d_r, d_g, e0, d_glob, a) if jacobian == "analytic" and names else None
         if analytic is not None:
             de_dh = analytic[:, k]

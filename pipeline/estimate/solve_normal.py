@@ -235,7 +235,9 @@ def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=
     centring of the Jacobian drops out of the sums over a fragment); with the
     aircraft offsets profiled out, each aircraft's data score is carried
     into theta by ``-N_ta / N_aa`` (``clusters`` must then be the aircraft).  A factor C/(C-1) for few clusters.  Anchors add their
-    information to the meat (independent observations).
+    information to the meat (independent observations), and so does the
+    offsets' prior: the share of each offset's variance that the residuals
+    cannot show (benchmarks/crb.py measures what it restores).
     """
     P = ne.N.shape[0]
     cov = np.full((P, P), np.nan)
@@ -254,6 +256,15 @@ def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=
     Sm = S[mask]
     used = np.count_nonzero(np.abs(Sm).sum(axis=0) > 0)
     meat = Sm @ Sm.T * (used / max(used - 1, 1))
+    if ne.N_aa is not None:
+        # The residuals cannot show the offsets' common part (the fit absorbs
+        # it): of aircraft c's offset a_c ~ N(0, 1/ip), theta's error carries
+        # N_ta,c (ip / N_aa,c) a_c, whose variance is added here as the
+        # anchors' is (N_aa with the prior; the range biases' common mode is
+        # known only through it).
+        ip = air.inv_prior
+        f = ip * (ne.N_aa - ip) / ne.N_aa ** 3
+        meat = meat + ((ne.N_ta * f[None, :]) @ ne.N_ta.T)[np.ix_(mask, mask)]
     if anchor_info is not None:
         meat = meat + anchor_info[np.ix_(mask, mask)]
     Nm = ne.N[np.ix_(mask, mask)]

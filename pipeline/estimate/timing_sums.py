@@ -62,36 +62,41 @@ def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
     lock = threading.Lock()
     local = threading.local()
 
-    def reduce_block(gid, rng, az, alt, t_s):
+    def reduce_block(gid, radar, rng, az, alt, t_s):
         keep = used[gid]
         if not keep.any():
             return
         gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
+        idx = radar if np.ndim(radar) == 0 else radar[keep]
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((len(MOMENT_COLUMNS), G))
             with lock:
                 accumulators.append(acc)
-        x, y, z = corrected_ecef(network, biases, al.g_radar[gid], rng, az, alt)
+        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
         s = (x - g_centre[0][gid]) * g_dir[0][gid]
         s += (y - g_centre[1][gid]) * g_dir[1][gid]
         s += (z - g_centre[2][gid]) * g_dir[2][gid]
         u = (t_s - g_t_start[gid]) - t_centre_s
-        # A block spans a narrow gid range (plots by radar, then time): sum over that range only.
+        m = np.empty((len(MOMENT_COLUMNS), len(gid)))
+        m[0] = 1.0
+        m[1] = u
+        for i in range(2, 7):                         # u, u^2, ..., u^6
+            np.multiply(m[i - 1], u, out=m[i])
+        m[7] = s
+        for i in range(8, 11):                        # s, s u, s u^2, s u^3
+            np.multiply(m[i - 1], u, out=m[i])
+        np.multiply(s, s, out=m[11])
+        if np.all(gid[1:] >= gid[:-1]):
+            # The kept plots' blocks are one radar's, its groups contiguous runs: one reduceat.
+            starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
+            acc[:, gid[starts]] += np.add.reduceat(m, starts, axis=1)
+            return
         lo, hi = int(gid.min()), int(gid.max()) + 1
         k = gid - lo
         part = acc[:, lo:hi]
-        part[0] += np.bincount(k, minlength=hi - lo)
-        power = u.copy()
-        for i in range(1, 7):                         # u, u^2, ..., u^6
-            part[i] += np.bincount(k, weights=power, minlength=hi - lo)
-            power *= u
-        power = s.copy()
-        for i in range(7, 11):                        # s, s u, s u^2, s u^3
-            part[i] += np.bincount(k, weights=power, minlength=hi - lo)
-            power *= u
-        s *= s
-        part[11] += np.bincount(k, weights=s, minlength=hi - lo)
+        for i in range(len(MOMENT_COLUMNS)):
+            part[i] += np.bincount(k, weights=m[i], minlength=hi - lo)
 
     blocks = align_plots.plot_blocks(con, align_mod.window_params(settings), settings, al.g_radar, int(al.g_n.sum()))
     for _ in align_plots.map_blocks(reduce_block, blocks):

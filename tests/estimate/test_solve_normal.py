@@ -102,6 +102,59 @@ def test_clustered_covariance_is_the_sandwich_of_the_sparse_scores():
     S = S - ne.N_ta * ((ne.g_a - air.inv_prior * a_cur) / ne.N_aa)[None, :]
     used = np.count_nonzero(np.abs(S).sum(axis=0) > 0)
     Ni = np.linalg.inv(ne.N)
-    ref = Ni @ (S @ S.T * (used / (used - 1))) @ Ni
+    # The offsets' prior variance the residuals cannot show, aircraft by aircraft.
+    prior_meat = sum(np.outer(ne.N_ta[:, c], ne.N_ta[:, c]) * air.inv_prior * (ne.N_aa[c] - air.inv_prior)
+                     / ne.N_aa[c] ** 3 for c in range(air.n))
+    ref = Ni @ (S @ S.T * (used / (used - 1)) + prior_meat) @ Ni
     assert used == air.n
     np.testing.assert_allclose(cov, ref, rtol=1e-10, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def _sandwich_and_spread(draws=300):
+    """(mean clustered covariance, mean of its prior part, empirical covariance) of theta over draws.
+
+    Offsets and noise are drawn anew each time; the offset's column is the
+    range bias's (as in the solve), so the range biases' common mode is known
+    only through the offsets' zero-mean prior.
+    """
+    from pipeline.estimate import solve_normal
+    fid, ridx, J, Jg, ja, _, w, n_frag, P, k, air = _random_problem(seed=5, n_frag=150, R=5, k=2, n_g=0,
+                                                                       n_air=40)
+    ja = J[:, 1].copy()
+    rng = np.random.default_rng(11)
+    est, covs, prior_parts = [], [], []
+    mask = np.ones(P, bool)
+    for _ in range(draws):
+        a_true = rng.normal(size=air.n) * 25.0
+        e0 = ja * a_true[air.index] + rng.normal(size=len(w)) / np.sqrt(w)
+        ne = normal_equations(fid, ridx, J, Jg, ja, e0, w, n_frag, P, k, air, np.zeros(air.n))
+        step = -np.linalg.solve(ne.N, ne.grad)
+        a_step = aircraft_step(ne, step)
+        e1 = e0 + (J * step.reshape(-1, k)[ridx]).sum(axis=1) + ja * a_step[air.index]
+        ne1 = normal_equations(fid, ridx, J, Jg, ja, e1, w, n_frag, P, k, air, a_step)
+        covs.append(solve_normal.clustered_covariance(ne1, w, air.index, air.n, mask, None, air, a_step))
+        Ni = np.linalg.inv(ne1.N)
+        ip = air.inv_prior
+        f = ip * (ne1.N_aa - ip) / ne1.N_aa ** 3
+        prior_parts.append(Ni @ ((ne1.N_ta * f[None, :]) @ ne1.N_ta.T) @ Ni)
+        est.append(step)
+    return np.mean(covs, axis=0), np.mean(prior_parts, axis=0), np.cov(np.array(est).T)
+
+
+def test_clustered_covariance_covers_the_offsets_common_mode():
+    """Averaged over draws, the sandwich matches the estimator's spread, the range common mode included.
+
+    Without the prior's share of the meat (the previous formula) the common
+    mode's variance is understated: the residuals cannot show what the
+    offsets absorb.
+    """
+    k, R = 2, 5
+    common = np.zeros(R * k)
+    common[1::k] = 1.0 / R                          # the mean of the range biases
+    mean_cov, prior_part, spread = _sandwich_and_spread()
+    d = np.sqrt(np.diag(mean_cov) / np.diag(spread))
+    assert np.all(np.abs(d - 1.0) < 0.15), d
+    ratio = np.sqrt(common @ mean_cov @ common / (common @ spread @ common))
+    assert abs(ratio - 1.0) < 0.15, ratio
+    old_ratio = np.sqrt(common @ (mean_cov - prior_part) @ common / (common @ spread @ common))
+    assert old_ratio < 0.85, old_ratio
