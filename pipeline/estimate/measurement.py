@@ -34,8 +34,10 @@ def known_from_truth(truth: dict, base: RunSettings | None = None) -> RunSetting
 
     The uniform part of its atmosphere (QNH, dT, geoid offset; the gradients and
     drift are not settings) and its refractivity, as known values (not
-    estimated: the gradients and rates then stay zero); a world without the ``effects`` record is the paper's:
-    geometric heights, straight rays.
+    estimated: the gradients and rates then stay zero), and the spread of its
+    aircraft's transponder offsets as their prior sigma (``transponder_sigma_m``,
+    0 where the world has none); a world without the ``effects`` record is the paper's:
+    geometric heights, straight rays, no transponder offsets.
     """
     eff = truth.get("effects", {})
     atm = eff.get("atmosphere", {}) if eff.get("pressure_altitude") else {}
@@ -47,4 +49,5 @@ def known_from_truth(truth: dict, base: RunSettings | None = None) -> RunSetting
         geoid_offset_m=float(atm.get("geoid_offset_m", base.geoid_offset_m)),
         refractivity_n0=float(ref.get("n0", 0.0)),
         refractivity_scale_height_m=float(ref.get("scale_height_m", base.refractivity_scale_height_m)),
+        transponder_sigma_m=float(eff.get("transponder", {}).get("sigma_m", 0.0)),
         estimate_refractivity=False, estimate_height_model=False)

@@ -73,9 +73,13 @@ def one_process(archive, tmp_path_factory):
 
 def _world(archive):
     """Settings with the archive's measurement model (the nominal world has straight rays: a run
-    that assumed a standard atmosphere, held there by its prior, would measure that, not the pool)."""
+    that assumed a standard atmosphere, held there by its prior, would measure that, not the pool).
+    The aircraft offsets stay modelled (the shipped prior, though this world has none): the pooled
+    days must carry one offset per aircraft across days."""
     from pipeline.estimate.measurement import known_from_truth
-    return known_from_truth(json.loads((archive / "truth.json").read_text()))
+    from pipeline.settings import RunSettings
+    known = known_from_truth(json.loads((archive / "truth.json").read_text()))
+    return dataclasses.replace(known, transponder_sigma_m=RunSettings().transponder_sigma_m)
 
 
 @pytest.fixture(scope="module")
