@@ -52,13 +52,20 @@ def shared_dir():
     return SHARED
 
 
-def simulated_run_store(folder: Path, sim: dict, settings=None, name: str = "radalign.duckdb") -> Path:
-    """Simulate ``sim`` (ScenarioConfig keywords) into ``folder``, ingest it and run once (must succeed)."""
-    from pipeline import run as run_mod, sim as simulate
-    from pipeline.settings import RunSettings
+def simulated_store(folder: Path, sim: dict, name: str = "radalign.duckdb") -> Path:
+    """Simulate ``sim`` (ScenarioConfig keywords) into ``folder / "sim"`` and ingest it into ``folder / name``."""
+    from pipeline import sim as simulate
     from pipeline.store import ingest
     simulate.simulate(folder / "sim", **sim)
     db = folder / name
     ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
+    return db
+
+
+def simulated_run_store(folder: Path, sim: dict, settings=None, name: str = "radalign.duckdb") -> Path:
+    """Simulate ``sim`` (ScenarioConfig keywords) into ``folder``, ingest it and run once (must succeed)."""
+    from pipeline import run as run_mod
+    from pipeline.settings import RunSettings
+    db = simulated_store(folder, sim, name)
     assert run_mod.run(db, settings or RunSettings()).status == "success"
     return db

@@ -12,12 +12,13 @@ import shutil
 import numpy as np
 import pytest
 
-from pipeline import run as run_mod, sim as simulate
+from conftest import simulated_store
+from pipeline import run as run_mod
 from pipeline.estimate import align, align_plots, heights, refraction, solve_base
 from pipeline.estimate.model import Biases, Network
 from pipeline.estimate.measurement import height_model_of, refraction_of
 from pipeline.settings import RunSettings
-from pipeline.store import db as store, ingest
+from pipeline.store import db as store
 from pipeline.store.sites import load_sites
 
 SIM = dict(seed=11, n_radars=8, hours=0.5, n_aircraft_concurrent=80, refraction_n0=315.0)
@@ -26,9 +27,7 @@ SIM = dict(seed=11, n_radars=8, hours=0.5, n_aircraft_concurrent=80, refraction_
 @pytest.fixture(scope="module")
 def store_db(tmp_path_factory):
     folder = tmp_path_factory.mktemp("alignfast")
-    simulate.simulate(folder / "sim", **SIM)
-    db = folder / "radalign.duckdb"
-    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
+    db = simulated_store(folder, SIM, "radalign.duckdb")
     return db
 
 

@@ -18,10 +18,11 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from pipeline import run as run_mod, sim as simulate
+from conftest import simulated_store
+from pipeline import run as run_mod
 from pipeline.estimate import align as align_mod, timing, timing_fit, timing_sums
 from pipeline.settings import RunSettings
-from pipeline.store import ingest, sqlfiles
+from pipeline.store import sqlfiles
 from pipeline.store.db import connect
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -33,9 +34,7 @@ SIM = dict(seed=5, n_radars=8, hours=0.5)
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
     folder = tmp_path_factory.mktemp("clockfast")
-    simulate.simulate(folder / "sim", **SIM)
-    db = folder / "db.duckdb"
-    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
+    db = simulated_store(folder, SIM, "db.duckdb")
     settings = RunSettings()
     con = connect(db, read_only=True)
     out = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings)

@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from pipeline import run as run_mod, sim as simulate
+from conftest import simulated_store
+from pipeline import run as run_mod
 from pipeline.estimate import timing
 from pipeline.settings import RunSettings
-from pipeline.store import ingest
 from pipeline.store.db import connect
 
 SIM = dict(seed=7, n_radars=6, hours=0.25, n_aircraft_concurrent=150, transponder_delay_sigma_m=60.0,
@@ -19,9 +19,7 @@ SIM = dict(seed=7, n_radars=6, hours=0.25, n_aircraft_concurrent=150, transponde
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
     folder = tmp_path_factory.mktemp("transponder")
-    simulate.simulate(folder / "sim", **SIM)
-    db = folder / "db.duckdb"
-    ingest.ingest(db, [str(folder / "sim" / "plots.parquet")], folder / "sim" / "sites.csv")
+    db = simulated_store(folder, SIM, "db.duckdb")
     truth = json.loads((folder / "sim" / "truth.json").read_text())
     settings = RunSettings()
     con = connect(db, read_only=True)
