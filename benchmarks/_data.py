@@ -28,6 +28,28 @@ def simulated_db(hours: float, seed: int = 7) -> Path:
     return db
 
 
+def calibrated_world(folder: Path, seed: int, hours: float, radars: int, aircraft: int, realistic: bool,
+                     known: bool):
+    """(truth, store path, settings, run output) of one simulated world, ingested and run once.
+
+    ``known``: run with the world's measurement model (``measurement.known_from_truth``), else
+    with ``RunSettings()`` as shipped.
+    """
+    import json
+    from pipeline import run as run_mod
+    from pipeline import sim
+    from pipeline.estimate import measurement
+    from pipeline.settings import RunSettings
+    from pipeline.store import ingest
+    sim.simulate(folder, seed=seed, hours=hours, n_radars=radars, n_aircraft_concurrent=aircraft,
+                 realistic=realistic)
+    truth = json.loads((folder / "truth.json").read_text())
+    db = folder / "db.duckdb"
+    ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
+    settings = measurement.known_from_truth(truth) if known else RunSettings()
+    return truth, db, settings, run_mod.run(db, settings).output
+
+
 def daily_archive(name: str, first_day, n_days: int, hours: float, radars: int, seed: int = 7) -> Path:
     """A cached date=YYYY-MM-DD archive of ``n_days`` simulated days (backfill and pooled runs)."""
     from pipeline.jobs.backfill_archive import write_daily_archive

@@ -18,35 +18,26 @@ radars).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _data import calibrated_world  # noqa: E402
 
 KINDS = ("azimuth", "range", "clock")
 
 
 def one_seed(folder: Path, seed: int, args) -> tuple[dict, dict]:
     """(z-scores per kind, RMS errors) of one simulated world."""
-    from pipeline.store import ingest
-    from pipeline import run as run_mod
-    from pipeline import sim as simulate
     from pipeline.demo import compare_with_truth
-    from pipeline.estimate import measurement
-    from pipeline.settings import RunSettings
-    simulate.simulate(folder, seed=seed, hours=args.hours, n_radars=args.radars,
-                      n_aircraft_concurrent=args.aircraft, realistic=args.realistic)
-    truth = json.loads((folder / "truth.json").read_text())
-    db = folder / "db.duckdb"
-    ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
-    # The paper's world has straight rays: it is run as the demo runs it (refractivity 0).
-    known = args.known_from_truth or not args.realistic
-    settings = measurement.known_from_truth(truth) if known else RunSettings()
-    out = run_mod.run(db, settings).output
+    # The paper's world has straight rays: it is run as the demo runs it (its measurement model known).
+    truth, _, _, out = calibrated_world(folder, seed, args.hours, args.radars, args.aircraft, args.realistic,
+                                        known=args.known_from_truth or not args.realistic)
     by_id = {r["radar_id"]: r for r in truth["radars"]}
     ids = out.network.radar_ids
     true_dt = np.array([by_id[r]["time_offset_s"] for r in ids])

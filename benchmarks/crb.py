@@ -51,32 +51,23 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _data import calibrated_world  # noqa: E402
 
 KINDS = ("azimuth", "range")
 
 
 def run_world(folder: Path, seed: int, args, realistic: bool):
-    """(truth, store path, settings, run output) of one simulated and calibrated world."""
-    from pipeline import run as run_mod
-    from pipeline import sim
-    from pipeline.estimate import measurement
-    from pipeline.settings import RunSettings
-    from pipeline.store import ingest
-    sim.simulate(folder, seed=seed, hours=args.hours, n_radars=args.radars,
-                 n_aircraft_concurrent=args.aircraft, realistic=realistic)
-    truth = json.loads((folder / "truth.json").read_text())
-    db = folder / "db.duckdb"
-    ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
-    settings = RunSettings() if realistic else measurement.known_from_truth(truth)
-    return truth, db, settings, run_mod.run(db, settings).output
+    """(truth, store path, settings, run output): the realistic world as shipped, the nominal one with its model known."""
+    return calibrated_world(folder, seed, args.hours, args.radars, args.aircraft, realistic, known=not realistic)
 
 
 def true_network(con, settings, truth: dict):
