@@ -150,7 +150,8 @@ def model(problem: Problem, jacobian: str | None = None):
     # loops).  Each group's value is computed alone, so the parts give the same bits.
     order = network.frames.site_order(ridx)
     n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
-    parts = [(rows, _PartModel(problem, rows)) for rows in np.array_split(order, n_parts)]
+    parts = [(rows, _PartModel(problem, rows, None if h_model_m is None else h_model_m[rows]))
+             for rows in np.array_split(order, n_parts)]
     kept: list = []        # (value, point, part states) of the last evaluations, for "analytic"
 
     def on_parts(method, per_part):
@@ -234,7 +235,7 @@ class _PartModel:
     from (:meth:`derivatives`).
     """
 
-    def __init__(self, problem: Problem, rows: np.ndarray):
+    def __init__(self, problem: Problem, rows: np.ndarray, h_model_m: np.ndarray | None = None):
         network, biases, al = problem.network, problem.biases, problem.al
         names, joint = problem.global_names, problem.joint
         sel = problem.sel[rows]
@@ -254,10 +255,9 @@ class _PartModel:
         self.p_share = joint.pressure_share[sel] if self.p_ft is not None else None
         self.p_place = (joint.pressure_place[sel] if self.p_ft is not None and joint.pressure_place is not None
                         else None)
-        # The current height model's heights of the groups: the same for every trial of the solve.
-        self.h_model_m = (_model_heights_m(network, self.p_ft, self.p_place)
-                          if self.p_place is not None and any(n in joint_mod.HEIGHT_GLOBALS for n in names)
-                          else None)
+        # The current height model's heights of these groups (made once per solve by
+        # model()): the same for every trial; None: the height shift makes them.
+        self.h_model_m = h_model_m
         self.radius = _RadiusOfAzimuth(frames, ridx)
 
     def e(self, d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
