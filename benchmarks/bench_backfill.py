@@ -55,7 +55,7 @@ def main() -> None:
 
     walls = {}
     for n in (1, 2):
-        db = CACHE / f"backfill-bench-{n}w.duckdb"
+        db = CACHE / f"backfill-bench-{n}w-{os.getpid()}.duckdb"
         db.unlink(missing_ok=True)
         t = time.perf_counter()
         summary = bf.backfill(db, days[0], days[-1] + dt.timedelta(days=1), pattern, root / "sites.csv",

@@ -121,7 +121,7 @@ def main() -> None:
     first_us = None
     for n in (int(x) for x in args.radars.split(",")):
         src, times = network_db(n, args.hours)
-        db = CACHE / f"net-run-{n}r-{args.hours:g}h.duckdb"
+        db = CACHE / f"net-run-{n}r-{args.hours:g}h-{os.getpid()}.duckdb"
         shutil.copy(src, db)          # a fresh copy: each run starts with no runs
         prof = str(CACHE / f"profile-{n}r-{args.hours:g}h.txt") if args.profile == n else None
         t = time.perf_counter()

@@ -148,7 +148,7 @@ def bench(hours: float, repeats: int, tree: str | None = None) -> dict:
     con = duckdb.connect(str(src), read_only=True)
     stored = con.sql("SELECT count(*) FROM plots").fetchall()[0][0]
     con.close()
-    db = CACHE / f"run-{hours:g}h.duckdb"
+    db = CACHE / f"run-{hours:g}h-{os.getpid()}.duckdb"   # one per process: benchmarks may run side by side
     best_run, best_floor = None, None
     for _ in range(repeats):
         fl = json.loads(_measured([sys.executable, __file__, "--floor", str(src)])["stdout"].splitlines()[-1])
