@@ -50,7 +50,6 @@ Usage: python benchmarks/crb.py [--seeds 3] [--first-seed 1] [--hours 1.0] [--ra
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import sys
 import tempfile
 from pathlib import Path
@@ -61,6 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _data import calibrated_world  # noqa: E402
+from worlds import true_height_model  # noqa: E402
 
 KINDS = ("azimuth", "range")
 
@@ -80,12 +80,7 @@ def true_network(con, settings, truth: dict):
     n0 = float(eff.get("refraction", {}).get("n0", 0.0))
     network.refraction = Refraction(n0, float(eff["refraction"]["scale_height_m"])) if n0 > 0 else None
     if eff.get("pressure_altitude"):
-        atm = eff["atmosphere"]
-        start = dt.datetime.fromisoformat(truth["start_time"].replace("Z", "+00:00")).timestamp()
-        fields = {k: float(atm[k]) for k in heights.HeightModel.names() if k in atm}
-        # The simulator's reference time is its start (0 s); the run's times are s since 1970.
-        fields["ref_time_s"] = fields.get("ref_time_s", 0.0) + start
-        network.height_model = heights.HeightModel(**fields)
+        network.height_model = true_height_model(truth, since_1970=True)
         heights.register_sql(con, network.height_model, network)
     return network
 

@@ -89,18 +89,30 @@ def world_config(spec: dict) -> dict:
     return out
 
 
-def true_heights_m(table, truth: dict):
-    """Heights (m) of the plots from the world's full atmosphere at their stored lat/lon and time.
+def true_height_model(truth: dict, since_1970: bool = False):
+    """The world's full atmosphere (gradients and rates) as a HeightModel.
 
-    The stored place was computed with FL x 100 ft as height (km off at most): ample for a
-    gradient's argument.  Time: the plot's time stamp (radar clock, <= 1.5 s off) since the start.
+    Its reference time is the simulator's start (0 s); ``since_1970`` moves it
+    to the run's clock (s since 1970), where the start is ``truth['start_time']``.
     """
     import datetime as dt
     from pipeline.estimate.heights import HeightModel
     atm = truth["effects"]["atmosphere"]
-    hm = HeightModel(**{k: float(v) for k, v in atm.items() if k in HeightModel.names()})
-    start = dt.datetime.fromisoformat(truth["start_time"].replace("Z", "+00:00")).timestamp()
-    t_s = table.column("time").cast("int64").to_numpy() * 1e-6 - start
+    fields = {k: float(atm[k]) for k in HeightModel.names() if k in atm}
+    if since_1970:
+        start = dt.datetime.fromisoformat(truth["start_time"].replace("Z", "+00:00")).timestamp()
+        fields["ref_time_s"] = fields.get("ref_time_s", 0.0) + start
+    return HeightModel(**fields)
+
+
+def true_heights_m(table, truth: dict):
+    """Heights (m) of the plots from the world's full atmosphere at their stored lat/lon and time.
+
+    The stored place was computed with FL x 100 ft as height (km off at most): ample for a
+    gradient's argument.  Time: the plot's time stamp (radar clock, <= 1.5 s off), s since 1970.
+    """
+    hm = true_height_model(truth, since_1970=True)
+    t_s = table.column("time").cast("int64").to_numpy() * 1e-6
     return hm.height_m(table.column("pressure_altitude_ft").to_numpy(), table.column("lat_deg").to_numpy(),
                        table.column("lon_deg").to_numpy(), t_s)
 
