@@ -85,12 +85,16 @@ def _shifted(raw: np.ndarray, d: np.ndarray, order: int) -> np.ndarray:
 def _inverse(H):
     """Inverses of a stack (F, k, k) of small symmetric positive definite matrices; NaN where one is not.
 
-    Gauss-Jordan on the whole stack at once (k steps of array operations,
-    no pivoting: a positive definite matrix needs none): for the few
-    unknowns of a fragment this is many times faster than a LAPACK call per
-    matrix.  A non-positive pivot (a degenerate fragment) gives NaN.
+    For k <= 3 (degrees 1 and 2) by cofactors, else Gauss-Jordan on the
+    whole stack at once (k steps of array operations, no pivoting: a positive
+    definite matrix needs none): for the few unknowns of a fragment either is
+    many times faster than a LAPACK call per matrix.  A matrix whose leading
+    principal minors are not all positive (a degenerate fragment; exactly
+    where Gauss-Jordan meets a non-positive pivot) gives NaN.
     """
     F, k, _ = H.shape
+    if k <= 3:
+        return _inverse_cofactors(H)
     aug = np.concatenate([H, np.broadcast_to(np.eye(k), (F, k, k))], axis=2)
     bad = np.zeros(F, bool)
     for i in range(k):
@@ -101,6 +105,37 @@ def _inverse(H):
         aug[:, i, :] = row
     out = aug[:, :, k:]
     out[bad] = np.nan
+    return out
+
+
+def _inverse_cofactors(H):
+    """:func:`_inverse` of a stack of symmetric 1x1, 2x2 or 3x3 matrices (upper triangle read)."""
+    F, k, _ = H.shape
+    out = np.empty((F, k, k))
+    a = H[:, 0, 0]
+    if k == 1:
+        det, minors = a, (a,)
+        out[:, 0, 0] = 1.0
+    elif k == 2:
+        b, c = H[:, 0, 1], H[:, 1, 1]
+        det = a * c - b * b
+        minors = (a, det)
+        out[:, 0, 0], out[:, 1, 1] = c, a
+        out[:, 0, 1] = out[:, 1, 0] = -b
+    else:
+        b, c, d, e, f = H[:, 0, 1], H[:, 0, 2], H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+        c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+        det = a * c00 + b * c01 + c * c02
+        minors = (a, a * d - b * b, det)
+        out[:, 0, 0], out[:, 1, 1], out[:, 2, 2] = c00, a * f - c * c, a * d - b * b
+        out[:, 0, 1] = out[:, 1, 0] = c01
+        out[:, 0, 2] = out[:, 2, 0] = c02
+        out[:, 1, 2] = out[:, 2, 1] = b * c - a * e
+    bad = np.zeros(F, bool)
+    for m in minors:
+        bad |= ~(m > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out /= np.where(bad, np.nan, det)[:, None, None]
     return out
 
 
@@ -134,23 +169,36 @@ class _Groups:
         return np.add.reduceat(x, self.seg, axis=0)
 
 
+def _hankel(k: int) -> np.ndarray:
+    """(k, k) indices i + j: a matrix of power sums (sum u^(i+j)) as a gather of one row of them."""
+    return np.add.outer(np.arange(k), np.arange(k))
+
+
 def _schur(gr: _Groups, A, g_p, b, D, g_d, held):
     """Solve the arrowhead normal equations of fragments by eliminating their diagonal block.
 
     Per fragment ``[[A, B], [B^T, diag(D)]] [x_p; x_d] = [g_p; g_d]``: ``A``
-    (F, k, k), ``g_p`` (F, k) summed over its groups; B's columns the groups'
-    couplings ``b`` (G, k), ``D`` and ``g_d`` (G,); groups ``held`` (a
-    fragment's reference) are not unknowns.  Returns x_p (F, k), x_d (G,) (0
-    where held), the Schur complement's inverse ``S^-1`` (F, k, k), 1/D and
-    ``v = b / D`` (G, k) (0 where held): the inverse normal matrix's offset
-    block is ``diag(1/D) + V S^-1 V^T`` (V the fragment's rows of v).
+    (F, k, k) summed over its groups, ``g_p`` (G, k) each group's share of
+    the right-hand side; B's columns the groups' couplings ``b`` (G, k), ``D``
+    and ``g_d`` (G,); groups ``held`` (a fragment's reference) are not
+    unknowns.  Returns x_p (F, k), x_d (G,) (0 where held), the Schur
+    complement's inverse ``S^-1`` (F, k, k), 1/D and ``v = b / D`` (G, k) (0
+    where held): the inverse normal matrix's offset block is ``diag(1/D) + V
+    S^-1 V^T`` (V the fragment's rows of v).
     """
+    k = b.shape[1]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_d = np.where(held, 0.0, 1.0 / np.where(held, 1.0, D))
     v = b * inv_d[:, None]
-    S = A - gr.per_fragment(v[:, :, None] * b[:, None, :])
+    # v b^T is symmetric (v = b / D): its upper triangle, summed, then mirrored.
+    iu, ju = np.triu_indices(k)
+    vb = gr.per_fragment(v[:, iu] * b[:, ju])
+    S = A.copy()
+    S[:, iu, ju] -= vb
+    S[:, ju, iu] = S[:, iu, ju]
     Si = _inverse(S)
-    x_p = np.einsum("fij,fj->fi", Si, g_p - gr.per_fragment(v * g_d[:, None]))
+    # One sum per fragment of the eliminated right-hand side: g_p - V g_d.
+    x_p = np.einsum("fij,fj->fi", Si, gr.per_fragment(g_p - v * g_d[:, None]))
     x_d = inv_d * g_d - np.einsum("gk,gk->g", v, x_p[gr.fr])
     return x_p, x_d, Si, inv_d, v
 
@@ -160,10 +208,9 @@ def _start(gr: _Groups, Mt, St, w, K):
 
     Returns p (F, K+1), d (G,), ok (F,): fast enough to time.
     """
-    jk = np.add.outer(np.arange(1, K + 1), np.arange(1, K + 1))
     # Every group's intercept is an unknown of the start: none is held.
-    h, c, _, _, _ = _schur(gr, gr.per_fragment(w[:, None, None] * Mt[:, jk]),
-                           gr.per_fragment(w[:, None] * St[:, 1:]), w[:, None] * Mt[:, 1:K + 1],
+    h, c, _, _, _ = _schur(gr, gr.per_fragment(w[:, None] * Mt)[:, 2 + _hankel(K)],
+                           w[:, None] * St[:, 1:], w[:, None] * Mt[:, 1:K + 1],
                            w * Mt[:, 0], w * St[:, 0], np.zeros(len(w), bool))
     speed = h[:, 0]
     ok = np.abs(speed) > MIN_SPEED_MPS
@@ -177,25 +224,25 @@ def _gn_terms(Mt, St, w, d, p, K):
     """One Gauss-Newton linearisation of groups at (p per group (G, K+1), d (G,)).
 
     Unknowns: the K+1 coefficients of the motion (shared by a fragment's
-    groups), then each group's offset.  Returns each group's share of the
-    coefficients' block ``A`` (G, K+1, K+1) and right-hand side (G, K+1), its
-    coupling ``b`` (G, K+1), its offset's curvature ``D`` (G,) and right-hand
-    side (G,).
+    groups), then each group's offset.  Returns each group's weighted power
+    sums about its offset ``w Mu`` (G, 2K+1), whose Hankel matrix
+    (:func:`_hankel`) is its share of the coefficients' block ``A``, its
+    share of their right-hand side (G, K+1), its coupling ``b`` (G, K+1),
+    its offset's curvature ``D`` (G,) and right-hand side (G,).
     """
-    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
     Mu = _shifted(Mt, d, 2 * K)
     Su = _shifted(St, d, K)
     dp = p[:, 1:] * np.arange(1, K + 1)                        # P'(u) coefficients of u^(k-1)
     # Sums over k of a coefficient times Mu[j + k] are Hankel products: slices of Mu, no gathers.
     pred = sum(p[:, k, None] * Mu[:, k:k + K + 1] for k in range(K + 1))            # sum P(u) u^j
     dpm = sum(dp[:, k, None] * Mu[:, k:k + K + 1] for k in range(K))                # sum P'(u) u^j
-    A = w[:, None, None] * Mu[:, jk]
     b = -w[:, None] * dpm
     D = w * np.einsum("ga,ga->g", dp, dpm[:, :K])
     g_p = w[:, None] * (Su - pred)
     sp = np.einsum("ga,ga->g", dp, Su[:, :K])
     pp = np.einsum("ga,ga->g", dp, pred[:, :K])
-    return A, g_p, b, D, -w * (sp - pp)
+    Mu *= w[:, None]
+    return Mu, g_p, b, D, -w * (sp - pp)
 
 
 @dataclass
@@ -254,14 +301,20 @@ def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
     v = np.full((G, K + 1), np.nan)
     # A fragment too slow to time (not ok) is not iterated: its results are not used.
     active = ok.copy()
+    hk = _hankel(K + 1)
     for _ in range(GN_ITERATIONS):
         if not active.any():
             break
-        sub = gr.sub(active)
-        fa = np.flatnonzero(active)
-        ga = np.flatnonzero(active[gr.fr])
-        A, g_p, b, D, g_d = _gn_terms(Mt[ga], St[ga], w[ga], d[ga], p[fa][sub.fr], K)
-        x_p, x_d, Si_a, inv_d_a, v_a = _schur(sub, sub.per_fragment(A), sub.per_fragment(g_p), b, D, g_d, sub.ref)
+        if active.all():
+            # Every fragment still moves (the first steps): no subset to gather.
+            sub, fa, ga = gr, slice(None), slice(None)
+            wMu, g_p, b, D, g_d = _gn_terms(Mt, St, w, d, p[gr.fr], K)
+        else:
+            sub = gr.sub(active)
+            fa = np.flatnonzero(active)
+            ga = np.flatnonzero(active[gr.fr])
+            wMu, g_p, b, D, g_d = _gn_terms(Mt[ga], St[ga], w[ga], d[ga], p[fa][sub.fr], K)
+        x_p, x_d, Si_a, inv_d_a, v_a = _schur(sub, sub.per_fragment(wMu)[:, hk], g_p, b, D, g_d, sub.ref)
         p[fa] += x_p
         d[ga] += x_d
         Si[fa], inv_d[ga], v[ga] = Si_a, inv_d_a, v_a
@@ -269,11 +322,10 @@ def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
         failed = np.logical_or.reduceat(~np.isfinite(x_d), sub.seg)
         moving = np.logical_or.reduceat(np.abs(x_d) >= GN_TOLERANCE_S, sub.seg)
         active[fa] = moving & ~failed
-    jk = np.add.outer(np.arange(K + 1), np.arange(K + 1))
     pg = p[gr.fr]
     Mu = _shifted(Mt, d, 2 * K)
     Su = _shifted(St, d, K)
-    chi2 = w * (SS - 2.0 * np.einsum("gk,gk->g", pg, Su) + np.einsum("gj,gk,gjk->g", pg, pg, Mu[:, jk]))
+    chi2 = w * (SS - 2.0 * np.einsum("gk,gk->g", pg, Su) + np.einsum("gj,gk,gjk->g", pg, pg, Mu[:, hk]))
     chi2 = np.maximum(chi2, 0.0)
     m = np.diff(np.r_[gr.seg, G])
     dof = np.maximum(gr.per_fragment(Mt[:, 0]) - (K + m), 1)

@@ -108,6 +108,26 @@ def test_fit_per_fragment_equals_the_batched_reference(calibrated):
     assert np.max(np.abs(new.speed_mps / ref.speed_mps - 1.0)) < 1e-6
 
 
+def test_small_inverses_equal_lapack_and_are_nan_where_not_positive_definite():
+    """The fit's stacked inverses (cofactors for k <= 3, Gauss-Jordan above) against numpy's, per matrix."""
+    rng = np.random.default_rng(3)
+    for k in (1, 2, 3, 4):
+        X = rng.normal(size=(40, k, k + 2)) * np.logspace(0, 4, k)[None, :, None]   # badly scaled, like sums of u^j
+        H = X @ X.transpose(0, 2, 1)
+        v = rng.normal(size=k)
+        H[5] = -H[5]                                   # negative definite
+        H[9] = np.diag(np.r_[1.0, -np.ones(k - 1)]) if k > 1 else -1.0 * np.eye(1)   # indefinite, invertible
+        H[13] = np.outer(v, v) if k > 1 else 0.0       # singular
+        H[17, 0, 0] = np.nan
+        out = timing_fit._inverse(H.copy())
+        bad = np.zeros(len(H), bool)
+        bad[[5, 9, 13, 17]] = True
+        assert np.isnan(out[bad]).all(axis=(1, 2)).all(), k
+        ref = np.linalg.inv(H[~bad])
+        assert np.allclose(out[~bad], ref, rtol=1e-8, atol=1e-12 * np.abs(ref).max()), k
+        assert np.allclose(out[~bad], out[~bad].transpose(0, 2, 1), rtol=1e-12, atol=0), k
+
+
 def test_result_tables_name_each_row_s_radars(calibrated):
     """The radar id columns (made by an Arrow take) name the radars of the rows' groups."""
     from pipeline import results
