@@ -5,7 +5,10 @@ after the other (what a worker does: ingest the day's files into a
 temporary DuckDB file, calibrate), and the wall time of `backfill` with a
 LocalCluster of 1 and of 2 worker processes (cluster start and stop, shipping
 the tables, the client's writes included).  The cluster's overhead per day
-is (backfill wall - sum of plain compute) / days.
+is (backfill wall - sum of plain compute) / days.  Each day's wall and CPU
+seconds and its steps (imports, ingest, calibrate, tables) on the worker,
+against the same day's in this process, tell a slower worker (more CPU for
+the same work) from a waiting one (same CPU, more wall).
 
 Usage: python benchmarks/bench_backfill.py [--days 3] [--hours 1] [--radars 12]
 Data is cached in $RADALIGN_BENCH_CACHE (default /tmp/radalign-bench).
@@ -44,16 +47,18 @@ def main() -> None:
     files = files_by_day(pattern)
     sites = read_sites(root / "sites.csv")
 
-    plain = []
+    plain, plain_cpu = [], []
     for day in days:
         t = time.perf_counter()
         res = compute_day([str(p) for p in files[day]], sites, bf.day_settings(RunSettings(), day))
         plain.append(time.perf_counter() - t)
+        plain_cpu.append(res["cpu_s"])
         assert res["status"] == "success", res["message"]
-        print(f"  plain {day}: {res['stats']['n_plots']:,} plots in fragments, {plain[-1]:.1f} s", flush=True)
+        print(f"  plain {day}: {res['stats']['n_plots']:,} plots in fragments, {plain[-1]:.1f} s, "
+              f"{res['cpu_s']:.1f} CPU s ({_phases(res['phases_s'])})", flush=True)
     total_plain = sum(plain)
 
-    walls = {}
+    walls, cpu = {}, {}
     for n in (1, 2):
         db = CACHE / f"backfill-bench-{n}w-{os.getpid()}.duckdb"
         db.unlink(missing_ok=True)
@@ -62,19 +67,26 @@ def main() -> None:
                               n_workers=n)
         walls[n] = time.perf_counter() - t
         assert summary.ok, [d.message for d in summary.failed]
-        per_day = ", ".join(f"{d.compute_s:.1f}" for d in summary.days)
-        print(f"  backfill, {n} worker{'s' * (n > 1)}: {walls[n]:.1f} s wall; the days took {per_day} s "
-              f"on the workers (the first task of a worker process includes its imports)", flush=True)
+        per_day = ", ".join(f"{d.compute_s:.1f} s / {d.cpu_s:.1f} CPU s ({_phases(d.phases_s)})"
+                            for d in summary.days)
+        print(f"  backfill, {n} worker{'s' * (n > 1)}: {walls[n]:.1f} s wall; the days on the workers: {per_day} "
+              f"(the first task of a worker process includes its imports)", flush=True)
+        cpu[n] = sum(d.cpu_s for d in summary.days)
         db.unlink()
 
     print(f"\n{args.days} days x {args.hours:g} h, {args.radars} radars; {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}")
-    print(f"{'':28}{'wall s':>8}{'per day s':>11}{'overhead/day s':>16}{'speed-up':>10}")
+    print(f"{'':28}{'wall s':>8}{'per day s':>11}{'overhead/day s':>16}{'speed-up':>10}{'day CPU s':>11}")
     print(f"{'plain, one day after another':28}{total_plain:>8.1f}{total_plain / args.days:>11.1f}"
-          f"{'-':>16}{1.0:>10.2f}")
+          f"{'-':>16}{1.0:>10.2f}{sum(plain_cpu) / args.days:>11.2f}")
     for n, w in walls.items():
         print(f"{f'backfill, {n} worker(s)':28}{w:>8.1f}{w / args.days:>11.1f}"
-              f"{(w - total_plain) / args.days:>16.1f}{total_plain / w:>10.2f}")
+              f"{(w - total_plain) / args.days:>16.1f}{total_plain / w:>10.2f}{cpu[n] / args.days:>11.2f}")
+    print("day CPU s: the task's own process CPU seconds (on a worker: its worker process's, all threads)")
+
+
+def _phases(phases: dict) -> str:
+    return ", ".join(f"{k} {v:.1f}" for k, v in phases.items())
 
 
 if __name__ == "__main__":

@@ -48,7 +48,9 @@ class DayResult:
     run_id: int | None = None
     message: str | None = None
     n_plots: int | None = None
-    compute_s: float | None = None
+    compute_s: float | None = None     # wall s of the day's task on its worker
+    cpu_s: float | None = None         # process CPU s (all threads) of that task
+    phases_s: dict = field(default_factory=dict)   # wall s of its steps (imports, ingest, calibrate, tables)
 
 
 @dataclass
@@ -201,15 +203,22 @@ def dask_client(scheduler: str | None, n_workers: int, processes: bool, log, pur
 
 
 def _blas_threads(n_workers: int) -> dict:
-    """Dask config giving each local worker process its share of the cores for numpy's BLAS.
+    """Dask config of the local worker processes' environment: their share of the cores, glibc's malloc.
 
     Dask starts worker processes with one BLAS thread each (right for one
     worker per core); with fewer workers than cores the solver's matrix
-    products would leave cores idle.
+    products would leave cores idle.  The same share is the worker's DuckDB
+    threads (:func:`pipeline.jobs.backfill_day.worker_threads`).  Dask also
+    sets MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's dynamic mmap
+    threshold: every numpy temporary above 128 kB (a plot block's arrays)
+    is then mapped and unmapped again, page faults each time; unset (None),
+    a day on a worker costs the CPU it costs in the client's process.
     """
     share = str(max(1, (os.cpu_count() or 1) // max(n_workers, 1)))
-    return {f"distributed.nanny.pre-spawn-environ.{name}": share
-            for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    env = {f"distributed.nanny.pre-spawn-environ.{name}": share
+           for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    env["distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"] = None
+    return env
 
 
 def _threads(client) -> int:
@@ -278,7 +287,7 @@ class _Driver:
                            stats=res["stats"], warnings=res.get("warnings"))
         n_plots = (res["stats"] or {}).get("n_plots")
         self.summary.days.append(DayResult(day, res["status"], run_id, res["message"], n_plots,
-                                           res["compute_s"]))
+                                           res["compute_s"], res.get("cpu_s"), res.get("phases_s") or {}))
         took = f", {res['compute_s']:.1f} s on {res.get('host')}" if res["compute_s"] is not None else ""
         what = f"{n_plots:,} plots" if n_plots is not None else res["message"]
         self.log(f"{day}: run {run_id} {res['status']} ({what}{took})")

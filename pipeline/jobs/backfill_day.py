@@ -11,6 +11,7 @@ folder is deleted when the day is done, failed or not.
 from __future__ import annotations
 
 import glob
+import os
 import socket
 import tempfile
 import time
@@ -31,50 +32,89 @@ def compute_day(files: list[str], sites: list, settings) -> dict:
     A failure is returned, not raised, with the message ``radalign run`` would
     record, so that the client records it and the other days go on.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = {"status": "failed", "message": None, "tables": None, "stats": None, "warnings": None,
-           "host": socket.gethostname(), "compute_s": None}
+           "host": socket.gethostname(), "compute_s": None, "cpu_s": None, "phases_s": {}}
     try:
-        out.update(_calibrate_files(files, sites, settings))
+        out.update(_calibrate_files(files, sites, settings, out["phases_s"]))
         out["status"] = "success"
     except RadalignError as exc:
         out["message"] = str(exc)
     except Exception as exc:        # anything else is recorded as run() records it
         out["message"] = f"{type(exc).__name__}: {exc}"
-    out["compute_s"] = time.perf_counter() - t0
+    # Wall and process CPU seconds (all threads), so that a day on a worker can be
+    # compared with the same day computed elsewhere (benchmarks/bench_backfill.py).
+    out["compute_s"], out["cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
     return out
 
 
-def _calibrate_files(files: list[str], sites: list, settings) -> dict:
-    from pipeline import results
-    from pipeline.run import calibrate, measured_network
-    from pipeline.store import ingest
-    from pipeline.store.db import connect
-    from pipeline.store.sites import store_sites
+def worker_threads() -> int | None:
+    """The cores this process may use, as its launcher said (OMP_NUM_THREADS), else None.
+
+    A Dask nanny sets OMP_NUM_THREADS before it starts a worker process (one
+    per worker thread by default, the worker's share of the cores in
+    :func:`pipeline.jobs.backfill.dask_client`'s local cluster); DuckDB's own
+    default is every core of the machine, which with several workers on one
+    machine oversubscribes it.
+    """
+    try:
+        n = int(os.environ.get("OMP_NUM_THREADS", ""))
+    except ValueError:
+        return None
+    return n if n >= 1 else None
+
+
+class _Phase:
+    """Wall seconds of a step, added to ``phases[name]``."""
+
+    def __init__(self, phases: dict, name: str):
+        self.phases, self.name = phases, name
+
+    def __enter__(self):
+        self.t = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.phases[self.name] = self.phases.get(self.name, 0.0) + time.perf_counter() - self.t
+
+
+def _calibrate_files(files: list[str], sites: list, settings, phases: dict) -> dict:
+    with _Phase(phases, "imports"):
+        from pipeline import results
+        from pipeline.run import calibrate, measured_network
+        from pipeline.store import ingest, sqlfiles
+        from pipeline.store.db import connect
+        from pipeline.store.sites import store_sites
 
     if not files:
         raise InputError("no plot files for this day")
     if len(sites) < 2:
         raise InputError("fewer than two radar sites are stored")
+    threads = worker_threads()
     with tempfile.TemporaryDirectory(prefix="radalign-backfill-") as folder:
         db = Path(folder) / "day.duckdb"
-        con = connect(db)
-        try:
-            store_sites(con, sites, Path("sites of the client's store"))
-        finally:
-            con.close()
-        # The paths are files, not patterns: escape any glob characters in them.
-        ingest.ingest(db, [glob.escape(f) for f in files])
-        con = connect(db, read_only=True, memory_limit=settings.memory_limit,
-                      temp_directory=settings.temp_directory)
-        try:
-            output = calibrate(con, measured_network(con, settings), settings)
-        finally:
-            con.close()
+        with _Phase(phases, "ingest"):
+            con = connect(db)
+            try:
+                store_sites(con, sites, Path("sites of the client's store"))
+            finally:
+                con.close()
+            # The paths are files, not patterns: escape any glob characters in them.
+            ingest.ingest(db, [glob.escape(f) for f in files])
+        with _Phase(phases, "calibrate"):
+            con = connect(db, read_only=True, memory_limit=settings.memory_limit,
+                          temp_directory=settings.temp_directory)
+            try:
+                if threads is not None:
+                    con.execute(sqlfiles.load("jobs/worker_threads"), {"threads": threads})
+                output = calibrate(con, measured_network(con, settings), settings)
+            finally:
+                con.close()
     al = output.alignment
+    with _Phase(phases, "tables"):
+        tables = results.result_tables(PLACEHOLDER_RUN_ID, output)
     return {
         "message": None if output.converged else "did not converge within max_iterations",
-        "tables": results.result_tables(PLACEHOLDER_RUN_ID, output),
+        "tables": tables,
         "warnings": list(output.warnings),
         "stats": {"n_plots": al.n_plots, "n_fragments": al.n_fragments,
                   "n_fragments_used": int(al.f_used.sum()), "n_iterations": len(output.iterations),
