@@ -10,6 +10,7 @@ folder is deleted when the day is done, failed or not.
 """
 from __future__ import annotations
 
+import ctypes
 import glob
 import os
 import socket
@@ -21,6 +22,13 @@ from pipeline.errors import InputError, RadalignError
 
 # run_id of the tables a worker returns; the client puts the real one in.
 PLACEHOLDER_RUN_ID = 0
+# glibc's mallopt parameters (malloc.h) and the values a worker's day wants: blocks up
+# to 32 MiB (glibc's largest mmap threshold on 64 bits; a plot block's arrays are
+# 256 kB) from the heap, and the heap's top kept up to 128 MiB.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD_BYTES = 32 * 2 ** 20
+TRIM_THRESHOLD_BYTES = 128 * 2 ** 20
+_MALLOC_TUNED: list[bool] = []
 
 
 def compute_day(files: list[str], sites: list, settings) -> dict:
@@ -33,6 +41,7 @@ def compute_day(files: list[str], sites: list, settings) -> dict:
     record, so that the client records it and the other days go on.
     """
     t0, c0 = time.perf_counter(), time.process_time()
+    tune_malloc()
     out = {"status": "failed", "message": None, "tables": None, "stats": None, "warnings": None,
            "host": socket.gethostname(), "compute_s": None, "cpu_s": None, "phases_s": {}}
     try:
@@ -62,6 +71,32 @@ def worker_threads() -> int | None:
     except ValueError:
         return None
     return n if n >= 1 else None
+
+
+def tune_malloc() -> bool:
+    """Give glibc's malloc large-block thresholds back where the launcher fixed small ones.
+
+    Dask's nanny starts every worker process with MALLOC_TRIM_THRESHOLD_=65536
+    (also ``dask worker`` started by hand), which turns off glibc's dynamic
+    mmap threshold: every numpy temporary above 128 kB is then mapped and
+    unmapped again, page faults each time.  A 6-hour run in such a process
+    took 1.8x the CPU seconds (ten times the system time).  Only when one of
+    glibc's thresholds is fixed by the environment (else glibc's own dynamic
+    thresholds already do this), once per process; True when done.
+    """
+    if _MALLOC_TUNED:
+        return _MALLOC_TUNED[0]
+    if not any(k in os.environ for k in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_")):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt        # the process's own C library
+    except (OSError, AttributeError):              # not glibc: nothing to give back
+        _MALLOC_TUNED.append(False)
+        return False
+    ok = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1 and mallopt(_M_TRIM_THRESHOLD,
+                                                                             TRIM_THRESHOLD_BYTES) == 1
+    _MALLOC_TUNED.append(ok)
+    return ok
 
 
 class _Phase:

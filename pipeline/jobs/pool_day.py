@@ -57,6 +57,7 @@ class PoolDay:
 
     def _open(self, network) -> dict:
         from pipeline.estimate import align as align_mod, joint
+        from pipeline.jobs.backfill_day import tune_malloc
         from pipeline.run import StorePlots, measured_network
         from pipeline.store import ingest
         from pipeline.store.db import connect
@@ -64,6 +65,7 @@ class PoolDay:
 
         if not self.files:
             raise InputError("no plot files for this day")
+        tune_malloc()                        # a Dask worker's malloc setting costs ~1.8x CPU (see there)
         self.folder = tempfile.mkdtemp(prefix="radalign-pool-")
         db = Path(self.folder) / "day.duckdb"
         con = connect(db)

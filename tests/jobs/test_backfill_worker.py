@@ -9,6 +9,8 @@ cluster unsets it and gives each worker its share of the cores.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import duckdb
 
@@ -51,3 +53,38 @@ def test_a_day_reports_its_cpu_and_steps(tmp_path):
     assert res["status"] == "failed" and "no plot files" in res["message"]
     assert res["cpu_s"] >= 0.0 and res["compute_s"] >= 0.0
     assert set(res["phases_s"]) <= {"imports", "ingest", "calibrate", "tables"}
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np
+from pipeline.jobs import backfill_day
+tuned = backfill_day.tune_malloc() if sys.argv[1] == "tune" else None
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(300):
+    a = np.ones(131072)            # 1 MB, as a plot block's temporaries
+    a += 1.0
+    del a
+print(tuned, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def _faults(mode: str, env: dict) -> tuple[str, int]:
+    """(tune_malloc's answer, minor page faults of 300 1-MB arrays) in a fresh process with ``env``."""
+    run = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, timeout=120,
+                         env=env, check=True)
+    tuned, faults = run.stdout.split()
+    return tuned, int(faults)
+
+
+def test_a_worker_with_dask_s_malloc_setting_stops_faulting_on_every_array():
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    dask_env = {**clean, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    _, untuned = _faults("plain", dask_env)
+    tuned, faults = _faults("tune", dask_env)
+    assert tuned == "True"
+    # 300 arrays of 256 pages: mapped afresh each time without the tuning, reused with it.
+    assert untuned > 300 * 200
+    assert faults < 300 * 10
+    # glibc's dynamic thresholds (no MALLOC_ variable): nothing to do.
+    assert _faults("tune", clean)[0] == "False"
