@@ -7,7 +7,7 @@ final alignment (process CPU seconds, all threads: user + system) and
 splits it into the along-track sums (``track_moments``) and the fit
 (``timing_fit.fit``).  It prints the best of each, the ratio, and the
 largest differences of the two trees' clock offsets and sigmas.
-Usage: python benchmarks/bench_clock.py --base TREE [--hours 6] [--repeats 3]
+Usage: python benchmarks/bench_clock.py --base TREE [--hours 6] [--repeats 3] [--rounds 2]
 """
 from __future__ import annotations
 
@@ -64,6 +64,7 @@ def main() -> None:
     ap.add_argument("--base", required=False)
     ap.add_argument("--hours", type=float, default=6.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=2, help="children per tree, the trees alternating")
     ap.add_argument("--child", nargs=2, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -75,11 +76,17 @@ def main() -> None:
     here = str(Path(__file__).resolve().parents[1])
     trees = ([("base", args.base)] if args.base else []) + [("this", here)]
     res = {}
-    for label, tree in trees:
-        proc = subprocess.run([sys.executable, __file__, "--child", tree, db, "--repeats", str(args.repeats)],
-                              capture_output=True, text=True, check=True)
-        res[label] = json.loads(proc.stdout.splitlines()[-1])
-    print(f"clock stage, {args.hours:g} h archive, best of {args.repeats}: process CPU s (all threads)")
+    # The trees alternate, each child's best kept: a load that comes and goes
+    # on a shared machine then weighs on both alike.
+    for _ in range(max(args.rounds, 1)):
+        for label, tree in trees:
+            proc = subprocess.run([sys.executable, __file__, "--child", tree, db, "--repeats", str(args.repeats)],
+                                  capture_output=True, text=True, check=True)
+            r = json.loads(proc.stdout.splitlines()[-1])
+            if label not in res or r["cpu_s"]["total"] < res[label]["cpu_s"]["total"]:
+                res[label] = r
+    print(f"clock stage, {args.hours:g} h archive, best of {args.rounds} x {args.repeats}, the trees alternating: "
+          f"process CPU s (all threads)")
     print(f"{'tree':>5} {'groups':>7} {'total':>6} {'sums':>6} {'fit':>6}  package")
     for label, r in res.items():
         c = r["cpu_s"]
