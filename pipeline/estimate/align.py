@@ -152,10 +152,14 @@ def _prefetch_imports() -> None:
 
 
 def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:
-    """Create the temp table frag_groups for the settings' slice."""
+    """Create the temp table frag_groups for the settings' slice (with its groups' pressure figures)."""
     params = window_params(settings)
-    params.update(min_plots=settings.min_plots_per_radar, min_radars=settings.min_radars)
     _prefetch_imports()
+    # An archive of geometric heights without special targets (most) skips
+    # their per-plot work in the pass (a third of it); the check is cheap.
+    pressure, special = con.execute(sqlfiles.load("estimate/align/slice_kinds"), window(settings)).fetchall()[0]
+    params.update(min_plots=settings.min_plots_per_radar, min_radars=settings.min_radars,
+                  pressure=bool(pressure), special=bool(special))
     con.execute(sqlfiles.load("estimate/align/groups"), params)
     align_plots.forget(con)
 

@@ -109,7 +109,7 @@ def setup(con, network, settings, anchors: Anchors | None = None, pressure: dict
     # Not estimated by the settings: known values (exact), unless an anchor observes them.
     anchored = {nm for a in (anchors.height if anchors else []) for nm in a.names}
     if (con is not None or pressure is not None) and network.height_model is not None:
-        cols = pressure if pressure is not None else group_pressure(con, settings)
+        cols = pressure if pressure is not None else group_pressure(con)
         share = np.asarray(cols["pressure_share"], dtype=float)
         ft = np.nan_to_num(np.asarray(cols["pressure_ft"], dtype=float))
         n = np.asarray(cols["n_plots"], dtype=float)
@@ -164,12 +164,11 @@ def _place(con, network, cols, weight) -> np.ndarray:
     return np.stack([ridx.astype(float), x, y, t], -1)
 
 
-def group_pressure(con, settings) -> dict:
+def group_pressure(con) -> dict:
     """Per group of frag_groups: n_plots, pressure_share, pressure_ft and the mean place and time of
-    its pressure-only plots (sql/estimate/joint/group_pressure.sql)."""
-    from pipeline.estimate import align as align_mod
-    params = align_mod.window_params(settings)
-    return con.execute(sqlfiles.load("estimate/joint/group_pressure"), params).fetchnumpy()
+    its pressure-only plots, as :func:`pipeline.estimate.align.form_groups` made them
+    (sql/estimate/joint/group_pressure.sql; no plot is read)."""
+    return con.execute(sqlfiles.load("estimate/joint/group_pressure")).fetchnumpy()
 
 
 def steps_negligible(inc) -> bool:

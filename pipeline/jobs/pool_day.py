@@ -85,7 +85,7 @@ class PoolDay:
         cols, self.g_radar = align_mod.group_table(self.con, network)
         self.n_plots = int(cols["n_plots"].sum())
         frags = align_mod.fragment_table(self.con)
-        pressure = joint.group_pressure(self.con, s) if network.height_model is not None else None
+        pressure = joint.group_pressure(self.con) if network.height_model is not None else None
         return {"n_window": n_window, "fid": np.asarray(cols["fid"], np.int64), "radar_idx": self.g_radar,
                 "n_plots": np.asarray(cols["n_plots"], np.int64),
                 "frags": {k: np.asarray(frags[k]) for k in ("aircraft_id", "t_min", "t_max")},

@@ -1,0 +1,129 @@
+"""frag_groups' pressure figures (one aggregate pass, sql/estimate/align/groups.sql) against the
+join of every plot with frag_groups that sql/estimate/joint/group_pressure.sql used to be, on a
+small seeded realistic world (pressure-only plots), with some plots made geometric and some
+made special targets."""
+from __future__ import annotations
+
+import shutil
+
+import duckdb
+import numpy as np
+import pytest
+
+from conftest import simulated_store
+from pipeline.estimate import align as align_mod
+from pipeline.estimate import joint
+from pipeline.settings import RunSettings
+
+# The reference: the former group_pressure.sql, a second full join of the plots with frag_groups
+# (the same join as estimate/align/plots.sql, so it describes the plots the alignment uses).
+OLD_JOIN = """
+SELECT g.gid, any_value(g.radar_id) AS radar_id,
+       count(*) AS n_plots,
+       avg(CASE WHEN p.altitude_m IS NULL AND p.pressure_altitude_ft IS NOT NULL THEN 1.0 ELSE 0.0 END)
+           AS pressure_share,
+       avg(CASE WHEN p.altitude_m IS NULL THEN CAST(p.pressure_altitude_ft AS DOUBLE) END) AS pressure_ft,
+       avg(CASE WHEN p.altitude_m IS NULL THEN p.range_m * sin(radians(p.azimuth_deg)) END) AS pressure_x_m,
+       avg(CASE WHEN p.altitude_m IS NULL THEN p.range_m * cos(radians(p.azimuth_deg)) END) AS pressure_y_m,
+       avg(CASE WHEN p.altitude_m IS NULL THEN epoch_us(p.time) * 1e-6 END) AS pressure_time_s
+FROM frag_groups g
+LEFT JOIN plots p
+  ON g.aircraft_id = p.aircraft_id
+ AND g.radar_id = p.radar_id
+ AND g.win = CAST(floor(epoch_us(p.time) / $fragment_us) AS BIGINT)
+ AND p.associable AND p.time >= $t_from AND p.time < $t_to
+GROUP BY g.gid
+ORDER BY g.gid
+"""
+COLUMNS = ("pressure_share", "pressure_ft", "pressure_x_m", "pressure_y_m", "pressure_time_s")
+SIM = {"seed": 4, "n_radars": 6, "hours": 0.25, "realistic": True}
+
+
+@pytest.fixture(scope="module")
+def pressure_store(tmp_path_factory):
+    return simulated_store(tmp_path_factory.mktemp("pressure"), SIM)
+
+
+def _groups(db, settings):
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        align_mod.form_groups(con, settings)
+        new = joint.group_pressure(con)
+        old = con.execute(OLD_JOIN, align_mod.window_params(settings)).fetchnumpy()
+        keys = con.execute("SELECT aircraft_id, win, radar_id FROM frag_groups ORDER BY gid").fetchall()
+    finally:
+        con.close()
+    return new, old, keys
+
+
+def _floats(column) -> np.ndarray:
+    """A fetched column as floats, NULL (masked) as NaN."""
+    return np.ma.filled(np.ma.asarray(column, dtype=float), np.nan)
+
+
+def _assert_same(new, old):
+    assert np.array_equal(new["gid"], old["gid"]) and list(new["radar_id"]) == list(old["radar_id"])
+    assert np.array_equal(new["n_plots"], old["n_plots"])
+    for c in COLUMNS:
+        a, b = _floats(new[c]), _floats(old[c])
+        assert np.array_equal(np.isnan(a), np.isnan(b)), c
+        np.testing.assert_allclose(a[~np.isnan(a)], b[~np.isnan(b)], rtol=1e-12, atol=1e-9, err_msg=c)
+
+
+def test_pressure_figures_of_the_pass_equal_the_join(pressure_store, tmp_path):
+    """Mixed groups (some plots geometric) and special-target plots inside groups: the columns
+    read from frag_groups equal the join's, the special plots counted as the alignment's join does."""
+    db = tmp_path / "mixed.duckdb"
+    shutil.copy(pressure_store, db)
+    con = duckdb.connect(str(db))
+    try:
+        # Every third plot placed by a geometric height; a few plots of each aircraft turned into
+        # test targets (same address: inside the groups the alignment joins them to).
+        con.execute("UPDATE plots SET altitude_m = 10000.0 WHERE hash(time, radar_id) % 3 = 0")
+        con.execute("UPDATE plots SET report_type = 'modes roll-call [test]' WHERE hash(time, radar_id) % 17 = 0")
+        n_special = con.execute("SELECT count(*) FROM plots WHERE report_type IS NOT NULL").fetchall()[0][0]
+    finally:
+        con.close()
+    assert n_special > 100
+    new, old, _ = _groups(db, RunSettings())
+    assert len(new["gid"]) > 200
+    share = _floats(new["pressure_share"])
+    assert 0.5 < np.median(share) < 0.8 and share.min() > 0.0     # mixed groups, as made above
+    _assert_same(new, old)
+
+
+def test_special_targets_do_not_make_a_group(pressure_store, tmp_path):
+    """A group kept with min_plots_per_radar plots is dropped when enough of them are special
+    targets that fewer than min_plots_per_radar ordinary plots are left."""
+    settings = RunSettings()
+    new, old, keys = _groups(pressure_store, settings)
+    _assert_same(new, old)
+    pick = int(np.argmax(np.asarray(new["n_plots"]) >= settings.min_plots_per_radar + 4))
+    aircraft_id, win, radar_id = keys[pick]
+    n = int(new["n_plots"][pick])
+    fragment_us = align_mod.window_params(settings)["fragment_us"]
+    db = tmp_path / "special.duckdb"
+    shutil.copy(pressure_store, db)
+    con = duckdb.connect(str(db))
+    try:
+        con.execute("""UPDATE plots SET report_type = 'modes roll-call [field monitor]'
+                       WHERE rowid IN (SELECT rowid FROM plots
+                                       WHERE aircraft_id = ? AND radar_id = ?
+                                         AND CAST(floor(epoch_us(time) / ?) AS BIGINT) = ?
+                                       ORDER BY time LIMIT ?)""",
+                    [aircraft_id, radar_id, fragment_us, win, n - settings.min_plots_per_radar + 1])
+    finally:
+        con.close()
+    new2, old2, keys2 = _groups(db, settings)
+    _assert_same(new2, old2)
+    assert (aircraft_id, win, radar_id) not in keys2
+    assert len(keys2) < len(keys)
+
+
+def test_geometric_world_has_no_pressure_figures(tmp_path):
+    """Without pressure-only plots the pass skips their work: share 0, figures NULL, as the join."""
+    db = simulated_store(tmp_path, {"seed": 4, "n_radars": 6, "hours": 0.25})
+    new, old, _ = _groups(db, RunSettings())
+    _assert_same(new, old)
+    assert not np.any(_floats(new["pressure_share"]))
+    assert np.all(np.isnan(_floats(new["pressure_ft"])))
