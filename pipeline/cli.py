@@ -233,8 +233,9 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     """
     from pipeline import api
     from pipeline.progress import terminal_progress
-    from pipeline.results import bias_summary
+    from pipeline.results import bias_summary, keep_pandas_out
     from pipeline.settings import parse_time
+    keep_pandas_out()
     overrides = {k: v for k, v in {
         "time_from": parse_time(time_from, "--from") if time_from is not None else None,
         "time_to": parse_time(time_to, "--to") if time_to is not None else None,

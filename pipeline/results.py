@@ -7,6 +7,7 @@ back as the terminal summary.  Column meanings are those of
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import duckdb
@@ -15,7 +16,6 @@ import pyarrow as pa
 
 from pipeline.estimate import align as align_mod
 from pipeline.estimate import joint
-from pipeline.estimate import reference
 from pipeline.store import sqlfiles
 from pipeline.store.db import connect
 from pipeline.store.query import format_rows
@@ -37,9 +37,58 @@ class RunOutput:
     adsb_residuals: object = None     # reference.AdsbResiduals of an ADS-B-referenced run (adsb_residual)
 
 
+class _PandasNotHere:
+    """A meta-path finder that refuses pandas (installed only inside :func:`keep_pandas_out`)."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError("pandas is kept out of this process", name=name)
+        return None
+
+
+def keep_pandas_out() -> None:
+    """Let pyarrow settle on working without pandas, unless pandas is imported already.
+
+    pyarrow looks for pandas (half a second of CPU to import) the first time
+    it converts a numpy array and a Python sequence, and does not look again
+    after it was not found; only ``to_pandas()`` asks once more (and then
+    imports it, so that still works).  The ``radalign`` command's process
+    never hands Arrow data to pandas; its ``run`` calls this before any
+    result table is made.
+    """
+    if "pandas" in sys.modules:
+        return
+    sys.meta_path.insert(0, _PandasNotHere)
+    try:
+        pa.array(np.zeros(1))
+        pa.array(["-"])
+    finally:
+        sys.meta_path.remove(_PandasNotHere)
+
+
 def _labels(names, index) -> pa.Array:
-    """``names[index]`` as an Arrow string column, made in Arrow (a ``take``) rather than from Python strings."""
-    return pa.array(list(names), pa.string()).take(pa.array(np.asarray(index, dtype=np.int64)))
+    """``names[index]`` as an Arrow string column, its buffers made by numpy from the few names.
+
+    Neither Python strings per row nor Arrow's ``take`` (which imports
+    pyarrow.compute, a tenth of a second of a run's start-up).
+    """
+    index = np.asarray(index, dtype=np.int64)
+    encoded = [str(n).encode("utf-8") for n in names]
+    lengths = np.array([len(b) for b in encoded] or [0], dtype=np.int64)
+    width = max(int(lengths.max()), 1)
+    padded = np.zeros((max(len(encoded), 1), width), dtype=np.uint8)
+    for i, b in enumerate(encoded):
+        padded[i, :len(b)] = np.frombuffer(b, dtype=np.uint8)
+    # int32 offsets: a result table's labels are far below 2 GB of text
+    if (lengths == width).all():         # names of one length (R01, R02, ...): no mask needed
+        offsets = np.arange(0, (len(index) + 1) * width, width, dtype=np.int32)
+        data = padded[index].ravel()
+    else:
+        offsets = np.zeros(len(index) + 1, dtype=np.int32)
+        np.cumsum(lengths[index], out=offsets[1:])
+        data = padded[index][np.arange(width)[None, :] < lengths[index][:, None]]
+    return pa.Array.from_buffers(pa.string(), len(index), [None, pa.py_buffer(offsets), pa.py_buffer(data)])
 
 
 def _none_if_nan(values):
@@ -243,14 +292,16 @@ def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
     """
     frag, fr, pairs = fragment_tables(run_id, out)
     radar_t, pair_t = time_tables(run_id, out)
+    extra = {}
+    if out.adsb_residuals is not None:
+        from pipeline.estimate import reference      # an ADS-B run's only (it imports scipy.sparse)
+        extra["adsb_residual"] = reference.residual_table(run_id, out.adsb_residuals)
     return {"radar_bias": bias_table(run_id, out), "radar_noise": noise_table(run_id, out),
             "radar_time_offset": radar_t, "pair_time_offset": pair_t,
             "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
             "run_iterations": iteration_table(run_id, out),
             "height_model": height_model_table(run_id, out),
-            "aircraft_range_offset": aircraft_offset_table(run_id, out),
-            **({"adsb_residual": reference.residual_table(run_id, out.adsb_residuals)}
-               if out.adsb_residuals is not None else {})}
+            "aircraft_range_offset": aircraft_offset_table(run_id, out), **extra}
 
 
 # The only tables insert_result_tables writes to (names are never taken from input).

@@ -21,7 +21,7 @@ from pipeline.estimate import align as align_mod, align_plots
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import adsb_heights, heights, joint as joint_mod, measurement, reference, timing
+from pipeline.estimate import adsb_heights, heights, joint as joint_mod, measurement, timing
 from pipeline.estimate.anchors import Anchors
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
@@ -208,6 +208,8 @@ def calibrate(con, network: Network, settings: RunSettings,
         anchors = anchors(con, network, settings)
     matches = None
     if settings.reference == "adsb":
+        # Only here: the ADS-B reference (and scipy.sparse with it) costs a plain run's start-up nothing.
+        from pipeline.estimate import reference
         adsb, matches = reference.adsb_anchors(con, network, settings)
         if settings.adsb_height_model:
             network, height_anchor = adsb_heights.calibrated_network(con, network, settings)
@@ -296,7 +298,10 @@ def calibrate(con, network: Network, settings: RunSettings,
         log(f"warning: {text}")
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
-    residuals = reference.adsb_residuals(matches, network, biases, tres.offset_s) if matches else None
+    residuals = None
+    if matches:
+        from pipeline.estimate import reference
+        residuals = reference.adsb_residuals(matches, network, biases, tres.offset_s)
     return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings,
                              adsb_residuals=residuals)
 

@@ -135,9 +135,9 @@ def window_params(settings: RunSettings) -> dict:
 
 
 # Modules a run needs later and imports slowly: scipy.special (the chi-square
-# quantiles of the gates) and pandas (which DuckDB and pyarrow import when
-# Arrow data first crosses between them).  Most of a second each on a busy machine.
-PREFETCH_MODULES = ("scipy.special", "pandas")
+# quantiles of the gates), most of a second on a busy machine.  Not pandas:
+# nothing a run does needs it (pipeline.results.keep_pandas_out).
+PREFETCH_MODULES = ("scipy.special",)
 
 
 def _prefetch_imports() -> None:

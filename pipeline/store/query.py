@@ -24,8 +24,6 @@ from typing import BinaryIO, Iterator
 
 import duckdb
 import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.csv as pacsv
 
 from pipeline.errors import InputError
 from pipeline.store.db import connect, interruptible
@@ -171,6 +169,7 @@ def _write_csv(reader, out: BinaryIO) -> int:
     csv.writer(header, lineterminator="\n").writerow(names)
     out.write(header.getvalue().encode())
     as_text = [i for i, f in enumerate(reader.schema) if _needs_text(f.type)]
+    import pyarrow.csv as pacsv      # here: a run's summary (format_rows) needs neither this nor pyarrow.compute
     plain = pacsv.WriteOptions(include_header=False, quoting_style="none")
     quoted = pacsv.WriteOptions(include_header=False, quoting_style="needed")
     n = 0
@@ -214,6 +213,7 @@ def _jsonable(value):
 def _json_ready(column: pa.Array) -> tuple[pa.Array, bool]:
     """(column, whether its Python values still need _jsonable): the common types are made
     JSON-ready in Arrow, so that only nested and rare types go value by value through Python."""
+    import pyarrow.compute as pc
     typ = column.type
     if pa.types.is_floating(typ):
         return pc.if_else(pc.is_finite(column), column, None), False      # NaN, inf -> null
