@@ -42,6 +42,7 @@ class RunResult:
     settings: object = None                       # the RunSettings used
     exported: list[Path] = field(default_factory=list)  # files of a workflow's [outputs] export_dir
     report: Path | None = None                    # a workflow's [outputs] report
+    summary: str | None = None                    # the biases and clock offsets as text (what `radalign run` prints)
 
     def tables(self) -> dict[str, pa.Table]:
         """This run's result tables (see :func:`results`)."""
@@ -84,7 +85,7 @@ def run(db: str | Path | None = None, *, workflow: str | Path | None = None,
     outcome = wf.run_job(workflow, db=db, date=date, overrides=settings, log=log or (lambda s: None),
                          progress=progress, fail_on_alert=fail_on_alert)
     return RunResult(outcome.db_path, outcome.run_id, "success", list(outcome.alerts), outcome.fail_on_alert,
-                     outcome.settings, list(outcome.exported), outcome.report)
+                     outcome.settings, list(outcome.exported), outcome.report, outcome.summary)
 
 
 def results(db: str | Path = DEFAULT_DB, run_id: int | None = None) -> dict[str, pa.Table]:

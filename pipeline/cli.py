@@ -233,7 +233,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     """
     from pipeline import api
     from pipeline.progress import terminal_progress
-    from pipeline.results import bias_summary, keep_pandas_out
+    from pipeline.results import keep_pandas_out
     from pipeline.settings import parse_time
     keep_pandas_out()
     overrides = {k: v for k, v in {
@@ -252,7 +252,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     with terminal_progress() as prog:
         outcome = api.run(db, workflow=workflow, date=date, log=prog.log, progress=prog,
                           fail_on_alert=fail_on_alert, **overrides)
-    typer.echo(bias_summary(outcome.db_path, outcome.run_id))
+    typer.echo(outcome.summary)
     for alert in outcome.alerts:
         typer.echo(f"ALERT {alert}")
     if outcome.fail_on_alert and outcome.alerts:

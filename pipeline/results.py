@@ -327,9 +327,15 @@ def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -
     insert_result_tables(con, result_tables(run_id, out))
 
 
-def bias_summary(db_path, run_id: int) -> str:
-    """The run's biases and clock offsets as a text table."""
-    con = connect(db_path, read_only=True)
+def bias_summary(db_path, run_id: int, con: duckdb.DuckDBPyConnection | None = None) -> str:
+    """The run's biases and clock offsets as a text table.
+
+    ``con``: a connection to the store already open (the run's last one), read
+    through instead of opening the file again.
+    """
+    own = con is None
+    if own:
+        con = connect(db_path, read_only=True)
     try:
         rel = con.execute(sqlfiles.load("run/summary"), {"run_id": run_id})
         cols = [d[0] for d in rel.description]
@@ -337,7 +343,8 @@ def bias_summary(db_path, run_id: int) -> str:
         status = con.execute(sqlfiles.load("run/status"), {"run_id": run_id}).fetchall()[0]
         left_out = con.execute(sqlfiles.load("run/left_out"), {"run_id": run_id}).fetchall()[0]
     finally:
-        con.close()
+        if own:
+            con.close()
     head = (f"run {run_id}: {status[0]}, {status[1]} iterations, "
             f"{'converged' if status[2] else 'NOT converged'}, {status[3]} fragments used, {status[4]} plots\n")
     kinds = [f"{n} {what}" for n, what in zip(left_out, ("test-target", "simulated-target", "field-monitor",

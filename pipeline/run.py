@@ -36,6 +36,7 @@ class RunResult:
     status: str
     output: results.RunOutput | None
     n_plots: int
+    summary: str | None = None     # the stored run's biases and clock offsets (results.bias_summary)
 
 
 def _pid_alive(pid) -> bool:
@@ -81,18 +82,21 @@ FINISH_WAIT_S = 900.0
 
 
 def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None,
-            tables=None, warnings=None) -> None:
+            tables=None, warnings=None, summary: bool = False) -> str | None:
     """Record the run's final status, message, counts and warnings (and its results, if any).
 
-    ``tables``/``warnings``: results computed elsewhere (a backfill's worker) instead of ``output``.
+    ``tables``/``warnings``: results computed elsewhere (a backfill's worker) instead of ``output``
+    (whose tables are made before the file is opened for writing).  ``summary``: also return
+    :func:`pipeline.results.bias_summary` of the stored run, read on this connection after the
+    commit (one opening of the file fewer).
     """
     if output is not None:
         warnings = output.warnings
+        # Made before the file is opened for writing: the write lock is held for the inserts only.
+        tables = results.result_tables(run_id, output)
     con = connect(db_path, wait_s=FINISH_WAIT_S)
     try:
         with transaction(con):
-            if output is not None:
-                results.write_results(con, run_id, output)
             if tables is not None:
                 results.insert_result_tables(con, tables)
             stats = stats or {}
@@ -101,6 +105,7 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
                 "warnings": json.dumps(warnings) if warnings else None,
                 **{k: stats.get(k) for k in ("n_plots", "n_fragments", "n_fragments_used",
                                              "n_iterations", "converged")}})
+        return results.bias_summary(db_path, run_id, con) if summary else None
     finally:
         con.close()
 
@@ -372,7 +377,8 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
     stats = {"n_plots": al.n_plots, "n_fragments": al.n_fragments,
              "n_fragments_used": int(al.f_used.sum()), "n_iterations": len(output.iterations),
              "converged": output.converged}
-    _finish(db_path, run_id, "success", None if output.converged else "did not converge within max_iterations",
-            output, stats)
+    summary = _finish(db_path, run_id, "success",
+                      None if output.converged else "did not converge within max_iterations", output, stats,
+                      summary=True)
     log(f"run {run_id} finished")
-    return RunResult(run_id, "success", output, al.n_plots)
+    return RunResult(run_id, "success", output, al.n_plots, summary)

@@ -54,7 +54,7 @@ if stage == "align":
     mod.align = slowed(mod.align)
 else:
     import pipeline.results as mod
-    mod.write_results = slowed(mod.write_results)
+    mod.insert_result_tables = slowed(mod.insert_result_tables)
 from pipeline.cli import main
 sys.argv[0] = "radalign"
 main()

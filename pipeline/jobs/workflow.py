@@ -100,6 +100,7 @@ class JobOutcome:
     exported: list[Path] = field(default_factory=list)
     report: Path | None = None
     fail_on_alert: bool = False
+    summary: str | None = None     # the run's biases and clock offsets as text (results.bias_summary)
 
 
 # ---------------------------------------------------------------- reading
@@ -308,7 +309,8 @@ def run_job(workflow: str | Path | Workflow | None, *, db: str | Path | None = N
         found = alerts_mod.check_run(db_path, result.run_id, thresholds, log=log)
     outcome = JobOutcome(str(db_path), result.run_id, [a.message for a in found], found, settings,
                          the_date, [str(p) for p in input_files],
-                         fail_on_alert=fail_on_alert if fail_on_alert is not None else thresholds.fail_on_alert)
+                         fail_on_alert=fail_on_alert if fail_on_alert is not None else thresholds.fail_on_alert,
+                         summary=result.summary)
 
     if wf is not None and wf.export_dir:
         from pipeline.jobs import export as export_mod

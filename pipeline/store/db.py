@@ -137,13 +137,17 @@ def _open_retrying(db_path: Path, read_only: bool, config: dict, wait_s: float) 
 
 
 def schema_version(con: duckdb.DuckDBPyConnection) -> int:
-    """The store's applied schema version, 0 for an empty file."""
-    exists = con.execute(
-        "SELECT count(*) FROM information_schema.tables WHERE table_name = 'schema_version'"
-    ).fetchall()[0][0]
+    """The store's applied schema version, 0 for an empty file.
+
+    duckdb_tables() rather than information_schema, whose views cost a tenth
+    of a second of every open (5 a run) on a loaded machine.
+    """
+    exists = con.execute("SELECT count(*) FROM duckdb_tables() "
+                         "WHERE database_name = current_database() AND schema_name = 'main' "
+                         "AND table_name = 'schema_version'").fetchall()[0][0]
     if not exists:
         return 0
-    return con.execute("SELECT coalesce(max(version), 0) FROM schema_version").fetchall()[0][0]
+    return con.execute("SELECT coalesce(max(version), 0) FROM main.schema_version").fetchall()[0][0]
 
 
 def check_version(con: duckdb.DuckDBPyConnection, db_path: Path) -> None:
