@@ -71,6 +71,9 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
                 "time_to": settings.time_to, "workflow": workflow,
                 "settings_json": json.dumps(settings.to_dict()), "reference": settings.reference,
                 "input_files_json": json.dumps(input_files or []), "pid": os.getpid()})
+        # The row is committed (in the WAL); folding it into the file at close would
+        # cost a checkpoint's writes and syncs for one row: the run's final write does it.
+        con.execute("PRAGMA disable_checkpoint_on_shutdown")
         return run_id
     finally:
         con.close()
