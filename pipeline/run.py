@@ -37,6 +37,7 @@ class RunResult:
     output: results.RunOutput | None
     n_plots: int
     summary: str | None = None     # the stored run's biases and clock offsets (results.bias_summary)
+    alerts: list | None = None     # pipeline.jobs.alerts.Alert against the previous run (run's ``alerts``)
 
 
 def _pid_alive(pid) -> bool:
@@ -85,13 +86,16 @@ FINISH_WAIT_S = 900.0
 
 
 def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None,
-            tables=None, warnings=None, summary: bool = False) -> str | None:
+            tables=None, warnings=None, summary: bool = False, alerts=None,
+            log: Callable[[str], None] = lambda s: None) -> tuple[str | None, list | None]:
     """Record the run's final status, message, counts and warnings (and its results, if any).
 
     ``tables``/``warnings``: results computed elsewhere (a backfill's worker) instead of ``output``
     (whose tables are made before the file is opened for writing).  ``summary``: also return
     :func:`pipeline.results.bias_summary` of the stored run, read on this connection after the
-    commit (one opening of the file fewer).
+    commit (one opening of the file fewer).  ``alerts``: thresholds
+    (:class:`pipeline.jobs.alerts.Thresholds`) to compare the run with the previous one on this
+    connection too, in a transaction of its own.  Returns (summary, alerts), None where not asked.
     """
     if output is not None:
         warnings = output.warnings
@@ -108,7 +112,12 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
                 "warnings": json.dumps(warnings) if warnings else None,
                 **{k: stats.get(k) for k in ("n_plots", "n_fragments", "n_fragments_used",
                                              "n_iterations", "converged")}})
-        return results.bias_summary(db_path, run_id, con) if summary else None
+        text = results.bias_summary(db_path, run_id, con) if summary else None
+        found = None
+        if alerts is not None:
+            from pipeline.jobs import alerts as alerts_mod
+            found = alerts_mod.check_run(db_path, run_id, alerts, log=log, con=con)
+        return text, found
     finally:
         con.close()
 
@@ -343,8 +352,12 @@ def _require_two_estimable(network: Network, inc) -> None:
 
 def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,
         input_files: list[str] | None = None, log: Callable[[str], None] = lambda s: None,
-        progress: ProgressFactory | None = None, source=None) -> RunResult:
+        progress: ProgressFactory | None = None, source=None, alerts=None) -> RunResult:
     """Run the whole pipeline on the store and record the results under a new run_id.
+
+    ``alerts``: :class:`pipeline.jobs.alerts.Thresholds` to compare a successful run with
+    the previous one (stored in ``alerts``, returned in ``RunResult.alerts``), on the run's
+    last connection to the file.
 
     ``source``: plots from elsewhere than the store (a pooled run's days on
     Dask, :mod:`pipeline.jobs.pool`): a context-manager factory
@@ -380,8 +393,8 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
     stats = {"n_plots": al.n_plots, "n_fragments": al.n_fragments,
              "n_fragments_used": int(al.f_used.sum()), "n_iterations": len(output.iterations),
              "converged": output.converged}
-    summary = _finish(db_path, run_id, "success",
-                      None if output.converged else "did not converge within max_iterations", output, stats,
-                      summary=True)
+    summary, found = _finish(db_path, run_id, "success",
+                             None if output.converged else "did not converge within max_iterations", output,
+                             stats, summary=True, alerts=alerts, log=log)
     log(f"run {run_id} finished")
-    return RunResult(run_id, "success", output, al.n_plots, summary)
+    return RunResult(run_id, "success", output, al.n_plots, summary, found)

@@ -197,18 +197,24 @@ def evaluate(con, run_id: int, thresholds: Thresholds) -> tuple[int | None, list
 
 
 def check_run(db_path, run_id: int, thresholds: Thresholds | None = None,
-              log: Callable[[str], None] = lambda s: None) -> list[Alert]:
-    """Compare run ``run_id`` with the previous successful run; store and return its alerts."""
+              log: Callable[[str], None] = lambda s: None, con=None) -> list[Alert]:
+    """Compare run ``run_id`` with the previous successful run; store and return its alerts.
+
+    ``con``: the store already open for writing (the run's finishing connection,
+    :func:`pipeline.run.run`), read and written through instead of opening the file twice.
+    """
     thresholds = thresholds or Thresholds()
-    con = connect(db_path, read_only=True)
+    own = con is None
+    reader = connect(db_path, read_only=True) if own else con
     try:
-        prev, found = evaluate(con, run_id, thresholds)
+        prev, found = evaluate(reader, run_id, thresholds)
     finally:
-        con.close()
+        if own:
+            reader.close()
     if prev is None:
         log(f"alerts: run {run_id} is the first successful run, nothing to compare with")
         return []
-    con = connect(db_path, wait_s=60.0)
+    con = connect(db_path, wait_s=60.0) if own else con
     try:
         with transaction(con):
             con.execute("DELETE FROM alerts WHERE run_id = ?", [run_id])
@@ -218,6 +224,7 @@ def check_run(db_path, run_id: int, thresholds: Thresholds | None = None,
                                 "threshold, message, raised_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                                 [a.row(now) for a in found])
     finally:
-        con.close()
+        if own:
+            con.close()
     log(f"alerts: run {run_id} against run {prev}: {len(found)} alert(s)")
     return found

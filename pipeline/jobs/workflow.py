@@ -300,13 +300,11 @@ def run_job(workflow: str | Path | Workflow | None, *, db: str | Path | None = N
             _ingest(db_path, input_files, sites, the_date, wf.update_sites, log)
 
     thresholds = wf.alerts if wf is not None else alerts_mod.Thresholds()
+    # Alerts are checked on the run's last connection to the file (no opening of their own).
     result = run_mod.run(db_path, settings, workflow=str(wf.path) if wf is not None else None,
                          input_files=[str(p.resolve()) for p in input_files] or None,
-                         log=log, progress=progress)
-
-    found: list[alerts_mod.Alert] = []
-    if thresholds.enabled:
-        found = alerts_mod.check_run(db_path, result.run_id, thresholds, log=log)
+                         log=log, progress=progress, alerts=thresholds if thresholds.enabled else None)
+    found: list[alerts_mod.Alert] = result.alerts or []
     outcome = JobOutcome(str(db_path), result.run_id, [a.message for a in found], found, settings,
                          the_date, [str(p) for p in input_files],
                          fail_on_alert=fail_on_alert if fail_on_alert is not None else thresholds.fail_on_alert,
