@@ -2,6 +2,7 @@
 tables' label columns, pyarrow without pandas."""
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 
@@ -14,6 +15,11 @@ from pipeline import results
 
 # Imported by nothing a plain run does (a tenth to half a second of CPU each at start-up).
 NOT_IMPORTED = ("pandas", "scipy.sparse", "pyarrow.compute", "pyarrow.csv")
+
+
+@pytest.fixture(scope="module")
+def small_store(tmp_path_factory):
+    return simulated_store(tmp_path_factory.mktemp("small"), {"seed": 2, "n_radars": 6, "hours": 0.25})
 
 
 @pytest.mark.parametrize("names", [["R01", "R02", "R03"], ["R1", "Ünï", "radar-10", ""], []])
@@ -44,8 +50,9 @@ def test_pyarrow_without_pandas_still_converts_and_to_pandas_still_works():
     assert proc.returncode == 0, proc.stderr
 
 
-def test_a_run_imports_none_of_the_unused_modules(tmp_path):
-    db = simulated_store(tmp_path, {"seed": 2, "n_radars": 6, "hours": 0.25})
+def test_a_run_imports_none_of_the_unused_modules(small_store, tmp_path):
+    db = tmp_path / "run.duckdb"
+    shutil.copy(small_store, db)
     proc = _python(
         "import atexit, sys\n"
         f"atexit.register(lambda: print('LOADED', [m for m in {NOT_IMPORTED!r} if m in sys.modules]))\n"
@@ -55,3 +62,30 @@ def test_a_run_imports_none_of_the_unused_modules(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "LOADED []" in proc.stdout, proc.stdout[-500:]
     assert "success" in proc.stdout
+
+
+def test_a_job_opens_the_store_three_times(small_store, tmp_path, monkeypatch):
+    """Recording the run, computing (read-only), and one finishing connection that writes the
+    results, reads the summary and checks and stores the alerts against the previous run."""
+    from pipeline.jobs import workflow
+    from pipeline.store import db as db_mod
+    db = tmp_path / "job.duckdb"
+    shutil.copy(small_store, db)
+    opened = []
+    real = db_mod._open_retrying
+
+    def counted(path, read_only, config, wait_s):
+        opened.append("read" if read_only else "write")
+        return real(path, read_only, config, wait_s)
+    monkeypatch.setattr(db_mod, "_open_retrying", counted)
+    first = workflow.run_job(None, db=db, log=lambda s: None)
+    assert opened == ["write", "read", "write"]
+    assert f"run {first.run_id}: success" in first.summary and first.alerts == []
+    opened.clear()
+    lines = []
+    second = workflow.run_job(None, db=db, log=lines.append)
+    assert opened == ["write", "read", "write"]
+    # the same plots again: compared with the first run, no alert
+    assert f"alerts: run {second.run_id} against run {first.run_id}: 0 alert(s)" in lines
+    assert second.alerts == []
+    assert f"run {second.run_id}: success" in second.summary
