@@ -68,27 +68,28 @@ def keep_pandas_out() -> None:
 
 
 def _labels(names, index) -> pa.Array:
-    """``names[index]`` as an Arrow string column, its buffers made by numpy from the few names.
+    """``names[index]`` as an Arrow string column (null where the name is None).
 
-    Neither Python strings per row nor Arrow's ``take`` (which imports
-    pyarrow.compute, a tenth of a second of a run's start-up).
+    Its buffers are made by numpy from the few names: neither a Python string
+    per row nor Arrow's ``take`` (which imports pyarrow.compute, a tenth of a
+    second of a run's start-up).
     """
     index = np.asarray(index, dtype=np.int64)
-    encoded = [str(n).encode("utf-8") for n in names]
-    lengths = np.array([len(b) for b in encoded] or [0], dtype=np.int64)
-    width = max(int(lengths.max()), 1)
-    padded = np.zeros((max(len(encoded), 1), width), dtype=np.uint8)
-    for i, b in enumerate(encoded):
-        padded[i, :len(b)] = np.frombuffer(b, dtype=np.uint8)
+    encoded = [b"" if n is None else str(n).encode("utf-8") for n in names]
+    blob = np.frombuffer(b"".join(encoded) or b"-", dtype=np.uint8)
+    lengths = np.array([len(b) for b in encoded], dtype=np.int64)
+    starts = np.cumsum(lengths) - lengths
+    row_lengths = lengths[index]
     # int32 offsets: a result table's labels are far below 2 GB of text
-    if (lengths == width).all():         # names of one length (R01, R02, ...): no mask needed
-        offsets = np.arange(0, (len(index) + 1) * width, width, dtype=np.int32)
-        data = padded[index].ravel()
-    else:
-        offsets = np.zeros(len(index) + 1, dtype=np.int32)
-        np.cumsum(lengths[index], out=offsets[1:])
-        data = padded[index][np.arange(width)[None, :] < lengths[index][:, None]]
-    return pa.Array.from_buffers(pa.string(), len(index), [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+    offsets = np.zeros(len(index) + 1, dtype=np.int64)
+    np.cumsum(row_lengths, out=offsets[1:])
+    # Byte k of the column is byte k - offsets[row] of its row's name.
+    data = blob[np.arange(offsets[-1]) + np.repeat(starts[index] - offsets[:-1], row_lengths)]
+    null = np.array([n is None for n in names], dtype=bool)[index]
+    validity = pa.py_buffer(np.packbits(~null, bitorder="little")) if null.any() else None
+    return pa.Array.from_buffers(pa.string(), len(index),
+                                 [validity, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(data)],
+                                 null_count=int(null.sum()))
 
 
 def _none_if_nan(values):
@@ -176,7 +177,7 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
         "n_radars_used": pa.array(al.f_n_used.astype(np.int32)),
         "n_plots": pa.array(al.f_n_plots.astype(np.int64)),
         "used": pa.array(al.f_used.astype(bool)),
-        "reason": pa.array(list(al.f_reason), pa.string()),
+        "reason": _labels(align_mod.FRAGMENT_REASONS, al.f_reason_code),
     })
     fr = pa.table({
         "run_id": pa.array(np.full(G, run_id, np.int32)),
@@ -191,7 +192,7 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
         "own_rms_m": pa.array(np.sqrt(al.g_own_var)),
         "expected_rms_m": pa.array(np.sqrt(al.g_expected_var * np.maximum(al.g_n - 2, 1) / np.maximum(al.g_n, 1))),
         "used": pa.array(al.g_used.astype(bool)),
-        "reason": pa.array(list(al.g_reason), pa.string()),
+        "reason": _labels(align_mod.GROUP_REASONS, al.g_reason_code),
     })
     fid, ga, gb = align_mod.pairs(al)
     raw = out.raw_y if out.raw_y is not None else al.g_y

@@ -22,7 +22,8 @@ def small_store(tmp_path_factory):
     return simulated_store(tmp_path_factory.mktemp("small"), {"seed": 2, "n_radars": 6, "hours": 0.25})
 
 
-@pytest.mark.parametrize("names", [["R01", "R02", "R03"], ["R1", "Ünï", "radar-10", ""], []])
+@pytest.mark.parametrize("names", [["R01", "R02", "R03"], ["R1", "Ünï", "radar-10", ""], [None, "not straight", "x"],
+                                   [None], []])
 def test_labels_equal_the_python_strings(names):
     rng = np.random.default_rng(1)
     index = rng.integers(0, len(names), 5000) if names else np.zeros(0, np.int64)
