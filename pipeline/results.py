@@ -79,16 +79,24 @@ def _labels(names, index) -> pa.Array:
     blob = np.frombuffer(b"".join(encoded) or b"-", dtype=np.uint8)
     lengths = np.array([len(b) for b in encoded], dtype=np.int64)
     starts = np.cumsum(lengths) - lengths
-    row_lengths = lengths[index]
+    is_none = np.array([n is None for n in names], dtype=bool)
     # int32 offsets: a result table's labels are far below 2 GB of text
-    offsets = np.zeros(len(index) + 1, dtype=np.int64)
+    if len(names) and not is_none.any() and (lengths == lengths[0]).all():
+        # names of one length (R01, R02, ...): rows of a (names, length) byte matrix
+        width = int(lengths[0])
+        offsets = np.arange(0, (len(index) + 1) * width, width, dtype=np.int32) if width else \
+            np.zeros(len(index) + 1, np.int32)
+        data = blob[:len(names) * width].reshape(len(names), width)[index].ravel()
+        return pa.Array.from_buffers(pa.string(), len(index), [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+    row_lengths = lengths[index].astype(np.int32)
+    offsets = np.zeros(len(index) + 1, dtype=np.int32)
     np.cumsum(row_lengths, out=offsets[1:])
     # Byte k of the column is byte k - offsets[row] of its row's name.
-    data = blob[np.arange(offsets[-1]) + np.repeat(starts[index] - offsets[:-1], row_lengths)]
-    null = np.array([n is None for n in names], dtype=bool)[index]
+    data = blob[np.arange(offsets[-1], dtype=np.int32)
+                + np.repeat(starts[index].astype(np.int32) - offsets[:-1], row_lengths)]
+    null = is_none[index]
     validity = pa.py_buffer(np.packbits(~null, bitorder="little")) if null.any() else None
-    return pa.Array.from_buffers(pa.string(), len(index),
-                                 [validity, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(data)],
+    return pa.Array.from_buffers(pa.string(), len(index), [validity, pa.py_buffer(offsets), pa.py_buffer(data)],
                                  null_count=int(null.sum()))
 
 

@@ -23,7 +23,7 @@ def small_store(tmp_path_factory):
 
 
 @pytest.mark.parametrize("names", [["R01", "R02", "R03"], ["R1", "Ünï", "radar-10", ""], [None, "not straight", "x"],
-                                   [None], []])
+                                   [None], [""], []])
 def test_labels_equal_the_python_strings(names):
     rng = np.random.default_rng(1)
     index = rng.integers(0, len(names), 5000) if names else np.zeros(0, np.int64)
