@@ -139,8 +139,8 @@ def _open_retrying(db_path: Path, read_only: bool, config: dict, wait_s: float) 
 def schema_version(con: duckdb.DuckDBPyConnection) -> int:
     """The store's applied schema version, 0 for an empty file.
 
-    duckdb_tables() rather than information_schema, whose views cost a tenth
-    of a second of every open (5 a run) on a loaded machine.
+    duckdb_tables() rather than information_schema, whose views cost ~30 ms of
+    CPU (a tenth of a second of wall on a loaded machine) of every open.
     """
     exists = con.execute("SELECT count(*) FROM duckdb_tables() "
                          "WHERE database_name = current_database() AND schema_name = 'main' "
