@@ -7,6 +7,7 @@ back as the terminal summary.  Column meanings are those of
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import duckdb
@@ -15,7 +16,6 @@ import pyarrow as pa
 
 from pipeline.estimate import align as align_mod
 from pipeline.estimate import joint
-from pipeline.estimate import reference
 from pipeline.store import sqlfiles
 from pipeline.store.db import connect
 from pipeline.store.query import format_rows
@@ -37,9 +37,67 @@ class RunOutput:
     adsb_residuals: object = None     # reference.AdsbResiduals of an ADS-B-referenced run (adsb_residual)
 
 
+class _PandasNotHere:
+    """A meta-path finder that refuses pandas (installed only inside :func:`keep_pandas_out`)."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError("pandas is kept out of this process", name=name)
+        return None
+
+
+def keep_pandas_out() -> None:
+    """Let pyarrow settle on working without pandas, unless pandas is imported already.
+
+    pyarrow looks for pandas (half a second of CPU to import) the first time
+    it converts a numpy array and a Python sequence, and does not look again
+    after it was not found; only ``to_pandas()`` asks once more (and then
+    imports it, so that still works).  The ``radalign`` command's process
+    never hands Arrow data to pandas; its ``run`` calls this before any
+    result table is made.
+    """
+    if "pandas" in sys.modules:
+        return
+    sys.meta_path.insert(0, _PandasNotHere)
+    try:
+        pa.array(np.zeros(1))
+        pa.array(["-"])
+    finally:
+        sys.meta_path.remove(_PandasNotHere)
+
+
 def _labels(names, index) -> pa.Array:
-    """``names[index]`` as an Arrow string column, made in Arrow (a ``take``) rather than from Python strings."""
-    return pa.array(list(names), pa.string()).take(pa.array(np.asarray(index, dtype=np.int64)))
+    """``names[index]`` as an Arrow string column (null where the name is None).
+
+    Its buffers are made by numpy from the few names: neither a Python string
+    per row nor Arrow's ``take`` (which imports pyarrow.compute, a tenth of a
+    second of a run's start-up).
+    """
+    index = np.asarray(index, dtype=np.int64)
+    encoded = [b"" if n is None else str(n).encode("utf-8") for n in names]
+    blob = np.frombuffer(b"".join(encoded) or b"-", dtype=np.uint8)
+    lengths = np.array([len(b) for b in encoded], dtype=np.int64)
+    starts = np.cumsum(lengths) - lengths
+    is_none = np.array([n is None for n in names], dtype=bool)
+    # int32 offsets: a result table's labels are far below 2 GB of text
+    if len(names) and not is_none.any() and (lengths == lengths[0]).all():
+        # names of one length (R01, R02, ...): rows of a (names, length) byte matrix
+        width = int(lengths[0])
+        offsets = np.arange(0, (len(index) + 1) * width, width, dtype=np.int32) if width else \
+            np.zeros(len(index) + 1, np.int32)
+        data = blob[:len(names) * width].reshape(len(names), width)[index].ravel()
+        return pa.Array.from_buffers(pa.string(), len(index), [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+    row_lengths = lengths[index].astype(np.int32)
+    offsets = np.zeros(len(index) + 1, dtype=np.int32)
+    np.cumsum(row_lengths, out=offsets[1:])
+    # Byte k of the column is byte k - offsets[row] of its row's name.
+    data = blob[np.arange(offsets[-1], dtype=np.int32)
+                + np.repeat(starts[index].astype(np.int32) - offsets[:-1], row_lengths)]
+    null = is_none[index]
+    validity = pa.py_buffer(np.packbits(~null, bitorder="little")) if null.any() else None
+    return pa.Array.from_buffers(pa.string(), len(index), [validity, pa.py_buffer(offsets), pa.py_buffer(data)],
+                                 null_count=int(null.sum()))
 
 
 def _none_if_nan(values):
@@ -127,7 +185,7 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
         "n_radars_used": pa.array(al.f_n_used.astype(np.int32)),
         "n_plots": pa.array(al.f_n_plots.astype(np.int64)),
         "used": pa.array(al.f_used.astype(bool)),
-        "reason": pa.array(list(al.f_reason), pa.string()),
+        "reason": _labels(align_mod.FRAGMENT_REASONS, al.f_reason_code),
     })
     fr = pa.table({
         "run_id": pa.array(np.full(G, run_id, np.int32)),
@@ -142,7 +200,7 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
         "own_rms_m": pa.array(np.sqrt(al.g_own_var)),
         "expected_rms_m": pa.array(np.sqrt(al.g_expected_var * np.maximum(al.g_n - 2, 1) / np.maximum(al.g_n, 1))),
         "used": pa.array(al.g_used.astype(bool)),
-        "reason": pa.array(list(al.g_reason), pa.string()),
+        "reason": _labels(align_mod.GROUP_REASONS, al.g_reason_code),
     })
     fid, ga, gb = align_mod.pairs(al)
     raw = out.raw_y if out.raw_y is not None else al.g_y
@@ -243,14 +301,16 @@ def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
     """
     frag, fr, pairs = fragment_tables(run_id, out)
     radar_t, pair_t = time_tables(run_id, out)
+    extra = {}
+    if out.adsb_residuals is not None:
+        from pipeline.estimate import reference      # an ADS-B run's only (it imports scipy.sparse)
+        extra["adsb_residual"] = reference.residual_table(run_id, out.adsb_residuals)
     return {"radar_bias": bias_table(run_id, out), "radar_noise": noise_table(run_id, out),
             "radar_time_offset": radar_t, "pair_time_offset": pair_t,
             "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
             "run_iterations": iteration_table(run_id, out),
             "height_model": height_model_table(run_id, out),
-            "aircraft_range_offset": aircraft_offset_table(run_id, out),
-            **({"adsb_residual": reference.residual_table(run_id, out.adsb_residuals)}
-               if out.adsb_residuals is not None else {})}
+            "aircraft_range_offset": aircraft_offset_table(run_id, out), **extra}
 
 
 # The only tables insert_result_tables writes to (names are never taken from input).
@@ -276,9 +336,15 @@ def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -
     insert_result_tables(con, result_tables(run_id, out))
 
 
-def bias_summary(db_path, run_id: int) -> str:
-    """The run's biases and clock offsets as a text table."""
-    con = connect(db_path, read_only=True)
+def bias_summary(db_path, run_id: int, con: duckdb.DuckDBPyConnection | None = None) -> str:
+    """The run's biases and clock offsets as a text table.
+
+    ``con``: a connection to the store already open (the run's last one), read
+    through instead of opening the file again.
+    """
+    own = con is None
+    if own:
+        con = connect(db_path, read_only=True)
     try:
         rel = con.execute(sqlfiles.load("run/summary"), {"run_id": run_id})
         cols = [d[0] for d in rel.description]
@@ -286,7 +352,8 @@ def bias_summary(db_path, run_id: int) -> str:
         status = con.execute(sqlfiles.load("run/status"), {"run_id": run_id}).fetchall()[0]
         left_out = con.execute(sqlfiles.load("run/left_out"), {"run_id": run_id}).fetchall()[0]
     finally:
-        con.close()
+        if own:
+            con.close()
     head = (f"run {run_id}: {status[0]}, {status[1]} iterations, "
             f"{'converged' if status[2] else 'NOT converged'}, {status[3]} fragments used, {status[4]} plots\n")
     kinds = [f"{n} {what}" for n, what in zip(left_out, ("test-target", "simulated-target", "field-monitor",

@@ -21,7 +21,7 @@ from pipeline.estimate import align as align_mod, align_plots
 from pipeline import results
 from pipeline.estimate import solve
 from pipeline.store import sqlfiles
-from pipeline.estimate import adsb_heights, heights, joint as joint_mod, measurement, reference, timing
+from pipeline.estimate import adsb_heights, heights, joint as joint_mod, measurement, timing
 from pipeline.estimate.anchors import Anchors
 from pipeline.errors import InputError, Interrupted, RadalignError
 from pipeline.estimate.model import Biases, Network
@@ -36,6 +36,8 @@ class RunResult:
     status: str
     output: results.RunOutput | None
     n_plots: int
+    summary: str | None = None     # the stored run's biases and clock offsets (results.bias_summary)
+    alerts: list | None = None     # pipeline.jobs.alerts.Alert against the previous run (run's ``alerts``)
 
 
 def _pid_alive(pid) -> bool:
@@ -70,6 +72,9 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
                 "time_to": settings.time_to, "workflow": workflow,
                 "settings_json": json.dumps(settings.to_dict()), "reference": settings.reference,
                 "input_files_json": json.dumps(input_files or []), "pid": os.getpid()})
+        # The row is committed (in the WAL); folding it into the file at close would
+        # cost a checkpoint's writes and syncs for one row: the run's final write does it.
+        con.execute("PRAGMA disable_checkpoint_on_shutdown")
         return run_id
     finally:
         con.close()
@@ -81,18 +86,24 @@ FINISH_WAIT_S = 900.0
 
 
 def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None,
-            tables=None, warnings=None) -> None:
+            tables=None, warnings=None, summary: bool = False, alerts=None,
+            log: Callable[[str], None] = lambda s: None) -> tuple[str | None, list | None]:
     """Record the run's final status, message, counts and warnings (and its results, if any).
 
-    ``tables``/``warnings``: results computed elsewhere (a backfill's worker) instead of ``output``.
+    ``tables``/``warnings``: results computed elsewhere (a backfill's worker) instead of ``output``
+    (whose tables are made before the file is opened for writing).  ``summary``: also return
+    :func:`pipeline.results.bias_summary` of the stored run, read on this connection after the
+    commit (one opening of the file fewer).  ``alerts``: thresholds
+    (:class:`pipeline.jobs.alerts.Thresholds`) to compare the run with the previous one on this
+    connection too, in a transaction of its own.  Returns (summary, alerts), None where not asked.
     """
     if output is not None:
         warnings = output.warnings
+        # Made before the file is opened for writing: the write lock is held for the inserts only.
+        tables = results.result_tables(run_id, output)
     con = connect(db_path, wait_s=FINISH_WAIT_S)
     try:
         with transaction(con):
-            if output is not None:
-                results.write_results(con, run_id, output)
             if tables is not None:
                 results.insert_result_tables(con, tables)
             stats = stats or {}
@@ -101,6 +112,12 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
                 "warnings": json.dumps(warnings) if warnings else None,
                 **{k: stats.get(k) for k in ("n_plots", "n_fragments", "n_fragments_used",
                                              "n_iterations", "converged")}})
+        text = results.bias_summary(db_path, run_id, con) if summary else None
+        found = None
+        if alerts is not None:
+            from pipeline.jobs import alerts as alerts_mod
+            found = alerts_mod.check_run(db_path, run_id, alerts, log=log, con=con)
+        return text, found
     finally:
         con.close()
 
@@ -208,6 +225,8 @@ def calibrate(con, network: Network, settings: RunSettings,
         anchors = anchors(con, network, settings)
     matches = None
     if settings.reference == "adsb":
+        # Only here: the ADS-B reference (and scipy.sparse with it) costs a plain run's start-up nothing.
+        from pipeline.estimate import reference
         adsb, matches = reference.adsb_anchors(con, network, settings)
         if settings.adsb_height_model:
             network, height_anchor = adsb_heights.calibrated_network(con, network, settings)
@@ -296,7 +315,10 @@ def calibrate(con, network: Network, settings: RunSettings,
         log(f"warning: {text}")
     log("clock offsets: " + ", ".join(f"{network.radar_ids[r]} {tres.offset_s[r]:+.3f} s"
                                       for r in range(R) if tres.estimable[r]))
-    residuals = reference.adsb_residuals(matches, network, biases, tres.offset_s) if matches else None
+    residuals = None
+    if matches:
+        from pipeline.estimate import reference
+        residuals = reference.adsb_residuals(matches, network, biases, tres.offset_s)
     return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings,
                              adsb_residuals=residuals)
 
@@ -330,8 +352,12 @@ def _require_two_estimable(network: Network, inc) -> None:
 
 def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = None,
         input_files: list[str] | None = None, log: Callable[[str], None] = lambda s: None,
-        progress: ProgressFactory | None = None, source=None) -> RunResult:
+        progress: ProgressFactory | None = None, source=None, alerts=None) -> RunResult:
     """Run the whole pipeline on the store and record the results under a new run_id.
+
+    ``alerts``: :class:`pipeline.jobs.alerts.Thresholds` to compare a successful run with
+    the previous one (stored in ``alerts``, returned in ``RunResult.alerts``), on the run's
+    last connection to the file.
 
     ``source``: plots from elsewhere than the store (a pooled run's days on
     Dask, :mod:`pipeline.jobs.pool`): a context-manager factory
@@ -367,7 +393,8 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
     stats = {"n_plots": al.n_plots, "n_fragments": al.n_fragments,
              "n_fragments_used": int(al.f_used.sum()), "n_iterations": len(output.iterations),
              "converged": output.converged}
-    _finish(db_path, run_id, "success", None if output.converged else "did not converge within max_iterations",
-            output, stats)
+    summary, found = _finish(db_path, run_id, "success",
+                             None if output.converged else "did not converge within max_iterations", output,
+                             stats, summary=True, alerts=alerts, log=log)
     log(f"run {run_id} finished")
-    return RunResult(run_id, "success", output, al.n_plots)
+    return RunResult(run_id, "success", output, al.n_plots, summary, found)
