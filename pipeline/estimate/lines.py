@@ -70,24 +70,21 @@ class Lines:
 
 
 def group_moments(network: Network, g_radar, sums):
-    """Plots (G,), centroid (G, 3) and population covariance (G, 3, 3) of each group, ECEF m.
+    """Plots (G,), centroid (G, 3) and population covariance of each group, ECEF m.
 
     From the ten sums about each group's radar site that the alignment stage
-    accumulates (x, y, z, their squares and cross products, the count).
+    accumulates (x, y, z, their squares and cross products, the count).  The
+    covariance is its six distinct components (xx, yy, zz, xy, xz, yz), each
+    (G,), m^2: :func:`group_geometry` projects them without forming the
+    (G, 3, 3) stack.
     """
     g_n = sums[9].astype(np.int64)
     n = np.maximum(g_n, 1).astype(float)
-    m = sums[0:3].T / n[:, None]
+    m = sums[0:3] / n                                       # (3, G) site-relative centroid
     ref = network.frames.ecef[g_radar] if len(g_radar) else np.zeros((0, 3))
-    cxx = sums[3] / n - m[:, 0] ** 2
-    cyy = sums[4] / n - m[:, 1] ** 2
-    czz = sums[5] / n - m[:, 2] ** 2
-    cxy = sums[6] / n - m[:, 0] * m[:, 1]
-    cxz = sums[7] / n - m[:, 0] * m[:, 2]
-    cyz = sums[8] / n - m[:, 1] * m[:, 2]
-    cov = np.stack([np.stack([cxx, cxy, cxz], -1), np.stack([cxy, cyy, cyz], -1),
-                    np.stack([cxz, cyz, czz], -1)], -2)
-    return g_n, ref + m, cov
+    cov = (sums[3] / n - m[0] ** 2, sums[4] / n - m[1] ** 2, sums[5] / n - m[2] ** 2,
+           sums[6] / n - m[0] * m[1], sums[7] / n - m[0] * m[2], sums[8] / n - m[1] * m[2])
+    return g_n, ref + m.T, cov
 
 
 def fragment_frames(g_fid, g_n, g_ecef, n_frag: int) -> Frames:
@@ -101,15 +98,46 @@ def fragment_frames(g_fid, g_n, g_ecef, n_frag: int) -> Frames:
                   basis=np.stack([east, north, up], axis=1))
 
 
+def _rows(a, idx=None):
+    """The columns of an (N, 3) array as three contiguous (N,) arrays (rows ``idx`` of it, when given).
+
+    Contiguous components: numpy's elementwise loops on strided columns of
+    (N, 3) arrays (and einsum's generic ones) are several times slower, and
+    so is fancy indexing of a 2-d array against three 1-d gathers.
+    """
+    t = np.ascontiguousarray(a.T)
+    return t if idx is None else [c[idx] for c in t]
+
+
 def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames) -> Groups:
-    """Each group in its fragment's (east, north) frame: centroid, covariance, own line, radial direction."""
-    horizontal = frames.basis[:, :2, :][g_fid]            # (G, 2, 3): east, north rows
-    en = np.einsum("gij,gj->gi", horizontal, g_ecef - frames.ecef[g_fid])
-    cov = np.einsum("gij,gjk,glk->gil", horizontal, g_cov_ecef, horizontal)
+    """Each group in its fragment's (east, north) frame: centroid, covariance, own line, radial direction.
+
+    ``g_cov_ecef``: the six components of :func:`group_moments`.  Every
+    product is written out over contiguous (G,) arrays: per group it is a few
+    dozen operations.
+    """
+    ex, ey, ez = _rows(frames.basis[:, 0, :], g_fid)
+    nx, ny, nz = _rows(frames.basis[:, 1, :], g_fid)
+    fx, fy, fz = _rows(frames.ecef, g_fid)
+    gx, gy, gz = _rows(g_ecef)
+    rx, ry, rz = gx - fx, gy - fy, gz - fz
+    en = np.stack([ex * rx + ey * ry + ez * rz, nx * rx + ny * ry + nz * rz], -1)
+    cxx, cyy, czz, cxy, cxz, cyz = g_cov_ecef
+    # The covariance times the east and north rows, then dotted with them.
+    ce = (cxx * ex + cxy * ey + cxz * ez, cxy * ex + cyy * ey + cyz * ez, cxz * ex + cyz * ey + czz * ez)
+    cn = (cxx * nx + cxy * ny + cxz * nz, cxy * nx + cyy * ny + cyz * nz, cxz * nx + cyz * ny + czz * nz)
+    s_ee = ex * ce[0] + ey * ce[1] + ez * ce[2]
+    s_en = ex * cn[0] + ey * cn[1] + ez * cn[2]
+    s_nn = nx * cn[0] + ny * cn[1] + nz * cn[2]
+    cov = np.empty((len(g_fid), 2, 2))
+    cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1] = s_ee, s_en, s_en, s_nn
     own_var, own_normal = own_line(cov)
-    site_en = np.einsum("gij,gj->gi", horizontal, network.frames.ecef[g_radar] - frames.ecef[g_fid])
-    radial = en - site_en
-    radial = radial / np.maximum(np.linalg.norm(radial, axis=1), 1.0)[:, None]
+    sx, sy, sz = _rows(network.frames.ecef, g_radar)
+    sx, sy, sz = sx - fx, sy - fy, sz - fz
+    re = en[:, 0] - (ex * sx + ey * sy + ez * sz)
+    rn = en[:, 1] - (nx * sx + ny * sy + nz * sz)
+    scale = np.maximum(np.hypot(re, rn), 1.0)
+    radial = np.stack([re / scale, rn / scale], -1)
     polar = np.stack(polar_of(network, g_radar, g_ecef), -1) if len(g_radar) else np.zeros((0, 3))
     return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, en=en, cov=cov, own_var=own_var,
                   own_normal=own_normal, radial=radial, polar=polar)
@@ -130,14 +158,16 @@ def own_line(cov):
 
 def polar_of(network: Network, idx, ecef):
     """(range_m, azimuth_deg, h_m) of ECEF points as seen by radars ``idx``."""
-    o = network.frames.ecef[idx]
-    d = ecef - o
-    e, n = network.frames.east[idx], network.frames.north[idx]
-    de = np.einsum("gi,gi->g", d, e)
-    dn = np.einsum("gi,gi->g", d, n)
-    rng = np.linalg.norm(d, axis=1)
+    x, y, z = _rows(ecef)
+    ox, oy, oz = _rows(network.frames.ecef, idx)
+    dx, dy, dz = x - ox, y - oy, z - oz
+    ex, ey, ez = _rows(network.frames.east, idx)
+    nx, ny, nz = _rows(network.frames.north, idx)
+    de = dx * ex + dy * ey + dz * ez
+    dn = dx * nx + dy * ny + dz * nz
+    rng = np.sqrt(dx * dx + dy * dy + dz * dz)
     az = np.mod(np.degrees(np.arctan2(de, dn)), 360.0)
-    h = geodesy.ellipsoid_height(ecef[:, 0], ecef[:, 1], ecef[:, 2])
+    h = geodesy.ellipsoid_height(x, y, z)
     return rng, az, h
 
 
@@ -177,13 +207,14 @@ def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel):
     n_frag = len(wsum)
     nf, df = lines.normal_en[fid], lines.direction_en[fid]
     slant = groups.polar[:, 0]
-    g_y = np.einsum("gi,gi->g", en, nf)
+    g_y = en[:, 0] * nf[:, 0] + en[:, 1] * nf[:, 1]
     height = groups.polar[:, 2]          # projects the noise at elevation (noise.NoiseModel)
     var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height)
     var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height)
     c_bar = np.stack([np.bincount(fid, weights=w * en[:, k], minlength=n_frag) for k in range(2)], -1) \
         / wsum[:, None]
-    along = np.einsum("gi,gi->g", en - c_bar[fid], df)
+    rel = en - c_bar[fid]
+    along = rel[:, 0] * df[:, 0] + rel[:, 1] * df[:, 1]
     var_perp_f = np.bincount(fid, weights=w * var_cross, minlength=n_frag) / wsum
     var_heading = var_perp_f / (wsum * np.maximum(lines.var_along, 1.0))
     g_sigma_y = np.sqrt(var_cross / np.maximum(groups.n, 1) + along ** 2 * var_heading[fid])

@@ -4,6 +4,8 @@ A seeded simulation (8 radars, 0.5 h, an exponential atmosphere) is calibrated
 twice: with the Newton chord and with the first fixed-point chord (the
 reference kept in :mod:`pipeline.estimate.refraction`) patched back in; the
 alignment groups' sums and the biases must agree far below their errors.
+The group geometry, written out elementwise, against the einsum forms it
+replaced (kept here as the reference).
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import pytest
 
 from conftest import simulated_store
 from pipeline import run as run_mod
-from pipeline.estimate import align, align_plots, heights, refraction, solve_base
+from pipeline.estimate import align, align_plots, heights, lines, refraction, solve_base
 from pipeline.estimate.model import Biases, Network
 from pipeline.estimate.measurement import height_model_of, refraction_of
 from pipeline.settings import RunSettings
@@ -36,7 +38,8 @@ def _reference_chord(monkeypatch):
     monkeypatch.setattr(solve_base, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
 
 
-def _group_sums(db, biases_of):
+def _aligned(db, biases_of, passes=2):
+    """(network, settings, group fid, group radar, sums of each pass, fragments) of ``passes`` passes."""
     con = store.connect(db, read_only=True)
     try:
         settings = RunSettings()
@@ -44,10 +47,15 @@ def _group_sums(db, biases_of):
         net = Network(load_sites(con), refraction=refraction_of(settings))
         align.form_groups(con, settings)
         cols, g_radar = align.group_table(con, net)
-        return [align_plots.group_sums(con, align.window_params(settings), settings, net, biases_of(len(net)),
-                                       g_radar, int(cols["n_plots"].sum())) for _ in range(2)]
+        sums = [align_plots.group_sums(con, align.window_params(settings), settings, net, biases_of(len(net)),
+                                       g_radar, int(cols["n_plots"].sum())) for _ in range(passes)]
+        return net, settings, cols["fid"].astype(np.int64), g_radar, sums, align.fragment_table(con)
     finally:
         con.close()
+
+
+def _group_sums(db, biases_of):
+    return _aligned(db, biases_of)[4]
 
 
 def test_group_sums_match_the_reference_chord(store_db, monkeypatch):
@@ -84,3 +92,48 @@ def test_run_biases_match_the_reference_chord(store_db, tmp_path, monkeypatch):
     np.testing.assert_allclose(fast.biases.range_m, ref.biases.range_m, rtol=0, atol=1e-3)
     np.testing.assert_allclose(fast.biases.range_gain, ref.biases.range_gain, rtol=0, atol=1e-9)
     assert np.ptp(ref.biases.range_m) > 1.0                     # biases that are not trivially zero
+
+
+def _reference_geometry(network, g_fid, g_radar, sums):
+    """The einsum forms of group_moments and group_geometry before this pass (en, cov, radial, polar)."""
+    g_n = sums[9].astype(np.int64)
+    n = np.maximum(g_n, 1).astype(float)
+    m = sums[0:3].T / n[:, None]
+    c = [sums[3] / n - m[:, 0] ** 2, sums[4] / n - m[:, 1] ** 2, sums[5] / n - m[:, 2] ** 2,
+         sums[6] / n - m[:, 0] * m[:, 1], sums[7] / n - m[:, 0] * m[:, 2], sums[8] / n - m[:, 1] * m[:, 2]]
+    cov3 = np.stack([np.stack([c[0], c[3], c[4]], -1), np.stack([c[3], c[1], c[5]], -1),
+                     np.stack([c[4], c[5], c[2]], -1)], -2)
+    ecef = network.frames.ecef[g_radar] + m
+    frames = lines.fragment_frames(g_fid, g_n, ecef, int(g_fid.max()) + 1)
+    horizontal = frames.basis[:, :2, :][g_fid]
+    en = np.einsum("gij,gj->gi", horizontal, ecef - frames.ecef[g_fid])
+    cov = np.einsum("gij,gjk,glk->gil", horizontal, cov3, horizontal)
+    site_en = np.einsum("gij,gj->gi", horizontal, network.frames.ecef[g_radar] - frames.ecef[g_fid])
+    radial = en - site_en
+    radial = radial / np.maximum(np.linalg.norm(radial, axis=1), 1.0)[:, None]
+    d = ecef - network.frames.ecef[g_radar]
+    de = np.einsum("gi,gi->g", d, network.frames.east[g_radar])
+    dn = np.einsum("gi,gi->g", d, network.frames.north[g_radar])
+    polar = np.stack([np.linalg.norm(d, axis=1), np.mod(np.degrees(np.arctan2(de, dn)), 360.0)], -1)
+    return ecef, en, cov, radial, polar
+
+
+def test_group_geometry_matches_the_einsum_forms(store_db):
+    def biases_of(n):
+        rng = np.random.default_rng(4)
+        return Biases(rng.uniform(-0.3, 0.3, n), rng.uniform(-150.0, 150.0, n), np.zeros(n))
+    net, _, g_fid, g_radar, (sums,), _ = _aligned(store_db, biases_of, passes=1)
+    ref_ecef, ref_en, ref_cov, ref_radial, ref_polar = _reference_geometry(net, g_fid, g_radar, sums)
+    g_n, g_ecef, g_cov = lines.group_moments(net, g_radar, sums)
+    frames = lines.fragment_frames(g_fid, g_n, g_ecef, int(g_fid.max()) + 1)
+    groups = lines.group_geometry(net, g_fid, g_radar, g_n, g_ecef, g_cov, frames)
+    assert len(g_n) > 2000 and np.ptp(ref_en) > 1e4          # groups spread over kilometres
+    np.testing.assert_array_equal(groups.ecef, ref_ecef)
+    np.testing.assert_allclose(groups.en, ref_en, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(groups.cov, ref_cov, rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(groups.radial, ref_radial, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(groups.polar[:, 0], ref_polar[:, 0], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(groups.polar[:, 1], ref_polar[:, 1], rtol=0, atol=1e-10)
+    # The own line and its gate statistic follow the covariance.
+    ref_var, _ = lines.own_line(ref_cov)
+    np.testing.assert_allclose(groups.own_var, ref_var, rtol=1e-7, atol=1e-6)
