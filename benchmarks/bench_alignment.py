@@ -9,9 +9,12 @@ run's measurement model (refraction N0 = 315, the SQL height macros):
   * forming the fragment groups (SQL, ``align.form_groups``);
   * the first alignment pass (``align.align``: plots read from DuckDB, kept in
     memory, corrected by biases of a first iteration, refraction chord,
-    ECEF, sums, PCA, gate), a later pass on the kept plots, and of that the
-    pass over the plots alone (``align_plots.group_sums``: the rest is per
-    group);
+    ECEF, sums, PCA, gate), a second pass on the kept plots with biases
+    degrees and hundreds of metres away (every plot placed anew), a late
+    pass with the biases moved by 0.003 deg and 5 m since (a third
+    iteration's step: placed from the second pass's placement where the tree
+    can), and the pass over the plots alone (``align_plots.group_sums``,
+    placed anew: the rest is per group);
 CPU seconds (process user + system, all threads) and wall seconds of each,
 plots/s of a kept pass, peak RSS.  ``--base TREE`` (a checkout of another
 version, e.g. ``git worktree add --detach /tmp/base main``) measures that
@@ -37,7 +40,7 @@ SELECT aircraft_id, CAST(floor(epoch_us(time) / 150000000) AS BIGINT) AS win, ra
        var_pop(lat_deg), var_pop(lon_deg), covar_pop(lat_deg, lon_deg)
 FROM plots GROUP BY ALL
 """
-STAGES = ("floor", "groups", "first_pass", "kept_pass", "kept_sums")
+STAGES = ("floor", "groups", "first_pass", "kept_pass", "late_pass", "kept_sums")
 
 
 def _timed(fn):
@@ -69,6 +72,9 @@ def measure(db: Path, repeats: int) -> dict:
     # Biases of a few tenths of a degree and 100 m, as in a first iteration: the correction is not free.
     rng = np.random.default_rng(0)
     b = Biases(rng.uniform(-0.3, 0.3, len(net)), rng.uniform(-100, 100, len(net)), np.zeros(len(net)))
+    b2 = Biases(b.azimuth_deg + rng.uniform(-3, 3, len(net)), b.range_m + rng.uniform(-500, 500, len(net)),
+                np.zeros(len(net)))
+    b3 = Biases(b2.azimuth_deg + 0.003, b2.range_m + 5.0, np.zeros(len(net)))
     best = {k: (float("inf"), float("inf")) for k in STAGES}
 
     def sums():
@@ -79,7 +85,8 @@ def measure(db: Path, repeats: int) -> dict:
         steps = {"floor": lambda: con.sql(FLOOR_SQL).fetchall(),
                  "groups": lambda: align.form_groups(con, settings),
                  "first_pass": lambda: align.align(con, net, b, settings),
-                 "kept_pass": lambda: align.align(con, net, b, settings), "kept_sums": sums}
+                 "kept_pass": lambda: align.align(con, net, b2, settings),
+                 "late_pass": lambda: align.align(con, net, b3, settings), "kept_sums": sums}
         for k in STAGES:
             out, cpu, wall = _timed(steps[k])
             if k == "kept_pass":
@@ -128,7 +135,7 @@ def main() -> None:
             c, w = r["cpu_s"], r["wall_s"]
             print(f"{hours:g} h {name} ({Path(r['package']).parents[1]}): {r['plots']:,} plots ({r['aligned_plots']:,} aligned); CPU s: floor "
                   f"{c['floor']:.2f}, groups {c['groups']:.2f}, first pass {c['first_pass']:.2f}, kept pass "
-                  f"{c['kept_pass']:.2f}, of which the sums over the kept plots {c['kept_sums']:.2f} (wall "
+                  f"{c['kept_pass']:.2f}, late pass {c['late_pass']:.2f}, of which the sums over the kept plots {c['kept_sums']:.2f} (wall "
                   f"{w['kept_sums']:.2f} s = {r['aligned_plots'] / w['kept_sums'] / 1e6:.2f} M plots/s); kept "
                   f"pass / floor CPU {c['kept_pass'] / c['floor']:.2f}; {r['fragments']:,} fragments, {r['used']:,} used; "
                   f"peak RSS {r['rss_mb']:.0f} MB", flush=True)

@@ -164,7 +164,7 @@ def ellipsoid_height(x_m, y_m, z_m):
     return h.reshape(shape)[()]
 
 
-def _sin_cos(angle_rad):
+def sin_cos(angle_rad):
     """(sin, cos) of angles (rad) from one tangent of the half angle.
 
     numpy's float64 tan is vectorised where its sin and cos are not (here
@@ -247,30 +247,51 @@ class SiteFrames:
         return px, py, pz
 
     def _solve(self, k, r, az_deg, h, iterations, relative=False):
-        """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int).
+        """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int)."""
+        r, az_deg, h = np.broadcast_arrays(r, az_deg, h)
+        shape = r.shape
+        r, az_deg, h = (np.atleast_1d(v) for v in (r, az_deg, h))
+        saz, caz = sin_cos(az_deg * _DEG)
+        xyz = self.solve_trig(k, r, saz, caz, self.euler_radius_m(k, saz, caz), h, iterations, relative)
+        return tuple(v.reshape(shape)[()] for v in xyz)
+
+    def euler_radius_m(self, k, sin_az, cos_az):
+        """Euler radius of curvature (m) of the ellipsoid at sites ``k`` in azimuths of these sine and cosine."""
+        rt = np.multiply(cos_az, cos_az)
+        rt *= self.inv_m[k]
+        tmp = np.multiply(sin_az, sin_az)
+        tmp *= self.inv_n[k]
+        rt += tmp
+        return np.divide(1.0, rt, out=rt)
+
+    def solve_trig(self, k, r, sin_az, cos_az, radius_m, h, iterations, relative=False, *,
+                   sin_el_offset=None, offset_out=None):
+        """:meth:`polar_to_ecef` of plots of site(s) ``k`` given the sine and cosine of their azimuths.
+
+        ``radius_m``: :meth:`euler_radius_m` of them (the caller may share it
+        with the refraction chord).  The elevation starts on that sphere;
+        ``iterations`` Newton steps on the exact height follow.
+        ``offset_out`` (array like ``r``): receives what the steps added to the
+        sphere's sine of elevation.  ``sin_el_offset``: such an offset, from a
+        solve of the same plots with nearly the same range and azimuth, added
+        to the sphere's start (then ``iterations`` is usually 0: the offset
+        changes with range and azimuth far more slowly than it is large).
 
         In place on a few buffers: per plot it is some sixty arithmetic
         operations, and a fresh temporary for each would cost more than they do.
         """
-        r, az_deg, h = np.broadcast_arrays(r, az_deg, h)
+        r, saz, caz, h, radius = np.broadcast_arrays(r, sin_az, cos_az, h, radius_m)
         shape = r.shape
-        r, az_deg, h = (np.atleast_1d(v) for v in (r, az_deg, h))
+        r, saz, caz, h, radius = (np.atleast_1d(v) for v in (r, saz, caz, h, radius))
         e, n, u, o = self.east[k], self.north[k], self.up[k], self.ecef[k]
         ex, ey, ez = e[..., 0], e[..., 1], e[..., 2]
         nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
         ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
         ox, oy, oz = o[..., 0], o[..., 1], o[..., 2]
         h0 = self.h_m[k]
-        saz, caz = _sin_cos(az_deg * _DEG)
-        # Euler radius of curvature in the plot's azimuth.
-        rt = np.multiply(caz, caz)
-        rt *= self.inv_m[k]
-        tmp = np.multiply(saz, saz)
-        tmp *= self.inv_n[k]
-        rt += tmp
-        np.divide(1.0, rt, out=rt)
-        rs = rt + h0
-        rt += h
+        tmp = np.empty(r.shape)
+        rs = radius + h0
+        rt = radius + h
         inv_2rrs = 2.0 * r
         inv_2rrs *= rs
         np.divide(1.0, inv_2rrs, out=inv_2rrs)
@@ -281,6 +302,10 @@ class SiteFrames:
         sin_el -= tmp
         sin_el *= inv_2rrs
         np.clip(sin_el, -1.0, 1.0, out=sin_el)
+        if sin_el_offset is not None:
+            sin_el += sin_el_offset
+        if offset_out is not None:
+            offset_out[...] = 0.0
         # Horizontal unit direction of the ray, in ECEF, times the range.
         hv = []
         for ec, nc in ((ex, nx), (ey, ny), (ez, nz)):
@@ -310,6 +335,8 @@ class SiteFrames:
             step -= h
             step *= gain
             sin_el -= step
+            if offset_out is not None:
+                offset_out -= step.reshape(offset_out.shape)
         if relative:
             px, py, pz = d
         else:

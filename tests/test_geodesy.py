@@ -357,7 +357,7 @@ def test_site_frames_same_bits_in_any_plot_order_and_for_scalars():
 def test_half_angle_sin_cos_match_numpy():
     a = np.concatenate([np.random.default_rng(12).uniform(-720.0, 720.0, 20000),
                         np.arange(-360.0, 361.0, 45.0)]) * np.pi / 180.0
-    s, c = geodesy._sin_cos(a)
+    s, c = geodesy.sin_cos(a)
     assert np.max(np.abs(s - np.sin(a))) < 1e-15 and np.max(np.abs(c - np.cos(a))) < 1e-15
     assert np.max(np.abs(s * s + c * c - 1.0)) < 1e-15
 

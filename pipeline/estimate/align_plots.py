@@ -21,12 +21,12 @@ import queue
 import threading
 import weakref
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
 import numpy as np
 
-from pipeline.estimate.model import Biases, Network, corrected_ecef
+from pipeline.estimate.model import Biases, Network, PlacementState, corrected_ecef, corrected_ecef_of_radar
 from pipeline.settings import RunSettings
 from pipeline.store import sqlfiles
 
@@ -34,12 +34,29 @@ COMPUTE_THREADS = 2
 # Plots per block of the in-memory pass: the temporaries of the geometry and
 # refraction of one block (tens of arrays) stay in the CPU's cache.
 BLOCK_ROWS = 32_768
-_BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, time float64
+# gid int32; range, azimuth, height, time float64; the placement state (chord, its gain, elevation offset)
+_BYTES_PER_PLOT = 4 + 4 * 8 + 3 * 8
+# A later pass places a radar's kept plots from the last full placement (no
+# Newton step, no refraction integral) when its biases moved less than this
+# since.  What the plots then move from where a full placement puts them grows
+# linearly with the steps (the elevation's Newton offset follows range and
+# azimuth at first order): 0.04 mm a 0.001 deg step and 0.012 mm a metre at
+# 12-radar coverage (tests/estimate/test_align_fast.py holds it), so at most
+# ~0.35 mm at these limits.  The iterations after the second move the biases
+# by thousandths of a degree and metres.
+WARM_AZIMUTH_STEP_DEG = 0.005
+WARM_RANGE_STEP_M = 10.0
 
 
 @dataclass
 class _Cached:
-    """The plots of frag_groups for one set of bind parameters, ordered by radar, then gid."""
+    """The plots of frag_groups for one set of bind parameters, ordered by radar, then gid.
+
+    ``state``: what the last full placement of each radar's plots left
+    (:class:`pipeline.estimate.model.PlacementState`), ``placed_with`` the
+    (azimuth bias, range bias, range gain, refraction, site frames) it was made with, per radar
+    (None: none yet, or being replaced).
+    """
 
     params: dict
     gid: np.ndarray            # int32
@@ -48,13 +65,64 @@ class _Cached:
     height_m: np.ndarray
     time_s: np.ndarray         # s since 1970, the radar's own clock
     radar_start: np.ndarray    # (R + 1,) first row of each radar's plots, then the row count
+    state: PlacementState | None = None
+    placed_with: list = field(default_factory=list)
 
-    def blocks(self, rows: int) -> Iterator[tuple]:
+    def slices(self, rows: int) -> Iterator[tuple[int, slice]]:
+        """(radar, rows) of every block of at most ``rows`` plots, each one radar's."""
         for radar in range(len(self.radar_start) - 1):
             for lo in range(int(self.radar_start[radar]), int(self.radar_start[radar + 1]), rows):
-                s = slice(lo, min(lo + rows, int(self.radar_start[radar + 1])))
-                yield (self.gid[s], radar, self.range_m[s], self.azimuth_deg[s], self.height_m[s],
-                       self.time_s[s])
+                yield radar, slice(lo, min(lo + rows, int(self.radar_start[radar + 1])))
+
+    def blocks(self, rows: int) -> Iterator[tuple]:
+        for radar, s in self.slices(rows):
+            yield (self.gid[s], radar, self.range_m[s], self.azimuth_deg[s], self.height_m[s], self.time_s[s])
+
+    def plan(self, network: Network, biases: Biases) -> list:
+        """Per radar: the (range bias, gain) to place its plots from ``state`` with, or None to place them anew.
+
+        From the state when the biases moved less than WARM_AZIMUTH_STEP_DEG
+        and WARM_RANGE_STEP_M (at any of its plots' ranges) since it was made, with the same
+        refraction and sites.  The radars placed anew are marked as having no state until
+        :meth:`commit`.
+        """
+        n = len(self.radar_start) - 1
+        if self.state is None:
+            self.state = PlacementState.empty(len(self.gid))
+            self.placed_with = [None] * n
+        plan = []
+        for r in range(n):
+            old = self.placed_with[r]
+            warm = None
+            if old is not None and old[3] == network.refraction and old[4] is network.frames:
+                g_new, g_old = 1.0 + biases.range_gain[r], 1.0 + old[2]
+                top = self.max_range_m(r)
+                step = max(abs(old[1] / g_old - biases.range_m[r] / g_new),
+                           abs((top - biases.range_m[r]) / g_new - (top - old[1]) / g_old))
+                if abs(biases.azimuth_deg[r] - old[0]) <= WARM_AZIMUTH_STEP_DEG and step <= WARM_RANGE_STEP_M:
+                    warm = (old[1], old[2])
+            if warm is None:
+                self.placed_with[r] = None
+            plan.append(warm)
+        return plan
+
+    def commit(self, plan: list, network: Network, biases: Biases) -> None:
+        """The radars placed anew under ``plan`` now have state, made with ``biases``."""
+        for r, warm in enumerate(plan):
+            if warm is None:
+                self.placed_with[r] = (float(biases.azimuth_deg[r]), float(biases.range_m[r]),
+                                       float(biases.range_gain[r]), network.refraction, network.frames)
+
+    def max_range_m(self, radar: int) -> float:
+        lo, hi = int(self.radar_start[radar]), int(self.radar_start[radar + 1])
+        return float(self.range_m[lo:hi].max()) if hi > lo else 0.0
+
+    def place(self, radar: int, rows: slice, network: Network, biases: Biases, plan: list, *,
+              relative: bool = False):
+        """Corrected ECEF (m) of the kept plots ``rows`` (one radar's), as :meth:`plan` decided."""
+        return corrected_ecef_of_radar(network, biases, radar, self.range_m[rows], self.azimuth_deg[rows],
+                                       self.height_m[rows], relative=relative, state=self.state[rows],
+                                       reference=plan[radar])
 
 
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -127,19 +195,29 @@ def plot_blocks(con, params: dict, settings: RunSettings, g_radar: np.ndarray,
     ``radar``: the radar index of every plot of the block, an int when they
     are all one radar's (kept plots: a block per radar's run of at most
     BLOCK_ROWS), else an int32 array (streamed plots).  From memory when they
-    are kept for ``con`` with these ``params``.  Otherwise, when ``n_plots``
-    fit in ``plot_cache_mb``, read whole and kept first (the first pass
-    then computes on sorted blocks too, not on the streamed batches, whose
-    radars and groups interleave), else streamed.
+    are kept (:func:`kept_plots`), else streamed.
+    """
+    cached = kept_plots(con, params, settings, g_radar, n_plots)
+    if cached is None:
+        for gid, *rest in _stream(con, params, settings.batch_rows):
+            yield (gid, g_radar[gid], *rest)
+        return
+    yield from cached.blocks(BLOCK_ROWS)
+
+
+def kept_plots(con, params: dict, settings: RunSettings, g_radar: np.ndarray, n_plots: int) -> _Cached | None:
+    """The plots of frag_groups kept in memory for ``con`` with these ``params`` (None: too many, stream them).
+
+    When none are kept yet and ``n_plots`` fit in ``plot_cache_mb``, read
+    whole and kept first (the first pass then computes on sorted blocks too,
+    not on the streamed batches, whose radars and groups interleave).
     """
     cached = _CACHE.get(con)
     if cached is None or cached.params != params:
         if n_plots * _BYTES_PER_PLOT > settings.plot_cache_mb * 2 ** 20:
-            for gid, *rest in _stream(con, params, settings.batch_rows):
-                yield (gid, g_radar[gid], *rest)
-            return
+            return None
         cached = _CACHE[con] = _sorted_cache(params, list(_stream(con, params, settings.batch_rows)), g_radar)
-    yield from cached.blocks(BLOCK_ROWS)
+    return cached
 
 
 def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
@@ -173,8 +251,11 @@ def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> _Cached:
     return _Cached(params, *sorted_cols, radar_start=radar_start)
 
 
-def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = None) -> Iterator:
+def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = None,
+               size: Callable[[tuple], int] = lambda block: len(block[0])) -> Iterator:
     """``fn(*block)`` for every block, on COMPUTE_THREADS threads; the results in block order.
+
+    ``progress(size(block))`` is called as each block is handed out (plots).
 
     numpy releases the GIL in its array loops, so two blocks compute on two
     cores.  Bounded: at most one block waiting per thread, so memory stays flat.
@@ -183,7 +264,7 @@ def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = No
     with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-align") as pool:
         for block in blocks:
             if progress is not None:
-                progress(len(block[0]))
+                progress(size(block))
             pending.append(pool.submit(fn, *block))
             while len(pending) > COMPUTE_THREADS:
                 yield pending.pop(0).result()
@@ -211,13 +292,12 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
     lock = threading.Lock()
     local = threading.local()
 
-    def reduce_block(gid, radar, rng, az, alt, _time_s):
+    def add(gid, x, y, z):
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((10, n_groups))
             with lock:
                 accumulators.append(acc)
-        x, y, z = corrected_ecef(network, biases, radar, rng, az, alt, relative=True)
         # A correction can leave a plot geometrically impossible (range shorter
         # than the height difference): it drops out of its group.
         ok = np.isfinite(x)
@@ -235,8 +315,20 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
             part[k] += np.bincount(g, weights=w, minlength=hi - lo)
         part[9] += np.bincount(g, minlength=hi - lo)
 
-    for _ in map_blocks(reduce_block, plot_blocks(con, params, settings, g_radar, n_plots), progress):
-        pass
+    cached = kept_plots(con, params, settings, g_radar, n_plots)
+    if cached is None:
+        def reduce_block(gid, radar, rng, az, alt, _time_s):
+            add(gid, *corrected_ecef(network, biases, radar, rng, az, alt, relative=True))
+        for _ in map_blocks(reduce_block, plot_blocks(con, params, settings, g_radar, n_plots), progress):
+            pass
+    else:
+        plan = cached.plan(network, biases)
+
+        def reduce_kept(radar, rows):
+            add(cached.gid[rows], *cached.place(radar, rows, network, biases, plan, relative=True))
+        for _ in map_blocks(reduce_kept, cached.slices(BLOCK_ROWS), progress, size=lambda b: b[1].stop - b[1].start):
+            pass
+        cached.commit(plan, network, biases)
     sums = np.zeros((10, n_groups))
     for acc in accumulators:
         sums += acc

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.estimate.heights import HeightModel
-from pipeline.estimate.refraction import Refraction
-from pipeline.geodesy import SiteFrames
+from pipeline.estimate.refraction import Refraction, chord_and_gain_m, chord_from_slant_m
+from pipeline.geodesy import SiteFrames, sin_cos
 from pipeline.store.sites import Site
 
 
@@ -79,8 +79,70 @@ def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, 
 
     ``relative``: components relative to each plot's radar site.
     """
+    if np.ndim(idx) == 0:
+        return corrected_ecef_of_radar(network, biases, int(idx), range_m, azimuth_deg, alt_m, relative=relative)
     rng, az = biases.corrected_polar(idx, range_m, azimuth_deg)
     if network.refraction is not None:
         rng = network.refraction.chord_m(network.frames, idx, rng, az, alt_m)
     return network.frames.polar_to_ecef(idx, rng, az, alt_m, iterations=HOT_LOOP_ITERATIONS,
                                         relative=relative)
+
+
+@dataclass
+class PlacementState:
+    """Per plot, what placing it leaves for placing it again with nearly the same biases (m, 1, 1)."""
+
+    chord_m: np.ndarray        # straight chord (the corrected slant range without refraction)
+    chord_gain: np.ndarray     # d chord / d slant range there
+    sin_el_offset: np.ndarray  # what the Newton steps added to the Euler sphere's sine of elevation
+
+    @classmethod
+    def empty(cls, n: int) -> "PlacementState":
+        return cls(np.empty(n), np.empty(n), np.empty(n))
+
+    def __getitem__(self, rows: slice) -> "PlacementState":
+        return PlacementState(self.chord_m[rows], self.chord_gain[rows], self.sin_el_offset[rows])
+
+
+def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
+                            relative: bool = False, state: PlacementState | None = None,
+                            reference: tuple[float, float] | None = None):
+    """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
+
+    ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
+    later placement of the same plots; with ``reference`` = (range_bias_m,
+    range_gain) of the biases it was filled with, the plots are placed from
+    it: the chord follows the slant range by its gain and the elevation
+    starts from the sphere plus the old Newton offset, with no Newton step
+    and no refraction integral (what that costs in accuracy for given steps
+    of the biases: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`).
+    """
+    frames = network.frames
+    rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / (1.0 + biases.range_gain[radar])
+    # No mod 360: only the sine and cosine of the azimuth are used.
+    saz, caz = sin_cos((np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0))
+    radius = frames.euler_radius_m(radar, saz, caz)
+    refr = network.refraction
+    if reference is not None:
+        # chord = chord_old + (slant - slant_old) * gain, slant - slant_old = a * range + b.
+        g_old = 1.0 + reference[1]
+        a = 1.0 / (1.0 + biases.range_gain[radar]) - 1.0 / g_old
+        b = reference[0] / g_old - biases.range_m[radar] / (1.0 + biases.range_gain[radar])
+        chord = np.multiply(a, range_m)
+        chord += b
+        chord *= state.chord_gain
+        chord += state.chord_m
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
+                                 sin_el_offset=state.sin_el_offset)
+    if refr is None or refr.n0 == 0.0:
+        chord, gain = rng, 1.0
+    elif state is not None:
+        chord, gain = chord_and_gain_m(rng, frames.h_m[radar], alt_m, radius, refr.n0, refr.scale_height_m)
+    else:
+        chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, refr.n0, refr.scale_height_m)
+    if state is None:
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative)
+    state.chord_m[...] = chord
+    state.chord_gain[...] = gain
+    return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
+                             offset_out=state.sin_el_offset)

@@ -72,6 +72,26 @@ def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
     """
     slant = np.asarray(slant_m, dtype=float)
     h0, h1 = np.asarray(site_h_m, dtype=float), np.asarray(target_h_m, dtype=float)
+    chord = _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m)
+    return _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, newton_steps, chord)[0]
+
+
+def chord_and_gain_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
+                     scale_height_m=SCALE_HEIGHT_DEFAULT_M):
+    """(:func:`chord_from_slant_m`, d chord / d slant at it): the chord and how it follows the slant range.
+
+    The gain is 1 / (1 + d excess / d chord) of the Newton step: a later
+    slant s' of the same plot has the chord c + (s' - s) * gain, off by half
+    the excess's curvature (< 1e-8 per m) times (s' - s)^2.
+    """
+    slant = np.asarray(slant_m, dtype=float)
+    h0, h1 = np.asarray(site_h_m, dtype=float), np.asarray(target_h_m, dtype=float)
+    chord = _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m)
+    return _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, 1, chord)
+
+
+def _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m):
+    """The chord whose excess is a uniform atmosphere's at the chord's mid-height (within ~100 m)."""
     k = 1e-6 * np.asarray(n0, dtype=float)
     z_mid = slant * slant
     z_mid /= -8.0 * np.asarray(radius_m, dtype=float)
@@ -80,7 +100,12 @@ def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
     chord = np.exp(z_mid, out=z_mid)
     chord *= k
     chord += 1.0
-    np.divide(slant, chord, out=chord)
+    return np.divide(slant, chord, out=chord)
+
+
+def _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, newton_steps, chord):
+    """(chord, gain): ``newton_steps`` Newton steps on chord + excess = slant from ``chord``; gain 1 / (1 + slope)."""
+    gain = None
     for _ in range(newton_steps):
         excess, slope = _excess_m(chord, h0, h1, radius_m, n0, scale_height_m, slope=True)
         excess -= slant
@@ -88,7 +113,8 @@ def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
         slope += 1.0
         excess /= slope
         chord = chord - excess
-    return chord
+        gain = 1.0 / slope
+    return chord, gain
 
 
 def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope: bool):

@@ -9,6 +9,7 @@ replaced (kept here as the reference).
 """
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -16,7 +17,7 @@ import pytest
 
 from conftest import simulated_store
 from pipeline import run as run_mod
-from pipeline.estimate import align, align_plots, heights, lines, refraction, solve_base
+from pipeline.estimate import align, align_plots, heights, lines, model, refraction, solve_base
 from pipeline.estimate.model import Biases, Network
 from pipeline.estimate.measurement import height_model_of, refraction_of
 from pipeline.settings import RunSettings
@@ -33,9 +34,16 @@ def store_db(tmp_path_factory):
     return db
 
 
+def _reference_chord_and_gain(slant, h0, h1, radius, n0, scale_height_m):
+    chord = refraction._reference_chord_from_slant_m(slant, h0, h1, radius, n0, scale_height_m)
+    slope = refraction._excess_m(chord, h0, h1, radius, n0, scale_height_m, slope=True)[1]
+    return chord, 1.0 / (1.0 + slope)
+
+
 def _reference_chord(monkeypatch):
-    monkeypatch.setattr(refraction, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
-    monkeypatch.setattr(solve_base, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
+    for mod in (refraction, solve_base, model):
+        monkeypatch.setattr(mod, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
+    monkeypatch.setattr(model, "chord_and_gain_m", _reference_chord_and_gain)
 
 
 def _aligned(db, biases_of, passes=2):
@@ -137,3 +145,59 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
     # The own line and its gate statistic follow the covariance.
     ref_var, _ = lines.own_line(ref_cov)
     np.testing.assert_allclose(groups.own_var, ref_var, rtol=1e-7, atol=1e-6)
+
+
+def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
+    """Placed from the last full placement (small steps) or anew (large steps, a new height model):
+    within 0.5 mm of the general path (bias correction, refraction chord, Newton elevation) per plot."""
+    con = store.connect(store_db, read_only=True)
+    try:
+        settings = RunSettings()
+        heights.register_sql(con, height_model_of(settings))
+        net = Network(load_sites(con), refraction=refraction_of(settings))
+        align.form_groups(con, settings)
+        cols, g_radar = align.group_table(con, net)
+        params, n_plots = align.window_params(settings), int(cols["n_plots"].sum())
+        kept = align_plots.kept_plots(con, params, settings, g_radar, n_plots)
+        R = len(net)
+        rng = np.random.default_rng(9)
+        first = Biases(rng.uniform(-2.0, 2.0, R), rng.uniform(-500.0, 500.0, R), rng.uniform(-1e-4, 1e-4, R))
+        # At the limits of a placement from the state, and each radar's step signed at random.
+        sign = rng.choice([-1.0, 1.0], (3, R))
+        small = Biases(first.azimuth_deg + sign[0] * align_plots.WARM_AZIMUTH_STEP_DEG * 0.999,
+                       first.range_m + sign[1] * align_plots.WARM_RANGE_STEP_M * 0.5,
+                       first.range_gain + sign[2] * align_plots.WARM_RANGE_STEP_M * 0.4 / kept.range_m.max())
+        large = Biases(small.azimuth_deg + 0.3, small.range_m - 200.0, small.range_gain)
+
+        def check(biases, warm, atol_m):
+            plan = kept.plan(net, biases)
+            assert all((p is not None) == warm for p in plan)
+            worst = 0.0
+            for radar, rows in kept.slices(align_plots.BLOCK_ROWS):
+                got = kept.place(radar, rows, net, biases, plan, relative=True)
+                # The general path: per-plot radar indices, mod 360, the tangent Euler radius.
+                want = model.corrected_ecef(net, biases, np.full(rows.stop - rows.start, radar), kept.range_m[rows],
+                                            kept.azimuth_deg[rows], kept.height_m[rows], relative=True)
+                worst = max(worst, float(np.max(np.sqrt(sum((g - w) ** 2 for g, w in zip(got, want))))))
+            kept.commit(plan, net, biases)
+            assert worst < atol_m
+            return worst
+
+        check(first, warm=False, atol_m=1e-6)
+        assert 1e-6 < check(small, warm=True, atol_m=5e-4)        # not trivially the same placement
+        check(large, warm=False, atol_m=1e-6)
+        assert check(large, warm=True, atol_m=1e-6) < 1e-6        # unchanged biases: the same plots
+        # Another height model: the kept plots (their heights) are read again, and placed anew.
+        heights.register_sql(con, dataclasses.replace(height_model_of(settings), qnh_hpa=1003.0))
+        align_plots.forget(con)
+        kept = align_plots.kept_plots(con, params, settings, g_radar, n_plots)
+        check(large, warm=False, atol_m=1e-6)
+        # The sums of a pass placed from the state against one placed anew: centroids within 0.5 mm.
+        warm_sums = align_plots.group_sums(con, params, settings, net, small, g_radar, n_plots)
+        align_plots.forget(con)
+        full_sums = align_plots.group_sums(con, params, settings, net, small, g_radar, n_plots)
+    finally:
+        con.close()
+    n = full_sums[9]
+    np.testing.assert_array_equal(warm_sums[9], n)
+    np.testing.assert_allclose(warm_sums[:3] / n, full_sums[:3] / n, rtol=0, atol=5e-4)
