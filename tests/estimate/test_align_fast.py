@@ -9,6 +9,7 @@ replaced (kept here as the reference).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import shutil
 
@@ -46,8 +47,9 @@ def _reference_chord(monkeypatch):
     monkeypatch.setattr(model, "chord_and_gain_m", _reference_chord_and_gain)
 
 
-def _aligned(db, biases_of, passes=2):
-    """(network, settings, group fid, group radar, sums of each pass, fragments) of ``passes`` passes."""
+@contextlib.contextmanager
+def _grouped(db):
+    """(connection, network, settings, group columns, group radar) with frag_groups formed, read-only."""
     con = store.connect(db, read_only=True)
     try:
         settings = RunSettings()
@@ -55,11 +57,17 @@ def _aligned(db, biases_of, passes=2):
         net = Network(load_sites(con), refraction=refraction_of(settings))
         align.form_groups(con, settings)
         cols, g_radar = align.group_table(con, net)
+        yield con, net, settings, cols, g_radar
+    finally:
+        con.close()
+
+
+def _aligned(db, biases_of, passes=2):
+    """(network, settings, group fid, group radar, sums of each pass, fragments) of ``passes`` passes."""
+    with _grouped(db) as (con, net, settings, cols, g_radar):
         sums = [align_plots.group_sums(con, align.window_params(settings), settings, net, biases_of(len(net)),
                                        g_radar, int(cols["n_plots"].sum())) for _ in range(passes)]
         return net, settings, cols["fid"].astype(np.int64), g_radar, sums, align.fragment_table(con)
-    finally:
-        con.close()
 
 
 def _group_sums(db, biases_of):
@@ -150,13 +158,7 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
 def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
     """Placed from the last full placement (small steps) or anew (large steps, a new height model):
     within 0.5 mm of the general path (bias correction, refraction chord, Newton elevation) per plot."""
-    con = store.connect(store_db, read_only=True)
-    try:
-        settings = RunSettings()
-        heights.register_sql(con, height_model_of(settings))
-        net = Network(load_sites(con), refraction=refraction_of(settings))
-        align.form_groups(con, settings)
-        cols, g_radar = align.group_table(con, net)
+    with _grouped(store_db) as (con, net, settings, cols, g_radar):
         params, n_plots = align.window_params(settings), int(cols["n_plots"].sum())
         kept = align_plots.kept_plots(con, params, settings, g_radar, n_plots)
         R = len(net)
@@ -196,8 +198,6 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
         warm_sums = align_plots.group_sums(con, params, settings, net, small, g_radar, n_plots)
         align_plots.forget(con)
         full_sums = align_plots.group_sums(con, params, settings, net, small, g_radar, n_plots)
-    finally:
-        con.close()
     n = full_sums[9]
     np.testing.assert_array_equal(warm_sums[9], n)
     np.testing.assert_allclose(warm_sums[:3] / n, full_sums[:3] / n, rtol=0, atol=5e-4)
