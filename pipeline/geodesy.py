@@ -265,7 +265,7 @@ class SiteFrames:
         return np.divide(1.0, rt, out=rt)
 
     def solve_trig(self, k, r, sin_az, cos_az, radius_m, h, iterations, relative=False, *,
-                   sin_el_offset=None, offset_out=None):
+                   sin_el_offset=None, offset_out=None, out=None):
         """:meth:`polar_to_ecef` of plots of site(s) ``k`` given the sine and cosine of their azimuths.
 
         ``radius_m``: :meth:`euler_radius_m` of them (the caller may share it
@@ -276,6 +276,7 @@ class SiteFrames:
         solve of the same plots with nearly the same range and azimuth, added
         to the sphere's start (then ``iterations`` is usually 0: the offset
         changes with range and azimuth far more slowly than it is large).
+        ``out`` ((3, N) array, with ``relative``): where the components are written.
 
         In place on a few buffers: per plot it is some sixty arithmetic
         operations, and a fresh temporary for each would cost more than they do.
@@ -314,10 +315,11 @@ class SiteFrames:
             hc += tmp
             hc *= r
             hv.append(hc)
-        gain = np.multiply(2.0, rt, out=rt)
-        gain *= inv_2rrs
+        if iterations:
+            gain = np.multiply(2.0, rt, out=rt)
+            gain *= inv_2rrs
         c_el, rs_el = rs, inv_2rrs                 # their buffers, free from here
-        d = [np.empty(r.shape) for _ in range(3)]
+        d = [np.empty(r.shape) for _ in range(3)] if out is None or not relative else list(out)
         for it in range(iterations + 1):
             np.multiply(sin_el, sin_el, out=c_el)
             np.subtract(1.0, c_el, out=c_el)
@@ -343,7 +345,8 @@ class SiteFrames:
             px, py, pz = ox + d[0], oy + d[1], oz + d[2]
         bad = np.abs(h - h0) > r
         if np.any(bad):
-            px, py, pz = (np.where(bad, np.nan, v) for v in (px, py, pz))
+            for v in (px, py, pz):                 # buffers of this call (or ``out``): NaN in place
+                v[bad] = np.nan
         return px.reshape(shape)[()], py.reshape(shape)[()], pz.reshape(shape)[()]
 
 

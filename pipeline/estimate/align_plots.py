@@ -67,6 +67,7 @@ class _Cached:
     radar_start: np.ndarray    # (R + 1,) first row of each radar's plots, then the row count
     state: PlacementState | None = None
     placed_with: list = field(default_factory=list)
+    starts: dict = field(default_factory=dict)      # block's first row -> its run_starts
 
     def slices(self, rows: int) -> Iterator[tuple[int, slice]]:
         """(radar, rows) of every block of at most ``rows`` plots, each one radar's."""
@@ -118,11 +119,22 @@ class _Cached:
         return float(self.range_m[lo:hi].max()) if hi > lo else 0.0
 
     def place(self, radar: int, rows: slice, network: Network, biases: Biases, plan: list, *,
-              relative: bool = False):
-        """Corrected ECEF (m) of the kept plots ``rows`` (one radar's), as :meth:`plan` decided."""
+              relative: bool = False, out: np.ndarray | None = None):
+        """Corrected ECEF (m) of the kept plots ``rows`` (one radar's), as :meth:`plan` decided.
+
+        ``out`` ((3, N), with ``relative``): where the components are written.
+        """
         return corrected_ecef_of_radar(network, biases, radar, self.range_m[rows], self.azimuth_deg[rows],
                                        self.height_m[rows], relative=relative, state=self.state[rows],
-                                       reference=plan[radar])
+                                       reference=plan[radar], out=out)
+
+    def run_starts(self, rows: slice) -> np.ndarray:
+        """First row (in ``rows``) of each group's run of plots: the same on every pass."""
+        starts = self.starts.get(rows.start)
+        if starts is None:
+            gid = self.gid[rows]
+            starts = self.starts[rows.start] = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
+        return starts
 
 
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -292,12 +304,16 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
     lock = threading.Lock()
     local = threading.local()
 
-    def add(gid, x, y, z):
+    def accumulator():
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((10, n_groups))
             with lock:
                 accumulators.append(acc)
+        return acc
+
+    def add(gid, x, y, z):
+        acc = accumulator()
         # A correction can leave a plot geometrically impossible (range shorter
         # than the height difference): it drops out of its group.
         ok = np.isfinite(x)
@@ -306,7 +322,9 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
         if gid.size == 0:
             return
         if np.all(gid[1:] >= gid[:-1]):
-            _add_runs(acc, gid, x, y, z)
+            m = np.empty((9, len(gid)))
+            m[0], m[1], m[2] = x, y, z
+            _add_runs(acc, gid, m, np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]]))
             return
         lo, hi = int(gid.min()), int(gid.max()) + 1
         g = gid - lo
@@ -325,7 +343,14 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
         plan = cached.plan(network, biases)
 
         def reduce_kept(radar, rows):
-            add(cached.gid[rows], *cached.place(radar, rows, network, biases, plan, relative=True))
+            # The components placed straight into the first rows of the moments' buffer.
+            m = np.empty((9, rows.stop - rows.start))
+            cached.place(radar, rows, network, biases, plan, relative=True, out=m[:3])
+            acc = accumulator()
+            if np.isfinite(m[0]).all():
+                _add_runs(acc, cached.gid[rows], m, cached.run_starts(rows))
+            else:
+                add(cached.gid[rows], *m[:3].copy())
         for _ in map_blocks(reduce_kept, cached.slices(BLOCK_ROWS), progress, size=lambda b: b[1].stop - b[1].start):
             pass
         cached.commit(plan, network, biases)
@@ -335,15 +360,15 @@ def group_sums(con, params: dict, settings: RunSettings, network: Network, biase
     return sums
 
 
-def _add_runs(acc: np.ndarray, gid: np.ndarray, x, y, z) -> None:
+def _add_runs(acc: np.ndarray, gid: np.ndarray, m: np.ndarray, starts: np.ndarray) -> None:
     """Add the moments of plots whose groups are contiguous runs (``gid`` sorted) into ``acc``.
 
+    ``m`` (9, N): the plots' x, y, z in its first three rows (the rest is
+    overwritten with their products); ``starts``: the first plot of each run.
     One ``reduceat`` over the nine products stacked (a third of the cost of
     nine weighted ``bincount`` calls, which scatter every plot).
     """
-    starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
-    m = np.empty((9, len(gid)))
-    m[0], m[1], m[2] = x, y, z
+    x, y, z = m[0], m[1], m[2]
     for k, (a, b) in enumerate(((x, x), (y, y), (z, z), (x, y), (x, z), (y, z)), start=3):
         np.multiply(a, b, out=m[k])
     g = gid[starts]

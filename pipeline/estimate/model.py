@@ -106,7 +106,7 @@ class PlacementState:
 
 def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
                             relative: bool = False, state: PlacementState | None = None,
-                            reference: tuple[float, float] | None = None):
+                            reference: tuple[float, float] | None = None, out: np.ndarray | None = None):
     """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
 
     ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
@@ -116,6 +116,7 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     starts from the sphere plus the old Newton offset, with no Newton step
     and no refraction integral (what that costs in accuracy for given steps
     of the biases: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`).
+    ``out`` ((3, N), with ``relative``): where the components are written.
     """
     frames = network.frames
     rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / (1.0 + biases.range_gain[radar])
@@ -133,7 +134,7 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
         chord *= state.chord_gain
         chord += state.chord_m
         return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
-                                 sin_el_offset=state.sin_el_offset)
+                                 sin_el_offset=state.sin_el_offset, out=out)
     if refr is None or refr.n0 == 0.0:
         chord, gain = rng, 1.0
     elif state is not None:
@@ -141,8 +142,8 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     else:
         chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, refr.n0, refr.scale_height_m)
     if state is None:
-        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative)
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative, out=out)
     state.chord_m[...] = chord
     state.chord_gain[...] = gain
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
-                             offset_out=state.sin_el_offset)
+                             offset_out=state.sin_el_offset, out=out)
