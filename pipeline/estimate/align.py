@@ -197,10 +197,12 @@ def align(con: duckdb.DuckDBPyConnection, network: Network, biases: Biases,
     estimable; their plots, not corrected, are kept out of the fragments'
     lines (a radar with an uncorrected 5 deg bias would turn them).
     """
-    cols, g_radar = group_table(con, network)
+    # frag_groups' tables are the same on every pass until it is formed again.
+    cols, g_radar = align_plots.memo(con, ("groups", tuple(network.radar_ids)), lambda: group_table(con, network))
+    frags = align_plots.memo(con, "fragments", lambda: fragment_table(con))
     sums = align_plots.group_sums(con, window_params(settings), settings, network, biases, g_radar,
                                   int(cols["n_plots"].sum()), progress)
-    return assemble(network, settings, cols["fid"].astype(np.int64), g_radar, sums, fragment_table(con),
+    return assemble(network, settings, cols["fid"].astype(np.int64), g_radar, sums, frags,
                     noise_model, excluded_radars)
 
 

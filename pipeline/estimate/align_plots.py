@@ -140,9 +140,21 @@ class _Cached:
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
+_MEMO: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def forget(con) -> None:
-    """Drop the plots kept for ``con`` (frag_groups is being formed again)."""
+    """Drop the plots and tables kept for ``con`` (frag_groups is being formed again)."""
     _CACHE.pop(con, None)
+    _MEMO.pop(con, None)
+
+
+def memo(con, key, make: Callable):
+    """``make()``, made once per ``key`` for ``con`` until :func:`forget` (tables of frag_groups)."""
+    kept = _MEMO.setdefault(con, {})
+    if key not in kept:
+        kept[key] = make()
+    return kept[key]
 
 
 def _stream(con, params: dict, batch_rows: int):

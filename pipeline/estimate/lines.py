@@ -153,7 +153,8 @@ def own_line(cov):
     half_tr = 0.5 * (a + c)
     rad = np.sqrt(np.maximum(0.25 * (a - c) ** 2 + b * b, 0.0))
     theta = 0.5 * np.arctan2(2.0 * b, a - c)               # major axis angle from east
-    return np.maximum(half_tr - rad, 0.0), np.stack([-np.sin(theta), np.cos(theta)], -1)
+    s, co = geodesy.sin_cos(theta)                         # numpy's sin and cos are not vectorised
+    return np.maximum(half_tr - rad, 0.0), np.stack([-s, co], -1)
 
 
 def polar_of(network: Network, idx, ecef):
