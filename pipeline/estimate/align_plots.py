@@ -26,7 +26,8 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from pipeline.estimate.model import Biases, Network, PlacementState, corrected_ecef, corrected_ecef_of_radar
+from pipeline.estimate.model import (Biases, Network, PlacementState, corrected_ecef, corrected_ecef_of_radar,
+                                    refractivity_n0)
 from pipeline.settings import RunSettings
 from pipeline.store import sqlfiles
 
@@ -34,7 +35,7 @@ COMPUTE_THREADS = 2
 # Plots per block of the in-memory pass: the temporaries of the geometry and
 # refraction of one block (tens of arrays) stay in the CPU's cache.
 BLOCK_ROWS = 32_768
-# gid int32; range, azimuth, height, time float64; the placement state (chord, its gain, elevation offset)
+# gid int32; range, azimuth, height, time float64; the placement state (chord, excess slope, elevation offset)
 _BYTES_PER_PLOT = 4 + 4 * 8 + 3 * 8
 # A later pass places a radar's kept plots from the last full placement (no
 # Newton step, no refraction integral) when its biases moved less than this
@@ -46,6 +47,9 @@ _BYTES_PER_PLOT = 4 + 4 * 8 + 3 * 8
 # by thousandths of a degree and metres.
 WARM_AZIMUTH_STEP_DEG = 0.005
 WARM_RANGE_STEP_M = 10.0
+# The excess of a 450 km chord grazing the sea is ~70 m at N0 = 315: what a
+# step of N0 (estimated each iteration) moves a chord by, at most, per N-unit.
+EXCESS_PER_N_UNIT_M = 0.3
 
 
 @dataclass
@@ -54,7 +58,7 @@ class _Cached:
 
     ``state``: what the last full placement of each radar's plots left
     (:class:`pipeline.estimate.model.PlacementState`), ``placed_with`` the
-    (azimuth bias, range bias, range gain, refraction, site frames) it was made with, per radar
+    (azimuth bias, range bias, range gain, N0, site frames, scale height) it was made with, per radar
     (None: none yet, or being replaced).
     """
 
@@ -80,28 +84,33 @@ class _Cached:
             yield (self.gid[s], radar, self.range_m[s], self.azimuth_deg[s], self.height_m[s], self.time_s[s])
 
     def plan(self, network: Network, biases: Biases) -> list:
-        """Per radar: the (range bias, gain) to place its plots from ``state`` with, or None to place them anew.
+        """Per radar: the (range bias, gain, N0) to place its plots from ``state`` with, or None to place them anew.
 
-        From the state when the biases moved less than WARM_AZIMUTH_STEP_DEG
-        and WARM_RANGE_STEP_M (at any of its plots' ranges) since it was made, with the same
-        refraction and sites.  The radars placed anew are marked as having no state until
-        :meth:`commit`.
+        From the state when, since it was made, the azimuth bias moved less
+        than WARM_AZIMUTH_STEP_DEG and the chords less than WARM_RANGE_STEP_M
+        (the slant range at any of its plots' ranges, and N0's step times
+        EXCESS_PER_N_UNIT_M), with the same sites and scale height.  The
+        radars placed anew are marked as having no state until :meth:`commit`.
         """
         n = len(self.radar_start) - 1
         if self.state is None:
             self.state = PlacementState.empty(len(self.gid))
             self.placed_with = [None] * n
+        n0 = refractivity_n0(network)
+        scale = None if n0 == 0.0 else network.refraction.scale_height_m
         plan = []
         for r in range(n):
             old = self.placed_with[r]
             warm = None
-            if old is not None and old[3] == network.refraction and old[4] is network.frames:
+            if old is not None and old[4] is network.frames and (old[3] == 0.0 or old[5] == scale) \
+                    and (old[3] != 0.0 or n0 == 0.0):
                 g_new, g_old = 1.0 + biases.range_gain[r], 1.0 + old[2]
                 top = self.max_range_m(r)
                 step = max(abs(old[1] / g_old - biases.range_m[r] / g_new),
                            abs((top - biases.range_m[r]) / g_new - (top - old[1]) / g_old))
+                step += abs(n0 - old[3]) * EXCESS_PER_N_UNIT_M
                 if abs(biases.azimuth_deg[r] - old[0]) <= WARM_AZIMUTH_STEP_DEG and step <= WARM_RANGE_STEP_M:
-                    warm = (old[1], old[2])
+                    warm = (old[1], old[2], old[3])
             if warm is None:
                 self.placed_with[r] = None
             plan.append(warm)
@@ -109,10 +118,12 @@ class _Cached:
 
     def commit(self, plan: list, network: Network, biases: Biases) -> None:
         """The radars placed anew under ``plan`` now have state, made with ``biases``."""
+        n0 = refractivity_n0(network)
         for r, warm in enumerate(plan):
             if warm is None:
                 self.placed_with[r] = (float(biases.azimuth_deg[r]), float(biases.range_m[r]),
-                                       float(biases.range_gain[r]), network.refraction, network.frames)
+                                       float(biases.range_gain[r]), n0, network.frames,
+                                       None if n0 == 0.0 else network.refraction.scale_height_m)
 
     def max_range_m(self, radar: int) -> float:
         lo, hi = int(self.radar_start[radar]), int(self.radar_start[radar + 1])

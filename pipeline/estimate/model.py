@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.estimate.heights import HeightModel
-from pipeline.estimate.refraction import Refraction, chord_and_gain_m, chord_from_slant_m
+from pipeline.estimate.refraction import Refraction, chord_and_slope_m, chord_from_slant_m
 from pipeline.geodesy import SiteFrames, sin_cos
 from pipeline.store.sites import Site
 
@@ -90,10 +90,10 @@ def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, 
 
 @dataclass
 class PlacementState:
-    """Per plot, what placing it leaves for placing it again with nearly the same biases (m, 1, 1)."""
+    """Per plot, what placing it leaves for placing it again with nearly the same biases."""
 
-    chord_m: np.ndarray        # straight chord (the corrected slant range without refraction)
-    chord_gain: np.ndarray     # d chord / d slant range there
+    chord_m: np.ndarray        # straight chord (m; the corrected slant range without refraction)
+    slope_per_n: np.ndarray    # d excess / d chord there, per N-unit of N0 (0 without refraction)
     sin_el_offset: np.ndarray  # what the Newton steps added to the Euler sphere's sine of elevation
 
     @classmethod
@@ -101,49 +101,64 @@ class PlacementState:
         return cls(np.empty(n), np.empty(n), np.empty(n))
 
     def __getitem__(self, rows: slice) -> "PlacementState":
-        return PlacementState(self.chord_m[rows], self.chord_gain[rows], self.sin_el_offset[rows])
+        return PlacementState(self.chord_m[rows], self.slope_per_n[rows], self.sin_el_offset[rows])
+
+
+def refractivity_n0(network: Network) -> float:
+    """The network's surface refractivity N0 (N-units); 0 for straight rays."""
+    return 0.0 if network.refraction is None else float(network.refraction.n0)
 
 
 def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
                             relative: bool = False, state: PlacementState | None = None,
-                            reference: tuple[float, float] | None = None, out: np.ndarray | None = None):
+                            reference: tuple[float, float, float] | None = None, out: np.ndarray | None = None):
     """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
 
     ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
     later placement of the same plots; with ``reference`` = (range_bias_m,
-    range_gain) of the biases it was filled with, the plots are placed from
-    it: the chord follows the slant range by its gain and the elevation
-    starts from the sphere plus the old Newton offset, with no Newton step
-    and no refraction integral (what that costs in accuracy for given steps
-    of the biases: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`).
-    ``out`` ((3, N), with ``relative``): where the components are written.
+    range_gain, N0) it was filled with, the plots are placed from it: the
+    chord follows the slant range and N0 at first order
+    (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and the
+    elevation starts from the sphere plus the old Newton offset, with no
+    Newton step and no refraction integral (what that costs in accuracy for
+    given steps: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`;
+    with N0 0 then, it must be 0 now).  ``out`` ((3, N), with ``relative``):
+    where the components are written.
     """
     frames = network.frames
-    rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / (1.0 + biases.range_gain[radar])
+    g_new = 1.0 + biases.range_gain[radar]
+    rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
     # No mod 360: only the sine and cosine of the azimuth are used.
     saz, caz = sin_cos((np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0))
     radius = frames.euler_radius_m(radar, saz, caz)
-    refr = network.refraction
+    refr, n0 = network.refraction, refractivity_n0(network)
     if reference is not None:
-        # chord = chord_old + (slant - slant_old) * gain, slant - slant_old = a * range + b.
-        g_old = 1.0 + reference[1]
-        a = 1.0 / (1.0 + biases.range_gain[radar]) - 1.0 / g_old
-        b = reference[0] / g_old - biases.range_m[radar] / (1.0 + biases.range_gain[radar])
-        chord = np.multiply(a, range_m)
-        chord += b
-        chord *= state.chord_gain
-        chord += state.chord_m
+        b_old, g_old, n0_old = reference[0], 1.0 + reference[1], reference[2]
+        if n0_old == 0.0:
+            chord = rng
+        else:
+            # chord = c + (s' - c - k (s - c)) / (1 + N0' slope), k = N0' / N0, where
+            # s' - k s = a * range + b from the biases then and now.
+            k = n0 / n0_old
+            chord = np.multiply(1.0 / g_new - k / g_old, range_m)
+            chord += k * b_old / g_old - biases.range_m[radar] / g_new
+            chord -= (1.0 - k) * state.chord_m
+            den = np.multiply(n0, state.slope_per_n)
+            den += 1.0
+            chord /= den
+            chord += state.chord_m
         return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
                                  sin_el_offset=state.sin_el_offset, out=out)
-    if refr is None or refr.n0 == 0.0:
-        chord, gain = rng, 1.0
+    if n0 == 0.0:
+        chord, slope = rng, 0.0
     elif state is not None:
-        chord, gain = chord_and_gain_m(rng, frames.h_m[radar], alt_m, radius, refr.n0, refr.scale_height_m)
+        chord, slope = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
+        slope /= n0
     else:
-        chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, refr.n0, refr.scale_height_m)
+        chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
     if state is None:
         return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative, out=out)
     state.chord_m[...] = chord
-    state.chord_gain[...] = gain
+    state.slope_per_n[...] = slope
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
                              offset_out=state.sin_el_offset, out=out)

@@ -76,13 +76,14 @@ def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
     return _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, newton_steps, chord)[0]
 
 
-def chord_and_gain_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
-                     scale_height_m=SCALE_HEIGHT_DEFAULT_M):
-    """(:func:`chord_from_slant_m`, d chord / d slant at it): the chord and how it follows the slant range.
+def chord_and_slope_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
+                      scale_height_m=SCALE_HEIGHT_DEFAULT_M):
+    """(:func:`chord_from_slant_m`, d excess / d chord of the Newton step): the chord and the excess's slope.
 
-    The gain is 1 / (1 + d excess / d chord) of the Newton step: a later
-    slant s' of the same plot has the chord c + (s' - s) * gain, off by half
-    the excess's curvature (< 1e-8 per m) times (s' - s)^2.
+    The excess is N0 times a function of the chord and the heights, so both
+    scale with N0; a later slant s' of the same plot under N0' has the chord
+    c + (s' - c - E N0'/N0) / (1 + slope N0'/N0) (E = s - c, its excess),
+    off by half the excess's curvature (< 1e-8 per m) times the chord's move squared.
     """
     slant = np.asarray(slant_m, dtype=float)
     h0, h1 = np.asarray(site_h_m, dtype=float), np.asarray(target_h_m, dtype=float)
@@ -104,17 +105,15 @@ def _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m):
 
 
 def _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, newton_steps, chord):
-    """(chord, gain): ``newton_steps`` Newton steps on chord + excess = slant from ``chord``; gain 1 / (1 + slope)."""
-    gain = None
+    """(chord, slope): ``newton_steps`` Newton steps on chord + excess = slant from ``chord``; the last one's slope."""
+    slope = None
     for _ in range(newton_steps):
         excess, slope = _excess_m(chord, h0, h1, radius_m, n0, scale_height_m, slope=True)
         excess -= slant
         excess += chord                       # chord + excess - slant
-        slope += 1.0
-        excess /= slope
+        excess /= slope + 1.0
         chord = chord - excess
-        gain = 1.0 / slope
-    return chord, gain
+    return chord, slope
 
 
 def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope: bool):

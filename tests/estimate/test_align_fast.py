@@ -20,6 +20,7 @@ from conftest import simulated_store
 from pipeline import run as run_mod
 from pipeline.estimate import align, align_plots, heights, lines, model, refraction, solve_base
 from pipeline.estimate.model import Biases, Network
+from pipeline.estimate.refraction import Refraction
 from pipeline.estimate.measurement import height_model_of, refraction_of
 from pipeline.settings import RunSettings
 from pipeline.store import db as store
@@ -35,16 +36,15 @@ def store_db(tmp_path_factory):
     return db
 
 
-def _reference_chord_and_gain(slant, h0, h1, radius, n0, scale_height_m):
+def _reference_chord_and_slope(slant, h0, h1, radius, n0, scale_height_m):
     chord = refraction._reference_chord_from_slant_m(slant, h0, h1, radius, n0, scale_height_m)
-    slope = refraction._excess_m(chord, h0, h1, radius, n0, scale_height_m, slope=True)[1]
-    return chord, 1.0 / (1.0 + slope)
+    return chord, refraction._excess_m(chord, h0, h1, radius, n0, scale_height_m, slope=True)[1]
 
 
 def _reference_chord(monkeypatch):
     for mod in (refraction, solve_base, model):
         monkeypatch.setattr(mod, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
-    monkeypatch.setattr(model, "chord_and_gain_m", _reference_chord_and_gain)
+    monkeypatch.setattr(model, "chord_and_slope_m", _reference_chord_and_slope)
 
 
 @contextlib.contextmanager
@@ -167,8 +167,8 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
         # At the limits of a placement from the state, and each radar's step signed at random.
         sign = rng.choice([-1.0, 1.0], (3, R))
         small = Biases(first.azimuth_deg + sign[0] * align_plots.WARM_AZIMUTH_STEP_DEG * 0.999,
-                       first.range_m + sign[1] * align_plots.WARM_RANGE_STEP_M * 0.5,
-                       first.range_gain + sign[2] * align_plots.WARM_RANGE_STEP_M * 0.4 / kept.range_m.max())
+                       first.range_m + sign[1] * align_plots.WARM_RANGE_STEP_M * 0.4,
+                       first.range_gain + sign[2] * align_plots.WARM_RANGE_STEP_M * 0.3 / kept.range_m.max())
         large = Biases(small.azimuth_deg + 0.3, small.range_m - 200.0, small.range_gain)
 
         def check(biases, warm, atol_m):
@@ -186,9 +186,15 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
             return worst
 
         check(first, warm=False, atol_m=1e-6)
+        # N0 estimated each iteration moves too: the chord follows it (the excess is N0 times a function).
+        n0 = net.refraction.n0
+        net.refraction = Refraction(n0 - 0.25 * align_plots.WARM_RANGE_STEP_M / align_plots.EXCESS_PER_N_UNIT_M,
+                                    net.refraction.scale_height_m)
         assert 1e-6 < check(small, warm=True, atol_m=5e-4)        # not trivially the same placement
         check(large, warm=False, atol_m=1e-6)
         assert check(large, warm=True, atol_m=1e-6) < 1e-6        # unchanged biases: the same plots
+        net.refraction = Refraction(n0, net.refraction.scale_height_m + 100.0)   # another profile: anew
+        check(large, warm=False, atol_m=1e-6)
         # Another height model: the kept plots (their heights) are read again, and placed anew.
         heights.register_sql(con, dataclasses.replace(height_model_of(settings), qnh_hpa=1003.0))
         align_plots.forget(con)
