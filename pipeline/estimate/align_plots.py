@@ -35,8 +35,9 @@ COMPUTE_THREADS = 2
 # Plots per block of the in-memory pass: the temporaries of the geometry and
 # refraction of one block (tens of arrays) stay in the CPU's cache.
 BLOCK_ROWS = 32_768
-# gid int32; range, azimuth, height, time float64; the placement state (chord, excess slope, elevation offset)
-_BYTES_PER_PLOT = 4 + 4 * 8 + 3 * 8
+_BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, time float64
+# The placement state (chord, excess slope, elevation offset), kept when it fits beside them.
+_STATE_BYTES_PER_PLOT = 3 * 8
 # A later pass places a radar's kept plots from the last full placement (no
 # Newton step, no refraction integral) when its biases moved less than this
 # since.  What the plots then move from where a full placement puts them grows
@@ -71,6 +72,7 @@ class _Cached:
     radar_start: np.ndarray    # (R + 1,) first row of each radar's plots, then the row count
     state: PlacementState | None = None
     placed_with: list = field(default_factory=list)
+    stateful: bool = True      # False: no memory for the state, every pass places the plots anew
     starts: dict = field(default_factory=dict)      # block's first row -> its run_starts
 
     def slices(self, rows: int) -> Iterator[tuple[int, slice]]:
@@ -93,6 +95,8 @@ class _Cached:
         radars placed anew are marked as having no state until :meth:`commit`.
         """
         n = len(self.radar_start) - 1
+        if not self.stateful:
+            return [None] * n
         if self.state is None:
             self.state = PlacementState.empty(len(self.gid))
             self.placed_with = [None] * n
@@ -118,6 +122,8 @@ class _Cached:
 
     def commit(self, plan: list, network: Network, biases: Biases) -> None:
         """The radars placed anew under ``plan`` now have state, made with ``biases``."""
+        if not self.stateful:
+            return
         n0 = refractivity_n0(network)
         for r, warm in enumerate(plan):
             if warm is None:
@@ -136,7 +142,8 @@ class _Cached:
         ``out`` ((3, N), with ``relative``): where the components are written.
         """
         return corrected_ecef_of_radar(network, biases, radar, self.range_m[rows], self.azimuth_deg[rows],
-                                       self.height_m[rows], relative=relative, state=self.state[rows],
+                                       self.height_m[rows], relative=relative,
+                                       state=None if self.state is None else self.state[rows],
                                        reference=plan[radar], out=out)
 
     def run_starts(self, rows: slice) -> np.ndarray:
@@ -245,13 +252,15 @@ def kept_plots(con, params: dict, settings: RunSettings, g_radar: np.ndarray, n_
 
     When none are kept yet and ``n_plots`` fit in ``plot_cache_mb``, read
     whole and kept first (the first pass then computes on sorted blocks too,
-    not on the streamed batches, whose radars and groups interleave).
+    not on the streamed batches, whose radars and groups interleave); with
+    their placement state too when that fits beside them.
     """
     cached = _CACHE.get(con)
     if cached is None or cached.params != params:
         if n_plots * _BYTES_PER_PLOT > settings.plot_cache_mb * 2 ** 20:
             return None
         cached = _CACHE[con] = _sorted_cache(params, _read_all(con, params), g_radar)
+        cached.stateful = n_plots * (_BYTES_PER_PLOT + _STATE_BYTES_PER_PLOT) <= settings.plot_cache_mb * 2 ** 20
     return cached
 
 

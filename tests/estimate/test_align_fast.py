@@ -207,3 +207,22 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
     n = full_sums[9]
     np.testing.assert_array_equal(warm_sums[9], n)
     np.testing.assert_allclose(warm_sums[:3] / n, full_sums[:3] / n, rtol=0, atol=5e-4)
+
+
+def test_plots_kept_without_room_for_the_state_are_placed_anew_each_pass(store_db):
+    with _grouped(store_db) as (con, net, settings, cols, g_radar):
+        n_plots = int(cols["n_plots"].sum())
+        mb = -(-n_plots * align_plots._BYTES_PER_PLOT // 2 ** 20)             # the plots fit, the state not
+        assert n_plots * (align_plots._BYTES_PER_PLOT + align_plots._STATE_BYTES_PER_PLOT) > mb * 2 ** 20
+        tight = dataclasses.replace(settings, plot_cache_mb=mb)
+        params = align.window_params(tight)
+        b = Biases(np.full(len(net), 0.1), np.full(len(net), 30.0), np.zeros(len(net)))
+        sums = [align_plots.group_sums(con, params, tight, net, b, g_radar, n_plots) for _ in range(2)]
+        kept = align_plots.kept_plots(con, params, tight, g_radar, n_plots)
+        assert kept is not None and not kept.stateful and kept.state is None
+        assert kept.plan(net, b) == [None] * len(net)
+        align_plots.forget(con)
+        roomy = align_plots.group_sums(con, params, settings, net, b, g_radar, n_plots)
+    for s in sums:
+        np.testing.assert_array_equal(s[9], roomy[9])
+        np.testing.assert_allclose(s[:3] / s[9], roomy[:3] / roomy[9], rtol=0, atol=1e-9)
