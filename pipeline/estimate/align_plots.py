@@ -14,6 +14,10 @@ constants as scalars, no per-plot look-ups) and its groups are contiguous
 runs (the sums touch a few consecutive accumulator columns).
 The cache belongs to the connection and is dropped when ``frag_groups`` is
 formed again (:func:`forget`).  Larger sets are streamed on every pass.
+Beside the kept plots, each full placement leaves a state per plot (chord,
+the excess's slope, the elevation's Newton offset): a later pass whose biases
+moved little since places the plots from it, with no refraction integral and
+no Newton step (:meth:`_Cached.plan`; within 0.5 mm of a full placement).
 """
 from __future__ import annotations
 
