@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.estimate.heights import HeightModel
-from pipeline.estimate.refraction import Refraction
-from pipeline.geodesy import SiteFrames
+from pipeline.estimate.refraction import Refraction, chord_and_slope_m, chord_from_slant_m
+from pipeline.geodesy import SiteFrames, sin_cos
 from pipeline.store.sites import Site
 
 
@@ -79,8 +79,86 @@ def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, 
 
     ``relative``: components relative to each plot's radar site.
     """
+    if np.ndim(idx) == 0:
+        return corrected_ecef_of_radar(network, biases, int(idx), range_m, azimuth_deg, alt_m, relative=relative)
     rng, az = biases.corrected_polar(idx, range_m, azimuth_deg)
     if network.refraction is not None:
         rng = network.refraction.chord_m(network.frames, idx, rng, az, alt_m)
     return network.frames.polar_to_ecef(idx, rng, az, alt_m, iterations=HOT_LOOP_ITERATIONS,
                                         relative=relative)
+
+
+@dataclass
+class PlacementState:
+    """Per plot, what placing it leaves for placing it again with nearly the same biases."""
+
+    chord_m: np.ndarray        # straight chord (m; the corrected slant range without refraction)
+    slope_per_n: np.ndarray    # d excess / d chord there, per N-unit of N0 (0 without refraction)
+    sin_el_offset: np.ndarray  # what the Newton steps added to the Euler sphere's sine of elevation
+
+    @classmethod
+    def empty(cls, n: int) -> "PlacementState":
+        return cls(np.empty(n), np.empty(n), np.empty(n))
+
+    def __getitem__(self, rows: slice) -> "PlacementState":
+        return PlacementState(self.chord_m[rows], self.slope_per_n[rows], self.sin_el_offset[rows])
+
+
+def refractivity_n0(network: Network) -> float:
+    """The network's surface refractivity N0 (N-units); 0 for straight rays."""
+    return 0.0 if network.refraction is None else float(network.refraction.n0)
+
+
+def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
+                            relative: bool = False, state: PlacementState | None = None,
+                            reference: tuple[float, float, float] | None = None, out: np.ndarray | None = None):
+    """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
+
+    ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
+    later placement of the same plots; with ``reference`` = (range_bias_m,
+    range_gain, N0) it was filled with, the plots are placed from it: the
+    chord follows the slant range and N0 at first order
+    (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and the
+    elevation starts from the sphere plus the old Newton offset, with no
+    Newton step and no refraction integral (what that costs in accuracy for
+    given steps: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`;
+    with N0 0 then, it must be 0 now).  ``out`` ((3, N), with ``relative``):
+    where the components are written.
+    """
+    frames = network.frames
+    g_new = 1.0 + biases.range_gain[radar]
+    rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
+    # No mod 360: only the sine and cosine of the azimuth are used.
+    saz, caz = sin_cos((np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0))
+    radius = frames.euler_radius_m(radar, saz, caz)
+    refr, n0 = network.refraction, refractivity_n0(network)
+    if reference is not None:
+        b_old, g_old, n0_old = reference[0], 1.0 + reference[1], reference[2]
+        if n0_old == 0.0:
+            chord = rng
+        else:
+            # chord = c + (s' - c - k (s - c)) / (1 + N0' slope), k = N0' / N0, where
+            # s' - k s = a * range + b from the biases then and now.
+            k = n0 / n0_old
+            chord = np.multiply(1.0 / g_new - k / g_old, range_m)
+            chord += k * b_old / g_old - biases.range_m[radar] / g_new
+            chord -= (1.0 - k) * state.chord_m
+            den = np.multiply(n0, state.slope_per_n)
+            den += 1.0
+            chord /= den
+            chord += state.chord_m
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
+                                 sin_el_offset=state.sin_el_offset, out=out)
+    if n0 == 0.0:
+        chord, slope = rng, 0.0
+    elif state is not None:
+        chord, slope = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
+        slope /= n0
+    else:
+        chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
+    if state is None:
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative, out=out)
+    state.chord_m[...] = chord
+    state.slope_per_n[...] = slope
+    return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
+                             offset_out=state.sin_el_offset, out=out)

@@ -72,6 +72,27 @@ def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
     """
     slant = np.asarray(slant_m, dtype=float)
     h0, h1 = np.asarray(site_h_m, dtype=float), np.asarray(target_h_m, dtype=float)
+    chord = _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m)
+    return _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, newton_steps, chord)[0]
+
+
+def chord_and_slope_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
+                      scale_height_m=SCALE_HEIGHT_DEFAULT_M):
+    """(:func:`chord_from_slant_m`, d excess / d chord of the Newton step): the chord and the excess's slope.
+
+    The excess is N0 times a function of the chord and the heights, so both
+    scale with N0; a later slant s' of the same plot under N0' has the chord
+    c + (s' - c - E N0'/N0) / (1 + slope N0'/N0) (E = s - c, its excess),
+    off by half the excess's curvature (< 1e-8 per m) times the chord's move squared.
+    """
+    slant = np.asarray(slant_m, dtype=float)
+    h0, h1 = np.asarray(site_h_m, dtype=float), np.asarray(target_h_m, dtype=float)
+    chord = _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m)
+    return _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, 1, chord)
+
+
+def _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m):
+    """The chord whose excess is a uniform atmosphere's at the chord's mid-height (within ~100 m)."""
     k = 1e-6 * np.asarray(n0, dtype=float)
     z_mid = slant * slant
     z_mid /= -8.0 * np.asarray(radius_m, dtype=float)
@@ -80,15 +101,19 @@ def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
     chord = np.exp(z_mid, out=z_mid)
     chord *= k
     chord += 1.0
-    np.divide(slant, chord, out=chord)
+    return np.divide(slant, chord, out=chord)
+
+
+def _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, newton_steps, chord):
+    """(chord, slope): ``newton_steps`` Newton steps on chord + excess = slant from ``chord``; the last one's slope."""
+    slope = None
     for _ in range(newton_steps):
         excess, slope = _excess_m(chord, h0, h1, radius_m, n0, scale_height_m, slope=True)
         excess -= slant
         excess += chord                       # chord + excess - slant
-        slope += 1.0
-        excess /= slope
+        excess /= slope + 1.0
         chord = chord - excess
-    return chord
+    return chord, slope
 
 
 def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope: bool):

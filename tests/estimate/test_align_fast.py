@@ -4,9 +4,13 @@ A seeded simulation (8 radars, 0.5 h, an exponential atmosphere) is calibrated
 twice: with the Newton chord and with the first fixed-point chord (the
 reference kept in :mod:`pipeline.estimate.refraction`) patched back in; the
 alignment groups' sums and the biases must agree far below their errors.
+The group geometry, written out elementwise, against the einsum forms it
+replaced (kept here as the reference).
 """
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import shutil
 
 import numpy as np
@@ -14,8 +18,9 @@ import pytest
 
 from conftest import simulated_store
 from pipeline import run as run_mod
-from pipeline.estimate import align, align_plots, heights, refraction, solve_base
+from pipeline.estimate import align, align_plots, heights, lines, model, refraction, solve_base
 from pipeline.estimate.model import Biases, Network
+from pipeline.estimate.refraction import Refraction
 from pipeline.estimate.measurement import height_model_of, refraction_of
 from pipeline.settings import RunSettings
 from pipeline.store import db as store
@@ -31,12 +36,20 @@ def store_db(tmp_path_factory):
     return db
 
 
+def _reference_chord_and_slope(slant, h0, h1, radius, n0, scale_height_m):
+    chord = refraction._reference_chord_from_slant_m(slant, h0, h1, radius, n0, scale_height_m)
+    return chord, refraction._excess_m(chord, h0, h1, radius, n0, scale_height_m, slope=True)[1]
+
+
 def _reference_chord(monkeypatch):
-    monkeypatch.setattr(refraction, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
-    monkeypatch.setattr(solve_base, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
+    for mod in (refraction, solve_base, model):
+        monkeypatch.setattr(mod, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
+    monkeypatch.setattr(model, "chord_and_slope_m", _reference_chord_and_slope)
 
 
-def _group_sums(db, biases_of):
+@contextlib.contextmanager
+def _grouped(db):
+    """(connection, network, settings, group columns, group radar) with frag_groups formed, read-only."""
     con = store.connect(db, read_only=True)
     try:
         settings = RunSettings()
@@ -44,10 +57,21 @@ def _group_sums(db, biases_of):
         net = Network(load_sites(con), refraction=refraction_of(settings))
         align.form_groups(con, settings)
         cols, g_radar = align.group_table(con, net)
-        return [align_plots.group_sums(con, align.window_params(settings), settings, net, biases_of(len(net)),
-                                       g_radar, int(cols["n_plots"].sum())) for _ in range(2)]
+        yield con, net, settings, cols, g_radar
     finally:
         con.close()
+
+
+def _aligned(db, biases_of, passes=2):
+    """(network, settings, group fid, group radar, sums of each pass, fragments) of ``passes`` passes."""
+    with _grouped(db) as (con, net, settings, cols, g_radar):
+        sums = [align_plots.group_sums(con, align.window_params(settings), settings, net, biases_of(len(net)),
+                                       g_radar, int(cols["n_plots"].sum())) for _ in range(passes)]
+        return net, settings, cols["fid"].astype(np.int64), g_radar, sums, align.fragment_table(con)
+
+
+def _group_sums(db, biases_of):
+    return _aligned(db, biases_of)[4]
 
 
 def test_group_sums_match_the_reference_chord(store_db, monkeypatch):
@@ -84,3 +108,121 @@ def test_run_biases_match_the_reference_chord(store_db, tmp_path, monkeypatch):
     np.testing.assert_allclose(fast.biases.range_m, ref.biases.range_m, rtol=0, atol=1e-3)
     np.testing.assert_allclose(fast.biases.range_gain, ref.biases.range_gain, rtol=0, atol=1e-9)
     assert np.ptp(ref.biases.range_m) > 1.0                     # biases that are not trivially zero
+
+
+def _reference_geometry(network, g_fid, g_radar, sums):
+    """The einsum forms of group_moments and group_geometry before this pass (en, cov, radial, polar)."""
+    g_n = sums[9].astype(np.int64)
+    n = np.maximum(g_n, 1).astype(float)
+    m = sums[0:3].T / n[:, None]
+    c = [sums[3] / n - m[:, 0] ** 2, sums[4] / n - m[:, 1] ** 2, sums[5] / n - m[:, 2] ** 2,
+         sums[6] / n - m[:, 0] * m[:, 1], sums[7] / n - m[:, 0] * m[:, 2], sums[8] / n - m[:, 1] * m[:, 2]]
+    cov3 = np.stack([np.stack([c[0], c[3], c[4]], -1), np.stack([c[3], c[1], c[5]], -1),
+                     np.stack([c[4], c[5], c[2]], -1)], -2)
+    ecef = network.frames.ecef[g_radar] + m
+    frames = lines.fragment_frames(g_fid, g_n, ecef, int(g_fid.max()) + 1)
+    horizontal = frames.basis[:, :2, :][g_fid]
+    en = np.einsum("gij,gj->gi", horizontal, ecef - frames.ecef[g_fid])
+    cov = np.einsum("gij,gjk,glk->gil", horizontal, cov3, horizontal)
+    site_en = np.einsum("gij,gj->gi", horizontal, network.frames.ecef[g_radar] - frames.ecef[g_fid])
+    radial = en - site_en
+    radial = radial / np.maximum(np.linalg.norm(radial, axis=1), 1.0)[:, None]
+    d = ecef - network.frames.ecef[g_radar]
+    de = np.einsum("gi,gi->g", d, network.frames.east[g_radar])
+    dn = np.einsum("gi,gi->g", d, network.frames.north[g_radar])
+    polar = np.stack([np.linalg.norm(d, axis=1), np.mod(np.degrees(np.arctan2(de, dn)), 360.0)], -1)
+    return ecef, en, cov, radial, polar
+
+
+def test_group_geometry_matches_the_einsum_forms(store_db):
+    def biases_of(n):
+        rng = np.random.default_rng(4)
+        return Biases(rng.uniform(-0.3, 0.3, n), rng.uniform(-150.0, 150.0, n), np.zeros(n))
+    net, _, g_fid, g_radar, (sums,), _ = _aligned(store_db, biases_of, passes=1)
+    ref_ecef, ref_en, ref_cov, ref_radial, ref_polar = _reference_geometry(net, g_fid, g_radar, sums)
+    g_n, g_ecef, g_cov = lines.group_moments(net, g_radar, sums)
+    frames = lines.fragment_frames(g_fid, g_n, g_ecef, int(g_fid.max()) + 1)
+    groups = lines.group_geometry(net, g_fid, g_radar, g_n, g_ecef, g_cov, frames)
+    assert len(g_n) > 2000 and np.ptp(ref_en) > 1e4          # groups spread over kilometres
+    np.testing.assert_array_equal(groups.ecef, ref_ecef)
+    np.testing.assert_allclose(groups.en, ref_en, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(groups.cov, ref_cov, rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(groups.radial, ref_radial, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(groups.polar[:, 0], ref_polar[:, 0], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(groups.polar[:, 1], ref_polar[:, 1], rtol=0, atol=1e-10)
+    # The own line and its gate statistic follow the covariance.
+    ref_var, _ = lines.own_line(ref_cov)
+    np.testing.assert_allclose(groups.own_var, ref_var, rtol=1e-7, atol=1e-6)
+
+
+def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
+    """Placed from the last full placement (small steps) or anew (large steps, a new height model):
+    within 0.5 mm of the general path (bias correction, refraction chord, Newton elevation) per plot."""
+    with _grouped(store_db) as (con, net, settings, cols, g_radar):
+        params, n_plots = align.window_params(settings), int(cols["n_plots"].sum())
+        kept = align_plots.kept_plots(con, params, settings, g_radar, n_plots)
+        R = len(net)
+        rng = np.random.default_rng(9)
+        first = Biases(rng.uniform(-2.0, 2.0, R), rng.uniform(-500.0, 500.0, R), rng.uniform(-1e-4, 1e-4, R))
+        # At the limits of a placement from the state, and each radar's step signed at random.
+        sign = rng.choice([-1.0, 1.0], (3, R))
+        small = Biases(first.azimuth_deg + sign[0] * align_plots.WARM_AZIMUTH_STEP_DEG * 0.999,
+                       first.range_m + sign[1] * align_plots.WARM_RANGE_STEP_M * 0.4,
+                       first.range_gain + sign[2] * align_plots.WARM_RANGE_STEP_M * 0.3 / kept.range_m.max())
+        large = Biases(small.azimuth_deg + 0.3, small.range_m - 200.0, small.range_gain)
+
+        def check(biases, warm, atol_m):
+            plan = kept.plan(net, biases)
+            assert all((p is not None) == warm for p in plan)
+            worst = 0.0
+            for radar, rows in kept.slices(align_plots.BLOCK_ROWS):
+                got = kept.place(radar, rows, net, biases, plan, relative=True)
+                # The general path: per-plot radar indices, mod 360, the tangent Euler radius.
+                want = model.corrected_ecef(net, biases, np.full(rows.stop - rows.start, radar), kept.range_m[rows],
+                                            kept.azimuth_deg[rows], kept.height_m[rows], relative=True)
+                worst = max(worst, float(np.max(np.sqrt(sum((g - w) ** 2 for g, w in zip(got, want))))))
+            kept.commit(plan, net, biases)
+            assert worst < atol_m
+            return worst
+
+        check(first, warm=False, atol_m=1e-6)
+        # N0 estimated each iteration moves too: the chord follows it (the excess is N0 times a function).
+        n0 = net.refraction.n0
+        net.refraction = Refraction(n0 - 0.25 * align_plots.WARM_RANGE_STEP_M / align_plots.EXCESS_PER_N_UNIT_M,
+                                    net.refraction.scale_height_m)
+        assert 1e-6 < check(small, warm=True, atol_m=5e-4)        # not trivially the same placement
+        check(large, warm=False, atol_m=1e-6)
+        assert check(large, warm=True, atol_m=1e-6) < 1e-6        # unchanged biases: the same plots
+        net.refraction = Refraction(n0, net.refraction.scale_height_m + 100.0)   # another profile: anew
+        check(large, warm=False, atol_m=1e-6)
+        # Another height model: the kept plots (their heights) are read again, and placed anew.
+        heights.register_sql(con, dataclasses.replace(height_model_of(settings), qnh_hpa=1003.0))
+        align_plots.forget(con)
+        kept = align_plots.kept_plots(con, params, settings, g_radar, n_plots)
+        check(large, warm=False, atol_m=1e-6)
+        # The sums of a pass placed from the state against one placed anew: centroids within 0.5 mm.
+        warm_sums = align_plots.group_sums(con, params, settings, net, small, g_radar, n_plots)
+        align_plots.forget(con)
+        full_sums = align_plots.group_sums(con, params, settings, net, small, g_radar, n_plots)
+    n = full_sums[9]
+    np.testing.assert_array_equal(warm_sums[9], n)
+    np.testing.assert_allclose(warm_sums[:3] / n, full_sums[:3] / n, rtol=0, atol=5e-4)
+
+
+def test_plots_kept_without_room_for_the_state_are_placed_anew_each_pass(store_db):
+    with _grouped(store_db) as (con, net, settings, cols, g_radar):
+        n_plots = int(cols["n_plots"].sum())
+        mb = -(-n_plots * align_plots._BYTES_PER_PLOT // 2 ** 20)             # the plots fit, the state not
+        assert n_plots * (align_plots._BYTES_PER_PLOT + align_plots._STATE_BYTES_PER_PLOT) > mb * 2 ** 20
+        tight = dataclasses.replace(settings, plot_cache_mb=mb)
+        params = align.window_params(tight)
+        b = Biases(np.full(len(net), 0.1), np.full(len(net), 30.0), np.zeros(len(net)))
+        sums = [align_plots.group_sums(con, params, tight, net, b, g_radar, n_plots) for _ in range(2)]
+        kept = align_plots.kept_plots(con, params, tight, g_radar, n_plots)
+        assert kept is not None and not kept.stateful and kept.state is None
+        assert kept.plan(net, b) == [None] * len(net)
+        align_plots.forget(con)
+        roomy = align_plots.group_sums(con, params, settings, net, b, g_radar, n_plots)
+    for s in sums:
+        np.testing.assert_array_equal(s[9], roomy[9])
+        np.testing.assert_allclose(s[:3] / s[9], roomy[:3] / roomy[9], rtol=0, atol=1e-9)
