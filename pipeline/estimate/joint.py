@@ -364,12 +364,21 @@ def aircraft_key(aircraft_id, fid: int) -> str:
     return f"#fragment {fid}" if aircraft_id is None else str(aircraft_id)
 
 
+def fragment_keys(al, fids) -> np.ndarray:
+    """(n,) str: :func:`aircraft_key` of fragments ``fids`` (vectorised: numpy strings, not a Python pass)."""
+    fids = np.asarray(fids)
+    keys = np.asarray(al.f_aircraft, dtype=object)[fids]
+    none = np.equal(keys, None)
+    if none.any():
+        keys[none] = [aircraft_key(None, int(f)) for f in fids[none]]
+    return keys.astype(str)
+
+
 def aircraft_index(al, sel) -> tuple[np.ndarray, int, np.ndarray]:
     """(per selected group its aircraft's local index, number of aircraft, their ids)."""
-    fids = al.g_fid[sel]
-    ids = np.asarray(al.f_aircraft, dtype=object)[fids]
-    keys = np.array([aircraft_key(v, f) for v, f in zip(ids, fids)], dtype=object)
+    keys = fragment_keys(al, al.g_fid[sel])
     if not len(keys):
         return np.zeros(0, np.int64), 0, np.zeros(0, dtype=object)
+    # Numpy strings sort by code point, as Python's do: the same order as before.
     uniq, inv = np.unique(keys, return_inverse=True)
-    return inv.astype(np.int64), len(uniq), uniq
+    return inv.astype(np.int64).ravel(), len(uniq), uniq.astype(object)

@@ -26,7 +26,7 @@ from pipeline.estimate import joint as joint_mod
 from pipeline.estimate import observability as obs
 from pipeline.estimate.anchors import Anchors
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.solve_base import Estimator, Problem, aircraft_index, model
+from pipeline.estimate.solve_base import Estimator, Problem
 from pipeline.estimate.solve_paper import PaperD2
 from pipeline.estimate.solve_robust import RobustGLS
 
@@ -126,13 +126,17 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             break
         ruled_out = obs.judge_overlap(groups, active, settings, anchored)
         if not ruled_out:
+            # Sorted by radar: the model's parts are then slices of the groups.
+            sel = groups.sel[network.frames.site_order(al.g_radar[groups.sel])]
+            judged = None
             if not paper and joint.names is None:
-                joint.names, joint.fixed_reason = _judge_globals(network, biases, al, groups.sel, k, settings,
-                                                                 joint, active)
+                joint.names, joint.fixed_reason, judged = _judge_globals(network, biases, al, sel, k, settings,
+                                                                         joint, active)
             names = [] if paper else list(joint.names)
             mask = np.r_[np.repeat(active, k), np.ones(len(names), bool)]
-            problem = Problem(network, biases, al, groups.sel, k, settings, mask,
-                              None if paper else joint, names)
+            # All candidates observable: the judged problem is this one (its model made once).
+            problem = (judged if judged is not None and judged.global_names == names else
+                       Problem(network, biases, al, sel, k, settings, mask, None if paper else joint, names))
             fit = estimator.fit(problem)
             nRk = R * k
             sig = np.sqrt(np.abs(np.diag(fit.cov)[:nRk])).reshape(R, k)
@@ -157,31 +161,32 @@ def solve_increment(network: Network, biases: Biases, al, settings,
 
 
 def _judge_globals(network, biases, al, sel, k, settings, joint, active):
-    """(observable global parameters, why the other candidates stay fixed), from the information at
-    the current point with every candidate (one linearisation, the aircraft offsets eliminated)."""
+    """(observable global parameters, why the other candidates stay fixed, the problem with every
+    candidate), from the information at the current point with every candidate (one linearisation,
+    the aircraft offsets eliminated)."""
     from pipeline.estimate.solve_normal import Aircraft, normal_equations
     names = list(joint.candidates)
     if not names:
-        return [], {}
+        return [], {}, None
     mask = np.r_[np.repeat(active, k), np.ones(len(names), bool)]
     problem = Problem(network, biases, al, sel, k, settings, mask, joint, names)
-    ridx, e_fun, jac_fun, jacg_fun = model(problem)
+    ridx, e_fun, jac_fun, jacg_fun = problem.model()
+    fid_local, n_frag = problem.fragments()
+    air_index, n_air, _ = problem.aircraft()
+    sigma_a = problem.transponder_sigma_m()
     zeros = np.zeros(len(sel))
     d_glob = np.zeros(len(names))
-    e = e_fun(zeros, zeros, zeros, d_glob)
-    J, Jg = jac_fun(zeros, zeros, zeros, e, d_glob), jacg_fun(zeros, zeros, zeros, e, d_glob)
+    a = zeros if sigma_a > 0 else None      # the robust fit's first point, exactly: it reuses this evaluation
+    e = e_fun(zeros, zeros, zeros, d_glob, a)
+    J, Jg = jac_fun(zeros, zeros, zeros, e, d_glob, a), jacg_fun(zeros, zeros, zeros, e, d_glob, a)
     ok = np.isfinite(e) & np.isfinite(J).all(axis=1) & np.isfinite(Jg).all(axis=1)
     w = np.where(ok, problem.base_weights(), 0.0)
-    _, fid_local = np.unique(al.g_fid[sel], return_inverse=True)
-    air_index, n_air, _ = aircraft_index(al, sel)
-    sigma_a = problem.transponder_sigma_m()
     air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
     anchor = joint_mod.anchor_terms(joint.anchors, network, biases, k, names) if joint.anchors else None
     Jo = np.where(ok[:, None], J, 0.0)
     ne = normal_equations(fid_local, ridx, Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0),
-                          w, int(fid_local.max()) + 1 if len(sel) else 0, problem.n_params, k, air,
-                          np.zeros(n_air), anchor, np.zeros(problem.n_params))
-    return joint_mod.judge(joint, ne.N, np.repeat(active, k))
+                          w, n_frag, problem.n_params, k, air, np.zeros(n_air), anchor, np.zeros(problem.n_params))
+    return (*joint_mod.judge(joint, ne.N, np.repeat(active, k)), problem)
 
 
 def _radar_information(N: np.ndarray, mask: np.ndarray, nRk: int) -> np.ndarray:
@@ -209,12 +214,12 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
     """The accepted fit as an Increment (zero increment for radars not estimable)."""
     al, k, R = problem.al, problem.k, len(active)
     nRk = R * k
-    sel, d, e_t = groups.sel, fit.delta[:nRk].reshape(R, k), fit.e_t
+    sel, d, e_t = problem.sel, fit.delta[:nRk].reshape(R, k), fit.e_t
     inc = Biases(np.where(active, d[:, 0], 0.0), np.where(active, d[:, 1], 0.0),
                  np.where(active, d[:, 2], 0.0) if k == 3 else np.zeros(R))
     g_res = np.full(al.n_groups, np.nan)
     g_res[sel] = e_t
-    n_frag_used = int(len(np.unique(al.g_fid[sel])))
+    n_frag_used = problem.fragments()[1]
     dof = max(len(sel) - n_frag_used - int(active.sum()) * k, 1)
     chi2 = float(np.nansum(problem.base_weights() * e_t ** 2) / dof)
     rms = float(np.sqrt(np.nanmean(e_t ** 2))) if np.isfinite(e_t).any() else float("nan")
@@ -226,9 +231,17 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
                     global_cov=fit.cov[nRk:, nRk:].copy(), fixed_globals=dict(joint.fixed_reason),
                     fragment_range_offset_m=np.zeros(al.n_fragments))
     if fit.aircraft_offset_m is not None:
-        _, _, ids = aircraft_index(al, sel)
+        _, _, ids = problem.aircraft()
         out.aircraft_ids, out.aircraft_offset_m, out.aircraft_sigma_m = ids, fit.aircraft_offset_m, fit.aircraft_sigma_m
-        lookup = dict(zip(ids, fit.aircraft_offset_m))
-        out.fragment_range_offset_m = np.array([lookup.get(joint_mod.aircraft_key(v, f), 0.0)
-                                                for f, v in enumerate(al.f_aircraft)], dtype=float)
+        out.fragment_range_offset_m = _fragment_offsets_m(al, ids, fit.aircraft_offset_m)
     return out
+
+
+def _fragment_offsets_m(al, ids, offset_m) -> np.ndarray:
+    """(F,) the range offset of each fragment's aircraft among ``ids`` (sorted keys), 0 for the others."""
+    keys = joint_mod.fragment_keys(al, np.arange(al.n_fragments))
+    if not len(ids):
+        return np.zeros(len(keys))
+    known = np.asarray(ids).astype(str)
+    pos = np.minimum(np.searchsorted(known, keys), len(known) - 1)
+    return np.where(known[pos] == keys, np.asarray(offset_m, dtype=float)[pos], 0.0)

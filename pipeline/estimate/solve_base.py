@@ -62,6 +62,26 @@ class Problem:
     mask: np.ndarray              # (R*k + n_global,) bool: parameters being estimated
     joint: object = None          # pipeline.estimate.joint.JointSetup, or None (biases only)
     global_names: list = field(default_factory=list)
+    # What is made once per problem (its fragments, aircraft, model): the fit and the
+    # increment built from it, and the judging of the globals before it, share them.
+    _made: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _once(self, name, make):
+        if name not in self._made:
+            self._made[name] = make()
+        return self._made[name]
+
+    def fragments(self):
+        """(fid_local (G,), n_frag): each selected group's fragment numbered 0.. in fragment order."""
+        return self._once("fragments", lambda: local_fragments(self.al, self.sel)[:2])
+
+    def aircraft(self):
+        """:func:`aircraft_index` of the selection."""
+        return self._once("aircraft", lambda: aircraft_index(self.al, self.sel))
+
+    def model(self):
+        """:func:`model` of the problem, made once (its kept evaluations serve every caller)."""
+        return self._once("model", lambda: model(self))
 
     @property
     def n_radar_params(self) -> int:
@@ -148,10 +168,15 @@ def model(problem: Problem, jacobian: str | None = None):
     # Every evaluation places the same groups' radars: sorted by radar once,
     # and cut into parts evaluated on threads (numpy releases the GIL in its
     # loops).  Each group's value is computed alone, so the parts give the same bits.
-    order = network.frames.site_order(ridx)
     n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
+    if len(ridx) < 2 or np.all(ridx[1:] >= ridx[:-1]):
+        # Already sorted (solve_increment sorts its selection): each part a slice, gathered by copies.
+        bounds = np.linspace(0, len(ridx), n_parts + 1).astype(np.int64)
+        part_rows = [slice(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    else:
+        part_rows = np.array_split(network.frames.site_order(ridx), n_parts)
     parts = [(rows, _PartModel(problem, rows, None if h_model_m is None else h_model_m[rows]))
-             for rows in np.array_split(order, n_parts)]
+             for rows in part_rows]
     kept: list = []        # (value, point, part states) of the last evaluations, for "analytic"
 
     def on_parts(method, per_part):
@@ -169,6 +194,10 @@ def model(problem: Problem, jacobian: str | None = None):
 
     def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
         point = (d_az, d_r, d_g, d_glob, a, extra_h_m)
+        if jacobian == "analytic" and extra_h_m == 0.0:
+            entry = next((x for x in kept if _same_point(x.point, point)), None)
+            if entry is not None:        # evaluated there already (e.g. judging the globals at the start)
+                return entry.value
         per_part = [[v if v is None or np.ndim(v) == 0 or i == 3 else np.asarray(v)[rows]
                      for i, v in enumerate(point)] for rows, _ in parts]
         results = on_parts("e", per_part)
@@ -181,9 +210,9 @@ def model(problem: Problem, jacobian: str | None = None):
         """(G, k + 2): the radar columns, de/dh and de/dN0 at the point of ``e0`` (made once per point)."""
         point = (d_az, d_r, d_g, d_glob, a, 0.0)
         entry = next((x for x in kept if x.value is e0 and _same_point(x.point, point)), None)
-        if entry is None:           # not the value of a kept evaluation: evaluate the point again
+        if entry is None:           # not the value of a kept evaluation: the point's (evaluated if not kept)
             e(d_az, d_r, d_g, d_glob, a)
-            entry = kept[0]
+            entry = next(x for x in kept if _same_point(x.point, point))
         if entry.columns is None:
             cols = gather(on_parts("derivatives", [[st] for st in entry.states]), 5)
             entry.columns = cols[:, [0, 1, 2][:k] + [3, 4]]
@@ -362,30 +391,32 @@ class _RadiusOfAzimuth:
         return value
 
 
-_AIRCRAFT_MEMO: list = []
+def local_fragments(al, sel):
+    """(fid_local (G,), n_frag, first (n_frag,)) of the selected groups ``sel``.
+
+    Each group's fragment numbered 0.. in fragment order (what ``np.unique``'s
+    inverse gives, by a count over the fragments instead of a sort) and the
+    position in ``sel`` of each fragment's first group.
+    """
+    fids = al.g_fid[sel]
+    seen = np.bincount(fids, minlength=al.n_fragments) > 0
+    fid_local = (np.cumsum(seen) - 1)[fids]
+    n_frag = int(np.count_nonzero(seen))
+    first = np.empty(n_frag, np.int64)
+    first[fid_local[::-1]] = np.arange(len(fids) - 1, -1, -1)    # the last write is the first group
+    return fid_local, n_frag, first
 
 
 def aircraft_index(al, sel):
-    """:func:`pipeline.estimate.joint.aircraft_index` of (``al``, ``sel``), made once per selection.
+    """:func:`pipeline.estimate.joint.aircraft_index` of (``al``, ``sel``), by fragment.
 
-    A fit and the increment built from it ask for the same selection; the
-    answer (a Python pass over the groups) is kept for the last one.  The
-    entry holds the alignment's arrays, so their ids cannot be reused while
-    it is kept.
+    A fragment's groups share its aircraft: the keys are made for one group
+    of each fragment, and the groups take their fragment's index.
     """
     sel = np.asarray(sel)
-    key = (id(al.g_fid), id(al.f_aircraft), sel.shape, sel.dtype.str)
-    if _AIRCRAFT_MEMO:
-        old_key, arrays, old_sel, value = _AIRCRAFT_MEMO[0]
-        if old_key == key and np.array_equal(old_sel, sel):
-            return value
-    # A fragment's groups share its aircraft: the (Python) pass runs over one group
-    # of each fragment, and the groups take their fragment's index.
-    _, first, of_group = np.unique(al.g_fid[sel], return_index=True, return_inverse=True)
+    fid_local, _, first = local_fragments(al, sel)
     index, n, ids = joint_mod.aircraft_index(al, sel[first])
-    value = (index[of_group] if len(sel) else index, n, ids)
-    _AIRCRAFT_MEMO[:] = [(key, (al.g_fid, al.f_aircraft), sel.copy(), value)]
-    return value
+    return (index[fid_local] if len(sel) else index), n, ids
 
 
 def param_vectors(delta_p, ridx, k):

@@ -66,134 +66,125 @@ def jacobian_matrix(ridx, J, Jg, k, n_params):
     return sparse.csr_matrix((vals, cols, indptr), shape=(G, n_params))
 
 
-@dataclass
-class _Pairs:
-    """The pairs of different groups in one fragment (g < h), and the bins of their radar blocks."""
-
-    g: np.ndarray             # (Q,) first group of each pair
-    h: np.ndarray             # (Q,) second group
-    bins: np.ndarray          # (k*k*Q,) flat (P x P) index of J_g[i] J_h[j] in the radar block, (i, j) major
-    diag_bins: np.ndarray     # (k*k*G,) flat index of J_g[i] J_g[j] in the group's own radar block
-    radar_cols: np.ndarray    # (k*G,) flat index of J_g[i] in theta, i major
-    f: np.ndarray             # (Q,) fragment of each pair
-    products: tuple = ()      # (J, its columns, (k*k, G) J_g[i] J_g[j], (k*k, Q) J_g[i] J_h[j]) for the last J
+# Entries of one fragment-by-radar-column block summed at a time (8 bytes each): the
+# centring's cross terms are sums over fragments of dense blocks, bounded in memory.
+CHUNK_ENTRIES = 4_000_000
 
 
-_PAIRS_MEMO: list = []
+class Layout:
+    """The index arrays of one fit's normal equations, fixed over its iterations (the fit owns one).
 
-
-def release() -> None:
-    """Drop the kept pairs and products (tens of MB on a day's groups) once a solve is done."""
-    _PAIRS_MEMO.clear()
-
-
-def _pairs(fid_local, ridx, n_frag, k, n_params) -> _Pairs:
-    """The fragments' pairs of groups, made once per selection (a solve's iterations share it)."""
-    key = (id(fid_local), id(ridx), len(fid_local), n_frag, k, n_params)
-    kept = _PAIRS_MEMO[0] if _PAIRS_MEMO else None      # one read: other threads may replace it
-    if kept is not None and kept[0] == key:
-        return kept[2]
-    order = np.argsort(fid_local, kind="stable")
-    counts = np.bincount(fid_local, minlength=n_frag)
-    starts = np.cumsum(counts) - counts
-    # Each group of a fragment with every later one: for the group at position j of
-    # its fragment (sorted), partners at positions j+1 .. count-1.
-    f_sorted = fid_local[order]
-    pos = np.arange(len(order)) - starts[f_sorted]
-    n_later = counts[f_sorted] - pos - 1
-    g = np.repeat(order, n_later)
-    first = np.repeat(np.arange(len(order)) + 1, n_later)
-    offset = np.arange(len(g)) - np.repeat(np.cumsum(n_later) - n_later, n_later)
-    h = order[first + offset]
-    kk = np.arange(k)[:, None]
-    col_g, col_h, col_d = ridx[g] * k + kk, ridx[h] * k + kk, ridx * k + kk      # (k, Q), (k, Q), (k, G)
-    bins = (col_g[:, None, :] * n_params + col_h[None, :, :]).ravel()
-    diag_bins = (col_d[:, None, :] * n_params + col_d[None, :, :]).ravel()
-    value = _Pairs(g, h, bins, diag_bins, col_d.ravel(), fid_local[g])
-    # The entry holds the arrays of its key, so that their ids are not reused while it is kept.
-    _PAIRS_MEMO[:] = [(key, (fid_local, ridx), value)]
-    return value
-
-
-def _products(pairs: _Pairs, J, k):
-    """(J's columns, (k*k, G) products J_g[i] J_g[j], (k*k, Q) products J_g[i] J_h[j] of the pairs).
-
-    Kept for the last J (a solve's steps on its linear prediction keep the
-    Jacobian; only the weights change): compared by value, which costs one pass.
+    ``fid_local`` (G,) each group's fragment (0..n_frag-1), ``ridx`` (G,) its
+    radar, ``k`` parameters per radar, ``n_radar_params`` (R*k) of the
+    ``n_params`` parameters, ``air`` the aircraft nuisance (or None).  Each
+    build (:meth:`normal_equations`) only multiplies and sums by these.
     """
-    kept = pairs.products                 # a tuple, replaced whole: safe to read while another thread does
-    if kept and kept[0].shape == J.shape and np.array_equal(kept[0], J):
-        return kept[1], kept[2], kept[3]
-    Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
-    Jg, Jh = [c[pairs.g] for c in Jc], [c[pairs.h] for c in Jc]
-    # Column by column (k^2 products of (Q,) arrays): numpy's broadcasting over
-    # (Q, k, k) with k = 2 costs several times more.
-    own = np.stack([a * b for a in Jc for b in Jc])
-    cross = np.stack([a * b for a in Jg for b in Jh])
-    pairs.products = (J.copy(), Jc, own, cross)
-    return Jc, own, cross
+
+    def __init__(self, fid_local, ridx, n_frag, k, n_radar_params, n_params, air: Aircraft | None,
+                 chunk_entries: int = CHUNK_ENTRIES):
+        self.fid, self.ridx = np.asarray(fid_local), np.asarray(ridx)
+        self.n_frag, self.k, self.n_r, self.P = int(n_frag), int(k), int(n_radar_params), int(n_params)
+        self.air = air if air is not None and air.inv_prior > 0.0 else None
+        self.n_radars = self.n_r // self.k
+        G, kk = len(self.fid), np.arange(self.k)[:, None]
+        self.radar_cols = (self.ridx * self.k + kk).ravel()             # (k*G,) i major
+        if self.air is not None:
+            self.air_cols = self.radar_cols * self.air.n + np.tile(self.air.index, self.k)
+        # The fragments in chunks of whole fragments; per chunk its groups (None: all, in order)
+        # and each group's entry in the chunk's (fragments, radar columns) block.
+        per_chunk = max(1, chunk_entries // max(self.n_r, 1))
+        self.chunks = []
+        if self.n_frag <= per_chunk:
+            self.chunks.append((None, (self.fid * self.n_r + self.radar_cols.reshape(self.k, G)).ravel(),
+                                self.n_frag))
+        else:
+            order = np.argsort(self.fid, kind="stable")
+            bounds = np.searchsorted(self.fid[order], np.arange(0, self.n_frag + per_chunk, per_chunk))
+            for c, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
+                rows = order[lo:hi]
+                f0 = c * per_chunk
+                n_f = min(per_chunk, self.n_frag - f0)
+                local = (self.fid[rows] - f0) * self.n_r + self.ridx[rows] * self.k + kk
+                self.chunks.append((rows, local.ravel(), n_f))
+
+    def normal_equations(self, J, Jg, ja, e, w, a_cur=None, anchor=None, delta=None) -> Normal:
+        """Reduced normal equations at the current point.
+
+        ``J`` (G, k) radar columns, ``Jg`` (G, n_g) global columns, ``ja`` (G,)
+        the aircraft column (that of the range bias), ``e`` residuals, ``w``
+        weights; ``a_cur`` (A,) the current aircraft offsets; ``anchor`` (A_info,
+        r0) the anchors' quadratic cost on theta with ``delta`` the current increment.
+
+        With ``x_g`` a group's Jacobian row and ``x~_g`` the same centred in its
+        fragment, ``N = sum_g w_g x_g x~_g^T = sum_g w_g x_g x_g^T - sum_f S_f S_f^T / W_f``
+        with ``S_f = sum_(g in f) w_g x_g``.  The first sum is block diagonal in
+        the radars (a bincount per radar); the radar part of ``S_f / sqrt(W_f)``
+        is a dense (fragments, R*k) block (a radar appears once in a fragment),
+        so the second is one matrix product per chunk of fragments; every block
+        with a global column takes the centred global columns group by group.
+        """
+        fid, ridx, k, P, n_r, n_frag, R = self.fid, self.ridx, self.k, self.P, self.n_r, self.n_frag, self.n_radars
+        n_g = Jg.shape[1]
+        e_t, W_f = centre_in_fragments(fid, w, e, n_frag)
+        inv_W = 1.0 / np.maximum(W_f, 1e-300)
+        Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
+        wJ = [w * c for c in Jc]
+        N_rr = np.zeros((n_r, n_r))
+        blocks = N_rr.reshape(R, k, R, k)
+        radars = np.arange(R)
+        for i in range(k):
+            for j in range(i, k):
+                b = np.bincount(ridx, weights=wJ[i] * Jc[j], minlength=R)
+                blocks[radars, i, radars, j] = b
+                blocks[radars, j, radars, i] = b
+        sw = np.sqrt(inv_W)[fid]
+        scaled = [c * sw for c in wJ]
+        for rows, bins, n_f in self.chunks:
+            vals = np.concatenate(scaled if rows is None else [c[rows] for c in scaled])
+            S = np.bincount(bins, weights=vals, minlength=n_f * n_r).reshape(n_f, n_r)
+            N_rr -= S.T @ S
+        # S^T S is symmetric only to rounding: the lower half mirrors the upper.
+        N = np.zeros((P, P))
+        N[:n_r, :n_r] = np.triu(N_rr) + np.triu(N_rr, 1).T
+        we = w * e_t
+        grad = np.zeros(P)
+        grad[:n_r] = np.bincount(self.radar_cols, weights=np.concatenate([we * c for c in Jc]), minlength=n_r)
+        if n_g:
+            # Contiguous (n_g, G) rows: a matrix product of strided columns misses BLAS.
+            Jg_rows = np.ascontiguousarray(Jg.T)
+            wJg_t = (Jg_rows - _fragment_means(fid, w, Jg_rows, inv_W)) * w
+            rg = np.stack([np.bincount(self.radar_cols, weights=np.concatenate([c * wJg_t[j] for c in Jc]),
+                                       minlength=n_r) for j in range(n_g)], -1)
+            N[:n_r, n_r:] = rg
+            N[n_r:, :n_r] = rg.T
+            N[n_r:, n_r:] = Jg_rows @ wJg_t.T
+            grad[n_r:] = Jg_rows @ we
+        if anchor is not None:
+            A_info, r0 = anchor
+            N = N + A_info
+            grad = grad + A_info @ (r0 + delta)
+        N_ta = N_aa = g_a = None
+        air = self.air
+        if air is not None:
+            ja_t = ja - (np.bincount(fid, weights=w * ja, minlength=n_frag) * inv_W)[fid]
+            wa = w * ja_t
+            N_ta = np.zeros((P, air.n))
+            N_ta[:n_r] = np.bincount(self.air_cols, weights=np.concatenate([c * wa for c in Jc]),
+                                     minlength=n_r * air.n).reshape(n_r, air.n)
+            for j in range(n_g):
+                N_ta[n_r + j] = np.bincount(air.index, weights=Jg_rows[j] * wa, minlength=air.n)
+            N_aa = np.bincount(air.index, weights=wa * ja_t, minlength=air.n) + air.inv_prior
+            g_a = np.bincount(air.index, weights=wa * e_t, minlength=air.n) + air.inv_prior * a_cur
+            N = N - (N_ta / N_aa[None, :]) @ N_ta.T
+            grad = grad - N_ta @ (g_a / N_aa)
+        return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
 
 
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,
                      a_cur=None, anchor=None, delta=None) -> Normal:
-    """Reduced normal equations at the current point.
-
-    ``J`` (G, k) radar columns, ``Jg`` (G, n_g) global columns, ``ja`` (G,)
-    the aircraft column (that of the range bias), ``e`` residuals, ``w``
-    weights; ``a_cur`` (A,) the current aircraft offsets; ``anchor`` (A_info,
-    r0) the anchors' quadratic cost on theta with ``delta`` the current increment.
-
-    With ``x_g`` a group's Jacobian row and ``x~_g`` the same centred in its
-    fragment, ``N = sum_g w_g x_g x~_g^T``.  Its radar-radar blocks need the
-    centring's cross terms of different groups of a fragment
-    (``-w_g w_h / W_f J_g J_h^T``, over the fragment's pairs, :func:`_pairs`);
-    every block with a global column takes the centred global columns group
-    by group.  Sums by ``bincount`` over the blocks' entries (no sparse products).
-    """
-    G, P, n_g = len(ridx), n_params, Jg.shape[1]
-    n_r = P - n_g
-    e_t, W_f = centre_in_fragments(fid_local, w, e, n_frag)
-    inv_W = 1.0 / np.maximum(W_f, 1e-300)
-    pairs = _pairs(fid_local, ridx, n_frag, k, P)
-    own = w - w * w * inv_W[fid_local]           # w_g - w_g^2 / W_f: the group with itself
-    cross = -(w[pairs.g] * w[pairs.h]) * inv_W[pairs.f]
-    Jc, own_prod, cross_prod = _products(pairs, J, k)
-    own_rr = np.bincount(pairs.diag_bins, weights=(own_prod * own).ravel(), minlength=P * P).reshape(P, P)
-    # The pairs summed one way (g before h): their transposes are the other half.
-    cross_rr = np.bincount(pairs.bins, weights=(cross_prod * cross).ravel(), minlength=P * P).reshape(P, P)
-    N = own_rr + cross_rr + cross_rr.T
-    we = w * e_t
-    grad = np.zeros(P)
-    grad[:n_r] = np.bincount(pairs.radar_cols, weights=np.concatenate([we * c for c in Jc]), minlength=n_r)
-    if n_g:
-        # Contiguous (n_g, G) rows: a matrix product of strided columns misses BLAS.
-        Jg_rows = np.ascontiguousarray(Jg.T)
-        wJg_t = (Jg_rows - _fragment_means(fid_local, w, Jg_rows, inv_W)) * w
-        rg = np.stack([np.bincount(pairs.radar_cols, weights=np.concatenate([c * wJg_t[j] for c in Jc]),
-                                   minlength=n_r) for j in range(n_g)], -1)
-        N[:n_r, n_r:] = rg
-        N[n_r:, :n_r] = rg.T
-        N[n_r:, n_r:] = Jg_rows @ wJg_t.T
-        grad[n_r:] = Jg_rows @ we
-    if anchor is not None:
-        A_info, r0 = anchor
-        N = N + A_info
-        grad = grad + A_info @ (r0 + delta)
-    N_ta = N_aa = g_a = None
-    if air is not None and air.inv_prior > 0.0:
-        ja_t, _ = centre_in_fragments(fid_local, w, ja, n_frag)
-        wa = w * ja_t
-        N_ta = np.zeros((P, air.n))
-        N_ta[:n_r] = np.bincount(pairs.radar_cols * air.n + np.tile(air.index, k),
-                                 weights=np.concatenate([c * wa for c in Jc]),
-                                 minlength=n_r * air.n).reshape(n_r, air.n)
-        for j in range(n_g):
-            N_ta[n_r + j] = np.bincount(air.index, weights=Jg_rows[j] * wa, minlength=air.n)
-        N_aa = np.bincount(air.index, weights=wa * ja_t, minlength=air.n) + air.inv_prior
-        g_a = np.bincount(air.index, weights=wa * e_t, minlength=air.n) + air.inv_prior * a_cur
-        N = N - (N_ta / N_aa[None, :]) @ N_ta.T
-        grad = grad - N_ta @ (g_a / N_aa)
-    return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
+    """:meth:`Layout.normal_equations` of a layout made for this one build (a fit keeps its layout)."""
+    layout = Layout(fid_local, ridx, n_frag, k, n_params - Jg.shape[1], n_params, air)
+    return layout.normal_equations(J, Jg, ja, e, w, a_cur, anchor, delta)
 
 
 def _fragment_means(fid_local, w, rows, inv_W):

@@ -25,10 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.estimate import joint as joint_mod
-from pipeline.estimate.solve_base import (Fit, Problem, SolverBug, aircraft_index, centre_in_fragments, model,
-                                          param_vectors)
-from pipeline.estimate.solve_normal import Aircraft, aircraft_step, clustered_covariance, normal_equations
-from pipeline.estimate.solve_normal import release as release_normal_memos
+from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
+from pipeline.estimate.solve_normal import Aircraft, Layout, aircraft_step, clustered_covariance
 
 # Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
 # prediction instead of an exact evaluation each: its second-order term there is about
@@ -90,10 +88,9 @@ class RobustGLS:
     def fit(self, problem: Problem) -> Fit:
         al, sel, k, settings, mask = problem.al, problem.sel, problem.k, problem.settings, problem.mask
         P, nR = problem.n_params, problem.n_radar_params
-        _, fid_local = np.unique(al.g_fid[sel], return_inverse=True)
-        n_frag = int(fid_local.max()) + 1 if len(fid_local) else 0
-        ridx, e_fun, jac_fun, jacg_fun = model(problem)
-        air_index, n_air, _ids = aircraft_index(al, sel)
+        fid_local, n_frag = problem.fragments()
+        ridx, e_fun, jac_fun, jacg_fun = problem.model()
+        air_index, n_air, _ids = problem.aircraft()
         sigma_a = problem.transponder_sigma_m()
         air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2 if sigma_a > 0 else 0.0)
         air = air if air.inv_prior > 0 else None
@@ -101,6 +98,7 @@ class RobustGLS:
                                          problem.global_names)
                   if problem.joint is not None and problem.joint.anchors else None)
         ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air)
+        layout = Layout(fid_local, ridx, n_frag, k, nR, P, air)
         w0 = problem.base_weights()
         scale = problem.param_scale()
         delta = np.zeros(P)
@@ -123,8 +121,7 @@ class RobustGLS:
             left_out |= ~ok
             w = np.where(ok, w0 * rw, 0.0)
             e_ok, J_ok, Jg_ok = np.where(ok, e, 0.0), np.where(ok[:, None], J, 0.0), np.where(ok[:, None], Jg, 0.0)
-            ne = normal_equations(fid_local, ridx, J_ok, Jg_ok, J_ok[:, 1], e_ok, w, n_frag, P, k, air, a,
-                                  anchor, delta)
+            ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
                 raise SolverBug("the normal matrix is not finite although every non-finite group was left out")
@@ -159,10 +156,7 @@ class RobustGLS:
                 break
         if not exact:
             e = ev.e(delta, a)
-        fit = self._final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out,
-                          n_damped, (air_index, n_air))
-        release_normal_memos()
-        return fit
+        return self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air))
 
     @staticmethod
     def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor, linear=None):
@@ -209,12 +203,12 @@ class RobustGLS:
                 None, True)
 
     @staticmethod
-    def _final(problem, ev, e, delta, a, rw, fid_local, n_frag, ridx, air, anchor, left_out, n_damped,
-               aircraft) -> Fit:
+    def _final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, aircraft) -> Fit:
         """Normal matrix, residuals, variance factor, covariances and Huber cost at the solution.
 
         ``e``: the model at the solution; ``aircraft``: (index, count) of the fit's aircraft.
         """
+        air, n_frag = layout.air, layout.n_frag
         sel, k, mask, hk = problem.sel, problem.k, problem.mask, problem.settings.huber_k
         w0 = problem.base_weights()
         J, Jg = ev.jac(delta, a, e)
@@ -222,8 +216,8 @@ class RobustGLS:
         left_out |= ~ok
         w = np.where(ok, w0 * rw, 0.0)
         Jo = np.where(ok[:, None], J, 0.0)
-        ne = normal_equations(fid_local, ridx, Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0),
-                              w, n_frag, problem.n_params, k, air, a, anchor, delta)
+        ne = layout.normal_equations(Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0), w, a,
+                                     anchor, delta)
         if not np.isfinite(ne.N[np.ix_(mask, mask)]).all():
             raise SolverBug("the final normal matrix is not finite although every non-finite group was left out")
         e_t = np.where(ok, ne.e_t, np.nan)

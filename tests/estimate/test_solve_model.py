@@ -115,21 +115,52 @@ def test_analytic_jacobian_is_the_derivative_of_the_model(problem, monkeypatch, 
     np.testing.assert_allclose(jac(d_az, d_r, d_g, e0, d_glob, a), J, rtol=1e-12, atol=0)
 
 
-def test_aircraft_index_is_made_once_per_selection(problem, monkeypatch):
+def _reference_aircraft_index(al, sel):
+    """The aircraft index as made before it was vectorised: a Python key per group, np.unique on objects."""
+    fids = al.g_fid[sel]
+    keys = np.array([joint_mod.aircraft_key(v, f) for v, f in zip(np.asarray(al.f_aircraft, dtype=object)[fids],
+                                                                   fids)], dtype=object)
+    uniq, inv = np.unique(keys, return_inverse=True)
+    return inv.astype(np.int64), len(uniq), uniq
+
+
+def test_fragments_and_aircraft_are_made_once_per_problem_as_before(problem, monkeypatch):
     al, sel = problem.al, problem.sel
+    fresh = solve_base.Problem(problem.network, problem.biases, al, sel, problem.k, problem.settings,
+                               problem.mask, None, problem.global_names)
     calls = []
     real = joint_mod.aircraft_index
     monkeypatch.setattr(joint_mod, "aircraft_index", lambda a, s: calls.append(len(s)) or real(a, s))
-    first = solve_base.aircraft_index(al, sel)
-    again = solve_base.aircraft_index(al, sel.copy())
-    other = solve_base.aircraft_index(al, sel[:-5])
-    # Once per selection, over one group of each of its fragments.
-    n_frag = [len(np.unique(al.g_fid[s])) for s in (sel, sel[:-5])]
-    assert calls == n_frag and n_frag[0] < len(sel)
-    assert again is first
-    for a, b in zip(first, real(al, sel)):
+    first = fresh.aircraft()
+    assert fresh.aircraft() is first
+    # Once per problem, over one group of each of its fragments.
+    assert calls == [len(np.unique(al.g_fid[sel]))] and calls[0] < len(sel)
+    for a, b in zip(first, _reference_aircraft_index(al, sel)):
         np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(other[0], real(al, sel[:-5])[0])
+    # Fragments without an aircraft id are clusters of their own, keyed by fragment.
+    no_id = al.f_aircraft.copy()
+    no_id[al.g_fid[sel[::7]]] = None
+    anonymous = type("Al", (), {"g_fid": al.g_fid, "f_aircraft": no_id})()
+    for a, b in zip(real(anonymous, sel), _reference_aircraft_index(anonymous, sel)):
+        np.testing.assert_array_equal(a, b)
+    fid_local, n_frag = fresh.fragments()
+    uniq, inv = np.unique(al.g_fid[sel], return_inverse=True)
+    np.testing.assert_array_equal(fid_local, inv)
+    assert n_frag == len(uniq)
+    _, _, first_group = solve_base.local_fragments(al, sel[::-1])
+    np.testing.assert_array_equal(first_group, np.unique(al.g_fid[sel[::-1]], return_index=True)[1])
+
+
+def test_fragment_offsets_are_those_of_their_aircraft(problem):
+    from pipeline.estimate.solve import _fragment_offsets_m
+    al = problem.al
+    _, _, ids = problem.aircraft()
+    offsets = np.arange(len(ids), dtype=float) + 1.0
+    lookup = dict(zip(ids[::2], offsets[::2]))        # half the aircraft: the others' fragments get 0
+    expected = np.array([lookup.get(joint_mod.aircraft_key(v, f), 0.0) for f, v in enumerate(al.f_aircraft)])
+    got = _fragment_offsets_m(al, ids[::2], offsets[::2])
+    np.testing.assert_array_equal(got, expected)
+    assert np.count_nonzero(got) > 10 and np.count_nonzero(got == 0) > 10
 
 
 def test_model_without_global_parameters(problem):
