@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from pipeline.estimate.solve_normal import Aircraft, aircraft_step, normal_equations
+from pipeline.estimate.solve_normal import Aircraft, Layout, aircraft_step, normal_equations
 
 
 def _random_problem(seed=0, n_frag=40, R=5, k=2, n_g=2, n_air=9):
@@ -68,6 +69,42 @@ def test_schur_elimination_equals_the_dense_solution():
     theta_dense, a_dense = _dense_solution(fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air, a_cur, (A_info, r0))
     assert np.allclose(step, theta_dense, atol=1e-9, rtol=1e-7)
     assert np.allclose(step_a, a_dense, atol=1e-9, rtol=1e-7)
+
+
+def _pair_normal(fid, ridx, J, Jg, w, n_frag, P, k):
+    """The normal matrix (no aircraft, no anchors) as summed before the layout: group by group with its
+    own centring share, and over every pair of groups of a fragment their cross terms."""
+    W_f = np.bincount(fid, weights=w, minlength=n_frag)
+    G, n_r = len(fid), P - Jg.shape[1]
+    X = np.zeros((G, P))
+    for j in range(k):
+        X[np.arange(G), ridx * k + j] = J[:, j]
+    X[:, n_r:] = Jg
+    N = np.zeros((P, P))
+    for g in range(G):
+        N += (w[g] - w[g] ** 2 / W_f[fid[g]]) * np.outer(X[g], X[g])
+        for h in np.flatnonzero(fid == fid[g]):
+            if h != g:
+                N -= w[g] * w[h] / W_f[fid[g]] * np.outer(X[g], X[h])
+    return N
+
+
+@pytest.mark.parametrize("k, n_g", [(2, 0), (2, 2), (3, 1)])
+def test_layout_sums_equal_the_pairs_in_one_chunk_or_many(k, n_g):
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=7, n_frag=30, R=6, k=k, n_g=n_g)
+    ref = _pair_normal(fid, ridx, J, Jg, w, n_frag, P, k)
+    whole = Layout(fid, ridx, n_frag, k, P - n_g, P, None)
+    # Chunks of 4 fragments (4 x R*k entries each), with the groups not sorted by fragment.
+    perm = np.random.default_rng(3).permutation(len(fid))
+    chunked = Layout(fid[perm], ridx[perm], n_frag, k, P - n_g, P, None, chunk_entries=4 * (P - n_g))
+    assert len(whole.chunks) == 1 and len(chunked.chunks) == -(-n_frag // 4)
+    a = whole.normal_equations(J, Jg, ja, e, w)
+    b = chunked.normal_equations(J[perm], Jg[perm], ja[perm], e[perm], w[perm])
+    scale = np.max(np.abs(ref))
+    np.testing.assert_allclose(a.N, ref, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(b.N, ref, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_array_equal(a.N, a.N.T)
+    np.testing.assert_allclose(b.grad, a.grad, rtol=0, atol=1e-12 * np.max(np.abs(a.grad)))
 
 
 def test_jacobian_matrix_is_the_coo_built_matrix():
