@@ -22,8 +22,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.estimate.solve_base import centre_in_fragments
-
 
 @dataclass
 class Aircraft:
@@ -66,11 +64,6 @@ def jacobian_matrix(ridx, J, Jg, k, n_params):
     return sparse.csr_matrix((vals, cols, indptr), shape=(G, n_params))
 
 
-# Entries of one fragment-by-radar-column block summed at a time (8 bytes each): the
-# centring's cross terms are sums over fragments of dense blocks, bounded in memory.
-CHUNK_ENTRIES = 4_000_000
-
-
 class Layout:
     """The index arrays of one fit's normal equations, fixed over its iterations (the fit owns one).
 
@@ -80,32 +73,39 @@ class Layout:
     build (:meth:`normal_equations`) only multiplies and sums by these.
     """
 
-    def __init__(self, fid_local, ridx, n_frag, k, n_radar_params, n_params, air: Aircraft | None,
-                 chunk_entries: int = CHUNK_ENTRIES):
-        self.fid, self.ridx = np.asarray(fid_local), np.asarray(ridx)
+    def __init__(self, fid_local, ridx, n_frag, k, n_radar_params, n_params, air: Aircraft | None):
+        self.fid, self.ridx = np.asarray(fid_local, dtype=np.intp), np.asarray(ridx, dtype=np.intp)
         self.n_frag, self.k, self.n_r, self.P = int(n_frag), int(k), int(n_radar_params), int(n_params)
         self.air = air if air is not None and air.inv_prior > 0.0 else None
         self.n_radars = self.n_r // self.k
         G, kk = len(self.fid), np.arange(self.k)[:, None]
+        # Groups sorted by radar (as the solve's are): a radar's sums are sums of one slice.
+        self.radar_starts = None
+        if G and np.all(self.ridx[1:] >= self.ridx[:-1]):
+            starts = np.searchsorted(self.ridx, np.arange(self.n_radars))
+            self.radar_present = np.bincount(self.ridx, minlength=self.n_radars) > 0
+            self.radar_starts = starts[self.radar_present]
         self.radar_cols = (self.ridx * self.k + kk).ravel()             # (k*G,) i major
         if self.air is not None:
             self.air_cols = self.radar_cols * self.air.n + np.tile(self.air.index, self.k)
-        # The fragments in chunks of whole fragments; per chunk its groups (None: all, in order)
-        # and each group's entry in the chunk's (fragments, radar columns) block.
-        per_chunk = max(1, chunk_entries // max(self.n_r, 1))
-        self.chunks = []
-        if self.n_frag <= per_chunk:
-            self.chunks.append((None, (self.fid * self.n_r + self.radar_cols.reshape(self.k, G)).ravel(),
-                                self.n_frag))
-        else:
-            order = np.argsort(self.fid, kind="stable")
-            bounds = np.searchsorted(self.fid[order], np.arange(0, self.n_frag + per_chunk, per_chunk))
-            for c, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
-                rows = order[lo:hi]
-                f0 = c * per_chunk
-                n_f = min(per_chunk, self.n_frag - f0)
-                local = (self.fid[rows] - f0) * self.n_r + self.ridx[rows] * self.k + kk
-                self.chunks.append((rows, local.ravel(), n_f))
+        # Every pair of different groups of a fragment, (g, h) with radar(g) <= radar(h), sorted by
+        # that pair of radars: the centring's cross terms of two radars are sums over one slice.
+        order = np.argsort(self.fid, kind="stable")
+        counts = np.bincount(self.fid, minlength=self.n_frag)
+        f_sorted = self.fid[order]
+        n_later = counts[f_sorted] - (np.arange(G) - (np.cumsum(counts) - counts)[f_sorted]) - 1
+        g = np.repeat(order, n_later)
+        later = np.arange(len(g)) - np.repeat(np.cumsum(n_later) - n_later, n_later)
+        h = order[np.repeat(np.arange(G) + 1, n_later) + later]
+        swap = self.ridx[g] > self.ridx[h]
+        g, h = np.where(swap, h, g), np.where(swap, g, h)
+        key = self.ridx[g] * self.n_radars + self.ridx[h]
+        by_key = np.argsort(key, kind="stable")
+        self.pair_g, self.pair_h, key = g[by_key], h[by_key], key[by_key]
+        self.pair_starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, np.intp)
+        a, b = key[self.pair_starts] // self.n_radars, key[self.pair_starts] % self.n_radars
+        self.pair_rows = a[:, None, None] * self.k + np.arange(self.k)[None, :, None]    # (pairs of radars, k, 1)
+        self.pair_cols = b[:, None, None] * self.k + np.arange(self.k)[None, None, :]    # (pairs of radars, 1, k)
 
     def normal_equations(self, J, Jg, ja, e, w, a_cur=None, anchor=None, delta=None) -> Normal:
         """Reduced normal equations at the current point.
@@ -117,44 +117,51 @@ class Layout:
 
         With ``x_g`` a group's Jacobian row and ``x~_g`` the same centred in its
         fragment, ``N = sum_g w_g x_g x~_g^T = sum_g w_g x_g x_g^T - sum_f S_f S_f^T / W_f``
-        with ``S_f = sum_(g in f) w_g x_g``.  The first sum is block diagonal in
-        the radars (a bincount per radar); the radar part of ``S_f / sqrt(W_f)``
-        is a dense (fragments, R*k) block (a radar appears once in a fragment),
-        so the second is one matrix product per chunk of fragments; every block
-        with a global column takes the centred global columns group by group.
+        with ``S_f = sum_(g in f) w_g x_g``.  In the radar block, ``S_f S_f^T / W_f``
+        is ``sum_(g, h in f) u_g u_h^T`` with ``u = w J / sqrt(W_f)``: its terms
+        g = h join the first sum's, block diagonal in the radars; those of two
+        groups sum over the fragments' pairs, a slice per pair of radars
+        (:class:`Layout`).  Every block with a global column takes the centred
+        global columns group by group.
         """
         fid, ridx, k, P, n_r, n_frag, R = self.fid, self.ridx, self.k, self.P, self.n_r, self.n_frag, self.n_radars
         n_g = Jg.shape[1]
-        e_t, W_f = centre_in_fragments(fid, w, e, n_frag)
+        W_f = np.bincount(fid, weights=w, minlength=n_frag)
         inv_W = 1.0 / np.maximum(W_f, 1e-300)
+        we = w * e
+        e_t = e - (np.bincount(fid, weights=we, minlength=n_frag) * inv_W)[fid]    # centre_in_fragments
         Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
         wJ = [w * c for c in Jc]
+        # u = w J / sqrt(W_f): the centring's share of groups g, h of one fragment is u_g u_h^T.
+        sw = np.sqrt(inv_W)[fid]
+        u = [c * sw for c in wJ]
         N_rr = np.zeros((n_r, n_r))
         blocks = N_rr.reshape(R, k, R, k)
         radars = np.arange(R)
         for i in range(k):
             for j in range(i, k):
-                b = np.bincount(ridx, weights=wJ[i] * Jc[j], minlength=R)
+                b = self._per_radar(wJ[i] * Jc[j] - u[i] * u[j])
                 blocks[radars, i, radars, j] = b
                 blocks[radars, j, radars, i] = b
-        sw = np.sqrt(inv_W)[fid]
-        scaled = [c * sw for c in wJ]
-        for rows, bins, n_f in self.chunks:
-            vals = np.concatenate(scaled if rows is None else [c[rows] for c in scaled])
-            S = np.bincount(bins, weights=vals, minlength=n_f * n_r).reshape(n_f, n_r)
-            N_rr -= S.T @ S
-        # S^T S is symmetric only to rounding: the lower half mirrors the upper.
+        if len(self.pair_starts):
+            u_g, u_h = [c[self.pair_g] for c in u], [c[self.pair_h] for c in u]
+            cross = np.empty((len(self.pair_starts), k, k))
+            for i in range(k):
+                for j in range(k):
+                    cross[:, i, j] = np.add.reduceat(u_g[i] * u_h[j], self.pair_starts)
+            N_rr[self.pair_rows, self.pair_cols] -= cross
+            N_rr[self.pair_cols.transpose(0, 2, 1), self.pair_rows.transpose(0, 2, 1)] -= cross.transpose(0, 2, 1)
         N = np.zeros((P, P))
+        # Summed in different orders, the two halves agree only to rounding: the lower mirrors the upper.
         N[:n_r, :n_r] = np.triu(N_rr) + np.triu(N_rr, 1).T
-        we = w * e_t
+        np.multiply(w, e_t, out=we)
         grad = np.zeros(P)
-        grad[:n_r] = np.bincount(self.radar_cols, weights=np.concatenate([we * c for c in Jc]), minlength=n_r)
+        grad[:n_r] = self._radar_columns(Jc, we)
         if n_g:
             # Contiguous (n_g, G) rows: a matrix product of strided columns misses BLAS.
             Jg_rows = np.ascontiguousarray(Jg.T)
             wJg_t = (Jg_rows - _fragment_means(fid, w, Jg_rows, inv_W)) * w
-            rg = np.stack([np.bincount(self.radar_cols, weights=np.concatenate([c * wJg_t[j] for c in Jc]),
-                                       minlength=n_r) for j in range(n_g)], -1)
+            rg = np.stack([self._radar_columns(Jc, wJg_t[j]) for j in range(n_g)], -1)
             N[:n_r, n_r:] = rg
             N[n_r:, :n_r] = rg.T
             N[n_r:, n_r:] = Jg_rows @ wJg_t.T
@@ -178,6 +185,21 @@ class Layout:
             N = N - (N_ta / N_aa[None, :]) @ N_ta.T
             grad = grad - N_ta @ (g_a / N_aa)
         return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
+
+    def _per_radar(self, values) -> np.ndarray:
+        """(R,) sums of ``values`` (G,) over each radar's groups."""
+        if self.radar_starts is None:
+            return np.bincount(self.ridx, weights=values, minlength=self.n_radars)
+        out = np.zeros(self.n_radars)
+        out[self.radar_present] = np.add.reduceat(values, self.radar_starts)
+        return out
+
+    def _radar_columns(self, Jc, values) -> np.ndarray:
+        """(R*k,) sums over each radar's groups of its columns ``Jc`` (k arrays (G,)) times ``values``."""
+        out = np.empty(self.n_r)
+        for i, c in enumerate(Jc):
+            out[i::self.k] = self._per_radar(c * values)
+        return out
 
 
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,

@@ -89,22 +89,23 @@ def _pair_normal(fid, ridx, J, Jg, w, n_frag, P, k):
     return N
 
 
-@pytest.mark.parametrize("k, n_g", [(2, 0), (2, 2), (3, 1)])
-def test_layout_sums_equal_the_pairs_in_one_chunk_or_many(k, n_g):
+@pytest.mark.parametrize("k, n_g, by_radar", [(2, 0, True), (2, 2, False), (3, 1, True)])
+def test_layout_sums_equal_the_pairs_group_by_group(k, n_g, by_radar):
+    """The layout's slices of pairs of radars (groups sorted by radar or not) against the pairwise sums."""
     fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=7, n_frag=30, R=6, k=k, n_g=n_g)
+    order = np.argsort(ridx, kind="stable") if by_radar else np.random.default_rng(3).permutation(len(fid))
+    fid, ridx, J, Jg, ja, e, w = (x[order] for x in (fid, ridx, J, Jg, ja, e, w))
     ref = _pair_normal(fid, ridx, J, Jg, w, n_frag, P, k)
-    whole = Layout(fid, ridx, n_frag, k, P - n_g, P, None)
-    # Chunks of 4 fragments (4 x R*k entries each), with the groups not sorted by fragment.
-    perm = np.random.default_rng(3).permutation(len(fid))
-    chunked = Layout(fid[perm], ridx[perm], n_frag, k, P - n_g, P, None, chunk_entries=4 * (P - n_g))
-    assert len(whole.chunks) == 1 and len(chunked.chunks) == -(-n_frag // 4)
-    a = whole.normal_equations(J, Jg, ja, e, w)
-    b = chunked.normal_equations(J[perm], Jg[perm], ja[perm], e[perm], w[perm])
-    scale = np.max(np.abs(ref))
-    np.testing.assert_allclose(a.N, ref, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(b.N, ref, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_array_equal(a.N, a.N.T)
-    np.testing.assert_allclose(b.grad, a.grad, rtol=0, atol=1e-12 * np.max(np.abs(a.grad)))
+    layout = Layout(fid, ridx, n_frag, k, P - n_g, P, None)
+    assert (layout.radar_starts is not None) == by_radar
+    ne = layout.normal_equations(J, Jg, ja, e, w)
+    np.testing.assert_allclose(ne.N, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+    np.testing.assert_array_equal(ne.N[:P - n_g, :P - n_g], ne.N[:P - n_g, :P - n_g].T)
+    X = np.zeros((len(fid), P))
+    for j in range(k):
+        X[np.arange(len(fid)), ridx * k + j] = J[:, j]
+    X[:, P - n_g:] = Jg
+    np.testing.assert_allclose(ne.grad, X.T @ (w * ne.e_t), rtol=0, atol=1e-12 * np.max(np.abs(ne.grad)))
 
 
 def test_jacobian_matrix_is_the_coo_built_matrix():
