@@ -28,7 +28,7 @@ import numpy as np
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
 from pipeline.estimate.refraction import chord_from_slant_m
-from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, model_derivatives
+from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, group_sites, model_derivatives
 
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
@@ -177,6 +177,8 @@ def model(problem: Problem, jacobian: str | None = None):
         part_rows = np.array_split(network.frames.site_order(ridx), n_parts)
     parts = [(rows, _PartModel(problem, rows, None if h_model_m is None else h_model_m[rows]))
              for rows in part_rows]
+    for _, part in parts:
+        part.origin_kept = jacobian == "analytic"
     kept: list = []        # (value, point, part states) of the last evaluations, for "analytic"
 
     def on_parts(method, per_part):
@@ -271,7 +273,7 @@ class _PartModel:
         self.network, self.names = network, names
         self.ridx = ridx = al.g_radar[sel]
         r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
-        self.az_c, self.h_c = az_c, h_c
+        self.r_c, self.az_c, self.h_c = r_c, az_c, h_c
         self.n_ecef = al.normal_ecef()[al.g_fid[sel]]
         self.y = al.g_y[sel]
         self.g_b = biases.range_gain[ridx]
@@ -288,8 +290,16 @@ class _PartModel:
         # model()): the same for every trial; None: the height shift makes them.
         self.h_model_m = h_model_m
         self.radius = _RadiusOfAzimuth(frames, ridx)
+        # At no increment, e is the origin (not evaluated); False: every point evaluated (the
+        # forward differences take their steps from an evaluation).
+        self.origin_kept = True
+        self._at_origin = None
+        self.sites = None              # the groups' site frames, made for the first derivatives
 
     def e(self, d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
+        if (self.origin_kept and extra_h_m == 0.0
+                and not any(np.any(v) for v in (d_az, d_r, d_g, d_glob, a) if v is not None)):
+            return self.origin()
         names, refr, frames = self.names, self.refr, self.network.frames
         den = 1.0 + self.g_b + d_g
         s_new = (self.slant_c * (1.0 + self.g_b) - d_r - (0.0 if a is None else a)) / den
@@ -313,11 +323,30 @@ class _PartModel:
         return value, PointState(p, np.broadcast_to(chord, shape), s_new, np.broadcast_to(h_new, shape),
                                  np.broadcast_to(az, shape), np.broadcast_to(den, shape), radius, n0)
 
+    def origin(self):
+        """:meth:`e` at no increment: the alignment's own placement of the centroids, ``p0``.
+
+        Evaluated, the chord would be re-formed from the slant range that was formed
+        from it, and the point placed again: ``p0`` and ``y`` within the refraction's
+        round trip (nanometres), at the cost of one evaluation.
+        """
+        if self._at_origin is None:
+            refr, den = self.refr, 1.0 + self.g_b
+            n0 = radius = None
+            if refr is not None:
+                n0, radius = refr.n0, self.radius(np.zeros(len(self.r_c)), self.az_c)
+            chord = self.r_c if refr is None or n0 != 0.0 else self.slant_c
+            value = self.y + np.einsum("gi,gi->g", self.p0 - self.p0, self.n_ecef)   # NaN where p0 is
+            self._at_origin = value, PointState(self.p0, chord, self.slant_c * den / den, self.h_c, self.az_c,
+                                                den, radius, n0)
+        return self._at_origin
+
     def derivatives(self, st: PointState) -> np.ndarray:
         """(G, 5): de/d_az, de/d_r, de/d_g, de/dh, de/dN0 at the point of ``st``."""
         scale_h = self.refr.scale_height_m if self.refr is not None else 0.0
-        return np.stack(model_derivatives(st, self.network.frames, self.ridx, self.n_ecef, scale_h,
-                                          self.i_n0 is not None), -1)
+        if self.sites is None:
+            self.sites = group_sites(self.network.frames, self.ridx, self.n_ecef)
+        return np.stack(model_derivatives(st, self.sites, scale_h, self.i_n0 is not None), -1)
 
 
 def _model_heights_m(network, pressure_ft, place):
@@ -421,8 +450,9 @@ def aircraft_index(al, sel):
 
 def param_vectors(delta_p, ridx, k):
     """Per group (d_az, d_r, d_g) of its radar from the flat parameter vector."""
-    d = delta_p.reshape(-1, k)[ridx]
-    return d[:, 0], d[:, 1], (d[:, 2] if k == 3 else np.zeros(len(ridx)))
+    # Column by column: contiguous per-group arrays (a row gather leaves strided columns).
+    d = delta_p.reshape(-1, k)
+    return tuple(np.take(d[:, i], ridx) if i < k else np.zeros(len(ridx)) for i in range(3))
 
 
 def centre_in_fragments(fid, w, e, n_frag):

@@ -132,26 +132,47 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def model_derivatives(st: PointState, frames, ridx, n_ecef, scale_height_m, with_n0: bool):
+@dataclass
+class GroupSites:
+    """Each group's site frame and fragment normal as contiguous (G,) components (made once per model part)."""
+
+    ecef: tuple                   # the site, ECEF m
+    up: tuple                     # its unit up, east, north (ECEF)
+    east: tuple
+    north: tuple
+    inv_m: np.ndarray             # 1 / meridian radius, 1/m
+    inv_n: np.ndarray             # 1 / prime vertical radius, 1/m
+    h_m: np.ndarray               # site height, m
+    normal: tuple                 # the fragment's unit normal (ECEF)
+
+
+def group_sites(frames, ridx, n_ecef) -> GroupSites:
+    """:class:`GroupSites` of groups of radars ``ridx`` (indices into ``frames``) with normals ``n_ecef`` (G, 3)."""
+    def parts(a):
+        return tuple(np.ascontiguousarray(a[ridx, i]) for i in range(3))
+    return GroupSites(parts(frames.ecef), parts(frames.up), parts(frames.east), parts(frames.north),
+                      frames.inv_m[ridx], frames.inv_n[ridx], frames.h_m[ridx],
+                      tuple(np.ascontiguousarray(n_ecef[:, i]) for i in range(3)))
+
+
+def model_derivatives(st: PointState, sites: GroupSites, scale_height_m, with_n0: bool):
     """(de/d_az per deg, de/d_range_bias per m, de/d_gain, de/dh per m, de/dN0 per N-unit), each (G,).
 
-    ``frames`` the network's :class:`~pipeline.geodesy.SiteFrames`, ``ridx``
-    each group's radar, ``n_ecef`` (G, 3) its fragment normal; ``with_n0``:
-    the refractivity is a parameter (else its column is zero).
+    ``sites`` the groups' site frames and fragment normals (:func:`group_sites`);
+    ``with_n0``: the refractivity is a parameter (else its column is zero).
     """
     c = st.chord_m
     inv_c = 1.0 / c
     p = (st.p_ecef[:, 0], st.p_ecef[:, 1], st.p_ecef[:, 2])
-    u = tuple((p[i] - frames.ecef[ridx, i]) * inv_c for i in range(3))
-    up = tuple(frames.up[ridx, i] for i in range(3))
-    n = (n_ecef[:, 0], n_ecef[:, 1], n_ecef[:, 2])
+    u = tuple((p[i] - sites.ecef[i]) * inv_c for i in range(3))
+    up, n = sites.up, sites.normal
     sin_el = _dot(u, up)
     cos_el = np.sqrt(np.maximum(1.0 - sin_el * sin_el, 1e-30))
     t_scale = c / cos_el
     T = tuple((up[i] - sin_el * u[i]) * t_scale for i in range(3))
     sa, ca = sin_cos_deg(st.az_deg)
     a_scale = c * cos_el
-    A = tuple((ca * frames.east[ridx, i] - sa * frames.north[ridx, i]) * a_scale for i in range(3))
+    A = tuple((ca * sites.east[i] - sa * sites.north[i]) * a_scale for i in range(3))
     nu = ellipsoid_normal(*p)
     inv_nu_t = 1.0 / _dot(nu, T)
     n_t = _dot(n, T)
@@ -160,7 +181,7 @@ def model_derivatives(st: PointState, frames, ridx, n_ecef, scale_height_m, with
     e_h = n_t * inv_nu_t
     e_n0 = np.zeros(len(c))
     if st.n0 is not None:
-        site_h = frames.h_m[ridx]
+        site_h = sites.h_m
         if st.n0 != 0.0:
             n0, X = st.n0, st.slant_m - c
             X_c, X_h, X_r = excess_derivatives(c, site_h, st.h_m, st.radius_m, n0, scale_height_m)
@@ -169,7 +190,7 @@ def model_derivatives(st: PointState, frames, ridx, n_ecef, scale_height_m, with
             X_c = X_h = X_r = np.zeros(len(c))
         e_c = e_c / (1.0 + X_c)
         # dR/daz of R = 1 / (cos^2 az / M + sin^2 az / N), per radian.
-        dr_daz = -st.radius_m ** 2 * 2.0 * sa * ca * (frames.inv_n[ridx] - frames.inv_m[ridx])
+        dr_daz = -st.radius_m ** 2 * 2.0 * sa * ca * (sites.inv_n - sites.inv_m)
         e_az = e_az - e_c * X_r * dr_daz
         e_h = e_h - e_c * X_h
         if with_n0:

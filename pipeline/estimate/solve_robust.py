@@ -100,6 +100,7 @@ class RobustGLS:
         ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air)
         layout = Layout(fid_local, ridx, n_frag, k, nR, P, air)
         w0 = problem.base_weights()
+        sqrt_w0 = np.sqrt(w0)
         scale = problem.param_scale()
         delta = np.zeros(P)
         a = np.zeros(n_air) if air is not None else None
@@ -117,17 +118,22 @@ class RobustGLS:
                 # The model is nearly linear within a tolerance: keep the Jacobian then.
                 J, Jg = ev.jac(delta, a, e)
                 j_at = delta.copy()
-            ok = _finite_rows(e, np.concatenate([J, Jg], axis=1))
+                j_finite = np.isfinite(J).all(axis=1) & np.isfinite(Jg).all(axis=1)
+            ok = np.isfinite(e) & j_finite
             left_out |= ~ok
-            w = np.where(ok, w0 * rw, 0.0)
-            e_ok, J_ok, Jg_ok = np.where(ok, e, 0.0), np.where(ok[:, None], J, 0.0), np.where(ok[:, None], Jg, 0.0)
+            w = w0 * rw
+            if ok.all():                 # (the usual case: nothing to zero)
+                e_ok, J_ok, Jg_ok = e, J, Jg
+            else:
+                w = np.where(ok, w, 0.0)
+                e_ok, J_ok, Jg_ok = np.where(ok, e, 0.0), np.where(ok[:, None], J, 0.0), np.where(ok[:, None], Jg, 0.0)
             ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
                 raise SolverBug("the normal matrix is not finite although every non-finite group was left out")
             # Leverage-adjusted standardised residuals drive the Huber weights.
             lev = np.clip(w / np.maximum(ne.W_f[fid_local], 1e-300), 0.0, 0.999)
-            z = ne.e_t * np.sqrt(w0) / np.sqrt(1.0 - lev)
+            z = ne.e_t * sqrt_w0 / np.sqrt(1.0 - lev)
             rw_new = np.where(ok, _huber_weights(z, settings.huber_k), rw)
             linear = (J, Jg, scale[mask]) if LINEAR_STEPS and ok.all() else None
             step, step_a, tries, e_next, exact_next = self._accepted_step(

@@ -115,6 +115,20 @@ def test_analytic_jacobian_is_the_derivative_of_the_model(problem, monkeypatch, 
     np.testing.assert_allclose(jac(d_az, d_r, d_g, e0, d_glob, a), J, rtol=1e-12, atol=0)
 
 
+def test_the_model_at_no_increment_is_the_alignments_placement(problem):
+    """The origin's value and derivatives, not evaluated, against an evaluation there (a range step of 1e-300 m)."""
+    G = len(problem.sel)
+    part = solve_base._PartModel(problem, slice(0, G))
+    z, d_glob = np.zeros(G), np.zeros(1)
+    value, state = part.e(z, z, z, d_glob, z)
+    assert part.e(z, z, z, d_glob, None)[0] is value          # made once
+    evaluated, at = part.e(z, np.full(G, 1e-300), z, d_glob, z)
+    np.testing.assert_array_equal(value, problem.al.g_y[problem.sel])
+    np.testing.assert_allclose(evaluated, value, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(part.derivatives(state), part.derivatives(at), rtol=1e-8, atol=1e-12)
+    assert np.median(np.abs(part.e(z, np.full(G, 1.0), z, d_glob, z)[0] - value)) > 0.05    # a real step
+
+
 def _reference_aircraft_index(al, sel):
     """The aircraft index as made before it was vectorised: a Python key per group, np.unique on objects."""
     fids = al.g_fid[sel]
