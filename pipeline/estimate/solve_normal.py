@@ -164,8 +164,8 @@ class Layout:
             rg = np.stack([self._radar_columns(Jc, wJg_t[j]) for j in range(n_g)], -1)
             N[:n_r, n_r:] = rg
             N[n_r:, :n_r] = rg.T
-            N[n_r:, n_r:] = Jg_rows @ wJg_t.T
-            grad[n_r:] = Jg_rows @ we
+            N[n_r:, n_r:] = np.einsum("ig,jg->ij", Jg_rows, wJg_t)      # (not BLAS: see _gram)
+            grad[n_r:] = np.einsum("jg,g->j", Jg_rows, we)
         if anchor is not None:
             A_info, r0 = anchor
             N = N + A_info
@@ -182,8 +182,8 @@ class Layout:
                 N_ta[n_r + j] = np.bincount(air.index, weights=Jg_rows[j] * wa, minlength=air.n)
             N_aa = np.bincount(air.index, weights=wa * ja_t, minlength=air.n) + air.inv_prior
             g_a = np.bincount(air.index, weights=wa * e_t, minlength=air.n) + air.inv_prior * a_cur
-            N = N - (N_ta / N_aa[None, :]) @ N_ta.T
-            grad = grad - N_ta @ (g_a / N_aa)
+            N = N - _gram(N_ta / np.sqrt(N_aa)[None, :])
+            grad = grad - np.einsum("pa,a->p", N_ta, g_a / N_aa)
         return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
 
     def _per_radar(self, values) -> np.ndarray:
@@ -209,6 +209,25 @@ def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air:
     return layout.normal_equations(J, Jg, ja, e, w, a_cur, anchor, delta)
 
 
+# Products of at most this many multiply-adds run on one OpenBLAS thread: larger ones wake
+# its threads, which then spin for a while after each call (CPU seconds burnt on the
+# other core, many times the product's own, on a solve's many small products).
+BLAS_SERIAL_MNK = 2 ** 17
+
+
+def _gram(A) -> np.ndarray:
+    """``A @ A.T`` of a wide (P, n) matrix, in column blocks small enough for one BLAS thread each."""
+    P, n = A.shape
+    block = max(1, BLAS_SERIAL_MNK // max(P * P, 1))
+    if n <= block:
+        return A @ A.T
+    out = np.zeros((P, P))
+    for lo in range(0, n, block):
+        part = A[:, lo:lo + block]
+        out += part @ part.T
+    return out
+
+
 def _fragment_means(fid_local, w, rows, inv_W):
     """(n, G) each group's fragment's w-weighted mean of the rows of ``rows`` (n, G)."""
     n_frag = len(inv_W)
@@ -219,7 +238,7 @@ def aircraft_step(ne: Normal, step_full: np.ndarray) -> np.ndarray | None:
     """The aircraft offsets' step that goes with a step of theta (back-substitution)."""
     if ne.N_aa is None:
         return None
-    return -(ne.g_a + ne.N_ta.T @ step_full) / ne.N_aa
+    return -(ne.g_a + np.einsum("pa,p->a", ne.N_ta, step_full)) / ne.N_aa
 
 
 def sandwich(bread: np.ndarray, scores: np.ndarray, floor_cov: np.ndarray | None = None) -> np.ndarray:
@@ -268,7 +287,7 @@ def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=
         S = S - ne.N_ta * (g_data / ne.N_aa)[None, :]
     Sm = S[mask]
     used = np.count_nonzero(np.abs(Sm).sum(axis=0) > 0)
-    meat = Sm @ Sm.T * (used / max(used - 1, 1))
+    meat = _gram(Sm) * (used / max(used - 1, 1))
     if ne.N_aa is not None:
         # The residuals cannot show the offsets' common part (the fit absorbs
         # it): of aircraft c's offset a_c ~ N(0, 1/ip), theta's error carries
@@ -277,7 +296,7 @@ def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=
         # known only through it).
         ip = air.inv_prior
         f = ip * (ne.N_aa - ip) / ne.N_aa ** 3
-        meat = meat + ((ne.N_ta * f[None, :]) @ ne.N_ta.T)[np.ix_(mask, mask)]
+        meat = meat + _gram(ne.N_ta * np.sqrt(f)[None, :])[np.ix_(mask, mask)]
     if anchor_info is not None:
         meat = meat + anchor_info[np.ix_(mask, mask)]
     Nm = ne.N[np.ix_(mask, mask)]

@@ -196,3 +196,11 @@ def test_clustered_covariance_covers_the_offsets_common_mode():
     assert abs(ratio - 1.0) < 0.15, ratio
     old_ratio = np.sqrt(common @ (mean_cov - prior_part) @ common / (common @ spread @ common))
     assert old_ratio < 0.85, old_ratio
+
+
+def test_gram_in_blocks_is_the_product():
+    from pipeline.estimate import solve_normal
+    A = np.random.default_rng(4).normal(size=(25, 1451))
+    assert A.shape[1] > solve_normal.BLAS_SERIAL_MNK // 25 ** 2       # several blocks
+    np.testing.assert_allclose(solve_normal._gram(A), A @ A.T, rtol=1e-12, atol=1e-12 * 1451)
+    np.testing.assert_allclose(solve_normal._gram(A[:, :7]), A[:, :7] @ A[:, :7].T, rtol=1e-14)
