@@ -164,15 +164,13 @@ def _judge_globals(network, biases, al, sel, k, settings, joint, active):
     """(observable global parameters, why the other candidates stay fixed, the problem with every
     candidate), from the information at the current point with every candidate (one linearisation,
     the aircraft offsets eliminated)."""
-    from pipeline.estimate.solve_normal import Aircraft, normal_equations
     names = list(joint.candidates)
     if not names:
         return [], {}, None
     mask = np.r_[np.repeat(active, k), np.ones(len(names), bool)]
     problem = Problem(network, biases, al, sel, k, settings, mask, joint, names)
     ridx, e_fun, jac_fun, jacg_fun = problem.model()
-    fid_local, n_frag = problem.fragments()
-    air_index, n_air, _ = problem.aircraft()
+    layout = problem.layout()
     sigma_a = problem.transponder_sigma_m()
     zeros = np.zeros(len(sel))
     d_glob = np.zeros(len(names))
@@ -181,11 +179,11 @@ def _judge_globals(network, biases, al, sel, k, settings, joint, active):
     J, Jg = jac_fun(zeros, zeros, zeros, e, d_glob, a), jacg_fun(zeros, zeros, zeros, e, d_glob, a)
     ok = np.isfinite(e) & np.isfinite(J).all(axis=1) & np.isfinite(Jg).all(axis=1)
     w = np.where(ok, problem.base_weights(), 0.0)
-    air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
     anchor = joint_mod.anchor_terms(joint.anchors, network, biases, k, names) if joint.anchors else None
     Jo = np.where(ok[:, None], J, 0.0)
-    ne = normal_equations(fid_local, ridx, Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0),
-                          w, n_frag, problem.n_params, k, air, np.zeros(n_air), anchor, np.zeros(problem.n_params))
+    n_air = problem.aircraft()[1]
+    ne = layout.normal_equations(Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0), w,
+                                 np.zeros(n_air), anchor, np.zeros(problem.n_params))
     return (*joint_mod.judge(joint, ne.N, np.repeat(active, k)), problem)
 
 

@@ -83,6 +83,19 @@ class Problem:
         """:func:`model` of the problem, made once (its kept evaluations serve every caller)."""
         return self._once("model", lambda: model(self))
 
+    def layout(self):
+        """The normal equations' :class:`~pipeline.estimate.solve_normal.Layout` of the problem, made once."""
+        from pipeline.estimate.solve_normal import Aircraft, Layout
+
+        def make():
+            fid_local, n_frag = self.fragments()
+            index, n_air, _ = self.aircraft()
+            sigma_a = self.transponder_sigma_m()
+            air = Aircraft(index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
+            return Layout(fid_local, self.al.g_radar[self.sel], n_frag, self.k, self.n_radar_params,
+                          self.n_params, air)
+        return self._once("layout", make)
+
     @property
     def n_radar_params(self) -> int:
         return len(self.network) * self.k

@@ -90,7 +90,7 @@ class Layout:
             self.air_cols = self.radar_cols * self.air.n + np.tile(self.air.index, self.k)
         # Every pair of different groups of a fragment, (g, h) with radar(g) <= radar(h), sorted by
         # that pair of radars: the centring's cross terms of two radars are sums over one slice.
-        order = np.argsort(self.fid, kind="stable")
+        order = np.argsort(_narrow(self.fid, self.n_frag), kind="stable")
         counts = np.bincount(self.fid, minlength=self.n_frag)
         f_sorted = self.fid[order]
         n_later = counts[f_sorted] - (np.arange(G) - (np.cumsum(counts) - counts)[f_sorted]) - 1
@@ -100,7 +100,7 @@ class Layout:
         swap = self.ridx[g] > self.ridx[h]
         g, h = np.where(swap, h, g), np.where(swap, g, h)
         key = self.ridx[g] * self.n_radars + self.ridx[h]
-        by_key = np.argsort(key, kind="stable")
+        by_key = np.argsort(_narrow(key, self.n_radars ** 2), kind="stable")
         self.pair_g, self.pair_h, key = g[by_key], h[by_key], key[by_key]
         self.pair_starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, np.intp)
         a, b = key[self.pair_starts] // self.n_radars, key[self.pair_starts] % self.n_radars
@@ -207,6 +207,11 @@ def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air:
     """:meth:`Layout.normal_equations` of a layout made for this one build (a fit keeps its layout)."""
     layout = Layout(fid_local, ridx, n_frag, k, n_params - Jg.shape[1], n_params, air)
     return layout.normal_equations(J, Jg, ja, e, w, a_cur, anchor, delta)
+
+
+def _narrow(values, bound):
+    """Non-negative integers below ``bound`` as int16 where they fit: numpy's stable sort is then a radix sort."""
+    return values.astype(np.int16) if bound <= np.iinfo(np.int16).max else values
 
 
 # Products of at most this many multiply-adds run on one OpenBLAS thread: larger ones wake

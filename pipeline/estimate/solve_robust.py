@@ -26,7 +26,7 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
-from pipeline.estimate.solve_normal import Aircraft, Layout, aircraft_step, clustered_covariance
+from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 
 # Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
 # prediction instead of an exact evaluation each: its second-order term there is about
@@ -91,14 +91,12 @@ class RobustGLS:
         fid_local, n_frag = problem.fragments()
         ridx, e_fun, jac_fun, jacg_fun = problem.model()
         air_index, n_air, _ids = problem.aircraft()
-        sigma_a = problem.transponder_sigma_m()
-        air = Aircraft(air_index, n_air, 1.0 / sigma_a ** 2 if sigma_a > 0 else 0.0)
-        air = air if air.inv_prior > 0 else None
+        layout = problem.layout()
+        air = layout.air
         anchor = (joint_mod.anchor_terms(problem.joint.anchors, problem.network, problem.biases, k,
                                          problem.global_names)
                   if problem.joint is not None and problem.joint.anchors else None)
         ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air)
-        layout = Layout(fid_local, ridx, n_frag, k, nR, P, air)
         w0 = problem.base_weights()
         sqrt_w0 = np.sqrt(w0)
         scale = problem.param_scale()
