@@ -78,6 +78,7 @@ class Layout:
         self.n_frag, self.k, self.n_r, self.P = int(n_frag), int(k), int(n_radar_params), int(n_params)
         self.air = air if air is not None and air.inv_prior > 0.0 else None
         self.n_radars = self.n_r // self.k
+        self._kept: dict = {}          # scratch buffers of the builds (_buffers)
         G, kk = len(self.fid), np.arange(self.k)[:, None]
         # Groups sorted by radar (as the solve's are): a radar's sums are sums of one slice.
         self.radar_starts = None
@@ -126,29 +127,39 @@ class Layout:
         """
         fid, ridx, k, P, n_r, n_frag, R = self.fid, self.ridx, self.k, self.P, self.n_r, self.n_frag, self.n_radars
         n_g = Jg.shape[1]
+        # The (G,) and (Q,) intermediates go to the layout's buffers: fresh arrays of this
+        # size cost page faults on every build.
+        buf, pair_buf = self._buffers(len(fid), 4 + 3 * k), self._buffers(len(self.pair_g), 3, "pairs")
+        t1, t2, we, sw = buf[:4]
+        Jc, wJ, u = buf[4:4 + k], buf[4 + k:4 + 2 * k], buf[4 + 2 * k:]
         W_f = np.bincount(fid, weights=w, minlength=n_frag)
         inv_W = 1.0 / np.maximum(W_f, 1e-300)
-        we = w * e
-        e_t = e - (np.bincount(fid, weights=we, minlength=n_frag) * inv_W)[fid]    # centre_in_fragments
-        Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
-        wJ = [w * c for c in Jc]
+        np.multiply(w, e, out=we)
+        e_t = e - self._of_fragment(np.bincount(fid, weights=we, minlength=n_frag) * inv_W, t1)
+        for i in range(k):
+            np.copyto(Jc[i], J[:, i])
+            np.multiply(w, Jc[i], out=wJ[i])
         # u = w J / sqrt(W_f): the centring's share of groups g, h of one fragment is u_g u_h^T.
-        sw = np.sqrt(inv_W)[fid]
-        u = [c * sw for c in wJ]
+        self._of_fragment(np.sqrt(inv_W), sw)
+        for i in range(k):
+            np.multiply(wJ[i], sw, out=u[i])
         N_rr = np.zeros((n_r, n_r))
         blocks = N_rr.reshape(R, k, R, k)
         radars = np.arange(R)
         for i in range(k):
             for j in range(i, k):
-                b = self._per_radar(wJ[i] * Jc[j] - u[i] * u[j])
+                b = self._per_radar(np.subtract(np.multiply(wJ[i], Jc[j], out=t1), np.multiply(u[i], u[j], out=t2),
+                                                out=t1))
                 blocks[radars, i, radars, j] = b
                 blocks[radars, j, radars, i] = b
         if len(self.pair_starts):
-            u_g, u_h = [c[self.pair_g] for c in u], [c[self.pair_h] for c in u]
+            u_g, u_h, prod = pair_buf
             cross = np.empty((len(self.pair_starts), k, k))
             for i in range(k):
+                np.take(u[i], self.pair_g, out=u_g, mode="clip")
                 for j in range(k):
-                    cross[:, i, j] = np.add.reduceat(u_g[i] * u_h[j], self.pair_starts)
+                    np.take(u[j], self.pair_h, out=u_h, mode="clip")
+                    cross[:, i, j] = np.add.reduceat(np.multiply(u_g, u_h, out=prod), self.pair_starts)
             N_rr[self.pair_rows, self.pair_cols] -= cross
             N_rr[self.pair_cols.transpose(0, 2, 1), self.pair_rows.transpose(0, 2, 1)] -= cross.transpose(0, 2, 1)
         N = np.zeros((P, P))
@@ -156,12 +167,12 @@ class Layout:
         N[:n_r, :n_r] = np.triu(N_rr) + np.triu(N_rr, 1).T
         np.multiply(w, e_t, out=we)
         grad = np.zeros(P)
-        grad[:n_r] = self._radar_columns(Jc, we)
+        grad[:n_r] = self._radar_columns(Jc, we, t1)
         if n_g:
             # Contiguous (n_g, G) rows: a matrix product of strided columns misses BLAS.
             Jg_rows = np.ascontiguousarray(Jg.T)
             wJg_t = (Jg_rows - _fragment_means(fid, w, Jg_rows, inv_W)) * w
-            rg = np.stack([self._radar_columns(Jc, wJg_t[j]) for j in range(n_g)], -1)
+            rg = np.stack([self._radar_columns(Jc, wJg_t[j], t1) for j in range(n_g)], -1)
             N[:n_r, n_r:] = rg
             N[n_r:, :n_r] = rg.T
             N[n_r:, n_r:] = np.einsum("ig,jg->ij", Jg_rows, wJg_t)      # (not BLAS: see _gram)
@@ -173,15 +184,18 @@ class Layout:
         N_ta = N_aa = g_a = None
         air = self.air
         if air is not None:
-            ja_t = ja - (np.bincount(fid, weights=w * ja, minlength=n_frag) * inv_W)[fid]
-            wa = w * ja_t
+            ja_t = ja - self._of_fragment(np.bincount(fid, weights=np.multiply(w, ja, out=t1), minlength=n_frag)
+                                          * inv_W, t2)
+            wa = np.multiply(w, ja_t, out=we)
+            by_column = self._buffers(k * len(fid), 1, "columns")[0]
+            for i, c in enumerate(Jc):
+                np.multiply(c, wa, out=by_column[i * len(fid):(i + 1) * len(fid)])
             N_ta = np.zeros((P, air.n))
-            N_ta[:n_r] = np.bincount(self.air_cols, weights=np.concatenate([c * wa for c in Jc]),
-                                     minlength=n_r * air.n).reshape(n_r, air.n)
+            N_ta[:n_r] = np.bincount(self.air_cols, weights=by_column, minlength=n_r * air.n).reshape(n_r, air.n)
             for j in range(n_g):
-                N_ta[n_r + j] = np.bincount(air.index, weights=Jg_rows[j] * wa, minlength=air.n)
-            N_aa = np.bincount(air.index, weights=wa * ja_t, minlength=air.n) + air.inv_prior
-            g_a = np.bincount(air.index, weights=wa * e_t, minlength=air.n) + air.inv_prior * a_cur
+                N_ta[n_r + j] = np.bincount(air.index, weights=np.multiply(Jg_rows[j], wa, out=t1), minlength=air.n)
+            N_aa = np.bincount(air.index, weights=np.multiply(wa, ja_t, out=t1), minlength=air.n) + air.inv_prior
+            g_a = np.bincount(air.index, weights=np.multiply(wa, e_t, out=t1), minlength=air.n) + air.inv_prior * a_cur
             N = N - _gram(N_ta / np.sqrt(N_aa)[None, :])
             grad = grad - np.einsum("pa,a->p", N_ta, g_a / N_aa)
         return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
@@ -194,12 +208,23 @@ class Layout:
         out[self.radar_present] = np.add.reduceat(values, self.radar_starts)
         return out
 
-    def _radar_columns(self, Jc, values) -> np.ndarray:
+    def _radar_columns(self, Jc, values, scratch) -> np.ndarray:
         """(R*k,) sums over each radar's groups of its columns ``Jc`` (k arrays (G,)) times ``values``."""
         out = np.empty(self.n_r)
         for i, c in enumerate(Jc):
-            out[i::self.k] = self._per_radar(c * values)
+            out[i::self.k] = self._per_radar(np.multiply(c, values, out=scratch))
         return out
+
+    def _of_fragment(self, per_fragment, out) -> np.ndarray:
+        """(G,) each group's fragment's value of ``per_fragment`` (F,), into ``out``."""
+        return np.take(per_fragment, self.fid, out=out, mode="clip")
+
+    def _buffers(self, size: int, count: int, name: str = "groups") -> list:
+        """``count`` float arrays of ``size`` kept by the layout for its builds (made on first use)."""
+        kept = self._kept.get(name)
+        if kept is None or len(kept) < count or (count and kept[0].shape != (size,)):
+            kept = self._kept[name] = [np.empty(size) for _ in range(count)]
+        return kept[:count]
 
 
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,
