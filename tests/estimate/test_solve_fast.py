@@ -12,7 +12,7 @@ import pytest
 
 from pipeline import run as run_mod
 from pipeline import sim
-from pipeline.estimate import solve_base, solve_robust
+from pipeline.estimate import solve_base, solve_part, solve_robust
 from pipeline.settings import RunSettings
 from pipeline.store import ingest
 from pipeline.store.db import connect
@@ -34,8 +34,8 @@ def _calibrated(db, monkeypatch, reference: bool):
             m.setattr(solve_base, "JACOBIAN", "differences")
             m.setattr(solve_robust, "LINEAR_STEPS", False)
         calls = []
-        real = solve_base._PartModel.e
-        m.setattr(solve_base._PartModel, "e", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
+        real = solve_part.PartModel.e
+        m.setattr(solve_part.PartModel, "e", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
         settings = RunSettings()
         con = connect(db, read_only=True)
         try:

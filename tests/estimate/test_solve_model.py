@@ -7,7 +7,7 @@ import pytest
 
 from pipeline import run as run_mod
 from pipeline import sim
-from pipeline.estimate import align as align_mod, joint as joint_mod, solve_base
+from pipeline.estimate import align as align_mod, joint as joint_mod, solve_base, solve_part
 from pipeline.estimate.model import Biases
 from pipeline.estimate.refraction import Refraction
 from pipeline.settings import RunSettings
@@ -104,7 +104,7 @@ def test_analytic_jacobian_is_the_derivative_of_the_model(problem, monkeypatch, 
     np.testing.assert_allclose((e(d_az, d_r, d_g, d_glob, a + 0.1) - e(d_az, d_r, d_g, d_glob, a - 0.1)) / 0.2,
                                J[:, 1], rtol=0, atol=1e-6 * np.max(np.abs(J[:, 1])))
     # de/dh (the height parameters' columns are it times dh/dtheta) from a part's own derivatives.
-    part = solve_base._PartModel(gain, np.arange(G))
+    part = solve_part.PartModel(gain, np.arange(G))
     _, state = part.e(d_az, d_r, d_g, d_glob, a)
     de_dh = part.derivatives(state)[:, 3]
     ref = (part.e(d_az, d_r, d_g, d_glob, a, 0.5)[0] - part.e(d_az, d_r, d_g, d_glob, a, -0.5)[0]) / 1.0
@@ -118,7 +118,7 @@ def test_analytic_jacobian_is_the_derivative_of_the_model(problem, monkeypatch, 
 def test_the_model_at_no_increment_is_the_alignments_placement(problem):
     """The origin's value and derivatives, not evaluated, against an evaluation there (a range step of 1e-300 m)."""
     G = len(problem.sel)
-    part = solve_base._PartModel(problem, slice(0, G))
+    part = solve_part.PartModel(problem, slice(0, G))
     z, d_glob = np.zeros(G), np.zeros(1)
     value, state = part.e(z, z, z, d_glob, z)
     assert part.e(z, z, z, d_glob, None)[0] is value          # made once

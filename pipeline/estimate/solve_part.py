@@ -1,0 +1,126 @@
+"""One part of the solver's exact model (:func:`pipeline.estimate.solve_base.model`): its groups' values and states.
+
+Entry point: :class:`PartModel` (the model cuts the selected groups, sorted by
+radar, into parts evaluated on threads).  Units: metres, degrees of azimuth,
+N-units.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.estimate import joint as joint_mod
+from pipeline.estimate.refraction import chord_from_slant_m
+from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, group_sites, model_derivatives
+
+
+class PartModel:
+    """The exact model on the selected groups ``sel[rows]`` (rows sorted by radar).
+
+    :meth:`e` returns the values and the state its derivatives are formed
+    from (:meth:`derivatives`).
+    """
+
+    def __init__(self, problem, rows: np.ndarray, h_model_m: np.ndarray | None = None):
+        network, biases, al = problem.network, problem.biases, problem.al
+        names, joint = problem.global_names, problem.joint
+        sel = problem.sel[rows]
+        self.network, self.names = network, names
+        self.ridx = ridx = al.g_radar[sel]
+        r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
+        self.r_c, self.az_c, self.h_c = r_c, az_c, h_c
+        self.n_ecef = al.normal_ecef()[al.g_fid[sel]]
+        self.y = al.g_y[sel]
+        self.g_b = biases.range_gain[ridx]
+        frames, self.refr = network.frames, network.refraction
+        self.p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+        self.slant_c = self.refr.slant_m(frames, ridx, r_c, az_c, h_c) if self.refr is not None else r_c
+        self.site_h = frames.h_m[ridx]
+        self.i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
+        self.p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
+        self.p_share = joint.pressure_share[sel] if self.p_ft is not None else None
+        self.p_place = (joint.pressure_place[sel] if self.p_ft is not None and joint.pressure_place is not None
+                        else None)
+        # The current height model's heights of these groups (made once per solve by
+        # model()): the same for every trial; None: the height shift makes them.
+        self.h_model_m = h_model_m
+        self.radius = RadiusOfAzimuth(frames, ridx)
+        # At no increment, e is the origin (not evaluated); False: every point evaluated (the
+        # forward differences take their steps from an evaluation).
+        self.origin_kept = True
+        self._at_origin = None
+        self.sites = None              # the groups' site frames, made for the first derivatives
+
+    def e(self, d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
+        if (self.origin_kept and extra_h_m == 0.0
+                and not any(np.any(v) for v in (d_az, d_r, d_g, d_glob, a) if v is not None)):
+            return self.origin()
+        names, refr, frames = self.names, self.refr, self.network.frames
+        den = 1.0 + self.g_b + d_g
+        s_new = (self.slant_c * (1.0 + self.g_b) - d_r - (0.0 if a is None else a)) / den
+        h_new = self.h_c + extra_h_m
+        chord = s_new
+        if d_glob is not None and len(names):
+            h_new = h_new + joint_mod.height_shift_m(self.network, names, d_glob, self.p_ft, self.p_share,
+                                                     self.p_place, current_m=self.h_model_m)
+        az = self.az_c - d_az
+        radius = n0 = None
+        if refr is not None:
+            n0 = refr.n0 + (d_glob[self.i_n0] if self.i_n0 is not None and d_glob is not None else 0.0)
+            # Refraction.chord_m, with the Euler radius of this azimuth kept for
+            # the Jacobian's columns that do not move the azimuth.
+            radius = self.radius(d_az, az)
+            if n0 != 0.0:
+                chord = chord_from_slant_m(s_new, self.site_h, h_new, radius, n0, refr.scale_height_m)
+        p = np.stack(frames.polar_to_ecef(self.ridx, chord, az, h_new), -1)
+        value = self.y + np.einsum("gi,gi->g", p - self.p0, self.n_ecef)
+        shape = s_new.shape
+        return value, PointState(p, np.broadcast_to(chord, shape), s_new, np.broadcast_to(h_new, shape),
+                                 np.broadcast_to(az, shape), np.broadcast_to(den, shape), radius, n0)
+
+    def origin(self):
+        """:meth:`e` at no increment: the alignment's own placement of the centroids, ``p0``.
+
+        Evaluated, the chord would be re-formed from the slant range that was formed
+        from it, and the point placed again: ``p0`` and ``y`` within the refraction's
+        round trip (nanometres), at the cost of one evaluation.
+        """
+        if self._at_origin is None:
+            refr, den = self.refr, 1.0 + self.g_b
+            n0 = radius = None
+            if refr is not None:
+                n0, radius = refr.n0, self.radius(np.zeros(len(self.r_c)), self.az_c)
+            chord = self.r_c if refr is None or n0 != 0.0 else self.slant_c
+            value = self.y + np.einsum("gi,gi->g", self.p0 - self.p0, self.n_ecef)   # NaN where p0 is
+            self._at_origin = value, PointState(self.p0, chord, self.slant_c * den / den, self.h_c, self.az_c,
+                                                den, radius, n0)
+        return self._at_origin
+
+    def derivatives(self, st: PointState) -> np.ndarray:
+        """(G, 5): de/d_az, de/d_r, de/d_g, de/dh, de/dN0 at the point of ``st``."""
+        scale_h = self.refr.scale_height_m if self.refr is not None else 0.0
+        if self.sites is None:
+            self.sites = group_sites(self.network.frames, self.ridx, self.n_ecef)
+        return np.stack(model_derivatives(st, self.sites, scale_h, self.i_n0 is not None), -1)
+
+
+class RadiusOfAzimuth:
+    """The Euler radius of each group's corrected azimuth, kept for the last two azimuth increments.
+
+    Two: a Jacobian moves the azimuth for one column and then evaluates the
+    other columns at the current point's azimuth again.
+    """
+
+    KEEP = 2
+
+    def __init__(self, frames, ridx):
+        self.frames, self.ridx, self.kept = frames, ridx, []
+
+    def __call__(self, d_az, az):
+        d_az = np.asarray(d_az, dtype=float)
+        for i, (old, value) in enumerate(self.kept):
+            if old.shape == d_az.shape and np.array_equal(old, d_az):
+                self.kept.insert(0, self.kept.pop(i))
+                return value
+        value = euler_radius_m(self.frames, self.ridx, az)
+        self.kept = [(d_az.copy(), value)] + self.kept[:self.KEEP - 1]
+        return value
