@@ -129,7 +129,7 @@ class Layout:
         n_g = Jg.shape[1]
         # The (G,) and (Q,) intermediates go to the layout's buffers: fresh arrays of this
         # size cost page faults on every build.
-        buf, pair_buf = self._buffers(len(fid), 4 + 3 * k), self._buffers(len(self.pair_g), 3, "pairs")
+        buf, pair_buf = self._buffers(len(fid), 4 + 3 * k), self._buffers(len(self.pair_g), 2 * k + 1, "pairs")
         t1, t2, we, sw = buf[:4]
         Jc, wJ, u = buf[4:4 + k], buf[4 + k:4 + 2 * k], buf[4 + 2 * k:]
         W_f = np.bincount(fid, weights=w, minlength=n_frag)
@@ -153,13 +153,14 @@ class Layout:
                 blocks[radars, i, radars, j] = b
                 blocks[radars, j, radars, i] = b
         if len(self.pair_starts):
-            u_g, u_h, prod = pair_buf
+            u_g, u_h, prod = pair_buf[:k], pair_buf[k:2 * k], pair_buf[2 * k]
+            for i in range(k):
+                np.take(u[i], self.pair_g, out=u_g[i], mode="clip")
+                np.take(u[i], self.pair_h, out=u_h[i], mode="clip")
             cross = np.empty((len(self.pair_starts), k, k))
             for i in range(k):
-                np.take(u[i], self.pair_g, out=u_g, mode="clip")
                 for j in range(k):
-                    np.take(u[j], self.pair_h, out=u_h, mode="clip")
-                    cross[:, i, j] = np.add.reduceat(np.multiply(u_g, u_h, out=prod), self.pair_starts)
+                    cross[:, i, j] = np.add.reduceat(np.multiply(u_g[i], u_h[j], out=prod), self.pair_starts)
             N_rr[self.pair_rows, self.pair_cols] -= cross
             N_rr[self.pair_cols.transpose(0, 2, 1), self.pair_rows.transpose(0, 2, 1)] -= cross.transpose(0, 2, 1)
         N = np.zeros((P, P))
