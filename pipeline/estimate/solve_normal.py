@@ -1,6 +1,8 @@
 """Normal equations of the robust solve: centred, with per-aircraft nuisances eliminated.
 
-Entry point: :func:`normal_equations`.  Unknowns: theta (P: k per radar, then
+Entry point: :meth:`Layout.normal_equations` (a fit makes its :class:`Layout`, the
+index arrays of its groups, once; :func:`normal_equations` makes one for a single
+build).  Unknowns: theta (P: k per radar, then
 the global parameters) and one range offset per aircraft, ``a`` (m, zero-mean
 prior of sigma ``sigma_a``).  The fragment line positions ``mu_f`` are
 eliminated by weighted centring within each fragment; after it each
