@@ -27,8 +27,7 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.refraction import chord_from_slant_m
-from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, model_derivatives
+from pipeline.estimate.solve_part import PartModel
 
 AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
@@ -62,6 +61,39 @@ class Problem:
     mask: np.ndarray              # (R*k + n_global,) bool: parameters being estimated
     joint: object = None          # pipeline.estimate.joint.JointSetup, or None (biases only)
     global_names: list = field(default_factory=list)
+    # What is made once per problem (its fragments, aircraft, model): the fit and the
+    # increment built from it, and the judging of the globals before it, share them.
+    _made: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _once(self, name, make):
+        if name not in self._made:
+            self._made[name] = make()
+        return self._made[name]
+
+    def fragments(self):
+        """(fid_local (G,), n_frag): each selected group's fragment numbered 0.. in fragment order."""
+        return self._once("fragments", lambda: local_fragments(self.al, self.sel)[:2])
+
+    def aircraft(self):
+        """:func:`aircraft_index` of the selection."""
+        return self._once("aircraft", lambda: aircraft_index(self.al, self.sel))
+
+    def model(self):
+        """:func:`model` of the problem, made once (its kept evaluations serve every caller)."""
+        return self._once("model", lambda: model(self))
+
+    def layout(self):
+        """The normal equations' :class:`~pipeline.estimate.solve_normal.Layout` of the problem, made once."""
+        from pipeline.estimate.solve_normal import Aircraft, Layout
+
+        def make():
+            fid_local, n_frag = self.fragments()
+            index, n_air, _ = self.aircraft()
+            sigma_a = self.transponder_sigma_m()
+            air = Aircraft(index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
+            return Layout(fid_local, self.al.g_radar[self.sel], n_frag, self.k, self.n_radar_params,
+                          self.n_params, air)
+        return self._once("layout", make)
 
     @property
     def n_radar_params(self) -> int:
@@ -148,10 +180,17 @@ def model(problem: Problem, jacobian: str | None = None):
     # Every evaluation places the same groups' radars: sorted by radar once,
     # and cut into parts evaluated on threads (numpy releases the GIL in its
     # loops).  Each group's value is computed alone, so the parts give the same bits.
-    order = network.frames.site_order(ridx)
     n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
-    parts = [(rows, _PartModel(problem, rows, None if h_model_m is None else h_model_m[rows]))
-             for rows in np.array_split(order, n_parts)]
+    if len(ridx) < 2 or np.all(ridx[1:] >= ridx[:-1]):
+        # Already sorted (solve_increment sorts its selection): each part a slice, gathered by copies.
+        bounds = np.linspace(0, len(ridx), n_parts + 1).astype(np.int64)
+        part_rows = [slice(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    else:
+        part_rows = np.array_split(network.frames.site_order(ridx), n_parts)
+    parts = [(rows, PartModel(problem, rows, None if h_model_m is None else h_model_m[rows]))
+             for rows in part_rows]
+    for _, part in parts:
+        part.origin_kept = jacobian == "analytic"
     kept: list = []        # (value, point, part states) of the last evaluations, for "analytic"
 
     def on_parts(method, per_part):
@@ -169,6 +208,10 @@ def model(problem: Problem, jacobian: str | None = None):
 
     def e(d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
         point = (d_az, d_r, d_g, d_glob, a, extra_h_m)
+        if jacobian == "analytic" and extra_h_m == 0.0:
+            entry = next((x for x in kept if _same_point(x.point, point)), None)
+            if entry is not None:        # evaluated there already (e.g. judging the globals at the start)
+                return entry.value
         per_part = [[v if v is None or np.ndim(v) == 0 or i == 3 else np.asarray(v)[rows]
                      for i, v in enumerate(point)] for rows, _ in parts]
         results = on_parts("e", per_part)
@@ -181,9 +224,9 @@ def model(problem: Problem, jacobian: str | None = None):
         """(G, k + 2): the radar columns, de/dh and de/dN0 at the point of ``e0`` (made once per point)."""
         point = (d_az, d_r, d_g, d_glob, a, 0.0)
         entry = next((x for x in kept if x.value is e0 and _same_point(x.point, point)), None)
-        if entry is None:           # not the value of a kept evaluation: evaluate the point again
+        if entry is None:           # not the value of a kept evaluation: the point's (evaluated if not kept)
             e(d_az, d_r, d_g, d_glob, a)
-            entry = kept[0]
+            entry = next(x for x in kept if _same_point(x.point, point))
         if entry.columns is None:
             cols = gather(on_parts("derivatives", [[st] for st in entry.states]), 5)
             entry.columns = cols[:, [0, 1, 2][:k] + [3, 4]]
@@ -226,69 +269,6 @@ def model(problem: Problem, jacobian: str | None = None):
         return np.stack(cols, -1) if cols else np.zeros((len(ridx), 0))
 
     return ridx, e, jac, jac_global
-
-
-class _PartModel:
-    """The exact model on the selected groups ``sel[rows]`` (rows sorted by radar).
-
-    :meth:`e` returns the values and the state its derivatives are formed
-    from (:meth:`derivatives`).
-    """
-
-    def __init__(self, problem: Problem, rows: np.ndarray, h_model_m: np.ndarray | None = None):
-        network, biases, al = problem.network, problem.biases, problem.al
-        names, joint = problem.global_names, problem.joint
-        sel = problem.sel[rows]
-        self.network, self.names = network, names
-        self.ridx = ridx = al.g_radar[sel]
-        r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
-        self.az_c, self.h_c = az_c, h_c
-        self.n_ecef = al.normal_ecef()[al.g_fid[sel]]
-        self.y = al.g_y[sel]
-        self.g_b = biases.range_gain[ridx]
-        frames, self.refr = network.frames, network.refraction
-        self.p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
-        self.slant_c = self.refr.slant_m(frames, ridx, r_c, az_c, h_c) if self.refr is not None else r_c
-        self.site_h = frames.h_m[ridx]
-        self.i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
-        self.p_ft = joint.pressure_ft[sel] if joint is not None and joint.pressure_ft is not None else None
-        self.p_share = joint.pressure_share[sel] if self.p_ft is not None else None
-        self.p_place = (joint.pressure_place[sel] if self.p_ft is not None and joint.pressure_place is not None
-                        else None)
-        # The current height model's heights of these groups (made once per solve by
-        # model()): the same for every trial; None: the height shift makes them.
-        self.h_model_m = h_model_m
-        self.radius = _RadiusOfAzimuth(frames, ridx)
-
-    def e(self, d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
-        names, refr, frames = self.names, self.refr, self.network.frames
-        den = 1.0 + self.g_b + d_g
-        s_new = (self.slant_c * (1.0 + self.g_b) - d_r - (0.0 if a is None else a)) / den
-        h_new = self.h_c + extra_h_m
-        chord = s_new
-        if d_glob is not None and len(names):
-            h_new = h_new + joint_mod.height_shift_m(self.network, names, d_glob, self.p_ft, self.p_share,
-                                                     self.p_place, current_m=self.h_model_m)
-        az = self.az_c - d_az
-        radius = n0 = None
-        if refr is not None:
-            n0 = refr.n0 + (d_glob[self.i_n0] if self.i_n0 is not None and d_glob is not None else 0.0)
-            # Refraction.chord_m, with the Euler radius of this azimuth kept for
-            # the Jacobian's columns that do not move the azimuth.
-            radius = self.radius(d_az, az)
-            if n0 != 0.0:
-                chord = chord_from_slant_m(s_new, self.site_h, h_new, radius, n0, refr.scale_height_m)
-        p = np.stack(frames.polar_to_ecef(self.ridx, chord, az, h_new), -1)
-        value = self.y + np.einsum("gi,gi->g", p - self.p0, self.n_ecef)
-        shape = s_new.shape
-        return value, PointState(p, np.broadcast_to(chord, shape), s_new, np.broadcast_to(h_new, shape),
-                                 np.broadcast_to(az, shape), np.broadcast_to(den, shape), radius, n0)
-
-    def derivatives(self, st: PointState) -> np.ndarray:
-        """(G, 5): de/d_az, de/d_r, de/d_g, de/dh, de/dN0 at the point of ``st``."""
-        scale_h = self.refr.scale_height_m if self.refr is not None else 0.0
-        return np.stack(model_derivatives(st, self.network.frames, self.ridx, self.n_ecef, scale_h,
-                                          self.i_n0 is not None), -1)
 
 
 def _model_heights_m(network, pressure_ft, place):
@@ -339,59 +319,39 @@ def _same_point(a, b) -> bool:
     return True
 
 
-class _RadiusOfAzimuth:
-    """The Euler radius of each group's corrected azimuth, kept for the last two azimuth increments.
+def local_fragments(al, sel):
+    """(fid_local (G,), n_frag, first (n_frag,)) of the selected groups ``sel``.
 
-    Two: a Jacobian moves the azimuth for one column and then evaluates the
-    other columns at the current point's azimuth again.
+    Each group's fragment numbered 0.. in fragment order (what ``np.unique``'s
+    inverse gives, by a count over the fragments instead of a sort) and the
+    position in ``sel`` of each fragment's first group.
     """
-
-    KEEP = 2
-
-    def __init__(self, frames, ridx):
-        self.frames, self.ridx, self.kept = frames, ridx, []
-
-    def __call__(self, d_az, az):
-        d_az = np.asarray(d_az, dtype=float)
-        for i, (old, value) in enumerate(self.kept):
-            if old.shape == d_az.shape and np.array_equal(old, d_az):
-                self.kept.insert(0, self.kept.pop(i))
-                return value
-        value = euler_radius_m(self.frames, self.ridx, az)
-        self.kept = [(d_az.copy(), value)] + self.kept[:self.KEEP - 1]
-        return value
-
-
-_AIRCRAFT_MEMO: list = []
+    fids = al.g_fid[sel]
+    seen = np.bincount(fids, minlength=al.n_fragments) > 0
+    fid_local = (np.cumsum(seen) - 1)[fids]
+    n_frag = int(np.count_nonzero(seen))
+    first = np.empty(n_frag, np.int64)
+    first[fid_local[::-1]] = np.arange(len(fids) - 1, -1, -1)    # the last write is the first group
+    return fid_local, n_frag, first
 
 
 def aircraft_index(al, sel):
-    """:func:`pipeline.estimate.joint.aircraft_index` of (``al``, ``sel``), made once per selection.
+    """:func:`pipeline.estimate.joint.aircraft_index` of (``al``, ``sel``), by fragment.
 
-    A fit and the increment built from it ask for the same selection; the
-    answer (a Python pass over the groups) is kept for the last one.  The
-    entry holds the alignment's arrays, so their ids cannot be reused while
-    it is kept.
+    A fragment's groups share its aircraft: the keys are made for one group
+    of each fragment, and the groups take their fragment's index.
     """
     sel = np.asarray(sel)
-    key = (id(al.g_fid), id(al.f_aircraft), sel.shape, sel.dtype.str)
-    if _AIRCRAFT_MEMO:
-        old_key, arrays, old_sel, value = _AIRCRAFT_MEMO[0]
-        if old_key == key and np.array_equal(old_sel, sel):
-            return value
-    # A fragment's groups share its aircraft: the (Python) pass runs over one group
-    # of each fragment, and the groups take their fragment's index.
-    _, first, of_group = np.unique(al.g_fid[sel], return_index=True, return_inverse=True)
+    fid_local, _, first = local_fragments(al, sel)
     index, n, ids = joint_mod.aircraft_index(al, sel[first])
-    value = (index[of_group] if len(sel) else index, n, ids)
-    _AIRCRAFT_MEMO[:] = [(key, (al.g_fid, al.f_aircraft), sel.copy(), value)]
-    return value
+    return (index[fid_local] if len(sel) else index), n, ids
 
 
 def param_vectors(delta_p, ridx, k):
     """Per group (d_az, d_r, d_g) of its radar from the flat parameter vector."""
-    d = delta_p.reshape(-1, k)[ridx]
-    return d[:, 0], d[:, 1], (d[:, 2] if k == 3 else np.zeros(len(ridx)))
+    # Column by column: contiguous per-group arrays (a row gather leaves strided columns).
+    d = delta_p.reshape(-1, k)
+    return tuple(np.take(d[:, i], ridx) if i < k else np.zeros(len(ridx)) for i in range(3))
 
 
 def centre_in_fragments(fid, w, e, n_frag):

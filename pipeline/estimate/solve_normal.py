@@ -1,6 +1,8 @@
 """Normal equations of the robust solve: centred, with per-aircraft nuisances eliminated.
 
-Entry point: :func:`normal_equations`.  Unknowns: theta (P: k per radar, then
+Entry point: :meth:`Layout.normal_equations` (a fit makes its :class:`Layout`, the
+index arrays of its groups, once; :func:`normal_equations` makes one for a single
+build).  Unknowns: theta (P: k per radar, then
 the global parameters) and one range offset per aircraft, ``a`` (m, zero-mean
 prior of sigma ``sigma_a``).  The fragment line positions ``mu_f`` are
 eliminated by weighted centring within each fragment; after it each
@@ -21,8 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from pipeline.estimate.solve_base import centre_in_fragments
 
 
 @dataclass
@@ -66,134 +66,199 @@ def jacobian_matrix(ridx, J, Jg, k, n_params):
     return sparse.csr_matrix((vals, cols, indptr), shape=(G, n_params))
 
 
-@dataclass
-class _Pairs:
-    """The pairs of different groups in one fragment (g < h), and the bins of their radar blocks."""
+class Layout:
+    """The index arrays of one fit's normal equations, fixed over its iterations (the fit owns one).
 
-    g: np.ndarray             # (Q,) first group of each pair
-    h: np.ndarray             # (Q,) second group
-    bins: np.ndarray          # (k*k*Q,) flat (P x P) index of J_g[i] J_h[j] in the radar block, (i, j) major
-    diag_bins: np.ndarray     # (k*k*G,) flat index of J_g[i] J_g[j] in the group's own radar block
-    radar_cols: np.ndarray    # (k*G,) flat index of J_g[i] in theta, i major
-    f: np.ndarray             # (Q,) fragment of each pair
-    products: tuple = ()      # (J, its columns, (k*k, G) J_g[i] J_g[j], (k*k, Q) J_g[i] J_h[j]) for the last J
-
-
-_PAIRS_MEMO: list = []
-
-
-def release() -> None:
-    """Drop the kept pairs and products (tens of MB on a day's groups) once a solve is done."""
-    _PAIRS_MEMO.clear()
-
-
-def _pairs(fid_local, ridx, n_frag, k, n_params) -> _Pairs:
-    """The fragments' pairs of groups, made once per selection (a solve's iterations share it)."""
-    key = (id(fid_local), id(ridx), len(fid_local), n_frag, k, n_params)
-    kept = _PAIRS_MEMO[0] if _PAIRS_MEMO else None      # one read: other threads may replace it
-    if kept is not None and kept[0] == key:
-        return kept[2]
-    order = np.argsort(fid_local, kind="stable")
-    counts = np.bincount(fid_local, minlength=n_frag)
-    starts = np.cumsum(counts) - counts
-    # Each group of a fragment with every later one: for the group at position j of
-    # its fragment (sorted), partners at positions j+1 .. count-1.
-    f_sorted = fid_local[order]
-    pos = np.arange(len(order)) - starts[f_sorted]
-    n_later = counts[f_sorted] - pos - 1
-    g = np.repeat(order, n_later)
-    first = np.repeat(np.arange(len(order)) + 1, n_later)
-    offset = np.arange(len(g)) - np.repeat(np.cumsum(n_later) - n_later, n_later)
-    h = order[first + offset]
-    kk = np.arange(k)[:, None]
-    col_g, col_h, col_d = ridx[g] * k + kk, ridx[h] * k + kk, ridx * k + kk      # (k, Q), (k, Q), (k, G)
-    bins = (col_g[:, None, :] * n_params + col_h[None, :, :]).ravel()
-    diag_bins = (col_d[:, None, :] * n_params + col_d[None, :, :]).ravel()
-    value = _Pairs(g, h, bins, diag_bins, col_d.ravel(), fid_local[g])
-    # The entry holds the arrays of its key, so that their ids are not reused while it is kept.
-    _PAIRS_MEMO[:] = [(key, (fid_local, ridx), value)]
-    return value
-
-
-def _products(pairs: _Pairs, J, k):
-    """(J's columns, (k*k, G) products J_g[i] J_g[j], (k*k, Q) products J_g[i] J_h[j] of the pairs).
-
-    Kept for the last J (a solve's steps on its linear prediction keep the
-    Jacobian; only the weights change): compared by value, which costs one pass.
+    ``fid_local`` (G,) each group's fragment (0..n_frag-1), ``ridx`` (G,) its
+    radar, ``k`` parameters per radar, ``n_radar_params`` (R*k) of the
+    ``n_params`` parameters, ``air`` the aircraft nuisance (or None).  Each
+    build (:meth:`normal_equations`) only multiplies and sums by these.
     """
-    kept = pairs.products                 # a tuple, replaced whole: safe to read while another thread does
-    if kept and kept[0].shape == J.shape and np.array_equal(kept[0], J):
-        return kept[1], kept[2], kept[3]
-    Jc = [np.ascontiguousarray(J[:, i]) for i in range(k)]
-    Jg, Jh = [c[pairs.g] for c in Jc], [c[pairs.h] for c in Jc]
-    # Column by column (k^2 products of (Q,) arrays): numpy's broadcasting over
-    # (Q, k, k) with k = 2 costs several times more.
-    own = np.stack([a * b for a in Jc for b in Jc])
-    cross = np.stack([a * b for a in Jg for b in Jh])
-    pairs.products = (J.copy(), Jc, own, cross)
-    return Jc, own, cross
+
+    def __init__(self, fid_local, ridx, n_frag, k, n_radar_params, n_params, air: Aircraft | None):
+        self.fid, self.ridx = np.asarray(fid_local, dtype=np.intp), np.asarray(ridx, dtype=np.intp)
+        self.n_frag, self.k, self.n_r, self.P = int(n_frag), int(k), int(n_radar_params), int(n_params)
+        self.air = air if air is not None and air.inv_prior > 0.0 else None
+        self.n_radars = self.n_r // self.k
+        self._kept: dict = {}          # scratch buffers of the builds (_buffers)
+        G, kk = len(self.fid), np.arange(self.k)[:, None]
+        # Groups sorted by radar (as the solve's are): a radar's sums are sums of one slice.
+        self.radar_starts = None
+        if G and np.all(self.ridx[1:] >= self.ridx[:-1]):
+            starts = np.searchsorted(self.ridx, np.arange(self.n_radars))
+            self.radar_present = np.bincount(self.ridx, minlength=self.n_radars) > 0
+            self.radar_starts = starts[self.radar_present]
+        self.radar_cols = (self.ridx * self.k + kk).ravel()             # (k*G,) i major
+        if self.air is not None:
+            self.air_cols = self.radar_cols * self.air.n + np.tile(self.air.index, self.k)
+        # Every pair of different groups of a fragment, (g, h) with radar(g) <= radar(h), sorted by
+        # that pair of radars: the centring's cross terms of two radars are sums over one slice.
+        order = np.argsort(_narrow(self.fid, self.n_frag), kind="stable")
+        counts = np.bincount(self.fid, minlength=self.n_frag)
+        f_sorted = self.fid[order]
+        n_later = counts[f_sorted] - (np.arange(G) - (np.cumsum(counts) - counts)[f_sorted]) - 1
+        g = np.repeat(order, n_later)
+        later = np.arange(len(g)) - np.repeat(np.cumsum(n_later) - n_later, n_later)
+        h = order[np.repeat(np.arange(G) + 1, n_later) + later]
+        swap = self.ridx[g] > self.ridx[h]
+        g, h = np.where(swap, h, g), np.where(swap, g, h)
+        key = self.ridx[g] * self.n_radars + self.ridx[h]
+        by_key = np.argsort(_narrow(key, self.n_radars ** 2), kind="stable")
+        self.pair_g, self.pair_h, key = g[by_key], h[by_key], key[by_key]
+        self.pair_starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, np.intp)
+        a, b = key[self.pair_starts] // self.n_radars, key[self.pair_starts] % self.n_radars
+        self.pair_rows = a[:, None, None] * self.k + np.arange(self.k)[None, :, None]    # (pairs of radars, k, 1)
+        self.pair_cols = b[:, None, None] * self.k + np.arange(self.k)[None, None, :]    # (pairs of radars, 1, k)
+
+    def normal_equations(self, J, Jg, ja, e, w, a_cur=None, anchor=None, delta=None) -> Normal:
+        """Reduced normal equations at the current point.
+
+        ``J`` (G, k) radar columns, ``Jg`` (G, n_g) global columns, ``ja`` (G,)
+        the aircraft column (that of the range bias), ``e`` residuals, ``w``
+        weights; ``a_cur`` (A,) the current aircraft offsets; ``anchor`` (A_info,
+        r0) the anchors' quadratic cost on theta with ``delta`` the current increment.
+
+        With ``x_g`` a group's Jacobian row and ``x~_g`` the same centred in its
+        fragment, ``N = sum_g w_g x_g x~_g^T = sum_g w_g x_g x_g^T - sum_f S_f S_f^T / W_f``
+        with ``S_f = sum_(g in f) w_g x_g``.  In the radar block, ``S_f S_f^T / W_f``
+        is ``sum_(g, h in f) u_g u_h^T`` with ``u = w J / sqrt(W_f)``: its terms
+        g = h join the first sum's, block diagonal in the radars; those of two
+        groups sum over the fragments' pairs, a slice per pair of radars
+        (:class:`Layout`).  Every block with a global column takes the centred
+        global columns group by group.
+        """
+        fid, ridx, k, P, n_r, n_frag, R = self.fid, self.ridx, self.k, self.P, self.n_r, self.n_frag, self.n_radars
+        n_g = Jg.shape[1]
+        # The (G,) and (Q,) intermediates go to the layout's buffers: fresh arrays of this
+        # size cost page faults on every build.
+        buf, pair_buf = self._buffers(len(fid), 4 + 3 * k), self._buffers(len(self.pair_g), 2 * k + 1, "pairs")
+        t1, t2, we, sw = buf[:4]
+        Jc, wJ, u = buf[4:4 + k], buf[4 + k:4 + 2 * k], buf[4 + 2 * k:]
+        W_f = np.bincount(fid, weights=w, minlength=n_frag)
+        inv_W = 1.0 / np.maximum(W_f, 1e-300)
+        np.multiply(w, e, out=we)
+        e_t = e - self._of_fragment(np.bincount(fid, weights=we, minlength=n_frag) * inv_W, t1)
+        for i in range(k):
+            np.copyto(Jc[i], J[:, i])
+            np.multiply(w, Jc[i], out=wJ[i])
+        # u = w J / sqrt(W_f): the centring's share of groups g, h of one fragment is u_g u_h^T.
+        self._of_fragment(np.sqrt(inv_W), sw)
+        for i in range(k):
+            np.multiply(wJ[i], sw, out=u[i])
+        N_rr = np.zeros((n_r, n_r))
+        blocks = N_rr.reshape(R, k, R, k)
+        radars = np.arange(R)
+        for i in range(k):
+            for j in range(i, k):
+                b = self._per_radar(np.subtract(np.multiply(wJ[i], Jc[j], out=t1), np.multiply(u[i], u[j], out=t2),
+                                                out=t1))
+                blocks[radars, i, radars, j] = b
+                blocks[radars, j, radars, i] = b
+        if len(self.pair_starts):
+            u_g, u_h, prod = pair_buf[:k], pair_buf[k:2 * k], pair_buf[2 * k]
+            for i in range(k):
+                np.take(u[i], self.pair_g, out=u_g[i], mode="clip")
+                np.take(u[i], self.pair_h, out=u_h[i], mode="clip")
+            cross = np.empty((len(self.pair_starts), k, k))
+            for i in range(k):
+                for j in range(k):
+                    cross[:, i, j] = np.add.reduceat(np.multiply(u_g[i], u_h[j], out=prod), self.pair_starts)
+            N_rr[self.pair_rows, self.pair_cols] -= cross
+            N_rr[self.pair_cols.transpose(0, 2, 1), self.pair_rows.transpose(0, 2, 1)] -= cross.transpose(0, 2, 1)
+        N = np.zeros((P, P))
+        # Summed in different orders, the two halves agree only to rounding: the lower mirrors the upper.
+        N[:n_r, :n_r] = np.triu(N_rr) + np.triu(N_rr, 1).T
+        np.multiply(w, e_t, out=we)
+        grad = np.zeros(P)
+        grad[:n_r] = self._radar_columns(Jc, we, t1)
+        if n_g:
+            # Contiguous (n_g, G) rows: a matrix product of strided columns misses BLAS.
+            Jg_rows = np.ascontiguousarray(Jg.T)
+            wJg_t = (Jg_rows - _fragment_means(fid, w, Jg_rows, inv_W)) * w
+            rg = np.stack([self._radar_columns(Jc, wJg_t[j], t1) for j in range(n_g)], -1)
+            N[:n_r, n_r:] = rg
+            N[n_r:, :n_r] = rg.T
+            N[n_r:, n_r:] = np.einsum("ig,jg->ij", Jg_rows, wJg_t)      # (not BLAS: see _gram)
+            grad[n_r:] = np.einsum("jg,g->j", Jg_rows, we)
+        if anchor is not None:
+            A_info, r0 = anchor
+            N = N + A_info
+            grad = grad + A_info @ (r0 + delta)
+        N_ta = N_aa = g_a = None
+        air = self.air
+        if air is not None:
+            ja_t = ja - self._of_fragment(np.bincount(fid, weights=np.multiply(w, ja, out=t1), minlength=n_frag)
+                                          * inv_W, t2)
+            wa = np.multiply(w, ja_t, out=we)
+            by_column = self._buffers(k * len(fid), 1, "columns")[0]
+            for i, c in enumerate(Jc):
+                np.multiply(c, wa, out=by_column[i * len(fid):(i + 1) * len(fid)])
+            N_ta = np.zeros((P, air.n))
+            N_ta[:n_r] = np.bincount(self.air_cols, weights=by_column, minlength=n_r * air.n).reshape(n_r, air.n)
+            for j in range(n_g):
+                N_ta[n_r + j] = np.bincount(air.index, weights=np.multiply(Jg_rows[j], wa, out=t1), minlength=air.n)
+            N_aa = np.bincount(air.index, weights=np.multiply(wa, ja_t, out=t1), minlength=air.n) + air.inv_prior
+            g_a = np.bincount(air.index, weights=np.multiply(wa, e_t, out=t1), minlength=air.n) + air.inv_prior * a_cur
+            N = N - _gram(N_ta / np.sqrt(N_aa)[None, :])
+            grad = grad - np.einsum("pa,a->p", N_ta, g_a / N_aa)
+        return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
+
+    def _per_radar(self, values) -> np.ndarray:
+        """(R,) sums of ``values`` (G,) over each radar's groups."""
+        if self.radar_starts is None:
+            return np.bincount(self.ridx, weights=values, minlength=self.n_radars)
+        out = np.zeros(self.n_radars)
+        out[self.radar_present] = np.add.reduceat(values, self.radar_starts)
+        return out
+
+    def _radar_columns(self, Jc, values, scratch) -> np.ndarray:
+        """(R*k,) sums over each radar's groups of its columns ``Jc`` (k arrays (G,)) times ``values``."""
+        out = np.empty(self.n_r)
+        for i, c in enumerate(Jc):
+            out[i::self.k] = self._per_radar(np.multiply(c, values, out=scratch))
+        return out
+
+    def _of_fragment(self, per_fragment, out) -> np.ndarray:
+        """(G,) each group's fragment's value of ``per_fragment`` (F,), into ``out``."""
+        return np.take(per_fragment, self.fid, out=out, mode="clip")
+
+    def _buffers(self, size: int, count: int, name: str = "groups") -> list:
+        """``count`` float arrays of ``size`` kept by the layout for its builds (made on first use)."""
+        kept = self._kept.get(name)
+        if kept is None or len(kept) < count or (count and kept[0].shape != (size,)):
+            kept = self._kept[name] = [np.empty(size) for _ in range(count)]
+        return kept[:count]
 
 
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,
                      a_cur=None, anchor=None, delta=None) -> Normal:
-    """Reduced normal equations at the current point.
+    """:meth:`Layout.normal_equations` of a layout made for this one build (a fit keeps its layout)."""
+    layout = Layout(fid_local, ridx, n_frag, k, n_params - Jg.shape[1], n_params, air)
+    return layout.normal_equations(J, Jg, ja, e, w, a_cur, anchor, delta)
 
-    ``J`` (G, k) radar columns, ``Jg`` (G, n_g) global columns, ``ja`` (G,)
-    the aircraft column (that of the range bias), ``e`` residuals, ``w``
-    weights; ``a_cur`` (A,) the current aircraft offsets; ``anchor`` (A_info,
-    r0) the anchors' quadratic cost on theta with ``delta`` the current increment.
 
-    With ``x_g`` a group's Jacobian row and ``x~_g`` the same centred in its
-    fragment, ``N = sum_g w_g x_g x~_g^T``.  Its radar-radar blocks need the
-    centring's cross terms of different groups of a fragment
-    (``-w_g w_h / W_f J_g J_h^T``, over the fragment's pairs, :func:`_pairs`);
-    every block with a global column takes the centred global columns group
-    by group.  Sums by ``bincount`` over the blocks' entries (no sparse products).
-    """
-    G, P, n_g = len(ridx), n_params, Jg.shape[1]
-    n_r = P - n_g
-    e_t, W_f = centre_in_fragments(fid_local, w, e, n_frag)
-    inv_W = 1.0 / np.maximum(W_f, 1e-300)
-    pairs = _pairs(fid_local, ridx, n_frag, k, P)
-    own = w - w * w * inv_W[fid_local]           # w_g - w_g^2 / W_f: the group with itself
-    cross = -(w[pairs.g] * w[pairs.h]) * inv_W[pairs.f]
-    Jc, own_prod, cross_prod = _products(pairs, J, k)
-    own_rr = np.bincount(pairs.diag_bins, weights=(own_prod * own).ravel(), minlength=P * P).reshape(P, P)
-    # The pairs summed one way (g before h): their transposes are the other half.
-    cross_rr = np.bincount(pairs.bins, weights=(cross_prod * cross).ravel(), minlength=P * P).reshape(P, P)
-    N = own_rr + cross_rr + cross_rr.T
-    we = w * e_t
-    grad = np.zeros(P)
-    grad[:n_r] = np.bincount(pairs.radar_cols, weights=np.concatenate([we * c for c in Jc]), minlength=n_r)
-    if n_g:
-        # Contiguous (n_g, G) rows: a matrix product of strided columns misses BLAS.
-        Jg_rows = np.ascontiguousarray(Jg.T)
-        wJg_t = (Jg_rows - _fragment_means(fid_local, w, Jg_rows, inv_W)) * w
-        rg = np.stack([np.bincount(pairs.radar_cols, weights=np.concatenate([c * wJg_t[j] for c in Jc]),
-                                   minlength=n_r) for j in range(n_g)], -1)
-        N[:n_r, n_r:] = rg
-        N[n_r:, :n_r] = rg.T
-        N[n_r:, n_r:] = Jg_rows @ wJg_t.T
-        grad[n_r:] = Jg_rows @ we
-    if anchor is not None:
-        A_info, r0 = anchor
-        N = N + A_info
-        grad = grad + A_info @ (r0 + delta)
-    N_ta = N_aa = g_a = None
-    if air is not None and air.inv_prior > 0.0:
-        ja_t, _ = centre_in_fragments(fid_local, w, ja, n_frag)
-        wa = w * ja_t
-        N_ta = np.zeros((P, air.n))
-        N_ta[:n_r] = np.bincount(pairs.radar_cols * air.n + np.tile(air.index, k),
-                                 weights=np.concatenate([c * wa for c in Jc]),
-                                 minlength=n_r * air.n).reshape(n_r, air.n)
-        for j in range(n_g):
-            N_ta[n_r + j] = np.bincount(air.index, weights=Jg_rows[j] * wa, minlength=air.n)
-        N_aa = np.bincount(air.index, weights=wa * ja_t, minlength=air.n) + air.inv_prior
-        g_a = np.bincount(air.index, weights=wa * e_t, minlength=air.n) + air.inv_prior * a_cur
-        N = N - (N_ta / N_aa[None, :]) @ N_ta.T
-        grad = grad - N_ta @ (g_a / N_aa)
-    return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
+def _narrow(values, bound):
+    """Non-negative integers below ``bound`` as int16 where they fit: numpy's stable sort is then a radix sort."""
+    return values.astype(np.int16) if bound <= np.iinfo(np.int16).max else values
+
+
+# Products of at most this many multiply-adds run on one OpenBLAS thread: larger ones wake
+# its threads, which then spin for a while after each call (CPU seconds burnt on the
+# other core, many times the product's own, on a solve's many small products).
+BLAS_SERIAL_MNK = 2 ** 17
+
+
+def _gram(A) -> np.ndarray:
+    """``A @ A.T`` of a wide (P, n) matrix, in column blocks small enough for one BLAS thread each."""
+    P, n = A.shape
+    block = max(1, BLAS_SERIAL_MNK // max(P * P, 1))
+    if n <= block:
+        return A @ A.T
+    out = np.zeros((P, P))
+    for lo in range(0, n, block):
+        part = A[:, lo:lo + block]
+        out += part @ part.T
+    return out
 
 
 def _fragment_means(fid_local, w, rows, inv_W):
@@ -206,7 +271,7 @@ def aircraft_step(ne: Normal, step_full: np.ndarray) -> np.ndarray | None:
     """The aircraft offsets' step that goes with a step of theta (back-substitution)."""
     if ne.N_aa is None:
         return None
-    return -(ne.g_a + ne.N_ta.T @ step_full) / ne.N_aa
+    return -(ne.g_a + np.einsum("pa,p->a", ne.N_ta, step_full)) / ne.N_aa
 
 
 def sandwich(bread: np.ndarray, scores: np.ndarray, floor_cov: np.ndarray | None = None) -> np.ndarray:
@@ -255,7 +320,7 @@ def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=
         S = S - ne.N_ta * (g_data / ne.N_aa)[None, :]
     Sm = S[mask]
     used = np.count_nonzero(np.abs(Sm).sum(axis=0) > 0)
-    meat = Sm @ Sm.T * (used / max(used - 1, 1))
+    meat = _gram(Sm) * (used / max(used - 1, 1))
     if ne.N_aa is not None:
         # The residuals cannot show the offsets' common part (the fit absorbs
         # it): of aircraft c's offset a_c ~ N(0, 1/ip), theta's error carries
@@ -264,7 +329,7 @@ def clustered_covariance(ne: Normal, w, clusters, n_clusters, mask, anchor_info=
         # known only through it).
         ip = air.inv_prior
         f = ip * (ne.N_aa - ip) / ne.N_aa ** 3
-        meat = meat + ((ne.N_ta * f[None, :]) @ ne.N_ta.T)[np.ix_(mask, mask)]
+        meat = meat + _gram(ne.N_ta * np.sqrt(f)[None, :])[np.ix_(mask, mask)]
     if anchor_info is not None:
         meat = meat + anchor_info[np.ix_(mask, mask)]
     Nm = ne.N[np.ix_(mask, mask)]

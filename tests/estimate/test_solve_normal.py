@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from pipeline.estimate.solve_normal import Aircraft, aircraft_step, normal_equations
+from pipeline.estimate.solve_normal import Aircraft, Layout, aircraft_step, normal_equations
 
 
 def _random_problem(seed=0, n_frag=40, R=5, k=2, n_g=2, n_air=9):
@@ -68,6 +69,43 @@ def test_schur_elimination_equals_the_dense_solution():
     theta_dense, a_dense = _dense_solution(fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air, a_cur, (A_info, r0))
     assert np.allclose(step, theta_dense, atol=1e-9, rtol=1e-7)
     assert np.allclose(step_a, a_dense, atol=1e-9, rtol=1e-7)
+
+
+def _pair_normal(fid, ridx, J, Jg, w, n_frag, P, k):
+    """The normal matrix (no aircraft, no anchors) as summed before the layout: group by group with its
+    own centring share, and over every pair of groups of a fragment their cross terms."""
+    W_f = np.bincount(fid, weights=w, minlength=n_frag)
+    G, n_r = len(fid), P - Jg.shape[1]
+    X = np.zeros((G, P))
+    for j in range(k):
+        X[np.arange(G), ridx * k + j] = J[:, j]
+    X[:, n_r:] = Jg
+    N = np.zeros((P, P))
+    for g in range(G):
+        N += (w[g] - w[g] ** 2 / W_f[fid[g]]) * np.outer(X[g], X[g])
+        for h in np.flatnonzero(fid == fid[g]):
+            if h != g:
+                N -= w[g] * w[h] / W_f[fid[g]] * np.outer(X[g], X[h])
+    return N
+
+
+@pytest.mark.parametrize("k, n_g, by_radar", [(2, 0, True), (2, 2, False), (3, 1, True)])
+def test_layout_sums_equal_the_pairs_group_by_group(k, n_g, by_radar):
+    """The layout's slices of pairs of radars (groups sorted by radar or not) against the pairwise sums."""
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=7, n_frag=30, R=6, k=k, n_g=n_g)
+    order = np.argsort(ridx, kind="stable") if by_radar else np.random.default_rng(3).permutation(len(fid))
+    fid, ridx, J, Jg, ja, e, w = (x[order] for x in (fid, ridx, J, Jg, ja, e, w))
+    ref = _pair_normal(fid, ridx, J, Jg, w, n_frag, P, k)
+    layout = Layout(fid, ridx, n_frag, k, P - n_g, P, None)
+    assert (layout.radar_starts is not None) == by_radar
+    ne = layout.normal_equations(J, Jg, ja, e, w)
+    np.testing.assert_allclose(ne.N, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+    np.testing.assert_array_equal(ne.N[:P - n_g, :P - n_g], ne.N[:P - n_g, :P - n_g].T)
+    X = np.zeros((len(fid), P))
+    for j in range(k):
+        X[np.arange(len(fid)), ridx * k + j] = J[:, j]
+    X[:, P - n_g:] = Jg
+    np.testing.assert_allclose(ne.grad, X.T @ (w * ne.e_t), rtol=0, atol=1e-12 * np.max(np.abs(ne.grad)))
 
 
 def test_jacobian_matrix_is_the_coo_built_matrix():
@@ -158,3 +196,11 @@ def test_clustered_covariance_covers_the_offsets_common_mode():
     assert abs(ratio - 1.0) < 0.15, ratio
     old_ratio = np.sqrt(common @ (mean_cov - prior_part) @ common / (common @ spread @ common))
     assert old_ratio < 0.85, old_ratio
+
+
+def test_gram_in_blocks_is_the_product():
+    from pipeline.estimate import solve_normal
+    A = np.random.default_rng(4).normal(size=(25, 1451))
+    assert A.shape[1] > solve_normal.BLAS_SERIAL_MNK // 25 ** 2       # several blocks
+    np.testing.assert_allclose(solve_normal._gram(A), A @ A.T, rtol=1e-12, atol=1e-12 * 1451)
+    np.testing.assert_allclose(solve_normal._gram(A[:, :7]), A[:, :7] @ A[:, :7].T, rtol=1e-14)
