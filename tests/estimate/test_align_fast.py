@@ -18,7 +18,7 @@ import pytest
 
 from conftest import simulated_store
 from pipeline import run as run_mod
-from pipeline.estimate import align, align_plots, heights, lines, model, refraction, solve_base
+from pipeline.estimate import align, align_plots, heights, lines, model, refraction, solve_part
 from pipeline.estimate.model import Biases, Network
 from pipeline.estimate.refraction import Refraction
 from pipeline.estimate.measurement import height_model_of, refraction_of
@@ -42,7 +42,7 @@ def _reference_chord_and_slope(slant, h0, h1, radius, n0, scale_height_m):
 
 
 def _reference_chord(monkeypatch):
-    for mod in (refraction, solve_base, model):
+    for mod in (refraction, solve_part, model):
         monkeypatch.setattr(mod, "chord_from_slant_m", refraction._reference_chord_from_slant_m)
     monkeypatch.setattr(model, "chord_and_slope_m", _reference_chord_and_slope)
 
