@@ -11,6 +11,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	# An editable install leaves the package uncompiled; with PYTHONDONTWRITEBYTECODE set
+	# (as on our machines) every command would compile it again (0.1 CPU s of its start).
+	$(PY) -m compileall -q pipeline
 	touch $(STAMP)
 
 # Two workers (the machine's cores); a test module stays on one worker, so its
