@@ -87,7 +87,7 @@ class RunSettings:
     temp_directory: str | None = None
     batch_rows: int = 524_288            # plots per Arrow batch: small enough to stay in cache
     # Speed (pipeline.estimate.align_plots): memory for the plots kept between alignment passes
-    plot_cache_mb: int = 1024            # MiB; the fragments' plots (36 B each) stream on every pass beyond it
+    plot_cache_mb: int = 1024            # MiB; the fragments' plots (36 B each, 60 B with their placement state) stream on every pass beyond it
     # CAT063 export: the calibrator's own data source (I063/010) and service (I063/015)
     cat063_sac: int = 0
     cat063_sic: int = 0
