@@ -39,6 +39,8 @@ PRIOR_SPREAD = 1.0
 # 0.0016 deg), far below any real radar's noise, so it never binds on one.
 RANGE_QUANTISATION_M = 1852.0 / 256 / np.sqrt(12.0)
 AZIMUTH_QUANTISATION_DEG = 360.0 / 65536 / np.sqrt(12.0)
+# chi2_ratio looks integer dof up in a table up to this size (8 MB); beyond, by np.unique.
+MAX_TABLE_DOF = 1 << 20
 
 
 @dataclass
@@ -90,12 +92,14 @@ def ground_range_m(slant_m, site_h_m, target_h_m):
     return ground, EARTH_RADIUS_M * r / (a * b * sin_t)
 
 
-def _wls2(x1, x2, y, w, prior, prior_w):
-    """Non-negative (c1, c2) minimising sum w (y - c1 x1 - c2 x2)^2 + sum prior_w (c - prior)^2."""
-    # einsum, not np.dot: OpenBLAS's threaded ddot stalls on a loaded 2-core machine.
-    dot = (lambda a, b: float(np.einsum("i,i,i->", w, a, b)))
-    a11, a12, a22 = dot(x1, x1) + prior_w[0], dot(x1, x2), dot(x2, x2) + prior_w[1]
-    b1, b2 = dot(x1, y) + prior_w[0] * prior[0], dot(x2, y) + prior_w[1] * prior[1]
+def _wls2(a11, a12, a22, b1, b2, prior, prior_w):
+    """Non-negative (c1, c2) minimising sum w (y - c1 x1 - c2 x2)^2 + sum prior_w (c - prior)^2.
+
+    From the weighted sums ``a11 = sum w x1^2``, ``a12 = sum w x1 x2``,
+    ``a22``, ``b1 = sum w x1 y`` and ``b2 = sum w x2 y``.
+    """
+    a11, a22 = a11 + prior_w[0], a22 + prior_w[1]
+    b1, b2 = b1 + prior_w[0] * prior[0], b2 + prior_w[1] * prior[1]
     det = a11 * a22 - a12 * a12
     c1 = (a22 * b1 - a12 * b2) / det
     c2 = (a11 * b2 - a12 * b1) / det
@@ -118,6 +122,12 @@ def chi2_ratio(q: float, dof) -> np.ndarray:
     """
     from scipy.special import gammaincinv
     dof = np.asarray(dof)
+    if dof.size and dof.dtype.kind in "iu" and 0 < dof.min() and dof.max() <= MAX_TABLE_DOF:
+        # A lookup table over 1..max(dof): no sort of the (G,) array, which np.unique needs.
+        values = np.flatnonzero(np.bincount(dof.ravel()))
+        table = np.zeros(int(values[-1]) + 1)
+        table[values] = 2.0 * gammaincinv(values / 2, q) / values
+        return table[dof]
     values, inverse = np.unique(dof, return_inverse=True)
     return (2.0 * gammaincinv(values / 2, q) / values)[inverse].reshape(dof.shape)
 
@@ -145,24 +155,32 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, do
     vr = normal[:, 0] * radial[:, 0] + normal[:, 1] * radial[:, 1]
     x1 = vr * vr * dg_dr * dg_dr
     x2 = np.maximum(1.0 - vr * vr, 0.0) * ground * ground
-    order = np.argsort(radar, kind="stable")
-    bounds = np.searchsorted(radar[order], np.arange(n_radars + 1))
+    # Each radar's groups as contiguous slices (a stable radix sort of the small
+    # radar indices), and the five products the weighted sums need as the rows
+    # of one block: a round is then one einsum pass over the radar's groups
+    # instead of a boolean gather and a sum per product.
+    y = np.asarray(scatter_var, dtype=float)
+    order = np.argsort(np.asarray(radar).astype(np.int16 if n_radars < 2 ** 15 else np.int64), kind="stable")
+    bounds = np.searchsorted(np.asarray(radar)[order], np.arange(n_radars + 1))
+    x1, x2, y, limit, dof = x1[order], x2[order], y[order], limit[order], dof[order]
+    products = np.stack([x1 * x1, x1 * x2, x2 * x2, x1 * y, x2 * y])
     for r in range(n_radars):
-        sel = order[bounds[r]:bounds[r + 1]]
-        if sel.size < MIN_GROUPS:
+        lo, hi = bounds[r], bounds[r + 1]
+        if hi - lo < MIN_GROUPS:
             continue
-        a1, a2, y, lim, k = x1[sel], x2[sel], scatter_var[sel], limit[sel], dof[sel]
-        keep = np.ones(sel.size, dtype=bool)
+        a1, a2, yr, lim, k, block = x1[lo:hi], x2[lo:hi], y[lo:hi], limit[lo:hi], dof[lo:hi], products[:, lo:hi]
+        keep = np.ones(hi - lo, dtype=bool)
         coef = None
         pred = prior[0] * a1 + prior[1] * a2           # first weights: the nominal noise
         for _ in range(MAX_ROUNDS):
-            if keep.sum() < MIN_GROUPS:
+            if np.count_nonzero(keep) < MIN_GROUPS:
                 break
             # Each group's scatter is its variance times chi2(dof)/dof: variance 2 pred^2/dof.
             w = k / (2.0 * np.maximum(pred, 1e-6) ** 2)
-            new = _wls2(a1[keep], a2[keep], y[keep], w[keep], prior, prior_w)
+            w *= keep
+            new = _wls2(*np.einsum("ij,j->i", block, w), prior, prior_w)
             pred = new[0] * a1 + new[1] * a2
-            new_keep = y <= lim * np.maximum(pred, 1e-6)
+            new_keep = yr <= lim * np.maximum(pred, 1e-6)
             settled = coef is not None and np.array_equal(new_keep, keep) and np.allclose(new, coef, rtol=1e-4)
             coef, keep = new, new_keep
             if settled:
@@ -171,5 +189,5 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, do
             continue
         sr[r] = max(np.sqrt(coef[0]), RANGE_QUANTISATION_M)
         sa[r] = max(np.degrees(np.sqrt(coef[1])), AZIMUTH_QUANTISATION_DEG)
-        used[r] = int(keep.sum())
+        used[r] = np.count_nonzero(keep)
     return NoiseModel(sr, sa, used, site_h_m if site_h_m is None else np.asarray(site_h_m, dtype=float))
