@@ -224,15 +224,19 @@ def assemble(network: Network, settings: RunSettings, g_fid: np.ndarray, g_radar
     g_n, g_ecef, g_cov_ecef = lines.group_moments(network, g_radar, sums)
     frames = lines.fragment_frames(g_fid, g_n, g_ecef, n_frag)
     groups = lines.group_geometry(network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames)
+    slant, height = groups.polar[:, 0], groups.polar[:, 2]
     if noise_model is None:
-        noise_model = _fit_noise(groups, network, settings)
+        noise_model, projected = _fit_noise(groups, network, settings)
+    else:
+        projected = noise_model.projection_of(groups.radar, slant, height)
+    # The noise's ground projection at each centroid, once for all the directions below.
     expected_own_var = noise_model.variance_along(groups.radar, groups.own_normal, groups.radial,
-                                                  groups.polar[:, 0], groups.polar[:, 2])
+                                                  slant, height, projected)
     verdict = _judge(groups, expected_own_var, n_frag, settings, excluded_radars)
     # Over the usable groups: the same as the used ones in a used fragment, and a
     # fragment left with one usable radar still gets that radar's line (stored).
     mean = lines.mean_lines(groups, verdict.g_usable, n_frag)
-    g_y, g_sigma_y, var_along = lines.cross_track(groups, mean, noise_model)
+    g_y, g_sigma_y, var_along = lines.cross_track(groups, mean, noise_model, projected)
     return Alignment(
         g_fid=g_fid, g_radar=g_radar, g_n=groups.n, g_ecef=groups.ecef, g_en=groups.en,
         g_cov=groups.cov, g_own_var=groups.own_var, g_expected_var=expected_own_var,
@@ -252,12 +256,19 @@ def assemble(network: Network, settings: RunSettings, g_fid: np.ndarray, g_radar
     )
 
 
-def _fit_noise(groups: lines.Groups, network: Network, settings: RunSettings) -> noise.NoiseModel:
-    """Each radar's noise from the scatter about its own line, over the groups with enough plots."""
+def _fit_noise(groups: lines.Groups, network: Network, settings: RunSettings):
+    """Each radar's noise from the scatter about its own line, over the groups with enough plots.
+
+    Returns the model and its ground projection (:meth:`noise.NoiseModel.projection_of`) at every group.
+    """
     f = groups.n >= settings.min_plots_per_radar
-    return noise.fit(groups.radar[f], groups.scatter_var[f], groups.own_normal[f], groups.radial[f],
-                     groups.polar[f, 0], len(network), settings, groups.dof[f],
-                     height_m=groups.polar[f, 2], site_h_m=np.array([s.height_m for s in network.sites]))
+    site_h_m = np.array([s.height_m for s in network.sites], dtype=float)
+    projected = noise.projection(groups.polar[:, 0], site_h_m[groups.radar], groups.polar[:, 2])
+    dof, scatter_var = groups.dof, groups.scatter_var
+    model = noise.fit(groups.radar[f], scatter_var[f], groups.own_normal[f], groups.radial[f],
+                      groups.polar[f, 0], len(network), settings, dof[f], height_m=groups.polar[f, 2],
+                      site_h_m=site_h_m, projected=(projected[0][f], projected[1][f]))
+    return model, projected
 
 
 def _judge(groups: lines.Groups, expected_own_var, n_frag: int, settings: RunSettings,

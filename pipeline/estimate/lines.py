@@ -12,6 +12,7 @@ coordinate ``y = <c, n>``, so that ``D_ij = y_i - y_j``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -35,12 +36,13 @@ class Groups:
     radial: np.ndarray         # (G, 2) (east, north) unit vector from the radar towards the centroid
     polar: np.ndarray          # (G, 3) centroid's (range_m, azimuth_deg, h_m) from its radar
 
-    @property
+    # Cached: the noise fit and the gate both read them.
+    @cached_property
     def dof(self) -> np.ndarray:
         """(G,) degrees of freedom of the scatter about the own line (plots - 2, at least 1)."""
         return np.maximum(self.n - 2, 1)
 
-    @property
+    @cached_property
     def scatter_var(self) -> np.ndarray:
         """(G,) unbiased variance about the own line, m^2: what the gate and the noise fit test."""
         return self.own_var * self.n / self.dof
@@ -197,8 +199,11 @@ def mean_lines(groups: Groups, g_pooled, n_frag: int) -> Lines:
                  var_along=var_along, var_cross=var_cross)
 
 
-def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel):
+def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel, projected=None):
     """Per group: cross-track coordinate y = <c, n> (m), its standard deviation (m), along-track variance (m^2).
+
+    ``projected``: the noise model's ground projection at the centroids
+    (:meth:`noise.NoiseModel.projection_of`), when the caller has it.
 
     The variance of y is the centroid's noise across the line plus the
     heading's uncertainty times the centroid's along-track distance from the
@@ -210,8 +215,10 @@ def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel):
     slant = groups.polar[:, 0]
     g_y = en[:, 0] * nf[:, 0] + en[:, 1] * nf[:, 1]
     height = groups.polar[:, 2]          # projects the noise at elevation (noise.NoiseModel)
-    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height)
-    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height)
+    if projected is None:
+        projected = noise_model.projection_of(groups.radar, slant, height)
+    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height, projected)
+    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height, projected)
     c_bar = np.stack([np.bincount(fid, weights=w * en[:, k], minlength=n_frag) for k in range(2)], -1) \
         / wsum[:, None]
     rel = en - c_bar[fid]

@@ -50,19 +50,25 @@ class NoiseModel:
     n_groups: np.ndarray            # (R,) fragments the fit used (0: nominal values)
     site_h_m: np.ndarray | None = None   # (R,) radar heights above the ellipsoid, m (None: flat, slant = ground)
 
-    def variance_along(self, radar, v, radial, slant_m, height_m=None):
+    def variance_along(self, radar, v, radial, slant_m, height_m=None, projected=None):
         """Modelled per-plot error variance (m^2) on the ground along unit vectors ``v`` (east, north).
 
         ``radial``: unit (east, north) vectors from the radar; ``slant_m`` its
         slant ranges; ``height_m`` (optional, with ``site_h_m`` known) the
         targets' heights above the ellipsoid, for the projection at elevation.
+        ``projected``: :meth:`projection_of` the same points, when the caller
+        has it (several directions at the same points need it once).
         """
         vr = v[:, 0] * radial[:, 0] + v[:, 1] * radial[:, 1]
         vt2 = np.maximum(1.0 - vr * vr, 0.0)
-        ground, dg_dr = projection(slant_m, None if self.site_h_m is None else self.site_h_m[radar], height_m)
+        ground, dg_dr = projected if projected is not None else self.projection_of(radar, slant_m, height_m)
         sr = self.range_noise_m[radar] * dg_dr
         sa = np.radians(self.azimuth_noise_deg[radar]) * ground
         return sr * sr * vr * vr + sa * sa * vt2
+
+    def projection_of(self, radar, slant_m, height_m=None):
+        """(ground range m, d(ground)/d(slant)) of targets seen by ``radar`` in this model's frame (:func:`projection`)."""
+        return projection(slant_m, None if self.site_h_m is None else self.site_h_m[radar], height_m)
 
 
 def projection(slant_m, site_h_m=None, height_m=None):
@@ -133,12 +139,13 @@ def chi2_ratio(q: float, dof) -> np.ndarray:
 
 
 def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, dof=None,
-        height_m=None, site_h_m=None) -> NoiseModel:
+        height_m=None, site_h_m=None, projected=None) -> NoiseModel:
     """Fit each radar's noise from per-group scatter about its own line (m^2, unbiased).
 
     ``dof`` (per group: plots - 2) sets each group's chi-square variance
     (weight) and trimming threshold; ``height_m`` (per group, above the
-    ellipsoid) with ``site_h_m`` (per radar) projects the noise at elevation.
+    ellipsoid) with ``site_h_m`` (per radar) projects the noise at elevation;
+    ``projected``: that projection, :func:`projection`, when the caller has it.
     """
     if dof is None:
         dof = np.full(len(radar), 10)
@@ -150,8 +157,10 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, do
     sr = np.full(n_radars, float(settings.nominal_range_noise_m))
     sa = np.full(n_radars, float(settings.nominal_azimuth_noise_deg))
     used = np.zeros(n_radars, dtype=np.int64)
-    site = None if site_h_m is None else np.asarray(site_h_m, dtype=float)[radar]
-    ground, dg_dr = projection(slant_m, site, height_m)
+    if projected is None:
+        projected = projection(slant_m, None if site_h_m is None else np.asarray(site_h_m, dtype=float)[radar],
+                               height_m)
+    ground, dg_dr = projected
     vr = normal[:, 0] * radial[:, 0] + normal[:, 1] * radial[:, 1]
     x1 = vr * vr * dg_dr * dg_dr
     x2 = np.maximum(1.0 - vr * vr, 0.0) * ground * ground

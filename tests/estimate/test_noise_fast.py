@@ -116,3 +116,19 @@ def test_chi2_ratio_table_equals_the_sorted_form_bit_for_bit(q):
     big = np.array([3, noise.MAX_TABLE_DOF + 1, 3])
     assert np.array_equal(noise.chi2_ratio(q, big), _reference_chi2_ratio(q, big))
     assert np.array_equal(noise.chi2_ratio(q, dof.astype(float)), _reference_chi2_ratio(q, dof))
+
+
+def test_variance_along_with_the_projection_given_equals_it_computed():
+    g = _network_groups(4, n=500)
+    model = noise.fit(**g)
+    args = (g["radar"], g["normal"], g["radial"], g["slant_m"], g["height_m"])
+    projected = model.projection_of(g["radar"], g["slant_m"], g["height_m"])
+    assert np.array_equal(model.variance_along(*args, projected=projected), model.variance_along(*args))
+    # A flat model (no site heights): slant = ground, the same with or without.
+    flat = noise.NoiseModel(model.range_noise_m, model.azimuth_noise_deg, model.n_groups)
+    ground, dg_dr = flat.projection_of(g["radar"], g["slant_m"], g["height_m"])
+    assert np.array_equal(ground, g["slant_m"]) and (dg_dr == 1.0).all()
+    # The fit given its projection is the fit computing it.
+    site = g["site_h_m"][g["radar"]]
+    again = noise.fit(**g, projected=noise.projection(g["slant_m"], site, g["height_m"]))
+    assert np.array_equal(again.range_noise_m, model.range_noise_m)
