@@ -71,14 +71,16 @@ class Lines:
     var_cross: np.ndarray      # (F,) pooled variance across it, m^2
 
 
-def group_moments(network: Network, g_radar, sums):
+def group_moments(network: Network, g_radar, sums, site_relative: bool = False):
     """Plots (G,), centroid (G, 3) and population covariance of each group, ECEF m.
 
     From the ten sums about each group's radar site that the alignment stage
     accumulates (x, y, z, their squares and cross products, the count).  The
     covariance is its six distinct components (xx, yy, zz, xy, xz, yz), each
     (G,), m^2: :func:`group_geometry` projects them without forming the
-    (G, 3, 3) stack.
+    (G, 3, 3) stack.  ``site_relative``: also return the centroid relative to
+    its radar's site as three (G,) rows, ECEF m (``site_rel`` of
+    :func:`group_geometry`), before adding the site rounds it.
     """
     g_n = sums[9].astype(np.int64)
     n = np.maximum(g_n, 1).astype(float)
@@ -86,7 +88,7 @@ def group_moments(network: Network, g_radar, sums):
     ref = network.frames.ecef[g_radar] if len(g_radar) else np.zeros((0, 3))
     cov = (sums[3] / n - m[0] ** 2, sums[4] / n - m[1] ** 2, sums[5] / n - m[2] ** 2,
            sums[6] / n - m[0] * m[1], sums[7] / n - m[0] * m[2], sums[8] / n - m[1] * m[2])
-    return g_n, ref + m.T, cov
+    return (g_n, ref + m.T, cov, m) if site_relative else (g_n, ref + m.T, cov)
 
 
 def fragment_frames(g_fid, g_n, g_ecef, n_frag: int) -> Frames:
@@ -111,12 +113,14 @@ def _rows(a, idx=None):
     return t if idx is None else [c[idx] for c in t]
 
 
-def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames) -> Groups:
+def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames,
+                   site_rel=None) -> Groups:
     """Each group in its fragment's (east, north) frame: centroid, covariance, own line, radial direction.
 
-    ``g_cov_ecef``: the six components of :func:`group_moments`.  Every
-    product is written out over contiguous (G,) arrays: per group it is a few
-    dozen operations.
+    ``g_cov_ecef``: the six components of :func:`group_moments`; ``site_rel``
+    (optional, from it too): each centroid minus its radar's site, three (G,)
+    rows, ECEF m.  Every product is written out over contiguous (G,) arrays:
+    per group it is a few dozen operations.
     """
     ex, ey, ez = _rows(frames.basis[:, 0, :], g_fid)
     nx, ny, nz = _rows(frames.basis[:, 1, :], g_fid)
@@ -134,13 +138,18 @@ def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, fr
     cov = np.empty((len(g_fid), 2, 2))
     cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1] = s_ee, s_en, s_en, s_nn
     own_var, own_normal = own_line(cov)
-    sx, sy, sz = _rows(network.frames.ecef, g_radar)
-    sx, sy, sz = sx - fx, sy - fy, sz - fz
-    re = en[:, 0] - (ex * sx + ey * sy + ez * sz)
-    rn = en[:, 1] - (nx * sx + ny * sy + nz * sz)
+    if site_rel is None:
+        sx, sy, sz = _rows(network.frames.ecef, g_radar)
+        site_rel = (gx - sx, gy - sy, gz - sz)
+    # The radial direction in the fragment's frame: the site-relative centroid
+    # projected on its east and north (the site's own offset from the frame cancels).
+    dx, dy, dz = site_rel
+    re = ex * dx + ey * dy + ez * dz
+    rn = nx * dx + ny * dy + nz * dz
     scale = np.maximum(np.hypot(re, rn), 1.0)
     radial = np.stack([re / scale, rn / scale], -1)
-    polar = np.stack(polar_of(network, g_radar, g_ecef), -1) if len(g_radar) else np.zeros((0, 3))
+    polar = (np.stack(polar_of(network, g_radar, g_ecef, rows=(gx, gy, gz), site_rel=site_rel), -1)
+             if len(g_radar) else np.zeros((0, 3)))
     return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, en=en, cov=cov, own_var=own_var,
                   own_normal=own_normal, radial=radial, polar=polar)
 
@@ -159,11 +168,17 @@ def own_line(cov):
     return np.maximum(half_tr - rad, 0.0), np.stack([-s, co], -1)
 
 
-def polar_of(network: Network, idx, ecef):
-    """(range_m, azimuth_deg, h_m) of ECEF points as seen by radars ``idx``."""
-    x, y, z = _rows(ecef)
-    ox, oy, oz = _rows(network.frames.ecef, idx)
-    dx, dy, dz = x - ox, y - oy, z - oz
+def polar_of(network: Network, idx, ecef, rows=None, site_rel=None):
+    """(range_m, azimuth_deg, h_m) of ECEF points as seen by radars ``idx``.
+
+    ``rows``: :func:`_rows` of ``ecef``, and ``site_rel``: the points minus the
+    radars' sites (three (G,) rows, ECEF m), when the caller has them.
+    """
+    x, y, z = _rows(ecef) if rows is None else rows
+    if site_rel is None:
+        ox, oy, oz = _rows(network.frames.ecef, idx)
+        site_rel = (x - ox, y - oy, z - oz)
+    dx, dy, dz = site_rel
     ex, ey, ez = _rows(network.frames.east, idx)
     nx, ny, nz = _rows(network.frames.north, idx)
     de = dx * ex + dy * ey + dz * ez

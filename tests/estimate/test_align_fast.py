@@ -153,6 +153,13 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
     # The own line and its gate statistic follow the covariance.
     ref_var, _ = lines.own_line(ref_cov)
     np.testing.assert_allclose(groups.own_var, ref_var, rtol=1e-7, atol=1e-6)
+    # The site-relative centroids assemble passes: the same geometry, without the site's rounding.
+    *moments, site_rel = lines.group_moments(net, g_radar, sums, site_relative=True)
+    rel = lines.group_geometry(net, g_fid, g_radar, *moments, frames, site_rel)
+    np.testing.assert_array_equal(rel.en, groups.en)
+    np.testing.assert_allclose(rel.radial, groups.radial, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rel.polar, groups.polar, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(site_rel.T, groups.ecef - net.frames.ecef[g_radar], rtol=0, atol=1e-8)
 
 
 def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
