@@ -178,19 +178,23 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, do
         if hi - lo < MIN_GROUPS:
             continue
         a1, a2, yr, lim, k, block = x1[lo:hi], x2[lo:hi], y[lo:hi], limit[lo:hi], dof[lo:hi], products[:, lo:hi]
+        half_k = k / 2.0                               # exact: k/(2 p^2) = (k/2)/p^2 to the bit
         keep = np.ones(hi - lo, dtype=bool)
         coef = None
-        pred = prior[0] * a1 + prior[1] * a2           # first weights: the nominal noise
+        pred = np.maximum(prior[0] * a1 + prior[1] * a2, 1e-6)   # first weights: the nominal noise
         for _ in range(MAX_ROUNDS):
             if np.count_nonzero(keep) < MIN_GROUPS:
                 break
             # Each group's scatter is its variance times chi2(dof)/dof: variance 2 pred^2/dof.
-            w = k / (2.0 * np.maximum(pred, 1e-6) ** 2)
+            w = half_k / (pred * pred)
             w *= keep
             new = _wls2(*np.einsum("ij,j->i", block, w), prior, prior_w)
             pred = new[0] * a1 + new[1] * a2
-            new_keep = yr <= lim * np.maximum(pred, 1e-6)
-            settled = coef is not None and np.array_equal(new_keep, keep) and np.allclose(new, coef, rtol=1e-4)
+            np.maximum(pred, 1e-6, out=pred)           # the floor both the gate and the next weights use
+            new_keep = yr <= lim * pred
+            # np.allclose(new, coef, rtol=1e-4), on the two scalars.
+            settled = (coef is not None and abs(new[0] - coef[0]) <= 1e-8 + 1e-4 * abs(coef[0])
+                       and abs(new[1] - coef[1]) <= 1e-8 + 1e-4 * abs(coef[1]) and np.array_equal(new_keep, keep))
             coef, keep = new, new_keep
             if settled:
                 break
