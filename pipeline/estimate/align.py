@@ -264,10 +264,9 @@ def _fit_noise(groups: lines.Groups, network: Network, settings: RunSettings):
     f = groups.n >= settings.min_plots_per_radar
     site_h_m = np.array([s.height_m for s in network.sites], dtype=float)
     projected = noise.projection(groups.polar[:, 0], site_h_m[groups.radar], groups.polar[:, 2])
-    dof, scatter_var = groups.dof, groups.scatter_var
-    model = noise.fit(groups.radar[f], scatter_var[f], groups.own_normal[f], groups.radial[f],
-                      groups.polar[f, 0], len(network), settings, dof[f], height_m=groups.polar[f, 2],
-                      site_h_m=site_h_m, projected=(projected[0][f], projected[1][f]))
+    model = noise.fit(groups.radar, groups.scatter_var, groups.own_normal, groups.radial, groups.polar[:, 0],
+                      len(network), settings, groups.dof, height_m=groups.polar[:, 2], site_h_m=site_h_m,
+                      projected=projected, select=f)
     return model, projected
 
 

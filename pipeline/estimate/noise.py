@@ -139,18 +139,19 @@ def chi2_ratio(q: float, dof) -> np.ndarray:
 
 
 def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, dof=None,
-        height_m=None, site_h_m=None, projected=None) -> NoiseModel:
+        height_m=None, site_h_m=None, projected=None, select=None) -> NoiseModel:
     """Fit each radar's noise from per-group scatter about its own line (m^2, unbiased).
 
     ``dof`` (per group: plots - 2) sets each group's chi-square variance
     (weight) and trimming threshold; ``height_m`` (per group, above the
     ellipsoid) with ``site_h_m`` (per radar) projects the noise at elevation;
-    ``projected``: that projection, :func:`projection`, when the caller has it.
+    ``projected``: that projection, :func:`projection`, when the caller has it;
+    ``select`` (optional, bool per group): fit over these groups only, as if
+    the arrays held only them (the caller need not gather each input).
     """
+    radar = np.asarray(radar)
     if dof is None:
         dof = np.full(len(radar), 10)
-    dof = np.maximum(np.asarray(dof), 1)
-    limit = chi2_ratio(TRIM_QUANTILE, dof)
     prior = np.array([float(settings.nominal_range_noise_m) ** 2,
                       np.radians(float(settings.nominal_azimuth_noise_deg)) ** 2])
     prior_w = 1.0 / (PRIOR_SPREAD * prior) ** 2
@@ -168,10 +169,12 @@ def fit(radar, scatter_var, normal, radial, slant_m, n_radars: int, settings, do
     # radar indices), and the five products the weighted sums need as the rows
     # of one block: a round is then one einsum pass over the radar's groups
     # instead of a boolean gather and a sum per product.
-    y = np.asarray(scatter_var, dtype=float)
-    order = np.argsort(np.asarray(radar).astype(np.int16 if n_radars < 2 ** 15 else np.int64), kind="stable")
-    bounds = np.searchsorted(np.asarray(radar)[order], np.arange(n_radars + 1))
-    x1, x2, y, limit, dof = x1[order], x2[order], y[order], limit[order], dof[order]
+    rows = np.arange(len(radar)) if select is None else np.flatnonzero(select)
+    order = rows[np.argsort(radar[rows].astype(np.int16 if n_radars < 2 ** 15 else np.int64), kind="stable")]
+    bounds = np.searchsorted(radar[order], np.arange(n_radars + 1))
+    x1, x2, y = x1[order], x2[order], np.asarray(scatter_var, dtype=float)[order]
+    dof = np.maximum(np.asarray(dof)[order], 1)
+    limit = chi2_ratio(TRIM_QUANTILE, dof)
     products = np.stack([x1 * x1, x1 * x2, x2 * x2, x1 * y, x2 * y])
     for r in range(n_radars):
         lo, hi = bounds[r], bounds[r + 1]

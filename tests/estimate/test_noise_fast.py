@@ -132,3 +132,14 @@ def test_variance_along_with_the_projection_given_equals_it_computed():
     site = g["site_h_m"][g["radar"]]
     again = noise.fit(**g, projected=noise.projection(g["slant_m"], site, g["height_m"]))
     assert np.array_equal(again.range_noise_m, model.range_noise_m)
+
+
+def test_fit_over_a_selection_equals_the_fit_of_the_gathered_groups():
+    g = _network_groups(5)
+    select = np.random.default_rng(6).random(len(g["radar"])) < 0.7
+    got = noise.fit(**g, select=select)
+    per_group = ("radar", "scatter_var", "normal", "radial", "slant_m", "dof", "height_m")
+    gathered = noise.fit(**{k: (v[select] if k in per_group else v) for k, v in g.items()})
+    assert np.array_equal(got.n_groups, gathered.n_groups) and gathered.n_groups[:-2].min() > 300
+    assert np.array_equal(got.range_noise_m, gathered.range_noise_m)
+    assert np.array_equal(got.azimuth_noise_deg, gathered.azimuth_noise_deg)
