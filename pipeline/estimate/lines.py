@@ -137,7 +137,7 @@ def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, fr
     s_nn = nx * cn[0] + ny * cn[1] + nz * cn[2]
     cov = np.empty((len(g_fid), 2, 2))
     cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1] = s_ee, s_en, s_en, s_nn
-    own_var, own_normal = own_line(cov)
+    own_var, own_normal = _own_line(s_ee, s_en, s_nn)
     if site_rel is None:
         sx, sy, sz = _rows(network.frames.ecef, g_radar)
         site_rel = (gx - sx, gy - sy, gz - sz)
@@ -160,7 +160,11 @@ def own_line(cov):
     Returns the variance about the line (smallest eigenvalue, m^2) and the
     line's (east, north) unit normal (its eigenvector).
     """
-    a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    return _own_line(cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1])
+
+
+def _own_line(a, b, c):
+    """:func:`own_line` from the covariance's (G,) components ee, en, nn (contiguous: faster than the stack's)."""
     half_tr = 0.5 * (a + c)
     rad = np.sqrt(np.maximum(0.25 * (a - c) ** 2 + b * b, 0.0))
     theta = 0.5 * np.arctan2(2.0 * b, a - c)               # major axis angle from east
