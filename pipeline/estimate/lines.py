@@ -12,6 +12,7 @@ coordinate ``y = <c, n>``, so that ``D_ij = y_i - y_j``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -35,12 +36,13 @@ class Groups:
     radial: np.ndarray         # (G, 2) (east, north) unit vector from the radar towards the centroid
     polar: np.ndarray          # (G, 3) centroid's (range_m, azimuth_deg, h_m) from its radar
 
-    @property
+    # Cached: the noise fit and the gate both read them.
+    @cached_property
     def dof(self) -> np.ndarray:
         """(G,) degrees of freedom of the scatter about the own line (plots - 2, at least 1)."""
         return np.maximum(self.n - 2, 1)
 
-    @property
+    @cached_property
     def scatter_var(self) -> np.ndarray:
         """(G,) unbiased variance about the own line, m^2: what the gate and the noise fit test."""
         return self.own_var * self.n / self.dof
@@ -69,14 +71,16 @@ class Lines:
     var_cross: np.ndarray      # (F,) pooled variance across it, m^2
 
 
-def group_moments(network: Network, g_radar, sums):
+def group_moments(network: Network, g_radar, sums, site_relative: bool = False):
     """Plots (G,), centroid (G, 3) and population covariance of each group, ECEF m.
 
     From the ten sums about each group's radar site that the alignment stage
     accumulates (x, y, z, their squares and cross products, the count).  The
     covariance is its six distinct components (xx, yy, zz, xy, xz, yz), each
     (G,), m^2: :func:`group_geometry` projects them without forming the
-    (G, 3, 3) stack.
+    (G, 3, 3) stack.  ``site_relative``: also return the centroid relative to
+    its radar's site as three (G,) rows, ECEF m (``site_rel`` of
+    :func:`group_geometry`), before adding the site rounds it.
     """
     g_n = sums[9].astype(np.int64)
     n = np.maximum(g_n, 1).astype(float)
@@ -84,7 +88,7 @@ def group_moments(network: Network, g_radar, sums):
     ref = network.frames.ecef[g_radar] if len(g_radar) else np.zeros((0, 3))
     cov = (sums[3] / n - m[0] ** 2, sums[4] / n - m[1] ** 2, sums[5] / n - m[2] ** 2,
            sums[6] / n - m[0] * m[1], sums[7] / n - m[0] * m[2], sums[8] / n - m[1] * m[2])
-    return g_n, ref + m.T, cov
+    return (g_n, ref + m.T, cov, m) if site_relative else (g_n, ref + m.T, cov)
 
 
 def fragment_frames(g_fid, g_n, g_ecef, n_frag: int) -> Frames:
@@ -109,12 +113,14 @@ def _rows(a, idx=None):
     return t if idx is None else [c[idx] for c in t]
 
 
-def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames) -> Groups:
+def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames,
+                   site_rel=None) -> Groups:
     """Each group in its fragment's (east, north) frame: centroid, covariance, own line, radial direction.
 
-    ``g_cov_ecef``: the six components of :func:`group_moments`.  Every
-    product is written out over contiguous (G,) arrays: per group it is a few
-    dozen operations.
+    ``g_cov_ecef``: the six components of :func:`group_moments`; ``site_rel``
+    (optional, from it too): each centroid minus its radar's site, three (G,)
+    rows, ECEF m.  Every product is written out over contiguous (G,) arrays:
+    per group it is a few dozen operations.
     """
     ex, ey, ez = _rows(frames.basis[:, 0, :], g_fid)
     nx, ny, nz = _rows(frames.basis[:, 1, :], g_fid)
@@ -131,14 +137,19 @@ def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, fr
     s_nn = nx * cn[0] + ny * cn[1] + nz * cn[2]
     cov = np.empty((len(g_fid), 2, 2))
     cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1] = s_ee, s_en, s_en, s_nn
-    own_var, own_normal = own_line(cov)
-    sx, sy, sz = _rows(network.frames.ecef, g_radar)
-    sx, sy, sz = sx - fx, sy - fy, sz - fz
-    re = en[:, 0] - (ex * sx + ey * sy + ez * sz)
-    rn = en[:, 1] - (nx * sx + ny * sy + nz * sz)
+    own_var, own_normal = _own_line(s_ee, s_en, s_nn)
+    if site_rel is None:
+        sx, sy, sz = _rows(network.frames.ecef, g_radar)
+        site_rel = (gx - sx, gy - sy, gz - sz)
+    # The radial direction in the fragment's frame: the site-relative centroid
+    # projected on its east and north (the site's own offset from the frame cancels).
+    dx, dy, dz = site_rel
+    re = ex * dx + ey * dy + ez * dz
+    rn = nx * dx + ny * dy + nz * dz
     scale = np.maximum(np.hypot(re, rn), 1.0)
     radial = np.stack([re / scale, rn / scale], -1)
-    polar = np.stack(polar_of(network, g_radar, g_ecef), -1) if len(g_radar) else np.zeros((0, 3))
+    polar = (np.stack(polar_of(network, g_radar, g_ecef, rows=(gx, gy, gz), site_rel=site_rel), -1)
+             if len(g_radar) else np.zeros((0, 3)))
     return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, en=en, cov=cov, own_var=own_var,
                   own_normal=own_normal, radial=radial, polar=polar)
 
@@ -149,7 +160,11 @@ def own_line(cov):
     Returns the variance about the line (smallest eigenvalue, m^2) and the
     line's (east, north) unit normal (its eigenvector).
     """
-    a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    return _own_line(cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1])
+
+
+def _own_line(a, b, c):
+    """:func:`own_line` from the covariance's (G,) components ee, en, nn (contiguous: faster than the stack's)."""
     half_tr = 0.5 * (a + c)
     rad = np.sqrt(np.maximum(0.25 * (a - c) ** 2 + b * b, 0.0))
     theta = 0.5 * np.arctan2(2.0 * b, a - c)               # major axis angle from east
@@ -157,11 +172,17 @@ def own_line(cov):
     return np.maximum(half_tr - rad, 0.0), np.stack([-s, co], -1)
 
 
-def polar_of(network: Network, idx, ecef):
-    """(range_m, azimuth_deg, h_m) of ECEF points as seen by radars ``idx``."""
-    x, y, z = _rows(ecef)
-    ox, oy, oz = _rows(network.frames.ecef, idx)
-    dx, dy, dz = x - ox, y - oy, z - oz
+def polar_of(network: Network, idx, ecef, rows=None, site_rel=None):
+    """(range_m, azimuth_deg, h_m) of ECEF points as seen by radars ``idx``.
+
+    ``rows``: :func:`_rows` of ``ecef``, and ``site_rel``: the points minus the
+    radars' sites (three (G,) rows, ECEF m), when the caller has them.
+    """
+    x, y, z = _rows(ecef) if rows is None else rows
+    if site_rel is None:
+        ox, oy, oz = _rows(network.frames.ecef, idx)
+        site_rel = (x - ox, y - oy, z - oz)
+    dx, dy, dz = site_rel
     ex, ey, ez = _rows(network.frames.east, idx)
     nx, ny, nz = _rows(network.frames.north, idx)
     de = dx * ex + dy * ey + dz * ez
@@ -197,8 +218,11 @@ def mean_lines(groups: Groups, g_pooled, n_frag: int) -> Lines:
                  var_along=var_along, var_cross=var_cross)
 
 
-def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel):
+def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel, projected=None):
     """Per group: cross-track coordinate y = <c, n> (m), its standard deviation (m), along-track variance (m^2).
+
+    ``projected``: the noise model's ground projection at the centroids
+    (:meth:`noise.NoiseModel.projection_of`), when the caller has it.
 
     The variance of y is the centroid's noise across the line plus the
     heading's uncertainty times the centroid's along-track distance from the
@@ -210,8 +234,10 @@ def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel):
     slant = groups.polar[:, 0]
     g_y = en[:, 0] * nf[:, 0] + en[:, 1] * nf[:, 1]
     height = groups.polar[:, 2]          # projects the noise at elevation (noise.NoiseModel)
-    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height)
-    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height)
+    if projected is None:
+        projected = noise_model.projection_of(groups.radar, slant, height)
+    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height, projected)
+    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height, projected)
     c_bar = np.stack([np.bincount(fid, weights=w * en[:, k], minlength=n_frag) for k in range(2)], -1) \
         / wsum[:, None]
     rel = en - c_bar[fid]
