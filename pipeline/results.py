@@ -279,17 +279,22 @@ def aircraft_offset_table(run_id: int, out: RunOutput) -> pa.Table:
         ids, off, sig = np.zeros(0, dtype=object), np.zeros(0), np.zeros(0)
     else:
         off, sig = inc.aircraft_offset_m, inc.aircraft_sigma_m
-    keys = np.array([str(v) if v is not None else "" for v in al.f_aircraft], dtype=object)
-    used = keys[al.f_used] if al.n_fragments else keys
-    uniq, counts = np.unique(used, return_counts=True) if len(used) else (np.zeros(0, object), np.zeros(0, int))
-    n_frag = dict(zip(uniq, counts))
-    real = np.array([not str(i).startswith("#") for i in ids], dtype=bool)
+    # Fixed-width numpy strings: the counts are C sorts and searches, not a Python
+    # loop per fragment and aircraft (a few hundredths of a second on 6 h).
+    f_aircraft = np.asarray(al.f_aircraft, dtype=object)
+    keys = np.where(f_aircraft == None, "", f_aircraft).astype(str) if len(f_aircraft) \
+        else np.zeros(0, str)                                            # noqa: E711 (elementwise)
+    uniq, counts = np.unique(keys[al.f_used] if al.n_fragments else keys, return_counts=True)
+    id_text = np.asarray(ids, dtype=object).astype(str) if len(ids) else np.zeros(0, str)
+    real = ~np.char.startswith(id_text, "#") if len(ids) else np.zeros(0, bool)
+    at = np.minimum(np.searchsorted(uniq, id_text[real]), max(len(uniq) - 1, 0))
+    n_frag = np.where(uniq[at] == id_text[real], counts[at], 0) if len(uniq) else np.zeros(int(real.sum()), int)
     return pa.table({
         "run_id": pa.array(np.full(int(real.sum()), run_id, np.int32)),
-        "aircraft_id": pa.array([str(i) for i in ids[real]], pa.string()),
+        "aircraft_id": pa.array(list(id_text[real]), pa.string()),
         "range_offset_m": pa.array(np.asarray(off, dtype=float)[real]),
         "range_offset_sigma_m": _none_if_nan(np.asarray(sig, dtype=float)[real]),
-        "n_fragments": pa.array([int(n_frag.get(str(i), 0)) for i in ids[real]], pa.int64()),
+        "n_fragments": pa.array(n_frag.astype(np.int64)),
     })
 
 

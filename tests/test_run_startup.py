@@ -90,3 +90,32 @@ def test_a_job_opens_the_store_three_times(small_store, tmp_path, monkeypatch):
     assert f"alerts: run {second.run_id} against run {first.run_id}: 0 alert(s)" in lines
     assert second.alerts == []
     assert f"run {second.run_id}: success" in second.summary
+
+
+def _aircraft_offsets_reference(ids, off, sig, f_aircraft, f_used):
+    """aircraft_range_offset's rows as the per-aircraft Python loop made them (before numpy strings)."""
+    keys = np.array([str(v) if v is not None else "" for v in f_aircraft], dtype=object)
+    used = keys[f_used] if len(f_aircraft) else keys
+    uniq, counts = np.unique(used, return_counts=True) if len(used) else (np.zeros(0, object), np.zeros(0, int))
+    n_frag = dict(zip(uniq, counts))
+    return [{"aircraft_id": str(i), "range_offset_m": float(o), "range_offset_sigma_m": None if np.isnan(s) else s,
+             "n_fragments": int(n_frag.get(str(i), 0))}
+            for i, o, s in zip(ids, off, sig) if not str(i).startswith("#")]
+
+
+@pytest.mark.parametrize("n_fragments", [0, 1, 400])
+def test_aircraft_offset_table_equals_the_python_loop(n_fragments):
+    from types import SimpleNamespace
+    rng = np.random.default_rng(n_fragments)
+    ids = np.array(["4CA1F2", "#3", "ABC", "40621D", "#10", "None", "Ä1"], dtype=object)
+    pool = np.array(list(ids[[0, 2, 3, 5, 6]]) + ["NOTSOLVED", None], dtype=object)
+    f_aircraft = pool[rng.integers(0, len(pool), n_fragments)] if n_fragments else np.zeros(0, object)
+    f_used = rng.random(n_fragments) < 0.7
+    off, sig = rng.normal(0, 30, len(ids)), np.where(rng.random(len(ids)) < 0.3, np.nan, 2.0)
+    out = SimpleNamespace(increment=SimpleNamespace(aircraft_ids=ids, aircraft_offset_m=off, aircraft_sigma_m=sig),
+                          alignment=SimpleNamespace(f_aircraft=f_aircraft, f_used=f_used, n_fragments=n_fragments))
+    table = results.aircraft_offset_table(5, out)
+    assert table.column("run_id").to_pylist() == [5] * 5
+    assert table.drop_columns(["run_id"]).to_pylist() == _aircraft_offsets_reference(ids, off, sig, f_aircraft, f_used)
+    assert sum(table.column("n_fragments").to_pylist()) == sum(
+        1 for a, u in zip(f_aircraft, f_used) if u and a in set(ids[[0, 2, 3, 5, 6]]))
