@@ -1,0 +1,72 @@
+"""CPU seconds of a run's final write on the 6 h archive, by step: result tables, inserts, COMMIT.
+
+    .venv/bin/python benchmarks/bench_finish.py [--hours 6] [--repeats 3]
+
+Calibrates once (read-only, on a copy of the cached archive), then on a fresh
+copy of the store per repeat builds the result tables
+(:func:`pipeline.results.result_tables`), inserts them
+(:func:`pipeline.results.insert_result_tables`) and commits, printing each
+step's process CPU seconds (all threads) and wall seconds, best of the repeats.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline import results, run as run_mod                    # noqa: E402
+from pipeline.settings import RunSettings                       # noqa: E402
+from pipeline.store.db import connect                           # noqa: E402
+
+CACHE = Path("/tmp/radalign-bench")
+
+
+def _timed(fn):
+    c, t = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, time.process_time() - c, time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--hours", type=float, default=6.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    src = CACHE / f"sim-{args.hours:g}h-seed7" / "radalign.duckdb"
+    with tempfile.TemporaryDirectory() as tmp:
+        db = Path(tmp) / "finish.duckdb"
+        shutil.copy(src, db)
+        settings = RunSettings()
+        con = connect(db, read_only=True)
+        try:
+            output = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings, lambda s: None, None)
+        finally:
+            con.close()
+        best: dict[str, tuple[float, float]] = {}
+        for _ in range(args.repeats):
+            shutil.copy(src, db)
+            run_id = run_mod.start_run(db, settings)
+            tables, *tab = _timed(lambda: results.result_tables(run_id, output))
+            con = connect(db)
+            try:
+                con.execute("BEGIN TRANSACTION")
+                _, *ins = _timed(lambda: results.insert_result_tables(con, tables))
+                _, *com = _timed(lambda: con.execute("COMMIT"))
+            finally:
+                con.close()
+            for name, (cpu, wall) in (("result_tables", tab), ("insert", ins), ("commit", com)):
+                if name not in best or cpu < best[name][0]:
+                    best[name] = (cpu, wall)
+    rows = sum(t.num_rows for t in tables.values())
+    print(f"{args.hours:g} h, {rows:,} result rows; best of {args.repeats}: step CPU s (wall s)")
+    for name, (cpu, wall) in best.items():
+        print(f"  {name:<14} {cpu:6.3f} ({wall:.3f})")
+
+
+if __name__ == "__main__":
+    main()
