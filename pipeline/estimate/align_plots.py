@@ -1,8 +1,9 @@
 """The plots of the alignment's groups, and their per-group sums (method stage 2's hot loop).
 
 Entry points: :func:`group_sums` (the per-(fragment, radar) moments of the
-plots corrected by a set of biases) and :func:`plot_blocks` (the plots
-themselves, block by block, for the clock stage).
+plots corrected by a set of biases), :func:`plot_blocks` (the plots
+themselves, block by block) and :func:`map_placed` (the corrected plots,
+block by block, for the clock stage).
 
 Every iteration of a run aligns the same plots (those of ``frag_groups``)
 corrected by other biases.  The first pass reads them from DuckDB
@@ -328,6 +329,40 @@ def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = No
                 yield pending.pop(0).result()
         for f in pending:
             yield f.result()
+
+
+def map_placed(fn: Callable, con, params: dict, settings: RunSettings, network: Network, biases: Biases,
+               g_radar: np.ndarray, n_plots: int, *, warm: bool = True) -> Iterator:
+    """``fn(gid, radar, xyz, time_s)`` for every block of frag_groups' plots, on the compute threads; results in order.
+
+    ``xyz`` (3, N): the plots corrected by ``biases``, ECEF relative to their
+    radar's site (m); ``radar`` an int (kept plots: one radar's block, gids
+    ascending) or an int32 array (streamed).  Kept plots are placed as
+    :func:`group_sums` places them: from the last full placement when the
+    biases moved little since (within 0.5 mm, see WARM_AZIMUTH_STEP_DEG),
+    else anew, the state then left for later passes.  ``warm`` False: every
+    plot placed anew and the kept state left untouched (the reference path).
+    """
+    cached = kept_plots(con, params, settings, g_radar, n_plots)
+    if cached is None:
+        def place_streamed(gid, radar, rng, az, alt, time_s):
+            return fn(gid, radar, np.stack(corrected_ecef(network, biases, radar, rng, az, alt, relative=True)),
+                      time_s)
+        yield from map_blocks(place_streamed, plot_blocks(con, params, settings, g_radar, n_plots))
+        return
+    plan = cached.plan(network, biases) if warm else None
+
+    def place_kept(radar, rows):
+        xyz = np.empty((3, rows.stop - rows.start))
+        if plan is None:
+            corrected_ecef_of_radar(network, biases, radar, cached.range_m[rows], cached.azimuth_deg[rows],
+                                    cached.height_m[rows], relative=True, out=xyz)
+        else:
+            cached.place(radar, rows, network, biases, plan, relative=True, out=xyz)
+        return fn(cached.gid[rows], radar, xyz, cached.time_s[rows])
+    yield from map_blocks(place_kept, cached.slices(BLOCK_ROWS), size=lambda b: b[1].stop - b[1].start)
+    if plan is not None:
+        cached.commit(plan, network, biases)
 
 
 def group_sums(con, params: dict, settings: RunSettings, network: Network, biases: Biases,

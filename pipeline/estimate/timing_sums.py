@@ -15,12 +15,11 @@ import numpy as np
 
 from pipeline import geodesy
 from pipeline.estimate import align as align_mod, align_plots, timing_fit
-from pipeline.estimate.model import corrected_ecef
 
 MOMENT_COLUMNS = ("n", "t1", "t2", "t3", "t4", "t5", "t6", "s0", "s1", "s2", "s3", "ss")
 
 
-def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
+def track_moments(con, network, biases, al, settings, bias_estimable, *, warm: bool = True) -> dict:
     """Per (fragment, radar) power sums of the along-track fit, columns as numpy arrays.
 
     Rows sorted by (fid, radar), groups of at least ``timing_fit.MAX_DEGREE +
@@ -32,10 +31,12 @@ def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
     radar's clock offset, and needs only these (:mod:`timing_fit`).  The part
     of :func:`clock_offsets` that reads plots: one pass over the alignment's
     plot blocks (in memory when the alignment kept them), each block's sums
-    made on the compute threads.
+    made on the compute threads.  ``warm``: kept plots placed from the
+    alignment's last placement state (:func:`align_plots.map_placed`; the
+    final biases are a small step from its last pass's), False: anew.
     """
     used = al.g_used & bias_estimable[al.g_radar]
-    sums = _along_sums(con, network, biases, al, settings, used)
+    sums = _along_sums(con, network, biases, al, settings, used, warm)
     g = np.flatnonzero(used & (sums[0] >= timing_fit.MAX_DEGREE + 2))
     g = g[np.lexsort((al.g_radar[g], al.g_fid[g]))]
     out = {"fid": al.g_fid[g].astype(np.int32), "radar": al.g_radar[g].astype(np.int16),
@@ -44,7 +45,7 @@ def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
     return out
 
 
-def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
+def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
     """(12, G) sums of MOMENT_COLUMNS over the plots of each group ``used`` selects (0 elsewhere)."""
     t_start = al.f_t_min.astype("datetime64[us]").astype(np.int64) * 1e-6
     t_centre_s = 0.5 * float(settings.fragment_s)
@@ -53,8 +54,10 @@ def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
     centre_ecef = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
+    # The plots come relative to their radar's site: so does each group's centre.
+    centre_rel = centre_ecef[al.g_fid] - network.frames.ecef[al.g_radar]
     # Per group, one array per component: a plot's values are one 1-D gather each.
-    g_centre = [np.ascontiguousarray(centre_ecef[al.g_fid, i]) for i in range(3)]
+    g_centre = [np.ascontiguousarray(centre_rel[:, i]) for i in range(3)]
     g_dir = [np.ascontiguousarray(d_ecef[al.g_fid, i]) for i in range(3)]
     g_t_start = t_start[al.g_fid]
     G = len(al.g_fid)
@@ -62,18 +65,18 @@ def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
     lock = threading.Lock()
     local = threading.local()
 
-    def reduce_block(gid, radar, rng, az, alt, t_s):
+    def reduce_block(gid, radar, xyz, t_s):
         keep = used[gid]
         if not keep.any():
             return
-        gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
-        idx = radar if np.ndim(radar) == 0 else radar[keep]
+        if not keep.all():
+            gid, t_s, xyz = gid[keep], t_s[keep], xyz[:, keep]
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((len(MOMENT_COLUMNS), G))
             with lock:
                 accumulators.append(acc)
-        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
+        x, y, z = xyz
         s = (x - g_centre[0][gid]) * g_dir[0][gid]
         s += (y - g_centre[1][gid]) * g_dir[1][gid]
         s += (z - g_centre[2][gid]) * g_dir[2][gid]
@@ -98,8 +101,8 @@ def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
         for i in range(len(MOMENT_COLUMNS)):
             part[i] += np.bincount(k, weights=m[i], minlength=hi - lo)
 
-    blocks = align_plots.plot_blocks(con, align_mod.window_params(settings), settings, al.g_radar, int(al.g_n.sum()))
-    for _ in align_plots.map_blocks(reduce_block, blocks):
+    for _ in align_plots.map_placed(reduce_block, con, align_mod.window_params(settings), settings, network, biases,
+                                    al.g_radar, int(al.g_n.sum()), warm=warm):
         pass
     sums = np.zeros((len(MOMENT_COLUMNS), G))
     for acc in accumulators:

@@ -8,6 +8,7 @@ fragments at once, each until its own step is below the tolerance.
 """
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 import subprocess
@@ -20,7 +21,7 @@ import pytest
 
 from conftest import simulated_store
 from pipeline import run as run_mod
-from pipeline.estimate import align as align_mod, timing, timing_fit, timing_sums
+from pipeline.estimate import align as align_mod, align_plots, timing, timing_fit, timing_sums
 from pipeline.settings import RunSettings
 from pipeline.store import sqlfiles
 from pipeline.store.db import connect
@@ -65,7 +66,7 @@ def _clocks(calibrated):
 def test_block_sums_equal_the_sql_sums_of_the_along_track_points(calibrated):
     con, out, settings, _ = calibrated
     args = (con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
-    new, ref = timing.track_moments(*args), _reference_moments(*args)
+    new, ref = timing.track_moments(*args, warm=False), _reference_moments(*args)
     assert len(new["fid"]) > 500
     for name in ("fid", "radar", "n"):
         assert np.array_equal(np.asarray(new[name], np.int64), np.asarray(ref[name], np.int64)), name
@@ -91,6 +92,29 @@ def test_clock_offsets_and_sigmas_equal_the_previous_computation(calibrated, mon
     assert np.max(np.abs(new.pair_sigma_s / ref.pair_sigma_s - 1.0)) < 1e-3
     # What the run stored is the fast path's.
     assert np.array_equal(calibrated[1].timing.offset_s, new.offset_s)
+
+
+def test_warm_placement_moves_the_clock_offsets_by_microseconds(calibrated, monkeypatch):
+    """The clock pass placing the kept plots from the alignment's state, against placing them anew."""
+    con, out, settings, _ = calibrated
+    args = (con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
+    cached = align_plots.kept_plots(con, align_mod.window_params(settings), settings, out.alignment.g_radar,
+                                    int(out.alignment.g_n.sum()))
+    assert cached is not None and cached.stateful
+    assert all(w is not None for w in cached.plan(out.network, out.biases))     # the warm path is taken
+    warm, full = timing.track_moments(*args), timing.track_moments(*args, warm=False)
+    for name in ("fid", "radar", "n", "t1", "t6"):
+        assert np.array_equal(warm[name], full[name]), name
+    # Along-track positions within 0.5 mm (s0: their sum per group); measured: means within 5 um.
+    assert np.max(np.abs(warm["s0"] - full["s0"]) / full["n"]) < 5e-5
+    warm_clocks = _clocks(calibrated)
+    monkeypatch.setattr(timing, "track_moments", functools.partial(timing_sums.track_moments, warm=False))
+    full_clocks = _clocks(calibrated)
+    # 0.5 mm along track is ~2e-6 s at airliner speeds; measured here: 8e-10 s.
+    assert np.max(np.abs(warm_clocks.offset_s - full_clocks.offset_s)) < 1e-7
+    assert np.max(np.abs(warm_clocks.offset_s - full_clocks.offset_s)) > 0      # not the same path twice
+    assert np.max(np.abs(warm_clocks.sigma_s / full_clocks.sigma_s - 1.0)) < 1e-4
+    assert np.max(np.abs(warm_clocks.pair_offset_s - full_clocks.pair_offset_s)) < 1e-7
 
 
 def test_fit_per_fragment_equals_the_batched_reference(calibrated):
