@@ -46,7 +46,7 @@ def track_moments(con, network, biases, al, settings, bias_estimable, *, warm: b
 
 
 def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
-    """(12, G) sums of MOMENT_COLUMNS over the plots of each group ``used`` selects (0 elsewhere)."""
+    """(12, G) sums of MOMENT_COLUMNS over the plots of each group (those ``used`` leaves out: not to be read)."""
     t_start = al.f_t_min.astype("datetime64[us]").astype(np.int64) * 1e-6
     t_centre_s = 0.5 * float(settings.fragment_s)
     basis = al.f_basis
@@ -54,11 +54,11 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
     centre_ecef = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
-    # The plots come relative to their radar's site: so does each group's centre.
+    # The plots come relative to their radar's site, so does each group's
+    # centre: along_m = xyz . d - (centre - site) . d, the second term one per group.
     centre_rel = centre_ecef[al.g_fid] - network.frames.ecef[al.g_radar]
-    # Per group, one array per component: a plot's values are one 1-D gather each.
-    g_centre = [np.ascontiguousarray(centre_rel[:, i]) for i in range(3)]
-    g_dir = [np.ascontiguousarray(d_ecef[al.g_fid, i]) for i in range(3)]
+    g_dir = np.ascontiguousarray(d_ecef[al.g_fid].T)
+    g_offset = np.einsum("gi,ig->g", centre_rel, g_dir)
     g_t_start = t_start[al.g_fid]
     G = len(al.g_fid)
     accumulators = []
@@ -66,21 +66,35 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
     local = threading.local()
 
     def reduce_block(gid, radar, xyz, t_s):
-        keep = used[gid]
-        if not keep.any():
+        # The plots of groups ``used`` leaves out are summed too (their sums
+        # are not read): dropping them would copy every plot's columns, which
+        # costs more than their products do at a third of the plots.
+        if not used[gid].any():
             return
-        if not keep.all():
-            gid, t_s, xyz = gid[keep], t_s[keep], xyz[:, keep]
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((len(MOMENT_COLUMNS), G))
             with lock:
                 accumulators.append(acc)
-        x, y, z = xyz
-        s = (x - g_centre[0][gid]) * g_dir[0][gid]
-        s += (y - g_centre[1][gid]) * g_dir[1][gid]
-        s += (z - g_centre[2][gid]) * g_dir[2][gid]
-        u = (t_s - g_t_start[gid]) - t_centre_s
+        if np.all(gid[1:] >= gid[:-1]):
+            # Kept plots: one radar's block, its groups contiguous runs.  A
+            # group's values are repeated over its run (a gather per plot costs more).
+            starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
+            groups, counts = gid[starts], np.diff(np.r_[starts, len(gid)])
+
+            def per_plot(values):
+                return np.repeat(values[..., groups], counts, axis=-1)
+        else:
+            starts = None
+
+            def per_plot(values):
+                return values[..., gid]
+        s = -per_plot(g_offset)
+        d = per_plot(g_dir)
+        for k in range(3):
+            d[k] *= xyz[k]
+            s += d[k]
+        u = (t_s - per_plot(g_t_start)) - t_centre_s
         m = np.empty((len(MOMENT_COLUMNS), len(gid)))
         m[0] = 1.0
         m[1] = u
@@ -90,10 +104,8 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
         for i in range(8, 11):                        # s, s u, s u^2, s u^3
             np.multiply(m[i - 1], u, out=m[i])
         np.multiply(s, s, out=m[11])
-        if np.all(gid[1:] >= gid[:-1]):
-            # The kept plots' blocks are one radar's, its groups contiguous runs: one reduceat.
-            starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
-            acc[:, gid[starts]] += np.add.reduceat(m, starts, axis=1)
+        if starts is not None:
+            acc[:, groups] += np.add.reduceat(m, starts, axis=1)
             return
         lo, hi = int(gid.min()), int(gid.max()) + 1
         k = gid - lo
