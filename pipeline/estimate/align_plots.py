@@ -335,13 +335,9 @@ def map_placed(fn: Callable, con, params: dict, settings: RunSettings, network: 
                g_radar: np.ndarray, n_plots: int, *, warm: bool = True) -> Iterator:
     """``fn(gid, radar, xyz, time_s)`` for every block of frag_groups' plots, on the compute threads; results in order.
 
-    ``xyz`` (3, N): the plots corrected by ``biases``, ECEF relative to their
-    radar's site (m); ``radar`` an int (kept plots: one radar's block, gids
-    ascending) or an int32 array (streamed).  Kept plots are placed as
-    :func:`group_sums` places them: from the last full placement when the
-    biases moved little since (within 0.5 mm, see WARM_AZIMUTH_STEP_DEG),
-    else anew, the state then left for later passes.  ``warm`` False: every
-    plot placed anew and the kept state left untouched (the reference path).
+    ``xyz`` (3, N): the plots corrected by ``biases``, ECEF relative to their site (m); ``radar`` as in
+    :func:`plot_blocks`.  Kept plots placed as :func:`group_sums` places them (from the last full
+    placement when the biases moved little since); ``warm`` False: all anew, the kept state untouched.
     """
     cached = kept_plots(con, params, settings, g_radar, n_plots)
     if cached is None:
