@@ -332,12 +332,14 @@ def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = No
 
 
 def map_placed(fn: Callable, con, params: dict, settings: RunSettings, network: Network, biases: Biases,
-               g_radar: np.ndarray, n_plots: int, *, warm: bool = True) -> Iterator:
+               g_radar: np.ndarray, n_plots: int, *, warm: bool = True,
+               groups: np.ndarray | None = None) -> Iterator:
     """``fn(gid, radar, xyz, time_s)`` for every block of frag_groups' plots, on the compute threads; results in order.
 
     ``xyz`` (3, N): the plots corrected by ``biases``, ECEF relative to their site (m); ``radar`` as in
     :func:`plot_blocks`.  Kept plots placed as :func:`group_sums` places them (from the last full
     placement when the biases moved little since); ``warm`` False: all anew, the kept state untouched.
+    ``groups`` (G,) bool: the kept plots placed from the state need only be those of these groups.
     """
     cached = kept_plots(con, params, settings, g_radar, n_plots)
     if cached is None:
@@ -349,7 +351,14 @@ def map_placed(fn: Callable, con, params: dict, settings: RunSettings, network: 
     plan = cached.plan(network, biases) if warm else None
 
     def place_kept(radar, rows):
-        xyz = np.empty((3, rows.stop - rows.start))
+        if groups is not None and plan is not None and plan[radar] is not None:
+            keep = groups[cached.gid[rows]]
+            if not keep.any():
+                return None
+            if not keep.all():
+                # Read from the state, not written: a subset costs a gather, not a placement.
+                rows = np.flatnonzero(keep) + rows.start
+        xyz = np.empty((3, rows.size if isinstance(rows, np.ndarray) else rows.stop - rows.start))
         if plan is None:
             corrected_ecef_of_radar(network, biases, radar, cached.range_m[rows], cached.azimuth_deg[rows],
                                     cached.height_m[rows], relative=True, out=xyz)

@@ -66,9 +66,8 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
     local = threading.local()
 
     def reduce_block(gid, radar, xyz, t_s):
-        # The plots of groups ``used`` leaves out are summed too (their sums
-        # are not read): dropping them would copy every plot's columns, which
-        # costs more than their products do at a third of the plots.
+        # The plots of groups ``used`` leaves out (some, where placed anew) are
+        # summed too, their sums not read: dropping them would cost a copy of every plot.
         if not used[gid].any():
             return
         acc = getattr(local, "acc", None)
@@ -114,7 +113,7 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
             part[i] += np.bincount(k, weights=m[i], minlength=hi - lo)
 
     for _ in align_plots.map_placed(reduce_block, con, align_mod.window_params(settings), settings, network, biases,
-                                    al.g_radar, int(al.g_n.sum()), warm=warm):
+                                    al.g_radar, int(al.g_n.sum()), warm=warm, groups=used):
         pass
     sums = np.zeros((len(MOMENT_COLUMNS), G))
     for acc in accumulators:
