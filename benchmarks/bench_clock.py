@@ -6,7 +6,9 @@ that tree's package, then times its clock stage ``--repeats`` times on the
 final alignment (process CPU seconds, all threads: user + system) and
 splits it into the along-track sums (``track_moments``) and the fit
 (``timing_fit.fit``).  It prints the best of each, the ratio, and the
-largest differences of the two trees' clock offsets and sigmas.
+largest differences of the two trees' clock offsets and sigmas.  Where a
+tree's sums place the kept plots from the alignment's placement state
+(``align_plots.map_placed``), every repeat does, as the run's one call does.
 Usage: python benchmarks/bench_clock.py --base TREE [--hours 6] [--repeats 3] [--rounds 2]
 """
 from __future__ import annotations
