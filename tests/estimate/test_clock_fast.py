@@ -8,6 +8,7 @@ fragments at once, each until its own step is below the tolerance.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import shutil
@@ -115,6 +116,23 @@ def test_warm_placement_moves_the_clock_offsets_by_microseconds(calibrated, monk
     assert np.max(np.abs(warm_clocks.offset_s - full_clocks.offset_s)) > 0      # not the same path twice
     assert np.max(np.abs(warm_clocks.sigma_s / full_clocks.sigma_s - 1.0)) < 1e-4
     assert np.max(np.abs(warm_clocks.pair_offset_s - full_clocks.pair_offset_s)) < 1e-7
+
+
+def test_streamed_plots_give_the_sums_of_the_kept_ones(calibrated, monkeypatch):
+    """With no memory to keep plots, the clock pass streams them (placed anew) to the same sums."""
+    con, out, settings, _ = calibrated
+    args = (out.network, out.biases, out.alignment)
+    kept = timing.track_moments(con, *args, settings, out.increment.estimable, warm=False)
+    monkeypatch.delitem(align_plots._CACHE, con)         # put back after the test
+    streamed = timing.track_moments(con, *args, dataclasses.replace(settings, plot_cache_mb=0),
+                                    out.increment.estimable)
+    assert con not in align_plots._CACHE
+    assert len(kept["fid"]) > 500
+    for name in ("fid", "radar", "n"):
+        assert np.array_equal(streamed[name], kept[name]), name
+    for name in timing_sums.MOMENT_COLUMNS[1:]:
+        scale = np.maximum(np.abs(kept[name]), 1e-9 * np.max(np.abs(kept[name])))
+        assert np.max(np.abs(streamed[name] - kept[name]) / scale) < 1e-9, name
 
 
 def test_fit_per_fragment_equals_the_batched_reference(calibrated):
