@@ -15,12 +15,11 @@ import numpy as np
 
 from pipeline import geodesy
 from pipeline.estimate import align as align_mod, align_plots, timing_fit
-from pipeline.estimate.model import corrected_ecef
 
 MOMENT_COLUMNS = ("n", "t1", "t2", "t3", "t4", "t5", "t6", "s0", "s1", "s2", "s3", "ss")
 
 
-def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
+def track_moments(con, network, biases, al, settings, bias_estimable, *, warm: bool = True) -> dict:
     """Per (fragment, radar) power sums of the along-track fit, columns as numpy arrays.
 
     Rows sorted by (fid, radar), groups of at least ``timing_fit.MAX_DEGREE +
@@ -32,10 +31,12 @@ def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
     radar's clock offset, and needs only these (:mod:`timing_fit`).  The part
     of :func:`clock_offsets` that reads plots: one pass over the alignment's
     plot blocks (in memory when the alignment kept them), each block's sums
-    made on the compute threads.
+    made on the compute threads.  ``warm``: kept plots placed from the
+    alignment's last placement state (:func:`align_plots.map_placed`; the
+    final biases are a small step from its last pass's), False: anew.
     """
     used = al.g_used & bias_estimable[al.g_radar]
-    sums = _along_sums(con, network, biases, al, settings, used)
+    sums = _along_sums(con, network, biases, al, settings, used, warm)
     g = np.flatnonzero(used & (sums[0] >= timing_fit.MAX_DEGREE + 2))
     g = g[np.lexsort((al.g_radar[g], al.g_fid[g]))]
     out = {"fid": al.g_fid[g].astype(np.int32), "radar": al.g_radar[g].astype(np.int16),
@@ -44,8 +45,8 @@ def track_moments(con, network, biases, al, settings, bias_estimable) -> dict:
     return out
 
 
-def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
-    """(12, G) sums of MOMENT_COLUMNS over the plots of each group ``used`` selects (0 elsewhere)."""
+def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
+    """(12, G) sums of MOMENT_COLUMNS over the plots of each group (those ``used`` leaves out: not to be read)."""
     t_start = al.f_t_min.astype("datetime64[us]").astype(np.int64) * 1e-6
     t_centre_s = 0.5 * float(settings.fragment_s)
     basis = al.f_basis
@@ -53,31 +54,46 @@ def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
     centre_ecef = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)
     # Along-track unit vector in ECEF, per fragment.
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
-    # Per group, one array per component: a plot's values are one 1-D gather each.
-    g_centre = [np.ascontiguousarray(centre_ecef[al.g_fid, i]) for i in range(3)]
-    g_dir = [np.ascontiguousarray(d_ecef[al.g_fid, i]) for i in range(3)]
+    # The plots come relative to their radar's site, so does each group's
+    # centre: along_m = xyz . d - (centre - site) . d, the second term one per group.
+    centre_rel = centre_ecef[al.g_fid] - network.frames.ecef[al.g_radar]
+    g_dir = np.ascontiguousarray(d_ecef[al.g_fid].T)
+    g_offset = np.einsum("gi,ig->g", centre_rel, g_dir)
     g_t_start = t_start[al.g_fid]
     G = len(al.g_fid)
     accumulators = []
     lock = threading.Lock()
     local = threading.local()
 
-    def reduce_block(gid, radar, rng, az, alt, t_s):
-        keep = used[gid]
-        if not keep.any():
+    def reduce_block(gid, radar, xyz, t_s):
+        # The plots of groups ``used`` leaves out (some, where placed anew) are
+        # summed too, their sums not read: dropping them would cost a copy of every plot.
+        if not used[gid].any():
             return
-        gid, t_s, rng, az, alt = gid[keep], t_s[keep], rng[keep], az[keep], alt[keep]
-        idx = radar if np.ndim(radar) == 0 else radar[keep]
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((len(MOMENT_COLUMNS), G))
             with lock:
                 accumulators.append(acc)
-        x, y, z = corrected_ecef(network, biases, idx, rng, az, alt)
-        s = (x - g_centre[0][gid]) * g_dir[0][gid]
-        s += (y - g_centre[1][gid]) * g_dir[1][gid]
-        s += (z - g_centre[2][gid]) * g_dir[2][gid]
-        u = (t_s - g_t_start[gid]) - t_centre_s
+        if np.all(gid[1:] >= gid[:-1]):
+            # Kept plots: one radar's block, its groups contiguous runs.  A
+            # group's values are repeated over its run (a gather per plot costs more).
+            starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
+            groups, counts = gid[starts], np.diff(np.r_[starts, len(gid)])
+
+            def per_plot(values):
+                return np.repeat(values[..., groups], counts, axis=-1)
+        else:
+            starts = None
+
+            def per_plot(values):
+                return values[..., gid]
+        s = -per_plot(g_offset)
+        d = per_plot(g_dir)
+        for k in range(3):
+            d[k] *= xyz[k]
+            s += d[k]
+        u = (t_s - per_plot(g_t_start)) - t_centre_s
         m = np.empty((len(MOMENT_COLUMNS), len(gid)))
         m[0] = 1.0
         m[1] = u
@@ -87,10 +103,8 @@ def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
         for i in range(8, 11):                        # s, s u, s u^2, s u^3
             np.multiply(m[i - 1], u, out=m[i])
         np.multiply(s, s, out=m[11])
-        if np.all(gid[1:] >= gid[:-1]):
-            # The kept plots' blocks are one radar's, its groups contiguous runs: one reduceat.
-            starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
-            acc[:, gid[starts]] += np.add.reduceat(m, starts, axis=1)
+        if starts is not None:
+            acc[:, groups] += np.add.reduceat(m, starts, axis=1)
             return
         lo, hi = int(gid.min()), int(gid.max()) + 1
         k = gid - lo
@@ -98,8 +112,8 @@ def _along_sums(con, network, biases, al, settings, used) -> np.ndarray:
         for i in range(len(MOMENT_COLUMNS)):
             part[i] += np.bincount(k, weights=m[i], minlength=hi - lo)
 
-    blocks = align_plots.plot_blocks(con, align_mod.window_params(settings), settings, al.g_radar, int(al.g_n.sum()))
-    for _ in align_plots.map_blocks(reduce_block, blocks):
+    for _ in align_plots.map_placed(reduce_block, con, align_mod.window_params(settings), settings, network, biases,
+                                    al.g_radar, int(al.g_n.sum()), warm=warm, groups=used):
         pass
     sums = np.zeros((len(MOMENT_COLUMNS), G))
     for acc in accumulators:
