@@ -231,11 +231,7 @@ def calibrate(con, network: Network, settings: RunSettings,
         if settings.adsb_height_model:
             network, height_anchor = adsb_heights.calibrated_network(con, network, settings)
             adsb.height += [height_anchor] if height_anchor is not None else []
-        if anchors:
-            adsb.bias += anchors.bias
-            adsb.clock += anchors.clock
-            adsb.height += anchors.height
-        anchors = adsb
+        anchors = adsb.merged(anchors)
         log(f"ADS-B reference: {len(matches)} plots matched; anchors for "
             + (", ".join(network.radar_ids[a.radar] for a in anchors.clock) or "no radar"))
     n_window = plots.count_window(settings)

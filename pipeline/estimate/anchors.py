@@ -60,3 +60,9 @@ class Anchors:
 
     def __bool__(self) -> bool:
         return bool(self.bias or self.clock or self.height)
+
+    def merged(self, other: Anchors | None) -> Anchors:
+        """These anchors and ``other``'s together (this source kept); neither is changed."""
+        if not other:
+            return Anchors(list(self.bias), list(self.clock), list(self.height), self.source)
+        return Anchors(self.bias + other.bias, self.clock + other.clock, self.height + other.height, self.source)

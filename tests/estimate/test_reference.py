@@ -140,3 +140,18 @@ def test_reference_settings_are_checked():
                 {"adsb_latency_sigma_s": -1.0}):
         with pytest.raises(InputError):
             RunSettings.from_dict(bad)
+
+
+def test_anchors_merged_keeps_both_in_order_and_changes_neither():
+    from pipeline.estimate.anchors import Anchors, BiasAnchor, ClockAnchor, HeightAnchor
+    adsb = Anchors([BiasAnchor(0, np.zeros(2), np.eye(2))], [ClockAnchor(1, 0.25, 0.01)],
+                   [HeightAnchor(["qnh_hpa"], np.array([1013.0]), np.eye(1))], source="adsb")
+    extra = Anchors([BiasAnchor(2, np.ones(2), np.eye(2))], [ClockAnchor(3, -0.5, 0.02)], [])
+    both = adsb.merged(extra)
+    assert [a.radar for a in both.bias] == [0, 2] and [a.radar for a in both.clock] == [1, 3]
+    assert [a.names for a in both.height] == [["qnh_hpa"]] and both.source == "adsb"
+    assert len(adsb.bias) == 1 and len(adsb.clock) == 1 and len(extra.bias) == 1
+    alone = adsb.merged(None)
+    assert alone is not adsb and [a.radar for a in alone.clock] == [1] and alone.source == "adsb"
+    alone.clock.append(ClockAnchor(4, 0.0, 1.0))
+    assert len(adsb.clock) == 1
