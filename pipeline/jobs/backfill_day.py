@@ -11,6 +11,7 @@ folder is deleted when the day is done, failed or not.
 from __future__ import annotations
 
 import ctypes
+import functools
 import glob
 import os
 import socket
@@ -28,7 +29,6 @@ PLACEHOLDER_RUN_ID = 0
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 MMAP_THRESHOLD_BYTES = 32 * 2 ** 20
 TRIM_THRESHOLD_BYTES = 128 * 2 ** 20
-_MALLOC_TUNED: list[bool] = []
 
 
 def compute_day(files: list[str], sites: list, settings) -> dict:
@@ -73,6 +73,7 @@ def worker_threads() -> int | None:
     return n if n >= 1 else None
 
 
+@functools.cache                # once per process: mallopt sets the process's own allocator
 def tune_malloc() -> bool:
     """Give glibc's malloc large-block thresholds back where the launcher fixed small ones.
 
@@ -84,19 +85,14 @@ def tune_malloc() -> bool:
     glibc's thresholds is fixed by the environment (else glibc's own dynamic
     thresholds already do this), once per process; True when done.
     """
-    if _MALLOC_TUNED:
-        return _MALLOC_TUNED[0]
     if not any(k in os.environ for k in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_")):
         return False
     try:
         mallopt = ctypes.CDLL(None).mallopt        # the process's own C library
     except (OSError, AttributeError):              # not glibc: nothing to give back
-        _MALLOC_TUNED.append(False)
         return False
-    ok = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1 and mallopt(_M_TRIM_THRESHOLD,
-                                                                             TRIM_THRESHOLD_BYTES) == 1
-    _MALLOC_TUNED.append(ok)
-    return ok
+    return mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1 and mallopt(_M_TRIM_THRESHOLD,
+                                                                               TRIM_THRESHOLD_BYTES) == 1
 
 
 class _Phase:
