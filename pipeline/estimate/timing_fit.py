@@ -24,9 +24,9 @@ its residual chi-square per degree of freedom where that exceeds one.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,6 +43,10 @@ GN_TOLERANCE_S = 1e-6
 GROUP_GATE_P = 0.9999             # chi-square quantile of a group's scatter about the fit
 GATE_ROUNDS = 4
 MIN_SPEED_MPS = 1.0
+# Threads of the fit (the second core idles in this stage otherwise), and the
+# fewest groups a thread is given: below, a thread costs more than it saves.
+FIT_THREADS = 2
+MIN_GROUPS_PER_THREAD = 4000
 # Binomial coefficients C(n, j), n, j <= 2 * MAX_DEGREE, as floats (exact).
 _BINOMIAL = np.array([[float(math.comb(n, j)) for j in range(2 * MAX_DEGREE + 1)]
                       for n in range(2 * MAX_DEGREE + 1)])
@@ -264,8 +268,8 @@ class _State:
         return cls(np.full(G, np.nan), np.full(G, np.nan), np.full(G, np.nan), np.full((G, K + 1), np.nan),
                    np.full((F, K + 1, K + 1), np.nan), np.full(F, np.nan), np.full(F, np.nan), np.zeros(F, bool))
 
-    def refit(self, frags, keep, fid, Mt, St, SS, w, K) -> None:
-        """Fit again the fragments ``frags`` (by fid) on their kept groups (those with >= 2)."""
+    def refit(self, frags, keep, fid, Mt, St, SS, w, K, threads: int = 1) -> None:
+        """Fit again the fragments ``frags`` (by fid) on their kept groups (those with >= 2), on ``threads``."""
         mine = frags[fid]
         for a in (self.d, self.chi2, self.inv_d, self.v):
             a[mine] = np.nan
@@ -275,14 +279,42 @@ class _State:
         rows = np.flatnonzero(sel & (count[fid] >= 2))
         if rows.size == 0:
             return
-        gr = _Groups.of(rows, fid)
-        res = _fit_fragments(gr, Mt, St, SS, w, K)
-        g_ok = res.good[gr.fr]
+        parts = _split(rows, fid, threads)
+        if len(parts) == 1:
+            results = [_fit_fragments(_Groups.of(rows, fid), Mt, St, SS, w, K)]
+        else:
+            # Each fragment's fit depends on its own groups only: halves of
+            # the fragments fit on two threads give what one fit of all gives
+            # (numpy releases the GIL in the loops over their groups).
+            with ThreadPoolExecutor(max_workers=len(parts) - 1, thread_name_prefix="radalign-clock") as pool:
+                later = [pool.submit(_fit_fragments, _Groups.of(r, fid), Mt, St, SS, w, K) for r in parts[1:]]
+                results = [_fit_fragments(_Groups.of(parts[0], fid), Mt, St, SS, w, K)]
+                results += [f.result() for f in later]
+        for part, res in zip(parts, results):
+            self._store(part, fid, res)
+
+    def _store(self, rows, fid, res: "_State") -> None:
+        """Write the fit ``res`` of the groups ``rows`` (contiguous per fragment) into this state."""
+        first = np.r_[True, fid[rows[1:]] != fid[rows[:-1]]]
+        g_ok = res.good[np.cumsum(first) - 1]
         at = rows[g_ok]
         self.d[at], self.chi2[at], self.inv_d[at], self.v[at] = res.d[g_ok], res.chi2[g_ok], res.inv_d[g_ok], \
             res.v[g_ok]
-        f = fid[rows[gr.seg]]
+        f = fid[rows[first]]
         self.Si[f], self.scale[f], self.speed[f], self.good[f] = res.Si, res.scale, res.speed, res.good
+
+
+def _split(rows: np.ndarray, fid: np.ndarray, threads: int) -> list[np.ndarray]:
+    """``rows`` (sorted by fid) cut into ``threads`` parts of whole fragments, one part when few groups."""
+    if threads < 2 or len(rows) < 2 * MIN_GROUPS_PER_THREAD:
+        return [rows]
+    cuts = []
+    for i in range(1, threads):
+        at = len(rows) * i // threads
+        # Moved back to its fragment's first group: a fragment is never split.
+        at = int(np.searchsorted(fid[rows], fid[rows[at]], side="left")) if at else 0
+        cuts.append(at)
+    return [p for p in np.split(rows, cuts) if len(p)]
 
 
 def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
@@ -361,7 +393,7 @@ def _inputs(mom: dict, var_along_m2, shift_m, degree: int, gate_p):
 
 
 def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
-        degree: int = DEGREE, gate_p: float | None = GROUP_GATE_P) -> FragmentOffsets:
+        degree: int = DEGREE, gate_p: float | None = GROUP_GATE_P, threads: int = FIT_THREADS) -> FragmentOffsets:
     """Pair offsets per fragment from group power sums (rows sorted by fid, radar).
 
     ``var_along_m2`` (G,): per-plot along-track noise variance of each group,
@@ -370,12 +402,14 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
     track), m.  ``gate_p``: chi-square quantile of the group gate (None: no
     gate, every group kept).  A gate round refits only the fragments it
     took a group from (a fragment's fit depends on its own groups only).
+    ``threads``: the fragments are fitted in that many parts at once (the
+    same results: each part is whole fragments).
     """
     K, fid, radar, n, Mt, St, SS, w, keep, limit = _inputs(mom, var_along_m2, shift_m, degree, gate_p)
     state = _State.empty(len(fid), int(fid.max()) + 1 if len(fid) else 0, K)
     refit = np.ones(len(state.good), bool)
     for round_ in range(GATE_ROUNDS):
-        state.refit(refit, keep, fid, Mt, St, SS, w, K)
+        state.refit(refit, keep, fid, Mt, St, SS, w, K, threads)
         ratio = np.where(keep & np.isfinite(state.chi2), state.chi2 / limit, 0.0)
         if not (ratio > 1.0).any() or round_ == GATE_ROUNDS - 1:
             break

@@ -200,3 +200,24 @@ def test_a_run_imports_nothing_it_does_not_use(calibrated, tmp_path):
     code, found = json.loads(run.stdout.strip().splitlines()[-1])
     assert code in (0, None), run.stderr[-2000:]
     assert found == []
+
+
+def test_fit_on_two_threads_equals_the_fit_on_one(calibrated, monkeypatch):
+    """The fragments cut into parts of whole fragments, fitted at once: the same numbers, to the bit."""
+    con, out, settings, _ = calibrated
+    mom = timing.track_moments(con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
+    g = timing._group_lookup(out.alignment, mom["fid"], mom["radar"], len(out.network))
+    var = out.alignment.g_var_along[g]
+    # This half hour has a few thousand groups: the threshold lowered so that the cut is made.
+    monkeypatch.setattr(timing_fit, "MIN_GROUPS_PER_THREAD", 100)
+    rows = np.arange(len(mom["fid"]))
+    fid = np.asarray(mom["fid"], np.int64)
+    parts = timing_fit._split(rows, fid, 3)
+    assert len(parts) == 3 and np.array_equal(np.concatenate(parts), rows)
+    for a, b in zip(parts[:-1], parts[1:]):
+        assert fid[a[-1]] < fid[b[0]]                      # no fragment is cut
+    one, two = timing_fit.fit(mom, var, threads=1), timing_fit.fit(mom, var, threads=2)
+    assert len(one.fid) > 1000 and one.n_groups_gated > 0    # the gate rounds refit parts too
+    for name in ("fid", "radar_a", "radar_b", "offset_s", "var_s2", "n_plots", "group_a", "group_b",
+                 "speed_mps", "n_groups_gated"):
+        assert np.array_equal(getattr(one, name), getattr(two, name)), name
