@@ -5,7 +5,8 @@ this one), a child process calibrates the cached simulated archive with
 that tree's package, then times its clock stage ``--repeats`` times on the
 final alignment (process CPU seconds, all threads: user + system) and
 splits it into the along-track sums (``track_moments``) and the fit
-(``timing_fit.fit``).  It prints the best of each, the ratio, and the
+(``timing_fit.fit``), with the stage's wall time (the sums' pass and the fit
+overlap other work on the second core: wall is what a run waits for).  It prints the best of each, the ratio, and the
 largest differences of the two trees' clock offsets and sigmas.  Where a
 tree's sums place the kept plots from the alignment's placement state
 (``align_plots.map_placed``), every repeat does, as the run's one call does.
@@ -50,11 +51,11 @@ def child(tree: str, db: str, repeats: int) -> None:
     best = None
     for _ in range(repeats):
         spent.update(moments=0.0, fit=0.0)
-        c = time.process_time()
+        c, w = time.process_time(), time.perf_counter()
         t = timing.clock_offsets(con, out.network, out.biases, out.alignment, s, inc.estimable,
                                  fragment_range_offset_m=inc.fragment_range_offset_m,
                                  bias_cov=inc.cov[:R * inc.k, :R * inc.k])
-        row = {"total": time.process_time() - c, **spent}
+        row = {"total": time.process_time() - c, "wall": time.perf_counter() - w, **spent}
         if best is None or row["total"] < best["total"]:
             best = row
     print(json.dumps({"package": run_mod.__file__, "cpu_s": best, "groups": int(out.alignment.n_groups),
@@ -89,13 +90,14 @@ def main() -> None:
                 res[label] = r
     print(f"clock stage, {args.hours:g} h archive, best of {args.rounds} x {args.repeats}, the trees alternating: "
           f"process CPU s (all threads)")
-    print(f"{'tree':>5} {'groups':>7} {'total':>6} {'sums':>6} {'fit':>6}  package")
+    print(f"{'tree':>5} {'groups':>7} {'total':>6} {'sums':>6} {'fit':>6} {'wall s':>6}  package")
     for label, r in res.items():
         c = r["cpu_s"]
-        print(f"{label:>5} {r['groups']:>7} {c['total']:>6.2f} {c['moments']:>6.2f} {c['fit']:>6.2f}  {r['package']}")
+        print(f"{label:>5} {r['groups']:>7} {c['total']:>6.2f} {c['moments']:>6.2f} {c['fit']:>6.2f} {c['wall']:>6.2f}  "
+              f"{r['package']}")
     if "base" in res:
         b, t = res["base"], res["this"]
-        ratio = {k: t["cpu_s"][k] / b["cpu_s"][k] for k in ("total", "moments", "fit")}
+        ratio = {k: t["cpu_s"][k] / b["cpu_s"][k] for k in ("total", "moments", "fit", "wall")}
         print("this/base CPU: " + ", ".join(f"{k} {v:.2f}" for k, v in ratio.items()))
         dc = np.max(np.abs(np.subtract(b["clock_s"], t["clock_s"])))
         ds = np.max(np.abs(np.divide(t["sigma_s"], np.where(np.asarray(b["sigma_s"]) > 0, b["sigma_s"], 1.0)) - 1.0))

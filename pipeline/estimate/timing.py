@@ -18,6 +18,7 @@ offsets are then absolute, radar time stamp minus GNSS time.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,6 +61,17 @@ def _group_lookup(al, fid, radar, R):
     k = fid.astype(np.int64) * R + radar
     pos = np.clip(np.searchsorted(ks, k), 0, max(len(ks) - 1, 0))
     return np.where(ks[pos] == k, order[pos], -1) if len(ks) else np.full(len(k), -1)
+
+
+def _alignment_terms(network, al, bias_estimable, need_geometry):
+    """What the stage needs of the alignment alone: each fragment's aircraft cluster (F,), the
+    groups the moments can hold (used, of estimable radars; sorted) and their :func:`_group_geometry`
+    (None unless ``need_geometry``)."""
+    # Fragments of one aircraft are one cluster of the standard errors.
+    _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
+    candidates = np.flatnonzero(al.g_used & bias_estimable[al.g_radar])
+    geometry = _group_geometry(network, al, candidates) if need_geometry and len(candidates) else None
+    return cluster, candidates, geometry
 
 
 def _group_geometry(network, al, g):
@@ -322,19 +334,30 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
         if settings.time_reference not in idx:
             raise InputError(f"--time-reference {settings.time_reference!r} is not a radar of this run")
         reference = idx[settings.time_reference]
-    mom = moments if moments is not None else track_moments(con, network, biases, al, settings, bias_estimable)
+    # Both corrections below need the same per-group geometry: made once.
+    need_geometry = fragment_range_offset_m is not None or bias_cov is not None
+    if moments is None:
+        # The pass over the plots runs on the compute threads; this thread
+        # meanwhile makes what needs only the alignment (it would wait idle).
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="radalign-clock") as pool:
+            pending = pool.submit(track_moments, con, network, biases, al, settings, bias_estimable)
+            cluster, candidates, candidate_geometry = _alignment_terms(network, al, bias_estimable, need_geometry)
+            mom = pending.result()
+    else:
+        mom = moments
+        cluster, candidates, candidate_geometry = _alignment_terms(network, al, bias_estimable, False)
     g = _group_lookup(al, mom["fid"], mom["radar"], R)
     var_along = np.where(g >= 0, al.g_var_along[np.maximum(g, 0)], np.nan)
     shift = None
-    # Both corrections below need the same per-group geometry: made once.
-    geometry = _group_geometry(network, al, np.maximum(g, 0)) if len(g) and (
-        fragment_range_offset_m is not None or bias_cov is not None) else None
+    geometry = None
+    if len(g) and need_geometry:
+        # track_moments' groups are candidates: their rows of the geometry made meanwhile.
+        geometry = (tuple(x[np.searchsorted(candidates, g)] for x in candidate_geometry)
+                    if candidate_geometry is not None else _group_geometry(network, al, np.maximum(g, 0)))
     if fragment_range_offset_m is not None and len(g):
         shift = np.where(g >= 0, transponder_along_shift_m(network, al, np.maximum(g, 0),
                                                            fragment_range_offset_m, geometry), 0.0)
     fo = timing_fit.fit(mom, var_along, shift)
-    # Fragments of one aircraft are one cluster of the standard errors.
-    _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
     pairs = _pool_pairs(fo, cluster, settings.min_time_plots)
     clock = list(anchors.clock) if anchors is not None else []
     pair_jac = None

@@ -19,14 +19,25 @@ from pipeline.estimate import align as align_mod, align_plots, timing_fit
 MOMENT_COLUMNS = ("n", "t1", "t2", "t3", "t4", "t5", "t6", "s0", "s1", "s2", "s3", "ss")
 
 
-def track_moments(con, network, biases, al, settings, bias_estimable, *, warm: bool = True) -> dict:
+def moment_columns(degree: int) -> tuple[str, ...]:
+    """The columns of MOMENT_COLUMNS a fit of ``degree`` reads: n, t1..t(2 degree), s0..s(degree), ss."""
+    if not 1 <= degree <= timing_fit.MAX_DEGREE:
+        raise ValueError(f"degree must be in 1..{timing_fit.MAX_DEGREE}")
+    return ("n", *(f"t{k}" for k in range(1, 2 * degree + 1)), *(f"s{k}" for k in range(degree + 1)), "ss")
+
+
+def track_moments(con, network, biases, al, settings, bias_estimable, *, warm: bool = True,
+                  degree: int = timing_fit.DEGREE) -> dict:
     """Per (fragment, radar) power sums of the along-track fit, columns as numpy arrays.
 
     Rows sorted by (fid, radar), groups of at least ``timing_fit.MAX_DEGREE +
     2`` plots: fid, radar, n, t1..t6 = sum u^k (u: the plot's time stamp minus
     its fragment's centre time, s), s0..s3 = sum along_m * u^k (m s^k), ss =
     sum along_m^2 (m^2); ``along_m`` the corrected plot's position along the
-    fragment's mean line from its centre (fragment frame, m).  Why sums: the
+    fragment's mean line from its centre (fragment frame, m).  Only the
+    columns a fit of ``degree`` reads (:func:`moment_columns`; the run's
+    degree 2: t1..t4, s0..s2): the higher powers would cost a quarter of
+    the pass.  Why sums: the
     fit models every radar's plots of a fragment as one motion shifted by the
     radar's clock offset, and needs only these (:mod:`timing_fit`).  The part
     of :func:`clock_offsets` that reads plots: one pass over the alignment's
@@ -35,18 +46,20 @@ def track_moments(con, network, biases, al, settings, bias_estimable, *, warm: b
     alignment's last placement state (:func:`align_plots.map_placed`; the
     final biases are a small step from its last pass's), False: anew.
     """
+    columns = moment_columns(degree)
     used = al.g_used & bias_estimable[al.g_radar]
-    sums = _along_sums(con, network, biases, al, settings, used, warm)
+    sums = _along_sums(con, network, biases, al, settings, used, warm, degree)
     g = np.flatnonzero(used & (sums[0] >= timing_fit.MAX_DEGREE + 2))
     g = g[np.lexsort((al.g_radar[g], al.g_fid[g]))]
     out = {"fid": al.g_fid[g].astype(np.int32), "radar": al.g_radar[g].astype(np.int16),
            "n": sums[0, g].astype(np.int64)}
-    out.update({name: sums[i, g] for i, name in enumerate(MOMENT_COLUMNS) if i})
+    out.update({name: sums[i, g] for i, name in enumerate(columns) if i})
     return out
 
 
-def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
-    """(12, G) sums of MOMENT_COLUMNS over the plots of each group (those ``used`` leaves out: not to be read)."""
+def _along_sums(con, network, biases, al, settings, used, warm, degree) -> np.ndarray:
+    """(C, G) sums of :func:`moment_columns` over the plots of each group (those ``used`` leaves out: not read)."""
+    n_rows = len(moment_columns(degree))
     t_start = al.f_t_min.astype("datetime64[us]").astype(np.int64) * 1e-6
     t_centre_s = 0.5 * float(settings.fragment_s)
     basis = al.f_basis
@@ -61,6 +74,7 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
     g_offset = np.einsum("gi,ig->g", centre_rel, g_dir)
     g_t_start = t_start[al.g_fid]
     G = len(al.g_fid)
+    n_t = 2 * degree                                   # rows 1..n_t: u^k; then s u^k, k <= degree; then s^2
     accumulators = []
     lock = threading.Lock()
     local = threading.local()
@@ -72,7 +86,7 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
             return
         acc = getattr(local, "acc", None)
         if acc is None:
-            acc = local.acc = np.zeros((len(MOMENT_COLUMNS), G))
+            acc = local.acc = np.zeros((n_rows, G))
             with lock:
                 accumulators.append(acc)
         if np.all(gid[1:] >= gid[:-1]):
@@ -82,40 +96,40 @@ def _along_sums(con, network, biases, al, settings, used, warm) -> np.ndarray:
             groups, counts = gid[starts], np.diff(np.r_[starts, len(gid)])
 
             def per_plot(values):
-                return np.repeat(values[..., groups], counts, axis=-1)
+                return np.repeat(values[groups], counts)
         else:
             starts = None
 
             def per_plot(values):
-                return values[..., gid]
-        s = -per_plot(g_offset)
-        d = per_plot(g_dir)
-        for k in range(3):
-            d[k] *= xyz[k]
-            s += d[k]
-        u = (t_s - per_plot(g_t_start)) - t_centre_s
-        m = np.empty((len(MOMENT_COLUMNS), len(gid)))
+                return values[gid]
+        m = np.empty((n_rows, len(gid)))
+        # u = (t - fragment start) - half its length: the first difference is
+        # exact, the start plus 75 s would round to 0.2 us at 1.7e9 s.
+        u = np.subtract(t_s, per_plot(g_t_start), out=m[1])
+        u -= t_centre_s
         m[0] = 1.0
-        m[1] = u
-        for i in range(2, 7):                         # u, u^2, ..., u^6
+        for i in range(2, n_t + 1):                   # u, u^2, ..., u^(2 degree)
             np.multiply(m[i - 1], u, out=m[i])
-        m[7] = s
-        for i in range(8, 11):                        # s, s u, s u^2, s u^3
-            np.multiply(m[i - 1], u, out=m[i])
-        np.multiply(s, s, out=m[11])
+        s = np.multiply(per_plot(g_dir[0]), xyz[0], out=m[n_t + 1])
+        for k in (1, 2):
+            s += per_plot(g_dir[k]) * xyz[k]
+        s -= per_plot(g_offset)
+        for i in range(1, degree + 1):                # s u, ..., s u^degree
+            np.multiply(s, m[i], out=m[n_t + 1 + i])
+        np.multiply(s, s, out=m[-1])
         if starts is not None:
             acc[:, groups] += np.add.reduceat(m, starts, axis=1)
             return
         lo, hi = int(gid.min()), int(gid.max()) + 1
         k = gid - lo
         part = acc[:, lo:hi]
-        for i in range(len(MOMENT_COLUMNS)):
+        for i in range(n_rows):
             part[i] += np.bincount(k, weights=m[i], minlength=hi - lo)
 
     for _ in align_plots.map_placed(reduce_block, con, align_mod.window_params(settings), settings, network, biases,
                                     al.g_radar, int(al.g_n.sum()), warm=warm, groups=used):
         pass
-    sums = np.zeros((len(MOMENT_COLUMNS), G))
+    sums = np.zeros((n_rows, G))
     for acc in accumulators:
         sums += acc
     return sums

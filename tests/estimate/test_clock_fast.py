@@ -67,12 +67,18 @@ def _clocks(calibrated):
 def test_block_sums_equal_the_sql_sums_of_the_along_track_points(calibrated):
     con, out, settings, _ = calibrated
     args = (con, out.network, out.biases, out.alignment, settings, out.increment.estimable)
-    new, ref = timing.track_moments(*args, warm=False), _reference_moments(*args)
+    ref = _reference_moments(*args)
+    # Every column (the cubic's), and the run's degree: only its columns, the same numbers.
+    full, new = timing.track_moments(*args, warm=False, degree=3), timing.track_moments(*args, warm=False)
+    assert set(full) - {"fid", "radar"} == set(timing_sums.MOMENT_COLUMNS)
+    assert set(new) - {"fid", "radar"} == set(timing_sums.moment_columns(timing_fit.DEGREE))
     assert len(new["fid"]) > 500
+    for name in new:
+        assert np.array_equal(new[name], full[name]), name
     for name in ("fid", "radar", "n"):
-        assert np.array_equal(np.asarray(new[name], np.int64), np.asarray(ref[name], np.int64)), name
+        assert np.array_equal(np.asarray(full[name], np.int64), np.asarray(ref[name], np.int64)), name
     for name in timing_sums.MOMENT_COLUMNS[1:]:
-        a, b = np.asarray(new[name]), np.asarray(ref[name], dtype=float)
+        a, b = np.asarray(full[name]), np.asarray(ref[name], dtype=float)
         # Sums of the same products in another order: equal to rounding.
         scale = np.maximum(np.abs(b), 1e-9 * np.max(np.abs(b)))
         assert np.max(np.abs(a - b) / scale) < 1e-9, name
@@ -104,7 +110,7 @@ def test_warm_placement_moves_the_clock_offsets_by_microseconds(calibrated, monk
     assert cached is not None and cached.stateful
     assert all(w is not None for w in cached.plan(out.network, out.biases))     # the warm path is taken
     warm, full = timing.track_moments(*args), timing.track_moments(*args, warm=False)
-    for name in ("fid", "radar", "n", "t1", "t6"):
+    for name in ("fid", "radar", "n", "t1", "t4"):
         assert np.array_equal(warm[name], full[name]), name
     # Along-track positions within 0.5 mm (s0: their sum per group); measured: means within 5 um.
     assert np.max(np.abs(warm["s0"] - full["s0"]) / full["n"]) < 5e-5
@@ -130,7 +136,7 @@ def test_streamed_plots_give_the_sums_of_the_kept_ones(calibrated, monkeypatch):
     assert len(kept["fid"]) > 500
     for name in ("fid", "radar", "n"):
         assert np.array_equal(streamed[name], kept[name]), name
-    for name in timing_sums.MOMENT_COLUMNS[1:]:
+    for name in timing_sums.moment_columns(timing_fit.DEGREE)[1:]:
         scale = np.maximum(np.abs(kept[name]), 1e-9 * np.max(np.abs(kept[name])))
         assert np.max(np.abs(streamed[name] - kept[name]) / scale) < 1e-9, name
 
