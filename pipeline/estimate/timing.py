@@ -185,19 +185,21 @@ def _cluster_variance(pairs, sel, A, w, Ni, x):
     gives the cluster-robust (sandwich) variance.
     """
     G = Ni @ (A.T * w[None, :])                    # (members, pairs)
-    fids, contrib = [], []
+    fids, coef = [], []
     for col, i in enumerate(sel):                  # per radar pair (tens)
         fi, oi, wi = pairs[i][6]
         e = oi - A[col] @ x
-        contrib.append((wi * e / wi.sum())[:, None] * G[:, col][None, :])
+        coef.append(wi * e / wi.sum())
         fids.append(fi)
-    fids = np.concatenate(fids)
-    contrib = np.concatenate(contrib)
-    uniq, inv = np.unique(fids, return_inverse=True)
-    # Per aircraft sums, one bincount per member (np.add.at on rows is many times slower).
-    S = np.stack([np.bincount(inv, weights=contrib[:, j], minlength=len(uniq)) for j in range(G.shape[0])], -1) \
-        if G.shape[0] else np.zeros((len(uniq), 0))
+    col_of = np.repeat(np.arange(len(sel)), [len(f) for f in fids])
+    uniq, inv = np.unique(np.concatenate(fids), return_inverse=True)
     F = len(uniq)
+    # A fragment's influence on the members is its coefficient times its pair's
+    # column of G: summed per (aircraft, pair) first, one bincount, then per
+    # aircraft through G (a bincount per member over every fragment: 3x the CPU).
+    per_pair = np.bincount(inv * len(sel) + col_of, weights=np.concatenate(coef),
+                           minlength=F * len(sel)).reshape(F, len(sel))
+    S = per_pair @ G.T
     return np.einsum("fi,fi->i", S, S) * (F / max(F - 1, 1))
 
 

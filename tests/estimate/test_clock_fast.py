@@ -227,3 +227,41 @@ def test_fit_on_two_threads_equals_the_fit_on_one(calibrated, monkeypatch):
     for name in ("fid", "radar_a", "radar_b", "offset_s", "var_s2", "n_plots", "group_a", "group_b",
                  "speed_mps", "n_groups_gated"):
         assert np.array_equal(getattr(one, name), getattr(two, name)), name
+
+
+def _cluster_variance_loop(pairs, sel, A, w, Ni, x):
+    """The previous timing._cluster_variance: every fragment's influence on every member, summed per aircraft."""
+    G = Ni @ (A.T * w[None, :])
+    fids, contrib = [], []
+    for col, i in enumerate(sel):
+        fi, oi, wi = pairs[i][6]
+        e = oi - A[col] @ x
+        contrib.append((wi * e / wi.sum())[:, None] * G[:, col][None, :])
+        fids.append(fi)
+    uniq, inv = np.unique(np.concatenate(fids), return_inverse=True)
+    contrib = np.concatenate(contrib)
+    S = np.stack([np.bincount(inv, weights=contrib[:, j], minlength=len(uniq)) for j in range(G.shape[0])], -1)
+    return np.einsum("fi,fi->i", S, S) * (len(uniq) / max(len(uniq) - 1, 1))
+
+
+def test_cluster_variance_equals_its_loop(calibrated):
+    """The aircraft clusters' sums: per (aircraft, pair) first, then through G, against every fragment's row."""
+    con, out, settings, _ = calibrated
+    al, inc, R = out.alignment, out.increment, len(out.network)
+    mom = timing.track_moments(con, out.network, out.biases, al, settings, inc.estimable)
+    g = timing._group_lookup(al, mom["fid"], mom["radar"], R)
+    fo = timing_fit.fit(mom, al.g_var_along[g])
+    _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
+    pairs = timing._pool_pairs(fo, cluster, settings.min_time_plots)
+    assert len(pairs) >= 20
+    # The per-radar system as _per_radar makes it (every radar estimable here, mean-zero gauge).
+    sel = list(range(len(pairs)))
+    A = np.zeros((len(pairs), R))
+    for row, p in enumerate(pairs):
+        A[row, p[0]], A[row, p[1]] = 1.0, -1.0
+    w = 1.0 / np.maximum(np.array([p[3] for p in pairs]), 1e-4) ** 2
+    Ni = np.linalg.pinv(A.T @ (A * w[:, None]))
+    x = Ni @ (A.T @ (w * np.array([p[2] for p in pairs])))
+    new_v, old_v = timing._cluster_variance(pairs, sel, A, w, Ni, x), _cluster_variance_loop(pairs, sel, A, w, Ni, x)
+    assert np.all(old_v > 0)
+    np.testing.assert_allclose(new_v, old_v, rtol=1e-10)
