@@ -109,12 +109,15 @@ def setup(con, network, settings, anchors: Anchors | None = None, pressure: dict
     # Not estimated by the settings: known values (exact), unless an anchor observes them.
     anchored = {nm for a in (anchors.height if anchors else []) for nm in a.names}
     if (con is not None or pressure is not None) and network.height_model is not None:
-        cols = pressure if pressure is not None else group_pressure(con)
+        # From the store, the figures of every group first (numbers only, a
+        # quarter of the cost of all columns), the rest only when it is used.
+        cols = pressure if pressure is not None else \
+            con.execute(sqlfiles.load("estimate/joint/group_shares")).fetchnumpy()
         share = np.asarray(cols["pressure_share"], dtype=float)
         ft = np.nan_to_num(np.asarray(cols["pressure_ft"], dtype=float))
         n = np.asarray(cols["n_plots"], dtype=float)
         if np.sum(share * n) >= MIN_PRESSURE_SHARE * max(np.sum(n), 1.0):
-            place = _place(con, network, cols, share * n)
+            place = _place(con, network, cols if pressure is not None else group_pressure(con), share * n)
             in_solve += list(HEIGHT_GLOBALS)
             if settings.estimate_height_model:
                 estimable |= set(HEIGHT_GLOBALS)

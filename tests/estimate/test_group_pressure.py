@@ -14,6 +14,7 @@ from conftest import simulated_store
 from pipeline.estimate import align as align_mod
 from pipeline.estimate import joint
 from pipeline.settings import RunSettings
+from pipeline.store import sqlfiles
 
 # The reference: the former group_pressure.sql, a second full join of the plots with frag_groups
 # (the same join as estimate/align/plots.sql, so it describes the plots the alignment uses).
@@ -51,9 +52,19 @@ def _groups(db, settings):
         new = joint.group_pressure(con)
         old = con.execute(OLD_JOIN, align_mod.window_params(settings)).fetchnumpy()
         keys = con.execute("SELECT aircraft_id, win, radar_id FROM frag_groups ORDER BY gid").fetchall()
+        _assert_shares_are_the_figures(con, new)
     finally:
         con.close()
     return new, old, keys
+
+
+def _assert_shares_are_the_figures(con, figures):
+    """What joint.setup reads of every group (estimate/joint/group_shares.sql) is group_pressure's."""
+    shares = con.execute(sqlfiles.load("estimate/joint/group_shares")).fetchnumpy()
+    assert np.array_equal(shares["n_plots"], figures["n_plots"])
+    assert np.array_equal(shares["pressure_share"], _floats(figures["pressure_share"]))
+    assert not np.ma.is_masked(shares["pressure_ft"])
+    assert np.array_equal(shares["pressure_ft"], np.nan_to_num(_floats(figures["pressure_ft"])))
 
 
 def _floats(column) -> np.ndarray:
