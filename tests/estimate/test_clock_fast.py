@@ -22,7 +22,7 @@ import pytest
 
 from conftest import simulated_store
 from pipeline import run as run_mod
-from pipeline.estimate import align as align_mod, align_plots, timing, timing_fit, timing_sums
+from pipeline.estimate import align as align_mod, align_plots, timing, timing_fit, timing_inverse, timing_sums
 from pipeline.settings import RunSettings
 from pipeline.store import sqlfiles
 from pipeline.store.db import connect
@@ -167,7 +167,7 @@ def test_small_inverses_equal_lapack_and_are_nan_where_not_positive_definite():
         H[9] = np.diag(np.r_[1.0, -np.ones(k - 1)]) if k > 1 else -1.0 * np.eye(1)   # indefinite, invertible
         H[13] = np.outer(v, v) if k > 1 else 0.0       # singular
         H[17, 0, 0] = np.nan
-        out = timing_fit._inverse(H.copy())
+        out = timing_inverse.stacked_inverse(H.copy())
         bad = np.zeros(len(H), bool)
         bad[[5, 9, 13, 17]] = True
         assert np.isnan(out[bad]).all(axis=(1, 2)).all(), k
