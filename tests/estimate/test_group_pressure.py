@@ -36,6 +36,47 @@ LEFT JOIN plots p
 GROUP BY g.gid
 ORDER BY g.gid
 """
+# The reference for frag_groups itself: estimate/align/groups.sql before its lean branch and one window.
+OLD_GROUPS = """
+CREATE OR REPLACE TEMP TABLE frag_groups_before AS
+WITH g AS (
+    SELECT aircraft_id,
+           CAST(floor(epoch_us(time) / $fragment_us) AS BIGINT) AS win,
+           radar_id,
+           count(*)         AS n_plots,
+           min(time)        AS t_min,
+           max(time)        AS t_max,
+           count(*) FILTER (WHERE $pressure AND altitude_m IS NULL AND pressure_altitude_ft IS NOT NULL)
+                            AS n_pressure,
+           avg(CASE WHEN $pressure AND altitude_m IS NULL THEN CAST(pressure_altitude_ft AS DOUBLE) END)
+                            AS pressure_ft,
+           avg(CASE WHEN $pressure AND altitude_m IS NULL THEN range_m * sin(radians(azimuth_deg)) END)
+                            AS pressure_x_m,
+           avg(CASE WHEN $pressure AND altitude_m IS NULL THEN range_m * cos(radians(azimuth_deg)) END)
+                            AS pressure_y_m,
+           avg(CASE WHEN $pressure AND altitude_m IS NULL THEN epoch_us(time) * 1e-6 END)
+                            AS pressure_time_s
+    FROM plots
+    WHERE associable AND time >= $t_from AND time < $t_to
+    GROUP BY aircraft_id, win, radar_id
+    HAVING count(*) - count(*) FILTER (WHERE $special AND report_type IS NOT NULL
+               AND (contains(report_type, '[test]') OR contains(report_type, '[simulated]')
+                    OR contains(report_type, '[field monitor]')))
+           >= $min_plots
+),
+f AS (
+    SELECT aircraft_id, win
+    FROM g
+    GROUP BY ALL
+    HAVING count(*) >= $min_radars
+)
+SELECT CAST(row_number() OVER (ORDER BY g.win, g.aircraft_id, g.radar_id) - 1 AS INTEGER) AS gid,
+       CAST(dense_rank() OVER (ORDER BY g.win, g.aircraft_id) - 1 AS INTEGER)             AS fid,
+       g.aircraft_id, g.win, g.radar_id, g.n_plots, g.t_min, g.t_max,
+       g.n_pressure / g.n_plots AS pressure_share,
+       g.pressure_ft, g.pressure_x_m, g.pressure_y_m, g.pressure_time_s
+FROM g SEMI JOIN f ON f.aircraft_id = g.aircraft_id AND f.win = g.win;
+"""
 COLUMNS = ("pressure_share", "pressure_ft", "pressure_x_m", "pressure_y_m", "pressure_time_s")
 SIM = {"seed": 4, "n_radars": 6, "hours": 0.25, "realistic": True}
 
@@ -53,9 +94,27 @@ def _groups(db, settings):
         old = con.execute(OLD_JOIN, align_mod.window_params(settings)).fetchnumpy()
         keys = con.execute("SELECT aircraft_id, win, radar_id FROM frag_groups ORDER BY gid").fetchall()
         _assert_shares_are_the_figures(con, new)
+        _assert_groups_are_the_old_sql_s(con, settings)
     finally:
         con.close()
     return new, old, keys
+
+
+def _assert_groups_are_the_old_sql_s(con, settings):
+    """frag_groups (every column, every row, the gid and fid numbering) as the previous groups.sql made it."""
+    pressure, special = con.execute(sqlfiles.load("estimate/align/slice_kinds"), align_mod.window(settings)).fetchall()[0]
+    con.execute(OLD_GROUPS, {**align_mod.window_params(settings), "min_plots": settings.min_plots_per_radar,
+                             "min_radars": settings.min_radars, "pressure": pressure, "special": special})
+    assert con.execute("DESCRIBE frag_groups").fetchall() == con.execute("DESCRIBE frag_groups_before").fetchall()
+    new = con.execute("SELECT * FROM frag_groups ORDER BY gid").fetchnumpy()
+    old = con.execute("SELECT * FROM frag_groups_before ORDER BY gid").fetchnumpy()
+    assert len(new["gid"]) > 200 and np.array_equal(new["gid"], np.arange(len(new["gid"])))
+    for name in ("gid", "fid", "aircraft_id", "win", "radar_id", "n_plots", "t_min", "t_max"):
+        assert np.array_equal(new[name], old[name]), name
+    for name in COLUMNS:       # averages: the same plots, summed in any order
+        a, b = _floats(new[name]), _floats(old[name])
+        assert np.array_equal(np.isnan(a), np.isnan(b)), name
+        np.testing.assert_allclose(a[~np.isnan(a)], b[~np.isnan(b)], rtol=1e-12, err_msg=name)
 
 
 def _assert_shares_are_the_figures(con, figures):

@@ -17,9 +17,14 @@
 -- Kept: radars with >= $min_plots plots in the fragment that are not special
 -- targets (below), fragments with >= $min_radars such radars.
 -- $pressure, $special: whether the slice has plots with altitude_m NULL, and
--- special targets (estimate/align/slice_kinds.sql); false skips their
--- per-plot work (the pressure figures are then NULL, the share 0).
--- One aggregate pass over the plots of the slice.
+-- special targets (estimate/align/slice_kinds.sql).  When it has neither (most
+-- archives) the second branch of g makes the groups with only their counts and
+-- times (the pressure figures NULL, the share 0): the per-plot work of the first
+-- branch, carried through the hash table of a pass over every plot, costs
+-- about a tenth of the statement's CPU.  The branch not taken is folded away
+-- unread.  Numbered by one window over the groups: fid first, over the
+-- fragments (f, a quarter as many rows), then gid over (fid, radar_id), the
+-- same order as (win, aircraft_id, radar_id).
 CREATE OR REPLACE TEMP TABLE frag_groups AS
 WITH g AS (
     SELECT aircraft_id,
@@ -39,7 +44,7 @@ WITH g AS (
            avg(CASE WHEN $pressure AND altitude_m IS NULL THEN epoch_us(time) * 1e-6 END)
                             AS pressure_time_s
     FROM plots
-    WHERE associable AND time >= $t_from AND time < $t_to
+    WHERE ($pressure OR $special) AND associable AND time >= $t_from AND time < $t_to
     GROUP BY aircraft_id, win, radar_id
     -- CAT048 I048/020 test, simulated and field-monitor (RAB) targets are
     -- stored but not aircraft (labels: pipeline/asterix/columns.py): they do
@@ -49,18 +54,28 @@ WITH g AS (
                AND (contains(report_type, '[test]') OR contains(report_type, '[simulated]')
                     OR contains(report_type, '[field monitor]')))
            >= $min_plots
+    UNION ALL
+    SELECT aircraft_id,
+           CAST(floor(epoch_us(time) / $fragment_us) AS BIGINT) AS win,
+           radar_id,
+           count(*), min(time), max(time),
+           0, CAST(NULL AS DOUBLE), CAST(NULL AS DOUBLE), CAST(NULL AS DOUBLE), CAST(NULL AS DOUBLE)
+    FROM plots
+    WHERE NOT ($pressure OR $special) AND associable AND time >= $t_from AND time < $t_to
+    GROUP BY aircraft_id, win, radar_id
+    HAVING count(*) >= $min_plots
 ),
 f AS (
-    SELECT aircraft_id, win
+    -- Numbered window-major: plots stream in time order, so a batch of them
+    -- touches a narrow range of gids (the Python sums stay local in memory).
+    SELECT aircraft_id, win, CAST(row_number() OVER (ORDER BY win, aircraft_id) - 1 AS INTEGER) AS fid
     FROM g
-    GROUP BY ALL
+    GROUP BY aircraft_id, win
     HAVING count(*) >= $min_radars
 )
--- Numbered window-major: plots stream in time order, so a batch of them
--- touches a narrow range of gids (the Python sums stay local in memory).
-SELECT CAST(row_number() OVER (ORDER BY g.win, g.aircraft_id, g.radar_id) - 1 AS INTEGER) AS gid,
-       CAST(dense_rank() OVER (ORDER BY g.win, g.aircraft_id) - 1 AS INTEGER)             AS fid,
+SELECT CAST(row_number() OVER (ORDER BY f.fid, g.radar_id) - 1 AS INTEGER) AS gid,
+       f.fid,
        g.aircraft_id, g.win, g.radar_id, g.n_plots, g.t_min, g.t_max,
        g.n_pressure / g.n_plots AS pressure_share,
        g.pressure_ft, g.pressure_x_m, g.pressure_y_m, g.pressure_time_s
-FROM g SEMI JOIN f ON f.aircraft_id = g.aircraft_id AND f.win = g.win;
+FROM g JOIN f ON f.aircraft_id = g.aircraft_id AND f.win = g.win;
