@@ -1,4 +1,4 @@
-"""The clock stage (``timing.clock_offsets``) alone: CPU seconds of this tree against another, side by side.
+"""The clock stage (``timing.clock_offsets``) and the setup alone: CPU seconds of this tree against another, side by side.
 
 For each tree (``--base TREE``, e.g. ``git worktree add /tmp/base main``, and
 this one), a child process calibrates the cached simulated archive with
@@ -10,6 +10,10 @@ overlap other work on the second core: wall is what a run waits for).  It prints
 largest differences of the two trees' clock offsets and sigmas.  Where a
 tree's sums place the kept plots from the alignment's placement state
 (``align_plots.map_placed``), every repeat does, as the run's one call does.
+Before calibrating, each child times the run's setup as a run does it
+(``StorePlots.setup``: ``align.form_groups``, while its prefetch thread
+imports scipy.special, then ``joint.setup``) and the groups' statement again,
+warm: wall and CPU seconds.
 Usage: python benchmarks/bench_clock.py --base TREE [--hours 6] [--repeats 3] [--rounds 2]
 """
 from __future__ import annotations
@@ -32,9 +36,20 @@ def child(tree: str, db: str, repeats: int) -> None:
     from pipeline.estimate import timing, timing_fit
     from pipeline.settings import RunSettings
     from pipeline.store.db import connect
+    from pipeline.estimate import align as align_mod, joint
     con = connect(db, read_only=True)
     s = RunSettings()
-    out = run_mod.calibrate(con, run_mod.measured_network(con, s), s)
+    network = run_mod.measured_network(con, s)
+    run_mod.StorePlots(con).count_window(s)          # what a run reads first
+
+    def wall_cpu(fn):
+        c, w = time.process_time(), time.perf_counter()
+        fn()
+        return time.perf_counter() - w, time.process_time() - c
+    setup = {"groups": wall_cpu(lambda: align_mod.form_groups(con, s)),
+             "joint": wall_cpu(lambda: joint.setup(con, network, s)),
+             "groups_warm": min(wall_cpu(lambda: align_mod.form_groups(con, s)) for _ in range(repeats))}
+    out = run_mod.calibrate(con, network, s)
     inc, R = out.increment, len(out.network)
     spent = {"moments": 0.0, "fit": 0.0}
 
@@ -58,7 +73,7 @@ def child(tree: str, db: str, repeats: int) -> None:
         row = {"total": time.process_time() - c, "wall": time.perf_counter() - w, **spent}
         if best is None or row["total"] < best["total"]:
             best = row
-    print(json.dumps({"package": run_mod.__file__, "cpu_s": best, "groups": int(out.alignment.n_groups),
+    print(json.dumps({"package": run_mod.__file__, "cpu_s": best, "setup": setup, "groups": int(out.alignment.n_groups),
                       "clock_s": np.nan_to_num(t.offset_s).tolist(), "sigma_s": np.nan_to_num(t.sigma_s).tolist()}))
 
 
@@ -86,8 +101,12 @@ def main() -> None:
             proc = subprocess.run([sys.executable, __file__, "--child", tree, db, "--repeats", str(args.repeats)],
                                   capture_output=True, text=True, check=True)
             r = json.loads(proc.stdout.splitlines()[-1])
+            if label in res:           # each setup figure's best (by wall) over the rounds
+                r["setup"] = {k: min(v, res[label]["setup"][k]) for k, v in r["setup"].items()}
             if label not in res or r["cpu_s"]["total"] < res[label]["cpu_s"]["total"]:
                 res[label] = r
+            else:
+                res[label]["setup"] = r["setup"]
     print(f"clock stage, {args.hours:g} h archive, best of {args.rounds} x {args.repeats}, the trees alternating: "
           f"process CPU s (all threads)")
     print(f"{'tree':>5} {'groups':>7} {'total':>6} {'sums':>6} {'fit':>6} {'wall s':>6}  package")
@@ -102,6 +121,15 @@ def main() -> None:
         dc = np.max(np.abs(np.subtract(b["clock_s"], t["clock_s"])))
         ds = np.max(np.abs(np.divide(t["sigma_s"], np.where(np.asarray(b["sigma_s"]) > 0, b["sigma_s"], 1.0)) - 1.0))
         print(f"largest |clock difference| {dc:.2e} s, largest relative sigma difference {ds:.2e}")
+    names = ("groups", "joint", "groups_warm")
+    print(f"setup, best of {args.rounds}: wall / CPU s")
+    print(f"{'tree':>5} {'form_groups (first)':>20} {'joint.setup':>12} {'groups SQL warm':>16}")
+    for label, r in res.items():
+        cells = [f"{r['setup'][k][0]:.3f}/{r['setup'][k][1]:.3f}" for k in names]
+        print(f"{label:>5} {cells[0]:>20} {cells[1]:>12} {cells[2]:>16}")
+    if "base" in res:
+        b, t = res["base"]["setup"], res["this"]["setup"]
+        print("this/base: " + ", ".join(f"{k} wall {t[k][0] / b[k][0]:.2f} CPU {t[k][1] / b[k][1]:.2f}" for k in names))
 
 
 if __name__ == "__main__":
