@@ -36,10 +36,10 @@ def track_moments(con, network, biases, al, settings, bias_estimable, *, warm: b
     sum along_m^2 (m^2); ``along_m`` the corrected plot's position along the
     fragment's mean line from its centre (fragment frame, m).  Only the
     columns a fit of ``degree`` reads (:func:`moment_columns`; the run's
-    degree 2: t1..t4, s0..s2): the higher powers would cost a quarter of
-    the pass.  Why sums: the
-    fit models every radar's plots of a fragment as one motion shifted by the
-    radar's clock offset, and needs only these (:mod:`timing_fit`).  The part
+    degree 2: t1..t4, s0..s2, three of the twelve products a plot fewer).
+    Why sums: the fit models every radar's plots of a fragment as one motion
+    shifted by the radar's clock offset, and needs only these
+    (:mod:`timing_fit`).  The part
     of :func:`clock_offsets` that reads plots: one pass over the alignment's
     plot blocks (in memory when the alignment kept them), each block's sums
     made on the compute threads.  ``warm``: kept plots placed from the
