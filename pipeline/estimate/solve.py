@@ -26,7 +26,8 @@ from pipeline.estimate import joint as joint_mod
 from pipeline.estimate import observability as obs
 from pipeline.estimate.anchors import Anchors
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.solve_base import Estimator, Problem
+from pipeline.estimate.solve_base import Estimator, Problem, local_fragments
+from pipeline.estimate.solve_normal import order_in_halves
 from pipeline.estimate.solve_paper import PaperD2
 from pipeline.estimate.solve_robust import RobustGLS
 
@@ -126,8 +127,10 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             break
         ruled_out = obs.judge_overlap(groups, active, settings, anchored)
         if not ruled_out:
-            # Sorted by radar: the model's parts are then slices of the groups.
-            sel = groups.sel[network.frames.site_order(al.g_radar[groups.sel])]
+            # Sorted by radar within two halves of the fragments: the model's parts and
+            # the normal equations' halves are then slices of the groups.
+            fid_local, n_frag, _ = local_fragments(al, groups.sel)
+            sel = groups.sel[order_in_halves(fid_local, n_frag, al.g_radar[groups.sel])]
             judged = None
             if not paper and joint.names is None:
                 joint.names, joint.fixed_reason, judged = _judge_globals(network, biases, al, sel, k, settings,

@@ -27,6 +27,7 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
+from pipeline.estimate.solve_normal import half_slices
 from pipeline.estimate.solve_part import PartModel
 
 AZ_STEP_DEG = 1e-4
@@ -92,7 +93,7 @@ class Problem:
             sigma_a = self.transponder_sigma_m()
             air = Aircraft(index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
             return Layout(fid_local, self.al.g_radar[self.sel], n_frag, self.k, self.n_radar_params,
-                          self.n_params, air)
+                          self.n_params, air, pool=_pool() if MODEL_THREADS > 1 else None)
         return self._once("layout", make)
 
     @property
@@ -181,7 +182,11 @@ def model(problem: Problem, jacobian: str | None = None):
     # and cut into parts evaluated on threads (numpy releases the GIL in its
     # loops).  Each group's value is computed alone, so the parts give the same bits.
     n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
-    if len(ridx) < 2 or np.all(ridx[1:] >= ridx[:-1]):
+    halves = half_slices(*problem.fragments(), ridx) if n_parts == 2 else None
+    if halves is not None:
+        # Ordered in the normal equations' halves (solve_increment orders them so): the same parts.
+        part_rows = halves
+    elif len(ridx) < 2 or np.all(ridx[1:] >= ridx[:-1]):
         # Already sorted (solve_increment sorts its selection): each part a slice, gathered by copies.
         bounds = np.linspace(0, len(ridx), n_parts + 1).astype(np.int64)
         part_rows = [slice(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]

@@ -75,13 +75,28 @@ class Layout:
     build (:meth:`normal_equations`) only multiplies and sums by these.
     """
 
-    def __init__(self, fid_local, ridx, n_frag, k, n_radar_params, n_params, air: Aircraft | None):
+    def __init__(self, fid_local, ridx, n_frag, k, n_radar_params, n_params, air: Aircraft | None,
+                 pool=None):
         self.fid, self.ridx = np.asarray(fid_local, dtype=np.intp), np.asarray(ridx, dtype=np.intp)
         self.n_frag, self.k, self.n_r, self.P = int(n_frag), int(k), int(n_radar_params), int(n_params)
         self.air = air if air is not None and air.inv_prior > 0.0 else None
         self.n_radars = self.n_r // self.k
         self._kept: dict = {}          # scratch buffers of the builds (_buffers)
-        G, kk = len(self.fid), np.arange(self.k)[:, None]
+        G = len(self.fid)
+        # ``pool`` (an executor of two threads): a layout of many groups is two layouts of
+        # halves of its fragments, built and summed on the two threads (every sum is over
+        # fragments; numpy releases the GIL in its loops over the groups).
+        self.halves = self.pool = None
+        if pool is not None and G >= PARALLEL_GROUPS and self.n_frag >= 2:
+            self.pool = pool
+            self.halves = [f.result() for f in [pool.submit(_Half, self, lo, hi)
+                                                for lo, hi in _fragment_halves(self.fid, self.n_frag)]]
+            return
+        self._index(G)
+
+    def _index(self, G: int) -> None:
+        """The radars' slices and the fragments' pairs of groups (what each build sums by)."""
+        kk = np.arange(self.k)[:, None]
         # Groups sorted by radar (as the solve's are): a radar's sums are sums of one slice.
         self.radar_starts = None
         if G and np.all(self.ridx[1:] >= self.ridx[:-1]):
@@ -127,6 +142,36 @@ class Layout:
         (:class:`Layout`).  Every block with a global column takes the centred
         global columns group by group.
         """
+        if self.halves is None:
+            N, grad, e_t, W_f, N_ta, N_aa, g_a = self._sums(J, Jg, ja, e, w)
+        else:
+            N, grad, e_t, W_f, N_ta, N_aa, g_a = self._sums_of_halves(J, Jg, ja, e, w)
+        if anchor is not None:
+            A_info, r0 = anchor
+            N = N + A_info
+            grad = grad + A_info @ (r0 + delta)
+        air = self.air
+        if air is not None:
+            N_aa = N_aa + air.inv_prior
+            g_a = g_a + air.inv_prior * a_cur
+            N = N - _gram(N_ta / np.sqrt(N_aa)[None, :])
+            grad = grad - np.einsum("pa,a->p", N_ta, g_a / N_aa)
+        return Normal(N, grad, e_t, W_f, (self.ridx, J, Jg, self.k, self.P), N_ta, N_aa, g_a)
+
+    def _sums_of_halves(self, J, Jg, ja, e, w):
+        """:meth:`_sums` of the two halves on the pool's threads, joined."""
+        parts = [f.result() for f in [self.pool.submit(h.sums, J, Jg, ja, e, w) for h in self.halves]]
+        e_t = np.empty(len(self.fid))
+        for h, part in zip(self.halves, parts):
+            e_t[h.rows] = part[2]
+        (N0, g0, _, W0, ta0, aa0, ga0), (N1, g1, _, W1, ta1, aa1, ga1) = parts
+        air = self.air is not None
+        return (N0 + N1, g0 + g1, e_t, np.concatenate([W0, W1]), ta0 + ta1 if air else None,
+                aa0 + aa1 if air else None, ga0 + ga1 if air else None)
+
+    def _sums(self, J, Jg, ja, e, w):
+        """(N, grad, e_t, W_f, N_ta, N_aa, g_a) of these groups: the normal equations before the
+        anchors and the aircraft's prior and elimination (sums over fragments, added across halves)."""
         fid, ridx, k, P, n_r, n_frag, R = self.fid, self.ridx, self.k, self.P, self.n_r, self.n_frag, self.n_radars
         n_g = Jg.shape[1]
         # The (G,) and (Q,) intermediates go to the layout's buffers: fresh arrays of this
@@ -180,10 +225,6 @@ class Layout:
             N[n_r:, :n_r] = rg.T
             N[n_r:, n_r:] = np.einsum("ig,jg->ij", Jg_rows, wJg_t)      # (not BLAS: see _gram)
             grad[n_r:] = np.einsum("jg,g->j", Jg_rows, we)
-        if anchor is not None:
-            A_info, r0 = anchor
-            N = N + A_info
-            grad = grad + A_info @ (r0 + delta)
         N_ta = N_aa = g_a = None
         air = self.air
         if air is not None:
@@ -197,11 +238,9 @@ class Layout:
             N_ta[:n_r] = np.bincount(self.air_cols, weights=by_column, minlength=n_r * air.n).reshape(n_r, air.n)
             for j in range(n_g):
                 N_ta[n_r + j] = np.bincount(air.index, weights=np.multiply(Jg_rows[j], wa, out=t1), minlength=air.n)
-            N_aa = np.bincount(air.index, weights=np.multiply(wa, ja_t, out=t1), minlength=air.n) + air.inv_prior
-            g_a = np.bincount(air.index, weights=np.multiply(wa, e_t, out=t1), minlength=air.n) + air.inv_prior * a_cur
-            N = N - _gram(N_ta / np.sqrt(N_aa)[None, :])
-            grad = grad - np.einsum("pa,a->p", N_ta, g_a / N_aa)
-        return Normal(N, grad, e_t, W_f, (ridx, J, Jg, k, P), N_ta, N_aa, g_a)
+            N_aa = np.bincount(air.index, weights=np.multiply(wa, ja_t, out=t1), minlength=air.n)
+            g_a = np.bincount(air.index, weights=np.multiply(wa, e_t, out=t1), minlength=air.n)
+        return N, grad, e_t, W_f, N_ta, N_aa, g_a
 
     def _per_radar(self, values) -> np.ndarray:
         """(R,) sums of ``values`` (G,) over each radar's groups."""
@@ -230,6 +269,53 @@ class Layout:
         return kept[:count]
 
 
+class _Half(Layout):
+    """The layout of the groups of fragments ``lo`` to ``hi`` (numbered from 0) of ``whole``."""
+
+    def __init__(self, whole: Layout, lo: int, hi: int):
+        rows = np.flatnonzero((whole.fid >= lo) & (whole.fid < hi))
+        # Groups ordered by half (order_in_halves): the half's arrays are views, not copies.
+        contiguous = len(rows) and rows[-1] - rows[0] + 1 == len(rows)
+        self.rows = slice(int(rows[0]), int(rows[-1]) + 1) if contiguous else rows
+        air = whole.air
+        air = None if air is None else Aircraft(air.index[self.rows], air.n, air.inv_prior)
+        super().__init__(whole.fid[self.rows] - lo, whole.ridx[self.rows], hi - lo, whole.k, whole.n_r, whole.P,
+                         air)
+
+    def sums(self, J, Jg, ja, e, w):
+        """:meth:`Layout._sums` of this half's rows of the whole's arrays."""
+        rows = self.rows
+        return self._sums(J[rows], Jg[rows], ja[rows], e[rows], w[rows])
+
+
+def _fragment_halves(fid, n_frag: int) -> list:
+    """Two ranges [lo, hi) of fragments with about half of the groups each."""
+    cut = int(np.searchsorted(np.cumsum(np.bincount(fid, minlength=n_frag)), len(fid) // 2)) + 1
+    cut = min(max(cut, 1), n_frag - 1)
+    return [(0, cut), (cut, n_frag)]
+
+
+def order_in_halves(fid_local, n_frag: int, ridx) -> np.ndarray:
+    """(G,) an order of the groups: the first half of the fragments' (:class:`Layout`'s halves), then
+    the second's, each sorted by radar (stable); plain by radar below PARALLEL_GROUPS groups."""
+    by_radar = np.argsort(_narrow(np.asarray(ridx), np.iinfo(np.int16).max), kind="stable")
+    if len(fid_local) < PARALLEL_GROUPS or n_frag < 2:
+        return by_radar
+    cut = _fragment_halves(fid_local, n_frag)[0][1]
+    return by_radar[np.argsort(fid_local[by_radar] >= cut, kind="stable")]
+
+
+def half_slices(fid_local, n_frag: int, ridx) -> list | None:
+    """The two halves of :func:`order_in_halves` as slices of the groups, when they are so ordered."""
+    if len(fid_local) < PARALLEL_GROUPS or n_frag < 2:
+        return None
+    cut = _fragment_halves(fid_local, n_frag)[0][1]
+    second = np.asarray(fid_local) >= cut
+    n0 = len(second) - int(np.count_nonzero(second))
+    ordered = not second[:n0].any() and all(np.all(r[1:] >= r[:-1]) for r in (ridx[:n0], ridx[n0:]))
+    return [slice(0, n0), slice(n0, len(second))] if ordered else None
+
+
 def normal_equations(fid_local, ridx, J, Jg, ja, e, w, n_frag, n_params, k, air: Aircraft | None,
                      a_cur=None, anchor=None, delta=None) -> Normal:
     """:meth:`Layout.normal_equations` of a layout made for this one build (a fit keeps its layout)."""
@@ -241,6 +327,9 @@ def _narrow(values, bound):
     """Non-negative integers below ``bound`` as int16 where they fit: numpy's stable sort is then a radix sort."""
     return values.astype(np.int16) if bound <= np.iinfo(np.int16).max else values
 
+
+# A layout of at least this many groups is built and summed in two halves on threads.
+PARALLEL_GROUPS = 20_000
 
 # Products of at most this many multiply-adds run on one OpenBLAS thread: larger ones wake
 # its threads, which then spin for a while after each call (CPU seconds burnt on the

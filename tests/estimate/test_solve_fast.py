@@ -62,3 +62,26 @@ def test_fast_solve_estimates_what_the_previous_path_does(store, monkeypatch):
     assert np.max(np.abs(new.timing.offset_s[clocks] - ref.timing.offset_s[clocks])) < 1e-4
     # Fewer exact evaluations: the Jacobian is not differences, small steps are predictions.
     assert n_new < 0.5 * n_ref
+
+
+def test_solve_in_halves_on_threads_equals_the_solve_in_one_piece(store, monkeypatch):
+    """The normal equations in two halves of the fragments on threads (and the model's parts on the
+    same halves) against one piece: the same calibration to rounding."""
+    from pipeline.estimate import solve_normal
+    outs = []
+    for threshold in (10 ** 9, 500):
+        with monkeypatch.context() as m:
+            m.setattr(solve_normal, "PARALLEL_GROUPS", threshold)
+            m.setattr(solve_base, "MODEL_PARALLEL_GROUPS", threshold)
+            outs.append(_calibrated(store, monkeypatch, reference=False)[0])
+    one, two = outs
+    assert one.alignment.n_groups > 2 * 500
+    assert np.array_equal(one.increment.estimable, two.increment.estimable) and one.increment.estimable.sum() >= 6
+    assert len(one.iterations) == len(two.iterations)
+    assert np.max(np.abs(two.biases.azimuth_deg - one.biases.azimuth_deg)) < 1e-10
+    assert np.max(np.abs(two.biases.range_m - one.biases.range_m)) < 1e-7
+    c1, c2 = one.increment.cov, two.increment.cov
+    scale = np.sqrt(np.outer(np.diag(c1), np.diag(c1)))
+    ok = np.isfinite(c1)
+    assert ok.sum() >= 36 and np.array_equal(ok, np.isfinite(c2))
+    assert np.max(np.abs(c2 - c1)[ok] / scale[ok]) < 1e-9

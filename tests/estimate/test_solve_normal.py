@@ -204,3 +204,33 @@ def test_gram_in_blocks_is_the_product():
     assert A.shape[1] > solve_normal.BLAS_SERIAL_MNK // 25 ** 2       # several blocks
     np.testing.assert_allclose(solve_normal._gram(A), A @ A.T, rtol=1e-12, atol=1e-12 * 1451)
     np.testing.assert_allclose(solve_normal._gram(A[:, :7]), A[:, :7] @ A[:, :7].T, rtol=1e-14)
+
+
+@pytest.mark.parametrize("in_halves", [True, False])
+def test_layout_in_two_halves_on_threads_equals_the_single_layout(monkeypatch, in_halves):
+    """Built and summed in two halves of the fragments on two threads (groups ordered by half, whose
+    halves are views, or in any order, whose halves are gathered): the single layout's equations."""
+    from concurrent.futures import ThreadPoolExecutor
+    from pipeline.estimate import solve_normal
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=11, n_frag=300, R=7, k=2, n_g=1,
+                                                                    n_air=40)
+    monkeypatch.setattr(solve_normal, "PARALLEL_GROUPS", 100)
+    order = (solve_normal.order_in_halves(fid, n_frag, ridx) if in_halves
+             else np.random.default_rng(5).permutation(len(fid)))
+    fid, ridx, J, Jg, ja, e, w = (x[order] for x in (fid, ridx, J, Jg, ja, e, w))
+    air = Aircraft(air.index[order], air.n, air.inv_prior)
+    rng = np.random.default_rng(6)
+    a_cur = rng.normal(size=air.n)
+    A = rng.normal(size=(P, P))
+    anchor, delta = (A @ A.T * 1e-3, rng.normal(size=P)), rng.normal(size=P) * 0.1
+    one = Layout(fid, ridx, n_frag, k, P - 1, P, air).normal_equations(J, Jg, ja, e, w, a_cur, anchor, delta)
+    with ThreadPoolExecutor(2) as pool:
+        layout = Layout(fid, ridx, n_frag, k, P - 1, P, air, pool=pool)
+        assert layout.halves is not None
+        assert all(isinstance(h.rows, slice) for h in layout.halves) == in_halves
+        assert (solve_normal.half_slices(fid, n_frag, ridx) is not None) == in_halves
+        two = layout.normal_equations(J, Jg, ja, e, w, a_cur, anchor, delta)
+    for name in ("N", "grad", "e_t", "W_f", "N_ta", "N_aa", "g_a"):
+        a, b = getattr(one, name), getattr(two, name)
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.max(np.abs(a)), err_msg=name)
+    assert np.max(np.abs(two.N)) > 1.0 and np.max(np.abs(two.N_ta)) > 0.1
