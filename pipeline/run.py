@@ -260,7 +260,7 @@ def calibrate(con, network: Network, settings: RunSettings,
         inc = solve.solve_increment(network, biases, al, settings, excluded,
                                     paper_weights=inc.paper_weights if inc is not None else None,
                                     judge_geometry=not judged, final=it == settings.max_iterations,
-                                    joint=joint)
+                                    joint=joint, previous=inc)
         if it == 1:
             for name, why in inc.fixed_globals.items():
                 log(f"{name} stays at its setting: {why}")

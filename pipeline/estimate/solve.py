@@ -62,6 +62,8 @@ class Increment:
     aircraft_ids: np.ndarray | None = None        # aircraft of the offsets below
     aircraft_offset_m: np.ndarray | None = None   # their range offsets (transponder delay), m
     aircraft_sigma_m: np.ndarray | None = None
+    groups_made: dict | None = field(default=None, repr=False)   # the accepted problem's groups_made():
+                                                                  # the next increment's takes it over
 
     def global_sigma(self, name: str) -> float:
         i = self.global_names.index(name)
@@ -86,7 +88,8 @@ def make_estimator(settings, paper_weights=None) -> Estimator:
 def solve_increment(network: Network, biases: Biases, al, settings,
                     excluded: dict[int, str] | None = None, paper_weights=None, *,
                     judge_geometry: bool = True, final: bool = False,
-                    joint: joint_mod.JointSetup | None = None, anchors: Anchors | None = None) -> Increment:
+                    joint: joint_mod.JointSetup | None = None, anchors: Anchors | None = None,
+                    previous: Increment | None = None) -> Increment:
     """Solve for the increment of all estimable radars' biases from one alignment.
 
     ``excluded`` maps radar index -> reason for radars already judged not
@@ -101,7 +104,10 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     (:func:`pipeline.estimate.joint.setup`; None: made from the settings,
     without pressure-only plots); its observable global parameters are judged
     on the first call and kept in it.  ``anchors`` (or ``joint.anchors``):
-    priors on radars' total biases and on global parameters.
+    priors on radars' total biases and on global parameters.  ``previous``: the
+    run's previous increment; what its problem made from its groups alone
+    (fragments, aircraft, the normal equations' layout) serves this one when
+    the groups are the same (:meth:`Problem.take_over`).
 
     The judging is a loop of named steps (:mod:`pipeline.estimate.observability`):
     each pass either accepts its solve or rules out at least one radar and
@@ -140,6 +146,7 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             # All candidates observable: the judged problem is this one (its model made once).
             problem = (judged if judged is not None and judged.global_names == names else
                        Problem(network, biases, al, sel, k, settings, mask, None if paper else joint, names))
+            problem.take_over(previous.groups_made if previous is not None else None)
             fit = estimator.fit(problem)
             nRk = R * k
             sig = np.sqrt(np.abs(np.diag(fit.cov)[:nRk])).reshape(R, k)
@@ -234,13 +241,14 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
     if fit.aircraft_offset_m is not None:
         _, _, ids = problem.aircraft()
         out.aircraft_ids, out.aircraft_offset_m, out.aircraft_sigma_m = ids, fit.aircraft_offset_m, fit.aircraft_sigma_m
-        out.fragment_range_offset_m = _fragment_offsets_m(al, ids, fit.aircraft_offset_m)
+        out.fragment_range_offset_m = _fragment_offsets_m(problem.fragment_keys(), ids, fit.aircraft_offset_m)
+    out.groups_made = problem.groups_made()
     return out
 
 
-def _fragment_offsets_m(al, ids, offset_m) -> np.ndarray:
-    """(F,) the range offset of each fragment's aircraft among ``ids`` (sorted keys), 0 for the others."""
-    keys = joint_mod.fragment_keys(al, np.arange(al.n_fragments))
+def _fragment_offsets_m(keys, ids, offset_m) -> np.ndarray:
+    """(F,) the range offset of each fragment's aircraft among ``ids`` (sorted keys), 0 for the others;
+    ``keys`` (F,) the fragments' aircraft keys."""
     if not len(ids):
         return np.zeros(len(keys))
     known = np.asarray(ids).astype(str)

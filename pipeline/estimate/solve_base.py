@@ -40,6 +40,9 @@ MODEL_PARALLEL_GROUPS = 20_000
 # How the model's Jacobian is formed: "analytic" (solve_jacobian) or "differences" (the
 # forward differences of the releases before it, kept to check it against).
 JACOBIAN = "analytic"
+# What a problem makes from its groups alone, not from the alignment's values: the next
+# increment's problem on the same groups takes it over (Problem.take_over).
+GROUP_MADE = ("fragments", "aircraft", "layout", "fragment_keys")
 KEEP_STATES = 2            # evaluations kept for their derivatives: the current point and the last trial
 
 
@@ -70,6 +73,25 @@ class Problem:
         if name not in self._made:
             self._made[name] = make()
         return self._made[name]
+
+    def groups_made(self) -> dict:
+        """What this problem made from its groups alone (GROUP_MADE), with the key they depend on."""
+        return {"key": self._groups_key(), **{n: self._made[n] for n in GROUP_MADE if n in self._made}}
+
+    def take_over(self, made: dict | None) -> None:
+        """Take over another problem's :meth:`groups_made` (the previous increment's) when its groups
+        are these: the same selection of the same groups of the same fragments and aircraft."""
+        if made is not None and _same_key(made["key"], self._groups_key()):
+            self._made.update((n, made[n]) for n in GROUP_MADE if n in made and n not in self._made)
+
+    def _groups_key(self) -> tuple:
+        al = self.al
+        return (self.k, self.n_params, self.transponder_sigma_m(), al.n_fragments, self.sel, al.g_fid[self.sel],
+                al.g_radar[self.sel], np.asarray(al.f_aircraft, dtype=object))
+
+    def fragment_keys(self) -> np.ndarray:
+        """(F,) :func:`pipeline.estimate.joint.fragment_keys` of every fragment of the alignment."""
+        return self._once("fragment_keys", lambda: joint_mod.fragment_keys(self.al, np.arange(self.al.n_fragments)))
 
     def fragments(self):
         """(fid_local (G,), n_frag): each selected group's fragment numbered 0.. in fragment order."""
@@ -322,6 +344,17 @@ def _same_point(a, b) -> bool:
         if x is not None and not (np.shape(x) == np.shape(y) and np.array_equal(x, y)):
             return False
     return True
+
+
+def _same_key(a: tuple, b: tuple) -> bool:
+    """Two :meth:`Problem._groups_key` the same, array by array."""
+    for x, y in zip(a, b):
+        if isinstance(x, np.ndarray):
+            if not (x is y or (x.shape == y.shape and np.array_equal(x, y))):
+                return False
+        elif x != y:
+            return False
+    return len(a) == len(b)
 
 
 def local_fragments(al, sel):

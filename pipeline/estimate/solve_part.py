@@ -32,7 +32,9 @@ class PartModel:
         self.y = al.g_y[sel]
         self.g_b = biases.range_gain[ridx]
         frames, self.refr = network.frames, network.refraction
-        self.p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+        # The alignment's centroids: what placing their polar coordinates again gives, within
+        # its round trip (a few nanometres), without the elevation solve.
+        self.p0 = np.asarray(al.g_ecef[sel], dtype=float)
         self.slant_c = self.refr.slant_m(frames, ridx, r_c, az_c, h_c) if self.refr is not None else r_c
         self.site_h = frames.h_m[ridx]
         self.i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None

@@ -85,3 +85,27 @@ def test_solve_in_halves_on_threads_equals_the_solve_in_one_piece(store, monkeyp
     ok = np.isfinite(c1)
     assert ok.sum() >= 36 and np.array_equal(ok, np.isfinite(c2))
     assert np.max(np.abs(c2 - c1)[ok] / scale[ok]) < 1e-9
+
+
+def test_increment_on_the_same_groups_takes_over_what_they_made(store, monkeypatch):
+    """An increment on the previous one's groups takes over their fragments, aircraft and layout
+    (not made again): the calibration is the same, bit for bit, as with everything made anew."""
+    taken = []
+    real = solve_base.Problem.take_over
+
+    def counted(self, made):
+        before = set(self._made)
+        real(self, made)
+        taken.append(set(self._made) - before)
+    outs = []
+    for group_made in (solve_base.GROUP_MADE, ()):
+        with monkeypatch.context() as m:
+            m.setattr(solve_base, "GROUP_MADE", group_made)
+            m.setattr(solve_base.Problem, "take_over", counted)
+            outs.append(_calibrated(store, monkeypatch, reference=False)[0])
+    reused, fresh = outs
+    assert {"fragments", "aircraft", "layout", "fragment_keys"} in taken
+    np.testing.assert_array_equal(reused.biases.azimuth_deg, fresh.biases.azimuth_deg)
+    np.testing.assert_array_equal(reused.biases.range_m, fresh.biases.range_m)
+    np.testing.assert_array_equal(reused.increment.cov, fresh.increment.cov)
+    np.testing.assert_array_equal(reused.increment.fragment_range_offset_m, fresh.increment.fragment_range_offset_m)

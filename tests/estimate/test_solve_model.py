@@ -35,17 +35,29 @@ def problem(tmp_path_factory):
 
 
 def _reference_e(problem, d_az, d_r, d_glob):
-    """The model as written before it kept anything: Refraction.chord_m and an unsorted polar_to_ecef."""
+    """The model as written before it kept anything: Refraction.chord_m and an unsorted polar_to_ecef
+    (from the alignment's centroids: see the test below that they are their polar coordinates placed)."""
     net, al, sel = problem.network, problem.al, problem.sel
     ridx = al.g_radar[sel]
     r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
     frames, refr = net.frames, net.refraction
-    p0 = np.stack(frames.polar_to_ecef(ridx, r_c, az_c, h_c), -1)
+    p0 = al.g_ecef[sel]
     g_b = problem.biases.range_gain[ridx]
     s_new = (refr.slant_m(frames, ridx, r_c, az_c, h_c) * (1.0 + g_b) - d_r) / (1.0 + g_b)
     chord = Refraction(refr.n0 + d_glob[0], refr.scale_height_m).chord_m(frames, ridx, s_new, az_c - d_az, h_c)
     p = np.stack(frames.polar_to_ecef(ridx, chord, az_c - d_az, h_c), -1)
     return al.g_y[sel] + np.einsum("gi,gi->g", p - p0, al.normal_ecef()[al.g_fid[sel]])
+
+
+def test_alignment_centroids_are_their_polar_coordinates_placed(problem):
+    """The model's origin is the alignment's centroid: placing its polar coordinates (the exact
+    elevation solve) gives it back within nanometres, far below any residual."""
+    al, sel = problem.al, problem.sel
+    frames = problem.network.frames
+    placed = np.stack(frames.polar_to_ecef(al.g_radar[sel], al.g_polar[sel, 0], al.g_polar[sel, 1],
+                                           al.g_polar[sel, 2]), -1)
+    gap = np.abs(placed - al.g_ecef[sel])
+    assert np.max(gap) < 2e-8 and np.max(np.abs(al.g_ecef[sel])) > 1e6
 
 
 @pytest.mark.parametrize("parallel_from", [10 ** 9, 0], ids=["one part", "parts on threads"])
@@ -172,7 +184,7 @@ def test_fragment_offsets_are_those_of_their_aircraft(problem):
     offsets = np.arange(len(ids), dtype=float) + 1.0
     lookup = dict(zip(ids[::2], offsets[::2]))        # half the aircraft: the others' fragments get 0
     expected = np.array([lookup.get(joint_mod.aircraft_key(v, f), 0.0) for f, v in enumerate(al.f_aircraft)])
-    got = _fragment_offsets_m(al, ids[::2], offsets[::2])
+    got = _fragment_offsets_m(problem.fragment_keys(), ids[::2], offsets[::2])
     np.testing.assert_array_equal(got, expected)
     assert np.count_nonzero(got) > 10 and np.count_nonzero(got == 0) > 10
 

@@ -57,7 +57,12 @@ def _close_to_the_radar(network, al, n_groups: int):
     polar = al.g_polar.copy()
     site_h = network.sites[VICTIM].height_m
     polar[bad, 0] = polar[bad, 2] - site_h + 300.0
-    return align_mod.Alignment(**{**al.__dict__, "g_polar": polar}), bad
+    # The centroids moved with them (the model starts from the alignment's centroids).
+    ecef = al.g_ecef.copy()
+    ecef[bad] = np.stack(network.frames.polar_to_ecef(al.g_radar[bad], polar[bad, 0], polar[bad, 1], polar[bad, 2]),
+                         -1)
+    assert np.isfinite(ecef[bad]).all()
+    return align_mod.Alignment(**{**al.__dict__, "g_polar": polar, "g_ecef": ecef}), bad
 
 
 def test_groups_without_a_position_are_left_out_and_counted(first_alignment):
