@@ -7,10 +7,14 @@ store is not written), keeps the inputs of each of the run's
 (all threads) of the run's solves and their ratios to the first variant,
 and the largest differences of each variant's increments from the first's.
 
-Variants: ``base`` (the model's parts on two threads, the normal equations
-in one piece: the releases before), ``serial`` (normal equations and the model in one piece on one
-thread), ``threads`` (the default: normal equations in two halves of the
-fragments and the model's parts on the same halves, on two threads).
+Variants: ``before`` (the previous release's configuration: the model's two
+parts on two threads, the normal equations in one piece, every increment's
+layout made anew), ``threads`` (the default: normal equations in two halves
+of the fragments on two threads, the model's derivatives in cache-sized
+pieces, the layout taken over from the previous increment); ``before-1`` and
+``serial``: the same two on one thread (CPU seconds without the threads'
+contention on a loaded machine).  (The model's origin taken from the
+alignment's centroids is not a switch: every variant has it.)
 Usage: python benchmarks/bench_solve.py [--hours 6] [--repeats 5]
 """
 from __future__ import annotations
@@ -28,10 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.estimate import solve, solve_base, solve_normal  # noqa: E402
 
+SERIAL = {(solve_normal, "PARALLEL_GROUPS"): 10 ** 12, (solve_base, "MODEL_PARALLEL_GROUPS"): 10 ** 12}
+BEFORE = {(solve_jacobian, "PIECE_GROUPS"): 10 ** 12, (solve_base, "GROUP_MADE"): ()}
 VARIANTS = {
-    "base": {(solve_normal, "PARALLEL_GROUPS"): 10 ** 12},
-    "serial": {(solve_normal, "PARALLEL_GROUPS"): 10 ** 12, (solve_base, "MODEL_PARALLEL_GROUPS"): 10 ** 12},
+    "before": {**BEFORE, (solve_normal, "PARALLEL_GROUPS"): 10 ** 12},
     "threads": {},
+    "before-1": {**BEFORE, **SERIAL},
+    "serial": SERIAL,
 }
 
 
@@ -43,7 +50,8 @@ def captured_calls(db: Path) -> list[bytes]:
     calls, real = [], solve.solve_increment
 
     def keep(*args, **kwargs):
-        calls.append(pickle.dumps((args, kwargs)))    # before the call: it fills the run's joint terms
+        # Before the call (it fills the run's joint terms); the previous increment is the replay's own.
+        calls.append(pickle.dumps((args, {n: v for n, v in kwargs.items() if n != "previous"})))
         return real(*args, **kwargs)
     solve.solve_increment = keep
     con = connect(db, read_only=True)
@@ -66,6 +74,7 @@ def replay(calls: list[bytes], variant: dict) -> tuple[float, float, list]:
         out = []
         for blob in calls:
             args, kwargs = pickle.loads(blob)
+            kwargs["previous"] = out[-1] if out else None
             c, t = time.process_time(), time.perf_counter()
             out.append(solve.solve_increment(*args, **kwargs))
             wall, cpu = wall + time.perf_counter() - t, cpu + time.process_time() - c

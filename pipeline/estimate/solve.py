@@ -65,6 +65,11 @@ class Increment:
     groups_made: dict | None = field(default=None, repr=False)   # the accepted problem's groups_made():
                                                                   # the next increment's takes it over
 
+    def __getstate__(self):
+        # What the next increment of the same process takes over (threads' pool, buffers) is
+        # no part of the result: not pickled (e.g. to or from a Dask worker).
+        return {**self.__dict__, "groups_made": None}
+
     def global_sigma(self, name: str) -> float:
         i = self.global_names.index(name)
         v = self.global_cov[i, i]

@@ -214,7 +214,8 @@ def model(problem: Problem, jacobian: str | None = None):
         part_rows = [slice(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
     else:
         part_rows = np.array_split(network.frames.site_order(ridx), n_parts)
-    parts = [(rows, PartModel(problem, rows, None if h_model_m is None else h_model_m[rows]))
+    normals = problem.al.normal_ecef()
+    parts = [(rows, PartModel(problem, rows, None if h_model_m is None else h_model_m[rows], normals))
              for rows in part_rows]
     for _, part in parts:
         part.origin_kept = jacobian == "analytic"

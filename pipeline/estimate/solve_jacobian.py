@@ -20,7 +20,8 @@ again:
   tropospheric excess, ``R`` the Euler radius in the azimuth), so
   ``dchord = (dslant - X_h dh - X_R dR - X/N0 dN0) / (1 + X_chord)``.
 
-Entry point: :func:`model_derivatives`.  The forward differences of the
+Entry point: :func:`model_derivatives` (:func:`model_derivatives_stacked`: as columns, cache-sized
+pieces at a time).  The forward differences of the
 model (``solve_base.JACOBIAN = "differences"``) agree with these to their own
 truncation error (checked in the tests).  Units: metres, degrees of azimuth,
 N-units.
@@ -56,6 +57,12 @@ class PointState:
     gain_denominator: np.ndarray  # (G,) 1 + range gain (current + increment)
     radius_m: np.ndarray | None   # (G,) Euler radius of the azimuth (None: no refraction)
     n0: float | None              # refractivity used (None: no refraction in the network)
+
+    def piece(self, rows: slice) -> PointState:
+        """The state of the groups ``rows``."""
+        return PointState(self.p_ecef[rows], self.chord_m[rows], self.slant_m[rows], self.h_m[rows],
+                          self.az_deg[rows], self.gain_denominator[rows],
+                          None if self.radius_m is None else self.radius_m[rows], self.n0)
 
 
 def ellipsoid_normal(x, y, z):
@@ -145,6 +152,13 @@ class GroupSites:
     h_m: np.ndarray               # site height, m
     normal: tuple                 # the fragment's unit normal (ECEF)
 
+    def piece(self, rows: slice) -> GroupSites:
+        """The sites of the groups ``rows``."""
+        def cut(v):
+            return tuple(x[rows] for x in v)
+        return GroupSites(cut(self.ecef), cut(self.up), cut(self.east), cut(self.north), self.inv_m[rows],
+                          self.inv_n[rows], self.h_m[rows], cut(self.normal))
+
 
 def group_sites(frames, ridx, n_ecef) -> GroupSites:
     """:class:`GroupSites` of groups of radars ``ridx`` (indices into ``frames``) with normals ``n_ecef`` (G, 3)."""
@@ -153,6 +167,23 @@ def group_sites(frames, ridx, n_ecef) -> GroupSites:
     return GroupSites(parts(frames.ecef), parts(frames.up), parts(frames.east), parts(frames.north),
                       frames.inv_m[ridx], frames.inv_n[ridx], frames.h_m[ridx],
                       tuple(np.ascontiguousarray(n_ecef[:, i]) for i in range(3)))
+
+
+# Groups per piece of model_derivatives_stacked: its some hundred passes then run over
+# arrays that stay in the CPU's cache (about 1.4x faster than over a part of 30k groups).
+PIECE_GROUPS = 8192
+
+
+def model_derivatives_stacked(st: PointState, sites: GroupSites, scale_height_m, with_n0: bool) -> np.ndarray:
+    """(G, 5): :func:`model_derivatives` as columns, made piece by piece (PIECE_GROUPS groups; every
+    group's derivatives are its own, so the pieces give the same bits)."""
+    G = len(st.chord_m)
+    out = np.empty((G, 5))
+    for lo in range(0, G, PIECE_GROUPS):
+        rows = slice(lo, min(lo + PIECE_GROUPS, G))
+        for i, column in enumerate(model_derivatives(st.piece(rows), sites.piece(rows), scale_height_m, with_n0)):
+            out[rows, i] = column
+    return out
 
 
 def model_derivatives(st: PointState, sites: GroupSites, scale_height_m, with_n0: bool):

@@ -10,7 +10,7 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.refraction import chord_from_slant_m
-from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, group_sites, model_derivatives
+from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, group_sites, model_derivatives_stacked
 
 
 class PartModel:
@@ -20,7 +20,8 @@ class PartModel:
     from (:meth:`derivatives`).
     """
 
-    def __init__(self, problem, rows: np.ndarray, h_model_m: np.ndarray | None = None):
+    def __init__(self, problem, rows: np.ndarray, h_model_m: np.ndarray | None = None,
+                 normals: np.ndarray | None = None):
         network, biases, al = problem.network, problem.biases, problem.al
         names, joint = problem.global_names, problem.joint
         sel = problem.sel[rows]
@@ -28,7 +29,8 @@ class PartModel:
         self.ridx = ridx = al.g_radar[sel]
         r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
         self.r_c, self.az_c, self.h_c = r_c, az_c, h_c
-        self.n_ecef = al.normal_ecef()[al.g_fid[sel]]
+        # ``normals``: the alignment's (F, 3) fragment normals, when the caller made them.
+        self.n_ecef = (al.normal_ecef() if normals is None else normals)[al.g_fid[sel]]
         self.y = al.g_y[sel]
         self.g_b = biases.range_gain[ridx]
         frames, self.refr = network.frames, network.refraction
@@ -102,7 +104,7 @@ class PartModel:
         scale_h = self.refr.scale_height_m if self.refr is not None else 0.0
         if self.sites is None:
             self.sites = group_sites(self.network.frames, self.ridx, self.n_ecef)
-        return np.stack(model_derivatives(st, self.sites, scale_h, self.i_n0 is not None), -1)
+        return model_derivatives_stacked(st, self.sites, scale_h, self.i_n0 is not None)
 
 
 class RadiusOfAzimuth:

@@ -109,3 +109,9 @@ def test_increment_on_the_same_groups_takes_over_what_they_made(store, monkeypat
     np.testing.assert_array_equal(reused.biases.range_m, fresh.biases.range_m)
     np.testing.assert_array_equal(reused.increment.cov, fresh.increment.cov)
     np.testing.assert_array_equal(reused.increment.fragment_range_offset_m, fresh.increment.fragment_range_offset_m)
+    # What is taken over (a threads' pool among it) stays in the process: not pickled with the result.
+    import pickle
+    assert reused.increment.groups_made is not None
+    back = pickle.loads(pickle.dumps(reused.increment))
+    assert back.groups_made is None
+    np.testing.assert_array_equal(back.cov, reused.increment.cov)

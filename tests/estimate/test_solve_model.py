@@ -199,3 +199,21 @@ def test_model_without_global_parameters(problem):
     np.testing.assert_array_equal(e0, e(zero, zero, zero, np.zeros(0)))
     assert jac_global(zero, zero, zero, e0, np.zeros(0)).shape == (len(ridx), 0)
     assert jac(zero, zero, zero, e0).shape == (len(ridx), 2)
+
+
+def test_derivatives_in_cache_sized_pieces_are_the_same_bits(problem, monkeypatch):
+    """The analytic Jacobian made piece by piece (several pieces here) is the one made in one pass."""
+    import dataclasses
+    from pipeline.estimate import solve_jacobian
+    G = len(problem.sel)
+    rng = np.random.default_rng(2)
+    d_az, d_r, zero, d_glob = rng.normal(0, 1e-3, G), rng.normal(0, 2.0, G), np.zeros(G), np.array([2.0])
+    columns = []
+    for size in (10 ** 9, 97):
+        monkeypatch.setattr(solve_jacobian, "PIECE_GROUPS", size)
+        fresh = dataclasses.replace(problem, _made={})
+        _, e, jac, jac_global = solve_base.model(fresh, jacobian="analytic")
+        e0 = e(d_az, d_r, zero, d_glob)
+        columns.append(np.column_stack([jac(d_az, d_r, zero, e0, d_glob), jac_global(d_az, d_r, zero, e0, d_glob)]))
+    assert G > 5 * 97 and np.isfinite(columns[0]).all() and np.all(np.abs(columns[0][:, 0]) > 0)
+    np.testing.assert_array_equal(columns[1], columns[0])
