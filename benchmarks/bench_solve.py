@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.estimate import solve, solve_base, solve_normal  # noqa: E402
+from pipeline.estimate import solve, solve_base, solve_jacobian, solve_normal  # noqa: E402
 
 SERIAL = {(solve_normal, "PARALLEL_GROUPS"): 10 ** 12, (solve_base, "MODEL_PARALLEL_GROUPS"): 10 ** 12}
 BEFORE = {(solve_jacobian, "PIECE_GROUPS"): 10 ** 12, (solve_base, "GROUP_MADE"): ()}

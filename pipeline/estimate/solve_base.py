@@ -215,8 +215,10 @@ def model(problem: Problem, jacobian: str | None = None):
     else:
         part_rows = np.array_split(network.frames.site_order(ridx), n_parts)
     normals = problem.al.normal_ecef()
-    parts = [(rows, PartModel(problem, rows, None if h_model_m is None else h_model_m[rows], normals))
-             for rows in part_rows]
+    made = [(PartModel, problem, rows, None if h_model_m is None else h_model_m[rows], normals) for rows in part_rows]
+    # Each part's set-up (its centroids' slant ranges, ...) on its thread too.
+    parts = list(zip(part_rows, [PartModel(*m[1:]) for m in made] if n_parts == 1 else
+                     [f.result() for f in [_pool().submit(*m) for m in made]]))
     for _, part in parts:
         part.origin_kept = jacobian == "analytic"
     kept: list = []        # (value, point, part states) of the last evaluations, for "analytic"
