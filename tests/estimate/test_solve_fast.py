@@ -45,9 +45,25 @@ def _calibrated(db, monkeypatch, reference: bool):
     return out, len(calls)
 
 
-def test_fast_solve_estimates_what_the_previous_path_does(store, monkeypatch):
+@pytest.fixture(scope="module")
+def default_run(store):
+    """(output, exact model evaluations, what each problem took over) of the default path, once."""
+    taken = []
+    real = solve_base.Problem.take_over
+
+    def counted(self, made):
+        before = set(self._made)
+        real(self, made)
+        taken.append(set(self._made) - before)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(solve_base.Problem, "take_over", counted)
+        out, n_evaluations = _calibrated(store, m, reference=False)
+    return out, n_evaluations, taken
+
+
+def test_fast_solve_estimates_what_the_previous_path_does(store, default_run, monkeypatch):
     ref, n_ref = _calibrated(store, monkeypatch, reference=True)
-    new, n_new = _calibrated(store, monkeypatch, reference=False)
+    new, n_new, _ = default_run
     est = ref.increment.estimable
     assert est.sum() >= 6 and np.array_equal(est, new.increment.estimable)
     assert np.max(np.abs(new.biases.azimuth_deg - ref.biases.azimuth_deg)) < 1e-6
@@ -64,17 +80,15 @@ def test_fast_solve_estimates_what_the_previous_path_does(store, monkeypatch):
     assert n_new < 0.5 * n_ref
 
 
-def test_solve_in_halves_on_threads_equals_the_solve_in_one_piece(store, monkeypatch):
+def test_solve_in_halves_on_threads_equals_the_solve_in_one_piece(store, default_run, monkeypatch):
     """The normal equations in two halves of the fragments on threads (and the model's parts on the
-    same halves) against one piece: the same calibration to rounding."""
+    same halves) against one piece (the default below 20k groups): the same calibration to rounding."""
     from pipeline.estimate import solve_normal
-    outs = []
-    for threshold in (10 ** 9, 500):
-        with monkeypatch.context() as m:
-            m.setattr(solve_normal, "PARALLEL_GROUPS", threshold)
-            m.setattr(solve_base, "MODEL_PARALLEL_GROUPS", threshold)
-            outs.append(_calibrated(store, monkeypatch, reference=False)[0])
-    one, two = outs
+    one = default_run[0]
+    assert one.alignment.n_groups < min(solve_normal.PARALLEL_GROUPS, solve_base.MODEL_PARALLEL_GROUPS)
+    monkeypatch.setattr(solve_normal, "PARALLEL_GROUPS", 500)
+    monkeypatch.setattr(solve_base, "MODEL_PARALLEL_GROUPS", 500)
+    two = _calibrated(store, monkeypatch, reference=False)[0]
     assert one.alignment.n_groups > 2 * 500
     assert np.array_equal(one.increment.estimable, two.increment.estimable) and one.increment.estimable.sum() >= 6
     assert len(one.iterations) == len(two.iterations)
@@ -87,23 +101,12 @@ def test_solve_in_halves_on_threads_equals_the_solve_in_one_piece(store, monkeyp
     assert np.max(np.abs(c2 - c1)[ok] / scale[ok]) < 1e-9
 
 
-def test_increment_on_the_same_groups_takes_over_what_they_made(store, monkeypatch):
+def test_increment_on_the_same_groups_takes_over_what_they_made(store, default_run, monkeypatch):
     """An increment on the previous one's groups takes over their fragments, aircraft and layout
     (not made again): the calibration is the same, bit for bit, as with everything made anew."""
-    taken = []
-    real = solve_base.Problem.take_over
-
-    def counted(self, made):
-        before = set(self._made)
-        real(self, made)
-        taken.append(set(self._made) - before)
-    outs = []
-    for group_made in (solve_base.GROUP_MADE, ()):
-        with monkeypatch.context() as m:
-            m.setattr(solve_base, "GROUP_MADE", group_made)
-            m.setattr(solve_base.Problem, "take_over", counted)
-            outs.append(_calibrated(store, monkeypatch, reference=False)[0])
-    reused, fresh = outs
+    reused, _, taken = default_run
+    monkeypatch.setattr(solve_base, "GROUP_MADE", ())
+    fresh = _calibrated(store, monkeypatch, reference=False)[0]
     assert {"fragments", "aircraft", "layout", "fragment_keys"} in taken
     np.testing.assert_array_equal(reused.biases.azimuth_deg, fresh.biases.azimuth_deg)
     np.testing.assert_array_equal(reused.biases.range_m, fresh.biases.range_m)
