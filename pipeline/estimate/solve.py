@@ -26,7 +26,8 @@ from pipeline.estimate import joint as joint_mod
 from pipeline.estimate import observability as obs
 from pipeline.estimate.anchors import Anchors
 from pipeline.estimate.model import Biases, Network
-from pipeline.estimate.solve_base import Estimator, Problem
+from pipeline.estimate.solve_base import Estimator, Problem, local_fragments
+from pipeline.estimate.solve_normal import order_in_halves
 from pipeline.estimate.solve_paper import PaperD2
 from pipeline.estimate.solve_robust import RobustGLS
 
@@ -61,6 +62,13 @@ class Increment:
     aircraft_ids: np.ndarray | None = None        # aircraft of the offsets below
     aircraft_offset_m: np.ndarray | None = None   # their range offsets (transponder delay), m
     aircraft_sigma_m: np.ndarray | None = None
+    groups_made: dict | None = field(default=None, repr=False)   # the accepted problem's groups_made():
+                                                                  # the next increment's takes it over
+
+    def __getstate__(self):
+        # What the next increment of the same process takes over (threads' pool, buffers) is
+        # no part of the result: not pickled (e.g. to or from a Dask worker).
+        return {**self.__dict__, "groups_made": None}
 
     def global_sigma(self, name: str) -> float:
         i = self.global_names.index(name)
@@ -85,7 +93,8 @@ def make_estimator(settings, paper_weights=None) -> Estimator:
 def solve_increment(network: Network, biases: Biases, al, settings,
                     excluded: dict[int, str] | None = None, paper_weights=None, *,
                     judge_geometry: bool = True, final: bool = False,
-                    joint: joint_mod.JointSetup | None = None, anchors: Anchors | None = None) -> Increment:
+                    joint: joint_mod.JointSetup | None = None, anchors: Anchors | None = None,
+                    previous: Increment | None = None) -> Increment:
     """Solve for the increment of all estimable radars' biases from one alignment.
 
     ``excluded`` maps radar index -> reason for radars already judged not
@@ -100,7 +109,10 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     (:func:`pipeline.estimate.joint.setup`; None: made from the settings,
     without pressure-only plots); its observable global parameters are judged
     on the first call and kept in it.  ``anchors`` (or ``joint.anchors``):
-    priors on radars' total biases and on global parameters.
+    priors on radars' total biases and on global parameters.  ``previous``: the
+    run's previous increment; what its problem made from its groups alone
+    (fragments, aircraft, the normal equations' layout) serves this one when
+    the groups are the same (:meth:`Problem.take_over`).
 
     The judging is a loop of named steps (:mod:`pipeline.estimate.observability`):
     each pass either accepts its solve or rules out at least one radar and
@@ -126,8 +138,10 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             break
         ruled_out = obs.judge_overlap(groups, active, settings, anchored)
         if not ruled_out:
-            # Sorted by radar: the model's parts are then slices of the groups.
-            sel = groups.sel[network.frames.site_order(al.g_radar[groups.sel])]
+            # Sorted by radar within two halves of the fragments: the model's parts and
+            # the normal equations' halves are then slices of the groups.
+            fid_local, n_frag, _ = local_fragments(al, groups.sel)
+            sel = groups.sel[order_in_halves(fid_local, n_frag, al.g_radar[groups.sel])]
             judged = None
             if not paper and joint.names is None:
                 joint.names, joint.fixed_reason, judged = _judge_globals(network, biases, al, sel, k, settings,
@@ -137,6 +151,7 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             # All candidates observable: the judged problem is this one (its model made once).
             problem = (judged if judged is not None and judged.global_names == names else
                        Problem(network, biases, al, sel, k, settings, mask, None if paper else joint, names))
+            problem.take_over(previous.groups_made if previous is not None else None)
             fit = estimator.fit(problem)
             nRk = R * k
             sig = np.sqrt(np.abs(np.diag(fit.cov)[:nRk])).reshape(R, k)
@@ -231,13 +246,14 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
     if fit.aircraft_offset_m is not None:
         _, _, ids = problem.aircraft()
         out.aircraft_ids, out.aircraft_offset_m, out.aircraft_sigma_m = ids, fit.aircraft_offset_m, fit.aircraft_sigma_m
-        out.fragment_range_offset_m = _fragment_offsets_m(al, ids, fit.aircraft_offset_m)
+        out.fragment_range_offset_m = _fragment_offsets_m(problem.fragment_keys(), ids, fit.aircraft_offset_m)
+    out.groups_made = problem.groups_made()
     return out
 
 
-def _fragment_offsets_m(al, ids, offset_m) -> np.ndarray:
-    """(F,) the range offset of each fragment's aircraft among ``ids`` (sorted keys), 0 for the others."""
-    keys = joint_mod.fragment_keys(al, np.arange(al.n_fragments))
+def _fragment_offsets_m(keys, ids, offset_m) -> np.ndarray:
+    """(F,) the range offset of each fragment's aircraft among ``ids`` (sorted keys), 0 for the others;
+    ``keys`` (F,) the fragments' aircraft keys."""
     if not len(ids):
         return np.zeros(len(keys))
     known = np.asarray(ids).astype(str)

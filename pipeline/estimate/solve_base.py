@@ -27,6 +27,7 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.model import Biases, Network
+from pipeline.estimate.solve_normal import half_slices
 from pipeline.estimate.solve_part import PartModel
 
 AZ_STEP_DEG = 1e-4
@@ -39,6 +40,9 @@ MODEL_PARALLEL_GROUPS = 20_000
 # How the model's Jacobian is formed: "analytic" (solve_jacobian) or "differences" (the
 # forward differences of the releases before it, kept to check it against).
 JACOBIAN = "analytic"
+# What a problem makes from its groups alone, not from the alignment's values: the next
+# increment's problem on the same groups takes it over (Problem.take_over).
+GROUP_MADE = ("fragments", "aircraft", "layout", "fragment_keys")
 KEEP_STATES = 2            # evaluations kept for their derivatives: the current point and the last trial
 
 
@@ -70,6 +74,25 @@ class Problem:
             self._made[name] = make()
         return self._made[name]
 
+    def groups_made(self) -> dict:
+        """What this problem made from its groups alone (GROUP_MADE), with the key they depend on."""
+        return {"key": self._groups_key(), **{n: self._made[n] for n in GROUP_MADE if n in self._made}}
+
+    def take_over(self, made: dict | None) -> None:
+        """Take over another problem's :meth:`groups_made` (the previous increment's) when its groups
+        are these: the same selection of the same groups of the same fragments and aircraft."""
+        if made is not None and _same_key(made["key"], self._groups_key()):
+            self._made.update((n, made[n]) for n in GROUP_MADE if n in made and n not in self._made)
+
+    def _groups_key(self) -> tuple:
+        al = self.al
+        return (self.k, self.n_params, self.transponder_sigma_m(), al.n_fragments, self.sel, al.g_fid[self.sel],
+                al.g_radar[self.sel], np.asarray(al.f_aircraft, dtype=object))
+
+    def fragment_keys(self) -> np.ndarray:
+        """(F,) :func:`pipeline.estimate.joint.fragment_keys` of every fragment of the alignment."""
+        return self._once("fragment_keys", lambda: joint_mod.fragment_keys(self.al, np.arange(self.al.n_fragments)))
+
     def fragments(self):
         """(fid_local (G,), n_frag): each selected group's fragment numbered 0.. in fragment order."""
         return self._once("fragments", lambda: local_fragments(self.al, self.sel)[:2])
@@ -92,7 +115,7 @@ class Problem:
             sigma_a = self.transponder_sigma_m()
             air = Aircraft(index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
             return Layout(fid_local, self.al.g_radar[self.sel], n_frag, self.k, self.n_radar_params,
-                          self.n_params, air)
+                          self.n_params, air, pool=_pool() if MODEL_THREADS > 1 else None)
         return self._once("layout", make)
 
     @property
@@ -181,14 +204,21 @@ def model(problem: Problem, jacobian: str | None = None):
     # and cut into parts evaluated on threads (numpy releases the GIL in its
     # loops).  Each group's value is computed alone, so the parts give the same bits.
     n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
-    if len(ridx) < 2 or np.all(ridx[1:] >= ridx[:-1]):
+    halves = half_slices(*problem.fragments(), ridx) if n_parts == 2 else None
+    if halves is not None:
+        # Ordered in the normal equations' halves (solve_increment orders them so): the same parts.
+        part_rows = halves
+    elif len(ridx) < 2 or np.all(ridx[1:] >= ridx[:-1]):
         # Already sorted (solve_increment sorts its selection): each part a slice, gathered by copies.
         bounds = np.linspace(0, len(ridx), n_parts + 1).astype(np.int64)
         part_rows = [slice(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
     else:
         part_rows = np.array_split(network.frames.site_order(ridx), n_parts)
-    parts = [(rows, PartModel(problem, rows, None if h_model_m is None else h_model_m[rows]))
-             for rows in part_rows]
+    normals = problem.al.normal_ecef()
+    made = [(PartModel, problem, rows, None if h_model_m is None else h_model_m[rows], normals) for rows in part_rows]
+    # Each part's set-up (its centroids' slant ranges, ...) on its thread too.
+    parts = list(zip(part_rows, [PartModel(*m[1:]) for m in made] if n_parts == 1 else
+                     [f.result() for f in [_pool().submit(*m) for m in made]]))
     for _, part in parts:
         part.origin_kept = jacobian == "analytic"
     kept: list = []        # (value, point, part states) of the last evaluations, for "analytic"
@@ -317,6 +347,17 @@ def _same_point(a, b) -> bool:
         if x is not None and not (np.shape(x) == np.shape(y) and np.array_equal(x, y)):
             return False
     return True
+
+
+def _same_key(a: tuple, b: tuple) -> bool:
+    """Two :meth:`Problem._groups_key` the same, array by array."""
+    for x, y in zip(a, b):
+        if isinstance(x, np.ndarray):
+            if not (x is y or (x.shape == y.shape and np.array_equal(x, y))):
+                return False
+        elif x != y:
+            return False
+    return len(a) == len(b)
 
 
 def local_fragments(al, sel):

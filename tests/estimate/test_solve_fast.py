@@ -45,9 +45,25 @@ def _calibrated(db, monkeypatch, reference: bool):
     return out, len(calls)
 
 
-def test_fast_solve_estimates_what_the_previous_path_does(store, monkeypatch):
+@pytest.fixture(scope="module")
+def default_run(store):
+    """(output, exact model evaluations, what each problem took over) of the default path, once."""
+    taken = []
+    real = solve_base.Problem.take_over
+
+    def counted(self, made):
+        before = set(self._made)
+        real(self, made)
+        taken.append(set(self._made) - before)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(solve_base.Problem, "take_over", counted)
+        out, n_evaluations = _calibrated(store, m, reference=False)
+    return out, n_evaluations, taken
+
+
+def test_fast_solve_estimates_what_the_previous_path_does(store, default_run, monkeypatch):
     ref, n_ref = _calibrated(store, monkeypatch, reference=True)
-    new, n_new = _calibrated(store, monkeypatch, reference=False)
+    new, n_new, _ = default_run
     est = ref.increment.estimable
     assert est.sum() >= 6 and np.array_equal(est, new.increment.estimable)
     assert np.max(np.abs(new.biases.azimuth_deg - ref.biases.azimuth_deg)) < 1e-6
@@ -62,3 +78,43 @@ def test_fast_solve_estimates_what_the_previous_path_does(store, monkeypatch):
     assert np.max(np.abs(new.timing.offset_s[clocks] - ref.timing.offset_s[clocks])) < 1e-4
     # Fewer exact evaluations: the Jacobian is not differences, small steps are predictions.
     assert n_new < 0.5 * n_ref
+
+
+def test_solve_in_halves_on_threads_equals_the_solve_in_one_piece(store, default_run, monkeypatch):
+    """The normal equations in two halves of the fragments on threads (and the model's parts on the
+    same halves) against one piece (the default below 20k groups): the same calibration to rounding."""
+    from pipeline.estimate import solve_normal
+    one = default_run[0]
+    assert one.alignment.n_groups < min(solve_normal.PARALLEL_GROUPS, solve_base.MODEL_PARALLEL_GROUPS)
+    monkeypatch.setattr(solve_normal, "PARALLEL_GROUPS", 500)
+    monkeypatch.setattr(solve_base, "MODEL_PARALLEL_GROUPS", 500)
+    two = _calibrated(store, monkeypatch, reference=False)[0]
+    assert one.alignment.n_groups > 2 * 500
+    assert np.array_equal(one.increment.estimable, two.increment.estimable) and one.increment.estimable.sum() >= 6
+    assert len(one.iterations) == len(two.iterations)
+    assert np.max(np.abs(two.biases.azimuth_deg - one.biases.azimuth_deg)) < 1e-10
+    assert np.max(np.abs(two.biases.range_m - one.biases.range_m)) < 1e-7
+    c1, c2 = one.increment.cov, two.increment.cov
+    scale = np.sqrt(np.outer(np.diag(c1), np.diag(c1)))
+    ok = np.isfinite(c1)
+    assert ok.sum() >= 36 and np.array_equal(ok, np.isfinite(c2))
+    assert np.max(np.abs(c2 - c1)[ok] / scale[ok]) < 1e-9
+
+
+def test_increment_on_the_same_groups_takes_over_what_they_made(store, default_run, monkeypatch):
+    """An increment on the previous one's groups takes over their fragments, aircraft and layout
+    (not made again): the calibration is the same, bit for bit, as with everything made anew."""
+    reused, _, taken = default_run
+    monkeypatch.setattr(solve_base, "GROUP_MADE", ())
+    fresh = _calibrated(store, monkeypatch, reference=False)[0]
+    assert {"fragments", "aircraft", "layout", "fragment_keys"} in taken
+    np.testing.assert_array_equal(reused.biases.azimuth_deg, fresh.biases.azimuth_deg)
+    np.testing.assert_array_equal(reused.biases.range_m, fresh.biases.range_m)
+    np.testing.assert_array_equal(reused.increment.cov, fresh.increment.cov)
+    np.testing.assert_array_equal(reused.increment.fragment_range_offset_m, fresh.increment.fragment_range_offset_m)
+    # What is taken over (a threads' pool among it) stays in the process: not pickled with the result.
+    import pickle
+    assert reused.increment.groups_made is not None
+    back = pickle.loads(pickle.dumps(reused.increment))
+    assert back.groups_made is None
+    np.testing.assert_array_equal(back.cov, reused.increment.cov)
