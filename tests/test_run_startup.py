@@ -14,7 +14,7 @@ from conftest import simulated_store
 from pipeline import results
 
 # Imported by nothing a plain run does (a tenth to half a second of CPU each at start-up).
-NOT_IMPORTED = ("pandas", "scipy.sparse", "pyarrow.compute", "pyarrow.csv")
+NOT_IMPORTED = ("pandas", "scipy.sparse", "scipy.special", "pyarrow.compute", "pyarrow.csv")
 
 
 @pytest.fixture(scope="module")

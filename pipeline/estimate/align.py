@@ -23,8 +23,6 @@ stored plots, and on any time slice.
 from __future__ import annotations
 
 import datetime as dt
-import importlib
-import threading
 from dataclasses import dataclass
 from typing import Callable
 
@@ -134,27 +132,9 @@ def window_params(settings: RunSettings) -> dict:
     return {"fragment_us": int(round(settings.fragment_s * 1e6)), **window(settings)}
 
 
-# Modules a run needs later and imports slowly: scipy.special (the chi-square
-# quantiles of the gates), most of a second on a busy machine.  Not pandas:
-# nothing a run does needs it (pipeline.results.keep_pandas_out).
-PREFETCH_MODULES = ("scipy.special",)
-
-
-def _prefetch_imports() -> None:
-    """Import PREFETCH_MODULES on a background thread, while DuckDB (GIL released) forms the groups.
-
-    Whoever needs a module before the thread is done waits for it (Python's import lock).
-    """
-    def run():
-        for name in PREFETCH_MODULES:
-            importlib.import_module(name)
-    threading.Thread(target=run, name="radalign-import", daemon=True).start()
-
-
 def form_groups(con: duckdb.DuckDBPyConnection, settings: RunSettings) -> None:
     """Create the temp table frag_groups for the settings' slice (with its groups' pressure figures)."""
     params = window_params(settings)
-    _prefetch_imports()
     # An archive of geometric heights without special targets (most) skips
     # their per-plot work in the pass (a third of it); the check is cheap.
     pressure, special = con.execute(sqlfiles.load("estimate/align/slice_kinds"), window(settings)).fetchall()[0]

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.estimate import chi2_table
+
 MIN_GROUPS = 20
 EARTH_RADIUS_M = 6_371_000.0            # mean radius: ground ranges for the noise projection
 # A group whose scatter exceeds the fit beyond this chi-square quantile is left
@@ -122,12 +124,15 @@ def chi2_ratio(q: float, dof) -> np.ndarray:
 
     The chi-square quantile is ``2 * gammaincinv(dof / 2, q)``, which is how
     scipy.stats computes it (same bits), without importing scipy.stats (about
-    a second at start-up).  scipy.special itself (most of a second on a busy
-    machine) is imported here, on first use, unless the alignment's
-    prefetch (:func:`pipeline.estimate.align.form_groups`) has imported it meanwhile.
+    a second at start-up).  The run's own quantiles at the dof groups have
+    come from a table of scipy's values (:mod:`pipeline.estimate.chi2_table`):
+    a run then imports no scipy.special either.
     """
-    from scipy.special import gammaincinv
     dof = np.asarray(dof)
+    tabulated = chi2_table.lookup(q, dof)
+    if tabulated is not None:
+        return tabulated
+    from scipy.special import gammaincinv
     if dof.size and dof.dtype.kind in "iu" and 0 < dof.min() and dof.max() <= MAX_TABLE_DOF:
         # A lookup table over 1..max(dof): no sort of the (G,) array, which np.unique needs.
         values = np.flatnonzero(np.bincount(dof.ravel()))

@@ -84,3 +84,26 @@ def test_ground_projection_at_elevation_against_hand_computed_values():
     # Far out at low elevation the projection tends to 1 (150 km, 10 km up: r/g = 1.0022 flat).
     _, far = noise.ground_range_m(150e3, 0.0, 10e3)
     assert 1.0 < far < 1.01
+
+
+def test_the_stored_table_is_scipys_to_the_bit():
+    from pipeline.estimate import chi2_table
+    assert np.array_equal(np.load(chi2_table.PATH), chi2_table.make())
+
+
+@pytest.mark.parametrize("q", [0.99, 0.999, 0.9999])
+def test_the_tabulated_quantiles_equal_scipy_stats(q):
+    from pipeline.estimate import chi2_table
+    dof = np.r_[np.arange(1, chi2_table.MAX_DOF + 1), [7, 3, 1024, 1]]
+    assert chi2_table.lookup(q, dof) is not None
+    assert np.array_equal(noise.chi2_ratio(q, dof), chi2.ppf(q, dof) / dof)
+    # Beyond the table, other quantiles and float dof: not tabulated, scipy computes them.
+    assert chi2_table.lookup(q, np.array([3, chi2_table.MAX_DOF + 1])) is None
+    assert chi2_table.lookup(q, dof.astype(float)) is None
+    assert chi2_table.lookup(0.995, dof) is None
+
+
+def test_the_runs_default_quantiles_are_tabulated():
+    from pipeline.estimate import chi2_table, timing_fit
+    from pipeline.settings import RunSettings
+    assert {noise.TRIM_QUANTILE, RunSettings().straightness_p, timing_fit.GROUP_GATE_P} <= set(chi2_table.QUANTILES)
