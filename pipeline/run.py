@@ -101,7 +101,9 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
         warnings = output.warnings
         # Made before the file is opened for writing: the write lock is held for the inserts only.
         tables = results.result_tables(run_id, output)
-    con = connect(db_path, wait_s=FINISH_WAIT_S)
+    # One thread: DuckDB's parallel scan of the Arrow tables costs twice the CPU and
+    # wall of a serial one at these sizes (0.25 against 0.15 s on 6 h); the COMMIT is no slower.
+    con = connect(db_path, wait_s=FINISH_WAIT_S, config={"threads": 1})
     try:
         with transaction(con):
             if tables is not None:
@@ -204,7 +206,7 @@ def calibrate(con, network: Network, settings: RunSettings,
               log: Callable[[str], None] = lambda s: None,
               progress: ProgressFactory | None = None,
               anchors: Anchors | Callable[..., Anchors | None] | None = None,
-              plots: StorePlots | None = None) -> results.RunOutput:
+              plots: StorePlots | None = None, run_id: int | None = None) -> results.RunOutput:
     """The computation of a run on an open (read-only) connection; writes nothing.
 
     ``progress(label, total_plots)`` returns a callback advanced by the plots
@@ -216,7 +218,10 @@ def calibrate(con, network: Network, settings: RunSettings,
     after each solve, and the SQL height of pressure-only plots re-registered
     so that the next alignment places plots with them.  ``plots``: where
     the plots are read (default: the store on ``con``; a pooled run passes
-    its days, with ``con`` None and no ADS-B reference).
+    its days, with ``con`` None and no ADS-B reference).  ``run_id``: the run
+    the output is stored under, if known: the result tables that do not depend
+    on the clock offsets are then built on a thread while the clock stage
+    computes (``RunOutput.prepared``, used by :func:`pipeline.results.result_tables`).
     """
     plots = plots if plots is not None else StorePlots(con)
     R = len(network)
@@ -300,6 +305,8 @@ def calibrate(con, network: Network, settings: RunSettings,
     _require_two_estimable(network, inc)
     # A time reference that cannot be used tonight falls back to the mean-zero
     # gauge inside the clock stage, which says so in tres.warnings.
+    prepared = None if run_id is None else results.PreparedTables(
+        run_id, results.RunOutput(network, biases, inc, al, None, iterations, converged, raw_y))
     tres = plots.clock_offsets(network, biases, al, settings, inc.estimable, anchors=anchors,
                                fragment_range_offset_m=inc.fragment_range_offset_m,
                                bias_cov=inc.cov[:R * inc.k, :R * inc.k])
@@ -316,7 +323,7 @@ def calibrate(con, network: Network, settings: RunSettings,
         from pipeline.estimate import reference
         residuals = reference.adsb_residuals(matches, network, biases, tres.offset_s)
     return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings,
-                             adsb_residuals=residuals)
+                             adsb_residuals=residuals, prepared=prepared)
 
 
 def _apply_globals(plots: StorePlots, network: Network, inc) -> bool:
@@ -367,13 +374,14 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
     try:
         if source is not None:
             with source(log) as (network, plots):
-                output = calibrate(None, network, settings, log, progress, plots=plots)
+                output = calibrate(None, network, settings, log, progress, plots=plots, run_id=run_id)
         else:
             con = connect(db_path, read_only=True, memory_limit=settings.memory_limit,
                           temp_directory=settings.temp_directory)
             try:
                 with interruptible(con):
-                    output = calibrate(con, measured_network(con, settings), settings, log, progress)
+                    output = calibrate(con, measured_network(con, settings), settings, log, progress,
+                                       run_id=run_id)
             finally:
                 con.close()
     except KeyboardInterrupt:

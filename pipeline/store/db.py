@@ -60,12 +60,13 @@ def connect(db_path: str | Path = DEFAULT_DB, *, read_only: bool = False,
     con = _open_retrying(db_path, read_only, config, wait_s)
     try:
         con.execute("SET TimeZone = 'UTC'")
-        if not read_only:
-            if schema_version(con) > SCHEMA_VERSION:
-                check_version(con, db_path)      # raises, naming the file
-            migrate(con)
-        else:
-            check_version(con, db_path)
+        # Read once; a current store (every open but the first after an upgrade)
+        # needs none of the migration files.
+        version = schema_version(con)
+        if read_only or version > SCHEMA_VERSION:
+            _check_version(version, db_path)     # raises, naming the file, when it cannot be used
+        elif version < SCHEMA_VERSION:
+            _migrate_from(con, version)
     except BaseException:
         # Do not leave the file open (and locked) behind a refused open.
         con.close()
@@ -140,7 +141,9 @@ def schema_version(con: duckdb.DuckDBPyConnection) -> int:
     """The store's applied schema version, 0 for an empty file.
 
     duckdb_tables() rather than information_schema, whose views cost ~30 ms of
-    CPU (a tenth of a second of wall on a loaded machine) of every open.
+    CPU (a tenth of a second of wall on a loaded machine) of every open.  (Not
+    a query of the table that catches its absence: DuckDB would then look for
+    a Python variable of that name to scan.)
     """
     exists = con.execute("SELECT count(*) FROM duckdb_tables() "
                          "WHERE database_name = current_database() AND schema_name = 'main' "
@@ -152,7 +155,10 @@ def schema_version(con: duckdb.DuckDBPyConnection) -> int:
 
 def check_version(con: duckdb.DuckDBPyConnection, db_path: Path) -> None:
     """Refuse a file written by a newer radalign, or one that is not a radalign store."""
-    version = schema_version(con)
+    _check_version(schema_version(con), db_path)
+
+
+def _check_version(version: int, db_path: Path) -> None:
     if version == 0:
         raise InputError(f"{db_path} is not a radalign database (no schema_version table)")
     if version > SCHEMA_VERSION:
@@ -166,6 +172,10 @@ def migrate(con: duckdb.DuckDBPyConnection) -> int:
     if current > SCHEMA_VERSION:
         raise InputError(f"database has schema version {current}; this radalign knows up "
                          f"to {SCHEMA_VERSION}: upgrade radalign")
+    return _migrate_from(con, current)
+
+
+def _migrate_from(con: duckdb.DuckDBPyConnection, current: int) -> int:
     for version, sql in sqlfiles.migrations():
         if version <= current:
             continue

@@ -67,6 +67,28 @@ def test_reopening_does_not_reapply(tmp_path, monkeypatch):
     assert applied                      # the migrations were looked at, and none applied
 
 
+def test_a_current_store_opens_without_the_migrations_and_an_older_one_is_migrated(tmp_path, monkeypatch):
+    path = tmp_path / "s.duckdb"
+    store.connect(path).close()
+    real = sqlfiles.migrations
+    monkeypatch.setattr(sqlfiles, "migrations", lambda: pytest.fail("a current store read the migrations"))
+    for read_only in (False, True):
+        store.connect(path, read_only=read_only).close()
+    # One version back (the newest migration is re-runnable): the next write open applies it again.
+    con = duckdb.connect(str(path))
+    con.execute("DELETE FROM schema_version WHERE version = ?", [store.SCHEMA_VERSION])
+    con.close()
+    looked = []
+    monkeypatch.setattr(sqlfiles, "migrations", lambda: looked.append(1) or real())
+    con = store.connect(path)
+    try:
+        assert looked
+        assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] \
+            == [v for v, _ in real()]
+    finally:
+        con.close()
+
+
 def test_read_only_open(tmp_path):
     path = tmp_path / "s.duckdb"
     store.connect(path).close()
