@@ -19,12 +19,13 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
-
-import pyarrow as pa
+from typing import TYPE_CHECKING, Callable, Iterable
 
 from pipeline.errors import InputError, Interrupted, RadalignError, StoreBusyError
 from pipeline.store.db import DEFAULT_DB
+
+if TYPE_CHECKING:
+    import pyarrow as pa          # annotations only: a run's process imports pyarrow on a thread
 
 __all__ = ["ingest", "run", "results", "export", "history", "sql", "write_sql", "info", "RunResult",
            "InputError", "RadalignError", "StoreBusyError", "Interrupted", "DEFAULT_DB"]

@@ -231,11 +231,13 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     Command-line options win over the workflow file, which wins over the defaults.
     With --pool-days: one run over many days of an archive, the days on Dask.
     """
+    import threading
+    # pyarrow (a fifth of a second to import) is first needed seconds from now: import it
+    # and settle it without pandas on a thread, while the run's DuckDB work releases the GIL.
+    threading.Thread(target=_arrow_without_pandas, name="radalign-arrow", daemon=True).start()
     from pipeline import api
     from pipeline.progress import terminal_progress
-    from pipeline.results import keep_pandas_out
     from pipeline.settings import parse_time
-    keep_pandas_out()
     overrides = {k: v for k, v in {
         "time_from": parse_time(time_from, "--from") if time_from is not None else None,
         "time_to": parse_time(time_to, "--to") if time_to is not None else None,
@@ -258,6 +260,12 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
     if outcome.fail_on_alert and outcome.alerts:
         _echo_err(f"Error: {len(outcome.alerts)} alert(s) raised by run {outcome.run_id}")
         raise typer.Exit(1)
+
+
+def _arrow_without_pandas() -> None:
+    import pipeline.calibration          # noqa: F401  (the run's own import of it then waits for this one)
+    from pipeline.results import keep_pandas_out
+    keep_pandas_out()
 
 
 def _run_pooled(overrides: dict, plots, sites, scheduler, workers, workflow, date, db) -> None:

@@ -40,11 +40,13 @@ class RunOutput:
 
 
 class _PandasNotHere:
-    """A meta-path finder that refuses pandas (installed only inside :func:`keep_pandas_out`)."""
+    """A meta-path finder that refuses pandas while ``refusing`` (inside :func:`keep_pandas_out`)."""
 
-    @staticmethod
-    def find_spec(name, path=None, target=None):
-        if name == "pandas" or name.startswith("pandas."):
+    refusing = False
+
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if cls.refusing and (name == "pandas" or name.startswith("pandas.")):
             raise ModuleNotFoundError("pandas is kept out of this process", name=name)
         return None
 
@@ -56,17 +58,21 @@ def keep_pandas_out() -> None:
     it converts a numpy array and a Python sequence, and does not look again
     after it was not found; only ``to_pandas()`` asks once more (and then
     imports it, so that still works).  The ``radalign`` command's process
-    never hands Arrow data to pandas; its ``run`` calls this before any
-    result table is made.
+    never hands Arrow data to pandas; its ``run`` calls this (on a thread)
+    before any result table is made.  The finder stays on ``sys.meta_path``,
+    idle: taking it off while another thread imports could make that import
+    skip the finder after it.
     """
     if "pandas" in sys.modules:
         return
-    sys.meta_path.insert(0, _PandasNotHere)
+    if _PandasNotHere not in sys.meta_path:
+        sys.meta_path.insert(0, _PandasNotHere)
+    _PandasNotHere.refusing = True
     try:
         pa.array(np.zeros(1))
         pa.array(["-"])
     finally:
-        sys.meta_path.remove(_PandasNotHere)
+        _PandasNotHere.refusing = False
 
 
 def _labels(names, index) -> pa.Array:
