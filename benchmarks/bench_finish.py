@@ -1,12 +1,14 @@
 """CPU seconds of a run's final write on the 6 h archive, by step: result tables, inserts, COMMIT.
 
-    .venv/bin/python benchmarks/bench_finish.py [--hours 6] [--repeats 3]
+    .venv/bin/python benchmarks/bench_finish.py [--hours 6] [--repeats 3] [--tree PATH]
 
 Calibrates once (read-only, on a copy of the cached archive), then on a fresh
 copy of the store per repeat builds the result tables
 (:func:`pipeline.results.result_tables`), inserts them
 (:func:`pipeline.results.insert_result_tables`) and commits, printing each
-step's process CPU seconds (all threads) and wall seconds, best of the repeats.
+step's process CPU seconds (all threads) and wall seconds, best of the repeats,
+and the bytes the store file grew by.  ``--tree``: measure another checkout's
+package instead (e.g. the base of a change), same archive and steps.
 """
 from __future__ import annotations
 
@@ -17,7 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_TREE = sys.argv[sys.argv.index("--tree") + 1] if "--tree" in sys.argv else None
+sys.path.insert(0, _TREE or str(Path(__file__).resolve().parents[1]))
 
 from pipeline import results, run as run_mod                    # noqa: E402
 from pipeline.settings import RunSettings                       # noqa: E402
@@ -36,6 +39,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=6.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--tree", default=None, help="checkout whose package is measured (default: this one)")
     args = ap.parse_args()
     src = CACHE / f"sim-{args.hours:g}h-seed7" / "radalign.duckdb"
     with tempfile.TemporaryDirectory() as tmp:
@@ -51,6 +55,8 @@ def main() -> None:
         for _ in range(args.repeats):
             shutil.copy(src, db)
             run_id = run_mod.start_run(db, settings)
+            connect(db).close()                 # migrations (if any) outside the measured steps
+            size_before = db.stat().st_size
             tables, *tab = _timed(lambda: results.result_tables(run_id, output))
             con = connect(db)
             try:
@@ -59,11 +65,20 @@ def main() -> None:
                 _, *com = _timed(lambda: con.execute("COMMIT"))
             finally:
                 con.close()
-            for name, (cpu, wall) in (("result_tables", tab), ("insert", ins), ("commit", com)):
+            grown = db.stat().st_size - size_before
+            # The tree's own final write as a run does it (tables, its connection settings, insert,
+            # COMMIT, the summary read back), on a fresh copy.
+            shutil.copy(src, db)
+            run_id = run_mod.start_run(db, settings)
+            connect(db).close()
+            _, *fin = _timed(lambda: run_mod._finish(db, run_id, "success", None, output, {}, summary=True))
+            for name, (cpu, wall) in (("result_tables", tab), ("insert", ins), ("commit", com),
+                                      ("run._finish", fin)):
                 if name not in best or cpu < best[name][0]:
                     best[name] = (cpu, wall)
     rows = sum(t.num_rows for t in tables.values())
-    print(f"{args.hours:g} h, {rows:,} result rows; best of {args.repeats}: step CPU s (wall s)")
+    print(f"{run_mod.__file__}: {args.hours:g} h, {rows:,} result rows, store file +{grown / 1e6:.1f} MB; "
+          f"best of {args.repeats}: step CPU s (wall s)")
     for name, (cpu, wall) in best.items():
         print(f"  {name:<14} {cpu:6.3f} ({wall:.3f})")
 

@@ -375,14 +375,21 @@ RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_of
                  "aircraft_range_offset", "adsb_residual")
 
 
+# Result tables stored otherwise than under their name: the table and the columns kept
+# (the view of the result table's name derives the others: sql/store/schema/010_*.sql).
+STORED_AS = {"alignment_pair": ("alignment_pair_data", ("run_id", "fragment_id", "radar_a", "radar_b", "d_m",
+                                                       "normal_north", "normal_east"))}
+
+
 def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table]) -> None:
     """Insert result tables built by :func:`result_tables` (the caller holds the transaction)."""
     for name, table in tables.items():
         if name not in RESULT_TABLES:
             raise ValueError(f"{name!r} is not a result table")
+        target, columns = STORED_AS.get(name, (name, ("*",)))
         con.register("result_rows", table)
         try:
-            con.execute(f"INSERT INTO {name} BY NAME SELECT * FROM result_rows")
+            con.execute(f"INSERT INTO {target} BY NAME SELECT {', '.join(columns)} FROM result_rows")
         finally:
             con.unregister("result_rows")
 

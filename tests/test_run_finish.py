@@ -60,6 +60,11 @@ def test_a_run_stores_the_rows_of_the_tables(small, tmp_path):
             cols = ", ".join(table.column_names)      # names from the result tables, not from input
             stored = con.execute(f"SELECT {cols} FROM {name} WHERE run_id = ?", [res.run_id]).fetchall()
             assert len(stored) == table.num_rows, name
-            assert stored == [tuple(r.values()) for r in table.to_pylist()], name
+            rows = [tuple(r.values()) for r in table.to_pylist()]
+            if name == "alignment_pair":
+                # A view (schema 10): its derived columns equal the run's to the last bit, ordered
+                # by fragment and radar pair.
+                rows.sort(key=lambda r: r[1:4])
+            assert stored == rows, name
     finally:
         con.close()

@@ -20,10 +20,11 @@ from pipeline.errors import InputError, StoreBusyError
 REPO = Path(pipeline.__file__).resolve().parent.parent
 TABLES = {"schema_version", "sites", "ingested_files", "plots", "rejected_plots", "runs", "run_iterations",
           "radar_bias", "radar_noise", "radar_time_offset", "pair_time_offset", "fragment",
-          "fragment_radar", "alignment_pair", "alerts", "height_model", "adsb_reports",
+          "fragment_radar", "alignment_pair_data", "alerts", "height_model", "adsb_reports",
           "rejected_adsb_reports", "aircraft_range_offset"}
 VIEWS = {"latest_run", "latest_radar_bias", "latest_radar_time_offset", "latest_pair_time_offset",
-         "radar_bias_history", "latest_height_model", "latest_aircraft_range_offset"}
+         "radar_bias_history", "latest_height_model", "latest_aircraft_range_offset", "alignment_pair",
+         "latest_alignment_pair"}
 
 
 def _tables(con, kind):
@@ -74,13 +75,16 @@ def test_a_current_store_opens_without_the_migrations_and_an_older_one_is_migrat
     monkeypatch.setattr(sqlfiles, "migrations", lambda: pytest.fail("a current store read the migrations"))
     for read_only in (False, True):
         store.connect(path, read_only=read_only).close()
-    # One version back (the newest migration is re-runnable): the next write open applies it again.
-    con = duckdb.connect(str(path))
-    con.execute("DELETE FROM schema_version WHERE version = ?", [store.SCHEMA_VERSION])
+    # A store one version back: the next write open applies the newest migration.
+    older = tmp_path / "older.duckdb"
+    con = duckdb.connect(str(older))
+    for version, sql in real()[:-1]:
+        con.execute(sql)
+        con.execute("INSERT INTO schema_version VALUES (?, now())", [version])
     con.close()
     looked = []
     monkeypatch.setattr(sqlfiles, "migrations", lambda: looked.append(1) or real())
-    con = store.connect(path)
+    con = store.connect(older)
     try:
         assert looked
         assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] \
@@ -295,3 +299,23 @@ def test_start_up_does_not_import_scipy_stats_or_matplotlib(tmp_path):
     found = json.loads(run.stdout.strip().splitlines()[-1])
     assert found == {"cli": [], "sql": ["duckdb"], "ingest": ["duckdb"], "history/export": ["duckdb"],
                      "run": ["duckdb"], "report": ["matplotlib", "duckdb"]}
+
+
+def test_alignment_pair_rows_written_before_schema_10_read_back_unchanged(tmp_path):
+    """Migration 10 keeps the stored pairs of earlier runs as written (whatever fragment_radar says)."""
+    path = tmp_path / "v9.duckdb"
+    con = duckdb.connect(str(path))
+    for version, sql in sqlfiles.migrations():
+        if version < 10:
+            con.execute(sql)
+            con.execute("INSERT INTO schema_version VALUES (?, now())", [version])
+    rows = [(3, 7, "R1", "R2", 1.5, 0.25, 40, 41, 0.6, -0.8, 1e5, 12.5, 9e3, 2e5, 200.25, 9.1e3, -0.5),
+            (3, 2, "R2", "R3", -2.0, None, 10, 11, 1.0, 0.0, None, None, None, 3e4, 1.0, 2.0, 0.125)]
+    con.executemany("INSERT INTO alignment_pair VALUES (" + ", ".join("?" * 17) + ")", rows)
+    con.close()
+    con = store.connect(path)
+    try:
+        assert con.execute("SELECT * FROM alignment_pair").fetchall() == sorted(rows, key=lambda r: r[:4])
+        assert con.execute("SELECT count(*) FROM alignment_pair_data").fetchall() == [(0,)]
+    finally:
+        con.close()
