@@ -24,6 +24,7 @@ from pipeline.store.db import connect, interruptible, transaction, utcnow
 
 if TYPE_CHECKING:
     from pipeline import results
+    from pipeline.calibration import ProgressFactory
 
 # The computation (pipeline.calibration: numpy, pyarrow, the estimate modules: a third of a
 # second of imports) is imported when first used, so that a run imports it on a thread while

@@ -119,3 +119,23 @@ def test_aircraft_offset_table_equals_the_python_loop(n_fragments):
     assert table.drop_columns(["run_id"]).to_pylist() == _aircraft_offsets_reference(ids, off, sig, f_aircraft, f_used)
     assert sum(table.column("n_fragments").to_pylist()) == sum(
         1 for a, u in zip(f_aircraft, f_used) if u and a in set(ids[[0, 2, 3, 5, 6]]))
+
+
+def test_pipeline_run_leaves_the_computation_to_its_import_thread():
+    """pipeline.run imports none of numpy, pyarrow or the estimate modules itself (a run imports them on
+    a thread while DuckDB records it), and still gives calibrate and its helpers by name."""
+    proc = _python(
+        "import sys\n"
+        "import pipeline.run as run_mod, pipeline.api, pipeline.jobs.workflow\n"
+        "heavy = [m for m in ('numpy', 'pyarrow', 'pipeline.calibration', 'pipeline.results') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+        "from pipeline.run import calibrate, measured_network, StorePlots\n"
+        "import pipeline.calibration as cal\n"
+        "assert (calibrate, measured_network, StorePlots) == (cal.calibrate, cal.measured_network, cal.StorePlots)\n"
+        "try:\n"
+        "    run_mod.no_such_name\n"
+        "except AttributeError:\n"
+        "    pass\n"
+        "else:\n"
+        "    raise SystemExit('no AttributeError')\n")
+    assert proc.returncode == 0, proc.stderr
