@@ -87,7 +87,7 @@ def calibrate(con, network: Network, settings: RunSettings,
               log: Callable[[str], None] = lambda s: None,
               progress: ProgressFactory | None = None,
               anchors: Anchors | Callable[..., Anchors | None] | None = None,
-              plots: StorePlots | None = None, run_id: int | None = None) -> results.RunOutput:
+              plots: StorePlots | None = None) -> results.RunOutput:
     """The computation of a run on an open (read-only) connection; writes nothing.
 
     ``progress(label, total_plots)`` returns a callback advanced by the plots
@@ -99,10 +99,7 @@ def calibrate(con, network: Network, settings: RunSettings,
     after each solve, and the SQL height of pressure-only plots re-registered
     so that the next alignment places plots with them.  ``plots``: where
     the plots are read (default: the store on ``con``; a pooled run passes
-    its days, with ``con`` None and no ADS-B reference).  ``run_id``: the run
-    the output is stored under, if known: the result tables that do not depend
-    on the clock offsets are then built on a thread while the clock stage
-    computes (``RunOutput.prepared``, used by :func:`pipeline.results.result_tables`).
+    its days, with ``con`` None and no ADS-B reference).
     """
     plots = plots if plots is not None else StorePlots(con)
     R = len(network)
@@ -186,8 +183,6 @@ def calibrate(con, network: Network, settings: RunSettings,
     _require_two_estimable(network, inc)
     # A time reference that cannot be used tonight falls back to the mean-zero
     # gauge inside the clock stage, which says so in tres.warnings.
-    prepared = None if run_id is None else results.PreparedTables(
-        run_id, results.RunOutput(network, biases, inc, al, None, iterations, converged, raw_y))
     tres = plots.clock_offsets(network, biases, al, settings, inc.estimable, anchors=anchors,
                                fragment_range_offset_m=inc.fragment_range_offset_m,
                                bias_cov=inc.cov[:R * inc.k, :R * inc.k])
@@ -204,7 +199,7 @@ def calibrate(con, network: Network, settings: RunSettings,
         from pipeline.estimate import reference
         residuals = reference.adsb_residuals(matches, network, biases, tres.offset_s)
     return results.RunOutput(network, biases, inc, al, tres, iterations, converged, raw_y, warnings,
-                             adsb_residuals=residuals, prepared=prepared)
+                             adsb_residuals=residuals)
 
 
 def _apply_globals(plots: StorePlots, network: Network, inc) -> bool:

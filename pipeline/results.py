@@ -8,7 +8,6 @@ back as the terminal summary.  Column meanings are those of
 from __future__ import annotations
 
 import sys
-import threading
 from dataclasses import dataclass, field
 
 import duckdb
@@ -36,7 +35,6 @@ class RunOutput:
     raw_y: np.ndarray | None = None   # (G,) cross-track coordinates on the uncorrected plots
     warnings: list[str] = field(default_factory=list)   # what the run did otherwise than asked (runs.warnings)
     adsb_residuals: object = None     # reference.AdsbResiduals of an ADS-B-referenced run (adsb_residual)
-    prepared: "PreparedTables | None" = None   # clock_free_tables being built while the clock stage ran
 
 
 class _PandasNotHere:
@@ -306,67 +304,24 @@ def aircraft_offset_table(run_id: int, out: RunOutput) -> pa.Table:
     })
 
 
-def clock_free_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
-    """The result tables that do not depend on the clock offsets (``out.timing`` unused), by name.
-
-    Made from the final alignment, the last increment, the biases and the
-    network's globals: a run builds them on a thread while its clock stage computes.
-    """
-    frag, fr, pairs = fragment_tables(run_id, out)
-    return {"radar_bias": bias_table(run_id, out), "radar_noise": noise_table(run_id, out),
-            "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
-            "run_iterations": iteration_table(run_id, out),
-            "height_model": height_model_table(run_id, out),
-            "aircraft_range_offset": aircraft_offset_table(run_id, out)}
-
-
-class PreparedTables:
-    """:func:`clock_free_tables` of a run being built on a daemon thread (numpy and Arrow
-    release the GIL for much of it); :meth:`result` waits and returns them (or raises its error)."""
-
-    def __init__(self, run_id: int, out: RunOutput):
-        self.run_id = run_id
-        self._tables: dict[str, pa.Table] | None = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._build, args=(out,), name="radalign-tables", daemon=True)
-        self._thread.start()
-
-    def _build(self, out: RunOutput) -> None:
-        try:
-            self._tables = clock_free_tables(self.run_id, out)
-        except BaseException as exc:       # handed to the caller of result()
-            self._error = exc
-
-    def result(self) -> dict[str, pa.Table]:
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._tables
-
-    def __reduce__(self):
-        # A thread does not pickle: a pickled RunOutput (a Dask worker's) builds its tables again.
-        return type(None), ()
-
-
 def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
     """Every result table of the run by table name, in insertion order.
 
     Arrow tables pickle, so a Dask worker can compute them and the client
     (the store's one writer) insert them with :func:`insert_result_tables`.
-    The clock-independent ones come from ``out.prepared`` when it was started for this run_id.
     """
-    prepared = out.prepared
-    free = prepared.result() if prepared is not None and prepared.run_id == run_id \
-        else clock_free_tables(run_id, out)
+    frag, fr, pairs = fragment_tables(run_id, out)
     radar_t, pair_t = time_tables(run_id, out)
     extra = {}
     if out.adsb_residuals is not None:
         from pipeline.estimate import reference      # an ADS-B run's only (it imports scipy.sparse)
         extra["adsb_residual"] = reference.residual_table(run_id, out.adsb_residuals)
-    return {"radar_bias": free["radar_bias"], "radar_noise": free["radar_noise"],
+    return {"radar_bias": bias_table(run_id, out), "radar_noise": noise_table(run_id, out),
             "radar_time_offset": radar_t, "pair_time_offset": pair_t,
-            **{name: free[name] for name in ("fragment", "fragment_radar", "alignment_pair", "run_iterations",
-                                             "height_model", "aircraft_range_offset")}, **extra}
+            "fragment": frag, "fragment_radar": fr, "alignment_pair": pairs,
+            "run_iterations": iteration_table(run_id, out),
+            "height_model": height_model_table(run_id, out),
+            "aircraft_range_offset": aircraft_offset_table(run_id, out), **extra}
 
 
 # The only tables insert_result_tables writes to (names are never taken from input).

@@ -182,8 +182,7 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
         if source is not None:
             from pipeline import calibration
             with source(log) as (network, plots):
-                output = calibration.calibrate(None, network, settings, log, progress, plots=plots,
-                                               run_id=run_id)
+                output = calibration.calibrate(None, network, settings, log, progress, plots=plots)
         else:
             con = connect(db_path, read_only=True, memory_limit=settings.memory_limit,
                           temp_directory=settings.temp_directory)
@@ -191,7 +190,7 @@ def run(db_path: str | Path, settings: RunSettings, *, workflow: str | None = No
                 with interruptible(con):
                     from pipeline import calibration          # waits for the thread's import
                     output = calibration.calibrate(con, calibration.measured_network(con, settings), settings,
-                                                   log, progress, run_id=run_id)
+                                                   log, progress)
             finally:
                 con.close()
     except KeyboardInterrupt:
