@@ -10,7 +10,9 @@
 -- normal_east.  A run writes 6 MB (of 17) fewer on a 6 h archive.  Rows of
 -- runs before version 10 stay as they were written (table alignment_pair_v9,
 -- read through the view).  The view's rows come ordered by run_id,
--- fragment_id, radar_a, radar_b.  latest_alignment_pair is recreated over it.
+-- fragment_id, radar_a, radar_b.  LEFT joins (every pair has both radars'
+-- rows): they keep DuckDB from joining fragment_radar with itself first,
+-- which doubles a query's time.  latest_alignment_pair is recreated over it.
 DROP VIEW IF EXISTS latest_alignment_pair;
 ALTER TABLE alignment_pair RENAME TO alignment_pair_v9;
 CREATE TABLE IF NOT EXISTS alignment_pair_data (
@@ -31,8 +33,8 @@ CREATE OR REPLACE VIEW alignment_pair AS
                b.centroid_range_m AS range_b_m, b.centroid_azimuth_deg AS azimuth_b_deg, b.centroid_h_m AS h_b_m,
                a.cross_m - b.cross_m AS residual_m
         FROM alignment_pair_data p
-        JOIN fragment_radar a ON a.run_id = p.run_id AND a.fragment_id = p.fragment_id AND a.radar_id = p.radar_a
-        JOIN fragment_radar b ON b.run_id = p.run_id AND b.fragment_id = p.fragment_id AND b.radar_id = p.radar_b
+        LEFT JOIN fragment_radar a ON a.run_id = p.run_id AND a.fragment_id = p.fragment_id AND a.radar_id = p.radar_a
+        LEFT JOIN fragment_radar b ON b.run_id = p.run_id AND b.fragment_id = p.fragment_id AND b.radar_id = p.radar_b
         UNION ALL
         SELECT run_id, fragment_id, radar_a, radar_b, d_m, d_var_m2, n_a, n_b, normal_north, normal_east,
                range_a_m, azimuth_a_deg, h_a_m, range_b_m, azimuth_b_deg, h_b_m, residual_m
