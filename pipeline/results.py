@@ -38,11 +38,13 @@ class RunOutput:
 
 
 class _PandasNotHere:
-    """A meta-path finder that refuses pandas (installed only inside :func:`keep_pandas_out`)."""
+    """A meta-path finder that refuses pandas while ``refusing`` (inside :func:`keep_pandas_out`)."""
 
-    @staticmethod
-    def find_spec(name, path=None, target=None):
-        if name == "pandas" or name.startswith("pandas."):
+    refusing = False
+
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if cls.refusing and (name == "pandas" or name.startswith("pandas.")):
             raise ModuleNotFoundError("pandas is kept out of this process", name=name)
         return None
 
@@ -54,17 +56,21 @@ def keep_pandas_out() -> None:
     it converts a numpy array and a Python sequence, and does not look again
     after it was not found; only ``to_pandas()`` asks once more (and then
     imports it, so that still works).  The ``radalign`` command's process
-    never hands Arrow data to pandas; its ``run`` calls this before any
-    result table is made.
+    never hands Arrow data to pandas; its ``run`` calls this (on a thread)
+    before any result table is made.  The finder stays on ``sys.meta_path``,
+    idle: taking it off while another thread imports could make that import
+    skip the finder after it.
     """
     if "pandas" in sys.modules:
         return
-    sys.meta_path.insert(0, _PandasNotHere)
+    if _PandasNotHere not in sys.meta_path:
+        sys.meta_path.insert(0, _PandasNotHere)
+    _PandasNotHere.refusing = True
     try:
         pa.array(np.zeros(1))
         pa.array(["-"])
     finally:
-        sys.meta_path.remove(_PandasNotHere)
+        _PandasNotHere.refusing = False
 
 
 def _labels(names, index) -> pa.Array:
@@ -324,14 +330,21 @@ RESULT_TABLES = ("radar_bias", "radar_noise", "radar_time_offset", "pair_time_of
                  "aircraft_range_offset", "adsb_residual")
 
 
+# Result tables stored otherwise than under their name: the table and the columns kept
+# (the view of the result table's name derives the others: sql/store/schema/010_*.sql).
+STORED_AS = {"alignment_pair": ("alignment_pair_data", ("run_id", "fragment_id", "radar_a", "radar_b", "d_m",
+                                                       "normal_north", "normal_east"))}
+
+
 def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table]) -> None:
     """Insert result tables built by :func:`result_tables` (the caller holds the transaction)."""
     for name, table in tables.items():
         if name not in RESULT_TABLES:
             raise ValueError(f"{name!r} is not a result table")
+        target, columns = STORED_AS.get(name, (name, ("*",)))
         con.register("result_rows", table)
         try:
-            con.execute(f"INSERT INTO {name} BY NAME SELECT * FROM result_rows")
+            con.execute(f"INSERT INTO {target} BY NAME SELECT {', '.join(columns)} FROM result_rows")
         finally:
             con.unregister("result_rows")
 

@@ -1,0 +1,40 @@
+"""A run's final write: the stored rows are those of its result tables (alignment_pair, a view
+since schema 10, derives its per-radar columns from fragment_radar to the last bit)."""
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from conftest import simulated_store
+from pipeline import results, run as run_mod
+from pipeline.settings import RunSettings
+from pipeline.store.db import connect
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    return simulated_store(tmp_path_factory.mktemp("finish"), {"seed": 4, "n_radars": 6, "hours": 0.25})
+
+
+def test_a_run_stores_the_rows_of_its_result_tables(small, tmp_path):
+    copy = tmp_path / "run.duckdb"
+    shutil.copy(small, copy)
+    res = run_mod.run(copy, RunSettings())
+    expected = results.result_tables(res.run_id, res.output)
+    assert expected["alignment_pair"].num_rows > 100 and expected["fragment_radar"].num_rows > 100
+    con = connect(copy, read_only=True)
+    try:
+        for name, table in expected.items():
+            cols = ", ".join(table.column_names)      # names from the result tables, not from input
+            stored = con.execute(f"SELECT {cols} FROM {name} WHERE run_id = ?", [res.run_id]).fetchall()
+            assert len(stored) == table.num_rows, name
+            rows = [tuple(r.values()) for r in table.to_pylist()]
+            if name == "alignment_pair":
+                rows.sort(key=lambda r: r[1:4])       # the view's order: fragment, radar pair
+            assert stored == rows, name
+        # Only the per-pair columns are stored for it.
+        stored_cols = [r[0] for r in con.execute("DESCRIBE alignment_pair_data").fetchall()]
+        assert stored_cols == list(results.STORED_AS["alignment_pair"][1])
+    finally:
+        con.close()
