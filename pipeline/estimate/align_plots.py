@@ -16,9 +16,10 @@ runs (the sums touch a few consecutive accumulator columns).
 The cache belongs to the connection and is dropped when ``frag_groups`` is
 formed again (:func:`forget`).  Larger sets are streamed on every pass.
 Beside the kept plots, each full placement leaves a state per plot (chord,
-the excess's slope, the elevation's Newton offset): a later pass whose biases
-moved little since places the plots from it, with no refraction integral and
-no Newton step (:meth:`_Cached.plan`; within 0.5 mm of a full placement).
+the elevation's Newton offset and their slopes): a later pass whose biases
+moved less than WARM_AZIMUTH_STEP_DEG and WARM_RANGE_STEP_M since places the
+plots from it, with no refraction integral and no Newton step
+(:meth:`_Cached.plan`; within 0.5 mm of a full placement).
 """
 from __future__ import annotations
 
@@ -41,18 +42,19 @@ COMPUTE_THREADS = 2
 # refraction of one block (tens of arrays) stay in the CPU's cache.
 BLOCK_ROWS = 32_768
 _BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, time float64
-# The placement state (chord, excess slope, elevation offset), kept when it fits beside them.
-_STATE_BYTES_PER_PLOT = 3 * 8
+# The placement state (model.PlacementState), kept when it fits beside them.
+_STATE_BYTES_PER_PLOT = 6 * 8
 # A later pass places a radar's kept plots from the last full placement (no
 # Newton step, no refraction integral) when its biases moved less than this
-# since.  What the plots then move from where a full placement puts them grows
-# linearly with the steps (the elevation's Newton offset follows range and
-# azimuth at first order): 0.04 mm a 0.001 deg step and 0.012 mm a metre at
-# 12-radar coverage (tests/estimate/test_align_fast.py holds it), so at most
-# ~0.35 mm at these limits.  The iterations after the second move the biases
-# by thousandths of a degree and metres.
-WARM_AZIMUTH_STEP_DEG = 0.005
-WARM_RANGE_STEP_M = 10.0
+# since.  The state follows the steps at first order, so what the plots then
+# move from where a full placement puts them grows with the squares of the
+# steps: at 12-radar coverage up to 0.56 mm a (1 deg)^2 and 1.4 mm a
+# (1000 m)^2 of chord, so at most ~0.35 mm at these limits (latitudes 10-70
+# deg; tests/estimate/test_align_fast.py holds 0.5 mm).  A second pass moves
+# the biases by the injected ones (placed anew beyond the limits), the later
+# ones by thousandths of a degree and metres.
+WARM_AZIMUTH_STEP_DEG = 0.75
+WARM_RANGE_STEP_M = 300.0
 # The excess of a 450 km chord grazing the sea is ~70 m at N0 = 315: what a
 # step of N0 (estimated each iteration) moves a chord by, at most, per N-unit.
 EXCESS_PER_N_UNIT_M = 0.3
@@ -91,7 +93,7 @@ class _Cached:
             yield (self.gid[s], radar, self.range_m[s], self.azimuth_deg[s], self.height_m[s], self.time_s[s])
 
     def plan(self, network: Network, biases: Biases) -> list:
-        """Per radar: the (range bias, gain, N0) to place its plots from ``state`` with, or None to place them anew.
+        """Per radar: the (range bias, gain, N0, azimuth bias) to place its plots from ``state`` with, or None: anew.
 
         From the state when, since it was made, the azimuth bias moved less
         than WARM_AZIMUTH_STEP_DEG and the chords less than WARM_RANGE_STEP_M
@@ -119,7 +121,7 @@ class _Cached:
                            abs((top - biases.range_m[r]) / g_new - (top - old[1]) / g_old))
                 step += abs(n0 - old[3]) * EXCESS_PER_N_UNIT_M
                 if abs(biases.azimuth_deg[r] - old[0]) <= WARM_AZIMUTH_STEP_DEG and step <= WARM_RANGE_STEP_M:
-                    warm = (old[1], old[2], old[3])
+                    warm = (old[1], old[2], old[3], old[0])
             if warm is None:
                 self.placed_with[r] = None
             plan.append(warm)

@@ -90,18 +90,27 @@ def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, 
 
 @dataclass
 class PlacementState:
-    """Per plot, what placing it leaves for placing it again with nearly the same biases."""
+    """Per plot, what placing it leaves for placing it again with other biases (a step away).
+
+    The chord and the elevation's Newton offset with their first derivatives
+    in the plot's inputs, so that a placement from the state follows a step
+    of the azimuth, the slant range and N0 at first order.
+    """
 
     chord_m: np.ndarray        # straight chord (m; the corrected slant range without refraction)
     slope_per_n: np.ndarray    # d excess / d chord there, per N-unit of N0 (0 without refraction)
+    excess_per_az: np.ndarray  # d excess / d azimuth (m per rad) at that chord, per N-unit (the Euler radius moves)
     sin_el_offset: np.ndarray  # what the Newton steps added to the Euler sphere's sine of elevation
+    offset_per_az: np.ndarray  # d sin_el_offset / d azimuth (per rad)
+    offset_per_m: np.ndarray   # d sin_el_offset / d chord (per m)
 
     @classmethod
     def empty(cls, n: int) -> "PlacementState":
-        return cls(np.empty(n), np.empty(n), np.empty(n))
+        return cls(*(np.empty(n) for _ in range(6)))
 
     def __getitem__(self, rows: slice) -> "PlacementState":
-        return PlacementState(self.chord_m[rows], self.slope_per_n[rows], self.sin_el_offset[rows])
+        return PlacementState(self.chord_m[rows], self.slope_per_n[rows], self.excess_per_az[rows],
+                              self.sin_el_offset[rows], self.offset_per_az[rows], self.offset_per_m[rows])
 
 
 def refractivity_n0(network: Network) -> float:
@@ -111,17 +120,18 @@ def refractivity_n0(network: Network) -> float:
 
 def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
                             relative: bool = False, state: PlacementState | None = None,
-                            reference: tuple[float, float, float] | None = None, out: np.ndarray | None = None):
+                            reference: tuple[float, float, float, float] | None = None,
+                            out: np.ndarray | None = None):
     """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
 
     ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
     later placement of the same plots; with ``reference`` = (range_bias_m,
-    range_gain, N0) it was filled with, the plots are placed from it: the
-    chord follows the slant range and N0 at first order
-    (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and the
-    elevation starts from the sphere plus the old Newton offset, with no
-    Newton step and no refraction integral (what that costs in accuracy for
-    given steps: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`;
+    range_gain, N0, azimuth_bias_deg) it was filled with, the plots are placed
+    from it: the chord follows the slant range, N0 and the azimuth at first
+    order (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and the
+    elevation starts from the sphere plus the old Newton offset moved by its
+    slopes, with no Newton step and no refraction integral (what that costs
+    in accuracy for given steps: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`;
     with N0 0 then, it must be 0 now).  ``out`` ((3, N), with ``relative``):
     where the components are written.
     """
@@ -133,32 +143,53 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     radius = frames.euler_radius_m(radar, saz, caz)
     refr, n0 = network.refraction, refractivity_n0(network)
     if reference is not None:
-        b_old, g_old, n0_old = reference[0], 1.0 + reference[1], reference[2]
-        if n0_old == 0.0:
-            chord = rng
-        else:
-            # chord = c + (s' - c - k (s - c)) / (1 + N0' slope), k = N0' / N0, where
-            # s' - k s = a * range + b from the biases then and now.
-            k = n0 / n0_old
-            chord = np.multiply(1.0 / g_new - k / g_old, range_m)
-            chord += k * b_old / g_old - biases.range_m[radar] / g_new
-            chord -= (1.0 - k) * state.chord_m
-            den = np.multiply(n0, state.slope_per_n)
-            den += 1.0
-            chord /= den
-            chord += state.chord_m
-        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
-                                 sin_el_offset=state.sin_el_offset, out=out)
+        return _place_from_state(frames, biases, radar, range_m, alt_m, saz, caz, radius, n0, state, reference,
+                                 relative, out)
     if n0 == 0.0:
         chord, slope = rng, 0.0
     elif state is not None:
-        chord, slope = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
+        chord, slope, per_radius = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0,
+                                                     refr.scale_height_m, radius_slope=True)
         slope /= n0
+        per_radius *= frames.radius_per_azimuth_m(radar, saz, caz, radius)
+        per_radius /= n0
     else:
         chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
     if state is None:
         return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative, out=out)
     state.chord_m[...] = chord
     state.slope_per_n[...] = slope
+    state.excess_per_az[...] = 0.0 if n0 == 0.0 else per_radius
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
-                             offset_out=state.sin_el_offset, out=out)
+                             offset_out=state.sin_el_offset, out=out,
+                             slopes_out=(state.offset_per_az, state.offset_per_m))
+
+
+def _place_from_state(frames, biases: Biases, radar: int, range_m, alt_m, saz, caz, radius, n0: float,
+                      state: PlacementState, reference, relative: bool, out):
+    """:func:`corrected_ecef_of_radar` from ``state``, made with ``reference`` (its docstring)."""
+    b_old, g_old, n0_old, az_old = reference[0], 1.0 + reference[1], reference[2], reference[3]
+    g_new = 1.0 + biases.range_gain[radar]
+    # The corrected azimuth moves against its bias.
+    step_az_rad = (az_old - biases.azimuth_deg[radar]) * (np.pi / 180.0)
+    if n0_old == 0.0:
+        chord = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
+    else:
+        # chord = c + (s' - c - k (s - c) - N0' excess_per_az daz) / (1 + N0' slope),
+        # k = N0' / N0, where s' - k s = a * range + b from the biases then and now.
+        k = n0 / n0_old
+        chord = np.multiply(1.0 / g_new - k / g_old, range_m)
+        chord += k * b_old / g_old - biases.range_m[radar] / g_new
+        chord -= (1.0 - k) * state.chord_m
+        if step_az_rad != 0.0:
+            chord -= (n0 * step_az_rad) * state.excess_per_az
+        den = np.multiply(n0, state.slope_per_n)
+        den += 1.0
+        chord /= den
+        chord += state.chord_m
+    offset = np.subtract(chord, state.chord_m)
+    offset *= state.offset_per_m
+    offset += state.sin_el_offset
+    if step_az_rad != 0.0:
+        offset += step_az_rad * state.offset_per_az
+    return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative, sin_el_offset=offset, out=out)
