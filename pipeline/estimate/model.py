@@ -148,11 +148,16 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     if n0 == 0.0:
         chord, slope = rng, 0.0
     elif state is not None:
-        chord, slope, per_radius = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0,
-                                                     refr.scale_height_m, radius_slope=True)
-        slope /= n0
+        chord, slope = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
+        # d excess / d radius at a fixed chord: the sag u (1 - u) r^2 / 2R of the
+        # nodes moves them up by it / R, so (E - r slope) / 2R with E the excess
+        # (within 2e-6 m per deg of azimuth of the nodes' sum; no per-node work).
+        per_radius = np.multiply(chord, slope)
+        np.subtract(rng, per_radius, out=per_radius)
+        per_radius -= chord
+        per_radius /= 2.0 * n0 * radius
         per_radius *= frames.radius_per_azimuth_m(radar, saz, caz, radius)
-        per_radius /= n0
+        slope /= n0
     else:
         chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
     if state is None:

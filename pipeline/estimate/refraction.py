@@ -77,27 +77,18 @@ def chord_from_slant_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
 
 
 def chord_and_slope_m(slant_m, site_h_m, target_h_m, radius_m, n0=N0_DEFAULT,
-                      scale_height_m=SCALE_HEIGHT_DEFAULT_M, radius_slope: bool = False):
+                      scale_height_m=SCALE_HEIGHT_DEFAULT_M):
     """(:func:`chord_from_slant_m`, d excess / d chord of the Newton step): the chord and the excess's slope.
 
     The excess is N0 times a function of the chord and the heights, so both
     scale with N0; a later slant s' of the same plot under N0' has the chord
     c + (s' - c - E N0'/N0) / (1 + slope N0'/N0) (E = s - c, its excess),
     off by half the excess's curvature (< 1e-8 per m) times the chord's move squared.
-    ``radius_slope``: a third value, d excess / d radius_m (dimensionless) at
-    the same chord (a new azimuth moves the Euler radius: the sag of the chord).
     """
     slant = np.asarray(slant_m, dtype=float)
     h0, h1 = np.asarray(site_h_m, dtype=float), np.asarray(target_h_m, dtype=float)
     chord = _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m)
-    if not radius_slope:
-        return _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, 1, chord)
-    excess, slope, per_radius = _excess_m(chord, h0, h1, radius_m, n0, scale_height_m, slope=True,
-                                          radius_slope=True)
-    excess -= slant
-    excess += chord                           # chord + excess - slant
-    excess /= slope + 1.0
-    return chord - excess, slope, per_radius
+    return _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, 1, chord)
 
 
 def _uniform_start(slant, h0, h1, radius_m, n0, scale_height_m):
@@ -125,9 +116,8 @@ def _newton_chord(slant, h0, h1, radius_m, n0, scale_height_m, newton_steps, cho
     return chord, slope
 
 
-def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope: bool,
-              radius_slope: bool = False):
-    """(excess (m), d excess / d chord or None[, d excess / d radius]): Gauss-Legendre over the chord, in place.
+def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope: bool):
+    """(excess (m), d excess / d chord or None): Gauss-Legendre over the chord, in place.
 
     Per node the squared distance from the sphere's centre is
     R^2 + d2(u) with d2 = A + u (D + u r^2), A = h0 (2R + h0), D = h1 (2R + h1)
@@ -136,9 +126,7 @@ def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope
     at most ~2e11 m^2 and z = d2 / (R + sqrt(R^2 + d2)) needs 1e-4 m^2).
     The slope: dz/dr = -u (1-u) r / (R + z), so
     d excess / dr = 1e-6 N0 (sum w e + r^2 / H sum w u (1-u) e / (R + z)),
-    e = exp(-z / H).  ``radius_slope`` (with ``slope``): at a fixed chord and heights
-    dz/dR = (h0 + u (h1 - h0) - z) / (R + z), so
-    d excess / dR = -1e-6 N0 r / H sum w e (h0 + u (h1 - h0) - z) / (R + z).
+    e = exp(-z / H).
     """
     r, radius, h0, h1 = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in
                                               (chord_m, radius_m, site_h_m, target_h_m)))
@@ -158,8 +146,6 @@ def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope
     integral = np.zeros(r.shape)
     moment = np.zeros(r.shape) if slope else None
     t, s, e = np.empty(r.shape), np.empty(r.shape), two_r   # two_r's buffer is free
-    if radius_slope:
-        dh, q, r_moment = h1 - h0, np.empty(r.shape), np.zeros(r.shape)
     for u, w in zip(_U.tolist(), _W.tolist()):
         np.multiply(r2, u, out=t)
         t += d
@@ -169,18 +155,10 @@ def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope
         t += a                                # d2
         np.add(s, radius, out=e)
         np.divide(t, e, out=e)                # z
-        if radius_slope:
-            np.multiply(dh, u, out=q)
-            q += h0
-            q -= e
-            q /= s                            # dz / dR
         e *= minus_inv_h
         np.exp(e, out=e)
         e *= w
         integral += e
-        if radius_slope:
-            q *= e
-            r_moment += q
         if slope:
             e *= u * (1.0 - u)
             e /= s
@@ -194,10 +172,6 @@ def _excess_m(chord_m, site_h_m, target_h_m, radius_m, n0, scale_height_m, slope
     moment *= -minus_inv_h
     moment += integral
     moment *= k
-    if radius_slope:
-        r_moment *= r
-        r_moment *= k * minus_inv_h
-        return excess.reshape(shape)[()], moment.reshape(shape)[()], r_moment.reshape(shape)[()]
     return excess.reshape(shape)[()], moment.reshape(shape)[()]
 
 

@@ -36,10 +36,9 @@ def store_db(tmp_path_factory):
     return db
 
 
-def _reference_chord_and_slope(slant, h0, h1, radius, n0, scale_height_m, radius_slope=False):
+def _reference_chord_and_slope(slant, h0, h1, radius, n0, scale_height_m):
     chord = refraction._reference_chord_from_slant_m(slant, h0, h1, radius, n0, scale_height_m)
-    slopes = refraction._excess_m(chord, h0, h1, radius, n0, scale_height_m, slope=True, radius_slope=radius_slope)
-    return (chord, *slopes[1:])
+    return chord, refraction._excess_m(chord, h0, h1, radius, n0, scale_height_m, slope=True)[1]
 
 
 def _reference_chord(monkeypatch):
