@@ -18,61 +18,56 @@ def offset_slopes(frames: SiteFrames, k, r, saz, caz, radius, h, sin_el, cos_el,
     For plots of site(s) ``k`` of ``frames`` just solved by
     :meth:`pipeline.geodesy.SiteFrames.solve_trig` (``sin_el``, ``cos_el``
     and ``offset`` its results, ``radius`` the Euler radius (m), ``h`` the
-    target heights (m), ``r`` the chords (m)).
+    target heights (m), ``r`` the chords (m), ``d`` the solved components
+    relative to the site, ECEF m).
 
-    The solved sine S of the elevation puts the point X(S, azimuth, r) at
-    height h: at a point of aircraft height the height's gradient is along
-    g = (X, Y, Z (N + h) / (N (1 - e^2) + h)), so dS/dq = -(g . dX/dq) / (g . dX/dS) for
-    q = azimuth, range; the Euler sphere's S_s = (rt^2 - rs^2 - r^2) / (2 r rs)
+    The solved sine S of the elevation puts the point P(S, azimuth, r) = o +
+    r (cos_el hdir + S up) at height h: at height h over its foot point the
+    height's gradient is along g = P + w z^, w = Pz N e^2 / (N (1 - e^2) + h),
+    so dS/dq = -(g . dP/dq) / (g . dP/dS) for q = azimuth, range.  In the
+    site's east, north, up (o . east = 0, east has no z): with
+    A = o . north + w north_z, g . hdir = r cos_el + cos(az) A and g . dP/daz =
+    -r cos_el sin(az) A (the ellipsoid's small departure from the sphere, free
+    of cancellation).  The Euler sphere's S_s = (rt^2 - rs^2 - r^2) / (2 r rs)
     moves with the range and, through the radius, with the azimuth; the
-    offset is S - S_s.  ``d``: the solved components relative to the site.
+    offset is S - S_s.
     """
-    o = frames.ecef[k]
-    g = [np.add(o[..., i], d[i]) for i in range(3)]
-    # At height h over the foot point, z (N + h) / (N (1 - e^2) + h) along the
-    # normal: the component across the ray is the ellipsoid's small departure
-    # from the sphere, so the direction must hold to 1e-8 (the site's N moves it 1e-9).
     n_site = 1.0 / frames.inv_n[k]
-    tmp = np.add(n_site, h)
-    g[2] *= tmp
-    np.add(n_site * (1.0 - WGS84_E2), h, out=tmp)
-    g[2] /= tmp
-
-    def dot(basis):
-        acc = np.multiply(g[0], basis[..., 0])
-        for i in (1, 2):
-            np.multiply(g[i], basis[..., i], out=tmp)
-            acc += tmp
-        return acc
-    ge, gn, gu = dot(frames.east[k]), dot(frames.north[k]), dot(frames.up[k])
-    along = np.multiply(saz, ge)                       # g . horizontal direction
-    np.multiply(caz, gn, out=tmp)
+    north, up, o = frames.north[k], frames.up[k], frames.ecef[k]
+    tmp = np.add(o[..., 2], d[2])
+    w = np.add(h, n_site * (1.0 - WGS84_E2))
+    np.divide(n_site * WGS84_E2, w, out=w)
+    w *= tmp                                           # (f - 1) Pz
+    a = np.multiply(w, north[..., 2])
+    a += np.sum(o * north, axis=-1)
+    along = np.multiply(r, cos_el)                     # g . hdir
+    np.multiply(caz, a, out=tmp)
     along += tmp
-    across = np.multiply(caz, ge, out=ge)              # g . its azimuth derivative
-    np.multiply(saz, gn, out=tmp)
-    across -= tmp
-    den = np.multiply(cos_el, gu, out=gn)              # (g . dX/dS) cos_el / r
+    gu = np.multiply(w, up[..., 2], out=w)             # g . up
+    gu += np.sum(o * up, axis=-1)
+    np.multiply(r, sin_el, out=tmp)
+    gu += tmp
+    den = np.multiply(cos_el, gu)                      # (g . dP/dS) cos_el / r
     np.multiply(sin_el, along, out=tmp)
     den -= tmp
     d_az, d_r = slopes_out
-    # dS/daz = -cos_el^2 across / den; the sphere's part: dS_s/dR dR/daz.
+    # dS/daz = cos_el^2 sin(az) A / den, less the sphere's dS_s/dR dR/daz.
     np.multiply(cos_el, cos_el, out=d_az)
-    d_az *= across
+    d_az *= saz
+    d_az *= a
     d_az /= den
-    np.negative(d_az, out=d_az)
-    sphere = np.subtract(sin_el, offset, out=across)   # S_s
+    sphere = np.subtract(sin_el, offset, out=a)        # S_s
     rs = radius + frames.h_m[k]
-    ds_dradius = np.subtract(h, frames.h_m[k], out=g[0])
+    ds_dradius = np.subtract(h, frames.h_m[k], out=tmp)
     ds_dradius /= r
     ds_dradius -= sphere
     ds_dradius /= rs
-    per_az = frames.radius_per_azimuth_m(k, saz, caz, radius)
-    ds_dradius *= per_az
+    ds_dradius *= frames.radius_per_azimuth_m(k, saz, caz, radius)
     d_az -= ds_dradius
-    # dS/dr = -cos_el (cos_el along + sin_el gu) / (r den); dS_s/dr = -1/rs - S_s/r.
+    # dS/dr = -cos_el (cos_el along + S gu) / (r den); dS_s/dr = -1/rs - S_s/r.
     np.multiply(cos_el, along, out=d_r)
-    np.multiply(sin_el, gu, out=tmp)
-    d_r += tmp
+    gu *= sin_el
+    d_r += gu
     d_r *= cos_el
     den *= r
     d_r /= den
@@ -81,4 +76,3 @@ def offset_slopes(frames: SiteFrames, k, r, saz, caz, radius, h, sin_el, cos_el,
     d_r += rs
     sphere /= r
     d_r += sphere
-
