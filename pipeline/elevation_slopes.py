@@ -1,9 +1,9 @@
-"""The slopes of a plot's elevation solve in its azimuth and range (WGS84), for placing it again a step away.
+"""The slope of a plot's elevation solve in its azimuth (WGS84), for placing it again a step away.
 
 :meth:`pipeline.geodesy.SiteFrames.solve_trig` starts each elevation on the
 Euler sphere and a Newton step on the exact ellipsoidal height adds an
 offset to its sine; a later solve of the same plot with a corrected azimuth
-and range a step away starts from that offset moved by these slopes.
+a step away starts from that offset moved by this slope.
 """
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import numpy as np
 from pipeline.geodesy import WGS84_E2, SiteFrames
 
 
-def offset_slopes(frames: SiteFrames, k, r, saz, caz, radius, h, sin_el, cos_el, d, offset, slopes_out):
-    """d offset / d azimuth (per rad) and d offset / d range (per m) of the Newton offset, into ``slopes_out``.
+def offset_slope(frames: SiteFrames, k, r, saz, caz, radius, h, sin_el, cos_el, d, offset, slope_out):
+    """d offset / d azimuth (per rad) of the Newton offset, into ``slope_out`` (an array like ``r``).
 
     For plots of site(s) ``k`` of ``frames`` just solved by
     :meth:`pipeline.geodesy.SiteFrames.solve_trig` (``sin_el``, ``cos_el``
@@ -24,13 +24,14 @@ def offset_slopes(frames: SiteFrames, k, r, saz, caz, radius, h, sin_el, cos_el,
     The solved sine S of the elevation puts the point P(S, azimuth, r) = o +
     r (cos_el hdir + S up) at height h: at height h over its foot point the
     height's gradient is along g = P + w z^, w = Pz N e^2 / (N (1 - e^2) + h),
-    so dS/dq = -(g . dP/dq) / (g . dP/dS) for q = azimuth, range.  In the
+    so dS/daz = -(g . dP/daz) / (g . dP/dS).  In the
     site's east, north, up (o . east = 0, east has no z): with
     A = o . north + w north_z, g . hdir = r cos_el + cos(az) A and g . dP/daz =
     -r cos_el sin(az) A (the ellipsoid's small departure from the sphere, free
     of cancellation).  The Euler sphere's S_s = (rt^2 - rs^2 - r^2) / (2 r rs)
-    moves with the range and, through the radius, with the azimuth; the
-    offset is S - S_s.
+    moves with the azimuth through the radius; the offset is S - S_s.  (In the
+    range the offset grows as r^2: its slope is 2 offset / r, within 0.06 mm
+    a 300 m step at 450 km; no array of its own.)
     """
     n_site = 1.0 / frames.inv_n[k]
     north, up, o = frames.north[k], frames.up[k], frames.ecef[k]
@@ -50,7 +51,7 @@ def offset_slopes(frames: SiteFrames, k, r, saz, caz, radius, h, sin_el, cos_el,
     den = np.multiply(cos_el, gu)                      # (g . dP/dS) cos_el / r
     np.multiply(sin_el, along, out=tmp)
     den -= tmp
-    d_az, d_r = slopes_out
+    d_az = slope_out
     # dS/daz = cos_el^2 sin(az) A / den, less the sphere's dS_s/dR dR/daz.
     np.multiply(cos_el, cos_el, out=d_az)
     d_az *= saz
@@ -64,15 +65,3 @@ def offset_slopes(frames: SiteFrames, k, r, saz, caz, radius, h, sin_el, cos_el,
     ds_dradius /= rs
     ds_dradius *= frames.radius_per_azimuth_m(k, saz, caz, radius)
     d_az -= ds_dradius
-    # dS/dr = -cos_el (cos_el along + S gu) / (r den); dS_s/dr = -1/rs - S_s/r.
-    np.multiply(cos_el, along, out=d_r)
-    gu *= sin_el
-    d_r += gu
-    d_r *= cos_el
-    den *= r
-    d_r /= den
-    np.negative(d_r, out=d_r)
-    np.divide(1.0, rs, out=rs)
-    d_r += rs
-    sphere /= r
-    d_r += sphere

@@ -43,7 +43,7 @@ COMPUTE_THREADS = 2
 BLOCK_ROWS = 32_768
 _BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, time float64
 # The placement state (model.PlacementState), kept when it fits beside them.
-_STATE_BYTES_PER_PLOT = 6 * 8
+_STATE_BYTES_PER_PLOT = 5 * 8
 # A later pass places a radar's kept plots from the last full placement (no
 # Newton step, no refraction integral) when its biases moved less than this
 # since.  The state follows the steps at first order, so what the plots then

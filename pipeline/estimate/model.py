@@ -101,16 +101,15 @@ class PlacementState:
     slope_per_n: np.ndarray    # d excess / d chord there, per N-unit of N0 (0 without refraction)
     excess_per_az: np.ndarray  # d excess / d azimuth (m per rad) at that chord, per N-unit (the Euler radius moves)
     sin_el_offset: np.ndarray  # what the Newton steps added to the Euler sphere's sine of elevation
-    offset_per_az: np.ndarray  # d sin_el_offset / d azimuth (per rad)
-    offset_per_m: np.ndarray   # d sin_el_offset / d chord (per m)
+    offset_per_az: np.ndarray  # d sin_el_offset / d azimuth (per rad); in the chord it is 2 offset / chord
 
     @classmethod
     def empty(cls, n: int) -> "PlacementState":
-        return cls(*(np.empty(n) for _ in range(6)))
+        return cls(*(np.empty(n) for _ in range(5)))
 
     def __getitem__(self, rows: slice) -> "PlacementState":
         return PlacementState(self.chord_m[rows], self.slope_per_n[rows], self.excess_per_az[rows],
-                              self.sin_el_offset[rows], self.offset_per_az[rows], self.offset_per_m[rows])
+                              self.sin_el_offset[rows], self.offset_per_az[rows])
 
 
 def refractivity_n0(network: Network) -> float:
@@ -167,7 +166,7 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     state.excess_per_az[...] = 0.0 if n0 == 0.0 else per_radius
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
                              offset_out=state.sin_el_offset, out=out,
-                             slopes_out=(state.offset_per_az, state.offset_per_m))
+                             slope_out=state.offset_per_az)
 
 
 def _place_from_state(frames, biases: Biases, radar: int, range_m, alt_m, saz, caz, radius, n0: float,
@@ -192,9 +191,11 @@ def _place_from_state(frames, biases: Biases, radar: int, range_m, alt_m, saz, c
         den += 1.0
         chord /= den
         chord += state.chord_m
-    offset = np.subtract(chord, state.chord_m)
-    offset *= state.offset_per_m
-    offset += state.sin_el_offset
+    # The offset grows as the chord squared (pipeline.elevation_slopes).
+    offset = np.divide(chord, state.chord_m)
+    offset *= 2.0
+    offset -= 1.0
+    offset *= state.sin_el_offset
     if step_az_rad != 0.0:
         offset += step_az_rad * state.offset_per_az
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative, sin_el_offset=offset, out=out)
