@@ -52,9 +52,13 @@ _STATE_BYTES_PER_PLOT = 5 * 8
 # (1000 m)^2 of chord, so at most ~0.35 mm at these limits (latitudes 10-70
 # deg; tests/estimate/test_align_fast.py holds 0.5 mm).  A second pass moves
 # the biases by the injected ones (placed anew beyond the limits), the later
-# ones by thousandths of a degree and metres.
+# ones by thousandths of a degree and metres: a radar's first placement
+# keeps the azimuth slopes, a later one (after a step beyond these) not, and
+# is placed from within FLAT_* (its error then linear: 0.06 mm a 0.001 deg step).
 WARM_AZIMUTH_STEP_DEG = 0.75
 WARM_RANGE_STEP_M = 300.0
+FLAT_AZIMUTH_STEP_DEG = 0.005
+FLAT_RANGE_STEP_M = 10.0
 # The excess of a 450 km chord grazing the sea is ~70 m at N0 = 315: what a
 # step of N0 (estimated each iteration) moves a chord by, at most, per N-unit.
 EXCESS_PER_N_UNIT_M = 0.3
@@ -66,8 +70,8 @@ class _Cached:
 
     ``state``: what the last full placement of each radar's plots left
     (:class:`pipeline.estimate.model.PlacementState`), ``placed_with`` the
-    (azimuth bias, range bias, range gain, N0, site frames, scale height) it was made with, per radar
-    (None: none yet, or being replaced).
+    (azimuth bias, range bias, range gain, N0, site frames, scale height, with azimuth slopes) it was
+    made with, per radar (None: none yet, or being replaced); ``placed_once`` the radars that had one.
     """
 
     params: dict
@@ -79,6 +83,7 @@ class _Cached:
     radar_start: np.ndarray    # (R + 1,) first row of each radar's plots, then the row count
     state: PlacementState | None = None
     placed_with: list = field(default_factory=list)
+    placed_once: set = field(default_factory=set)
     stateful: bool = True      # False: no memory for the state, every pass places the plots anew
     starts: dict = field(default_factory=dict)      # block's first row -> its run_starts
 
@@ -120,8 +125,10 @@ class _Cached:
                 step = max(abs(old[1] / g_old - biases.range_m[r] / g_new),
                            abs((top - biases.range_m[r]) / g_new - (top - old[1]) / g_old))
                 step += abs(n0 - old[3]) * EXCESS_PER_N_UNIT_M
-                if abs(biases.azimuth_deg[r] - old[0]) <= WARM_AZIMUTH_STEP_DEG and step <= WARM_RANGE_STEP_M:
-                    warm = (old[1], old[2], old[3], old[0])
+                az_limit, range_limit = ((WARM_AZIMUTH_STEP_DEG, WARM_RANGE_STEP_M) if old[6] else
+                                         (FLAT_AZIMUTH_STEP_DEG, FLAT_RANGE_STEP_M))
+                if abs(biases.azimuth_deg[r] - old[0]) <= az_limit and step <= range_limit:
+                    warm = (old[1], old[2], old[3], old[0], old[6])
             if warm is None:
                 self.placed_with[r] = None
             plan.append(warm)
@@ -136,7 +143,9 @@ class _Cached:
             if warm is None:
                 self.placed_with[r] = (float(biases.azimuth_deg[r]), float(biases.range_m[r]),
                                        float(biases.range_gain[r]), n0, network.frames,
-                                       None if n0 == 0.0 else network.refraction.scale_height_m)
+                                       None if n0 == 0.0 else network.refraction.scale_height_m,
+                                       r not in self.placed_once)
+                self.placed_once.add(r)
 
     def max_range_m(self, radar: int) -> float:
         lo, hi = int(self.radar_start[radar]), int(self.radar_start[radar + 1])
@@ -151,7 +160,7 @@ class _Cached:
         return corrected_ecef_of_radar(network, biases, radar, self.range_m[rows], self.azimuth_deg[rows],
                                        self.height_m[rows], relative=relative,
                                        state=None if self.state is None else self.state[rows],
-                                       reference=plan[radar], out=out)
+                                       reference=plan[radar], out=out, slopes=radar not in self.placed_once)
 
     def run_starts(self, rows: slice) -> np.ndarray:
         """First row (in ``rows``) of each group's run of plots: the same on every pass."""

@@ -119,13 +119,14 @@ def refractivity_n0(network: Network) -> float:
 
 def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
                             relative: bool = False, state: PlacementState | None = None,
-                            reference: tuple[float, float, float, float] | None = None,
-                            out: np.ndarray | None = None):
+                            reference: tuple | None = None, out: np.ndarray | None = None,
+                            slopes: bool = True):
     """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
 
     ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
-    later placement of the same plots; with ``reference`` = (range_bias_m,
-    range_gain, N0, azimuth_bias_deg) it was filled with, the plots are placed
+    later placement of the same plots (its azimuth slopes too, with
+    ``slopes``); with ``reference`` = (range_bias_m, range_gain, N0,
+    azimuth_bias_deg, slopes) it was filled with, the plots are placed
     from it: the chord follows the slant range, N0 and the azimuth at first
     order (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and the
     elevation starts from the sphere plus the old Newton offset moved by its
@@ -148,14 +149,15 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
         chord, slope = rng, 0.0
     elif state is not None:
         chord, slope = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
-        # d excess / d radius at a fixed chord: the sag u (1 - u) r^2 / 2R of the
-        # nodes moves them up by it / R, so (E - r slope) / 2R with E the excess
-        # (within 2e-6 m per deg of azimuth of the nodes' sum; no per-node work).
-        per_radius = np.multiply(chord, slope)
-        np.subtract(rng, per_radius, out=per_radius)
-        per_radius -= chord
-        per_radius /= 2.0 * n0 * radius
-        per_radius *= frames.radius_per_azimuth_m(radar, saz, caz, radius)
+        if slopes:
+            # d excess / d radius at a fixed chord: the sag u (1 - u) r^2 / 2R of the
+            # nodes moves them up by it / R, so (E - r slope) / 2R with E the excess
+            # (within 2e-6 m per deg of azimuth of the nodes' sum; no per-node work).
+            per_radius = np.multiply(chord, slope)
+            np.subtract(rng, per_radius, out=per_radius)
+            per_radius -= chord
+            per_radius /= 2.0 * n0 * radius
+            per_radius *= frames.radius_per_azimuth_m(radar, saz, caz, radius)
         slope /= n0
     else:
         chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
@@ -163,19 +165,20 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
         return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative, out=out)
     state.chord_m[...] = chord
     state.slope_per_n[...] = slope
-    state.excess_per_az[...] = 0.0 if n0 == 0.0 else per_radius
+    if slopes:
+        state.excess_per_az[...] = 0.0 if n0 == 0.0 else per_radius
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
                              offset_out=state.sin_el_offset, out=out,
-                             slope_out=state.offset_per_az)
+                             slope_out=state.offset_per_az if slopes else None)
 
 
 def _place_from_state(frames, biases: Biases, radar: int, range_m, alt_m, saz, caz, radius, n0: float,
                       state: PlacementState, reference, relative: bool, out):
     """:func:`corrected_ecef_of_radar` from ``state``, made with ``reference`` (its docstring)."""
-    b_old, g_old, n0_old, az_old = reference[0], 1.0 + reference[1], reference[2], reference[3]
+    b_old, g_old, n0_old, az_old, sloped = reference[0], 1.0 + reference[1], *reference[2:5]
     g_new = 1.0 + biases.range_gain[radar]
-    # The corrected azimuth moves against its bias.
-    step_az_rad = (az_old - biases.azimuth_deg[radar]) * (np.pi / 180.0)
+    # The corrected azimuth moves against its bias (a state without azimuth slopes: held for small steps).
+    step_az_rad = (az_old - biases.azimuth_deg[radar]) * (np.pi / 180.0) if sloped else 0.0
     if n0_old == 0.0:
         chord = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
     else:

@@ -163,8 +163,9 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
 
 
 def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
-    """Placed from the last full placement (small steps) or anew (large steps, a new height model):
-    within 0.5 mm of the general path (bias correction, refraction chord, Newton elevation) per plot."""
+    """Placed from the last full placement (steps within the warm limits of a first placement, the flat
+    ones of a later) or anew (large steps, a new height model): within 0.5 mm of the general path (bias
+    correction, refraction chord, Newton elevation) per plot."""
     with _grouped(store_db) as (con, net, settings, cols, g_radar):
         params, n_plots = align.window_params(settings), int(cols["n_plots"].sum())
         kept = align_plots.kept_plots(con, params, settings, g_radar, n_plots)
@@ -200,6 +201,13 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
         assert 1e-6 < check(small, warm=True, atol_m=5e-4)        # not trivially the same placement
         check(large, warm=False, atol_m=1e-6)
         assert check(large, warm=True, atol_m=1e-6) < 1e-6        # unchanged biases: the same plots
+        # A state made after the first keeps no azimuth slopes: from it only within the flat limits.
+        beyond_flat = Biases(large.azimuth_deg + 2.0 * align_plots.FLAT_AZIMUTH_STEP_DEG, large.range_m,
+                             large.range_gain)
+        check(beyond_flat, warm=False, atol_m=1e-6)
+        flat = Biases(beyond_flat.azimuth_deg + sign[0] * align_plots.FLAT_AZIMUTH_STEP_DEG * 0.999,
+                      beyond_flat.range_m + sign[1] * align_plots.FLAT_RANGE_STEP_M * 0.9, beyond_flat.range_gain)
+        assert 1e-6 < check(flat, warm=True, atol_m=5e-4)
         net.refraction = Refraction(n0, net.refraction.scale_height_m + 100.0)   # another profile: anew
         check(large, warm=False, atol_m=1e-6)
         # Another height model: the kept plots (their heights) are read again, and placed anew.
