@@ -265,7 +265,7 @@ class SiteFrames:
         return np.divide(1.0, rt, out=rt)
 
     def solve_trig(self, k, r, sin_az, cos_az, radius_m, h, iterations, relative=False, *,
-                   sin_el_offset=None, offset_out=None, out=None, slope_out=None):
+                   sin_el_offset=None, offset_out=None, out=None):
         """:meth:`polar_to_ecef` of plots of site(s) ``k`` given the sine and cosine of their azimuths.
 
         ``radius_m``: :meth:`euler_radius_m` of them (the caller may share it
@@ -277,10 +277,6 @@ class SiteFrames:
         to the sphere's start (then ``iterations`` is usually 0: the offset
         changes with range and azimuth far more slowly than it is large).
         ``out`` ((3, N) array, with ``relative``): where the components are written.
-        ``slope_out`` (an array like ``r``, with ``offset_out``): receives that
-        offset's derivative with respect to the azimuth (per rad), so that a
-        later solve a step away starts from the offset moved at first order
-        (:func:`pipeline.elevation_slopes.offset_slope`).
 
         In place on a few buffers: per plot it is some sixty arithmetic
         operations, and a fresh temporary for each would cost more than they do.
@@ -343,10 +339,6 @@ class SiteFrames:
             sin_el -= step
             if offset_out is not None:
                 offset_out -= step.reshape(offset_out.shape)
-        if slope_out is not None:
-            from pipeline.elevation_slopes import offset_slope
-            offset_slope(self, k, r, saz, caz, radius, h, sin_el, c_el, d, offset_out.reshape(r.shape),
-                         slope_out.reshape(r.shape))
         if relative:
             px, py, pz = d
         else:
@@ -356,15 +348,6 @@ class SiteFrames:
             for v in (px, py, pz):                 # buffers of this call (or ``out``): NaN in place
                 v[bad] = np.nan
         return px.reshape(shape)[()], py.reshape(shape)[()], pz.reshape(shape)[()]
-
-
-    def radius_per_azimuth_m(self, k, sin_az, cos_az, radius_m):
-        """d :meth:`euler_radius_m` / d azimuth (m per rad): -R^2 sin(2 az) (1/N - 1/M)."""
-        per = np.multiply(sin_az, cos_az)
-        per *= radius_m
-        per *= radius_m
-        per *= -2.0 * (self.inv_n[k] - self.inv_m[k])
-        return per
 
 
 def polar_to_ecef(site_lat_deg, site_lon_deg, site_h_m, range_m, azimuth_deg, alt_m):

@@ -16,10 +16,10 @@ runs (the sums touch a few consecutive accumulator columns).
 The cache belongs to the connection and is dropped when ``frag_groups`` is
 formed again (:func:`forget`).  Larger sets are streamed on every pass.
 Beside the kept plots, each full placement leaves a state per plot (chord,
-the elevation's Newton offset and their slopes): a later pass whose biases
-moved less than WARM_AZIMUTH_STEP_DEG and WARM_RANGE_STEP_M since places the
-plots from it, with no refraction integral and no Newton step
-(:meth:`_Cached.plan`; within 0.5 mm of a full placement).
+the excess's slope, the elevation's Newton offset): a later pass whose biases
+moved little since places the plots from it, with no refraction integral and
+no Newton step, or, for steps of degrees and hundreds of metres, one Newton
+step (:meth:`_Cached.plan`; within 0.5 mm of a full placement).
 """
 from __future__ import annotations
 
@@ -42,23 +42,31 @@ COMPUTE_THREADS = 2
 # refraction of one block (tens of arrays) stay in the CPU's cache.
 BLOCK_ROWS = 32_768
 _BYTES_PER_PLOT = 4 + 4 * 8             # gid int32; range, azimuth, height, time float64
-# The placement state (model.PlacementState), kept when it fits beside them.
-_STATE_BYTES_PER_PLOT = 5 * 8
+# The placement state (chord, excess slope, elevation offset), kept when it fits beside them.
+_STATE_BYTES_PER_PLOT = 3 * 8
 # A later pass places a radar's kept plots from the last full placement (no
-# Newton step, no refraction integral) when its biases moved less than this
-# since.  The state follows the steps at first order, so what the plots then
-# move from where a full placement puts them grows with the squares of the
-# steps: at 12-radar coverage up to 0.56 mm a (1 deg)^2 and 1.4 mm a
-# (1000 m)^2 of chord, so at most ~0.35 mm at these limits (latitudes 10-70
-# deg; tests/estimate/test_align_fast.py holds 0.5 mm).  A second pass moves
-# the biases by the injected ones (placed anew beyond the limits), the later
-# ones by thousandths of a degree and metres: a radar's first placement
-# keeps the azimuth slopes, a later one (after a step beyond these) not, and
-# is placed from within FLAT_* (its error then linear: 0.06 mm a 0.001 deg step).
-WARM_AZIMUTH_STEP_DEG = 0.75
-WARM_RANGE_STEP_M = 300.0
-FLAT_AZIMUTH_STEP_DEG = 0.005
-FLAT_RANGE_STEP_M = 10.0
+# refraction integral) when its biases moved less than this since.
+# Within WARM_*, with no Newton step either: what the plots then move from
+# where a full placement puts them grows linearly with the steps (the
+# elevation's Newton offset follows range and azimuth at first order): 0.04
+# mm a 0.001 deg step and 0.012 mm a metre at 12-radar coverage
+# (tests/estimate/test_align_fast.py holds it), so at most ~0.35 mm at these
+# limits.  The iterations after the second move the biases by thousandths of
+# a degree and metres.
+WARM_AZIMUTH_STEP_DEG = 0.005
+WARM_RANGE_STEP_M = 10.0
+# Within NEWTON_*, with one Newton step from the old offset (the elevation as
+# exact as a full placement's): what is left is the chord's, second order in
+# its move and about proportional to N0 (0 without refraction): 0.19 mm a
+# 400 m move at N0 = 315, 0.21 mm a kilometre at 30, up to 0.45 mm with 6 deg
+# of azimuth besides (latitudes 0-75 deg).  So the range limit is
+# NEWTON_RANGE_STEP_M at NEWTON_REFERENCE_N0, scaled by
+# sqrt(NEWTON_REFERENCE_N0 / max(|N0|, 30)).  A second pass moves the biases
+# by the injected ones (tenths of a degree to degrees, tens of metres to a kilometre).
+NEWTON_AZIMUTH_STEP_DEG = 6.0
+NEWTON_RANGE_STEP_M = 350.0
+NEWTON_REFERENCE_N0 = 315.0
+_NEWTON_N0_FLOOR = 30.0
 # The excess of a 450 km chord grazing the sea is ~70 m at N0 = 315: what a
 # step of N0 (estimated each iteration) moves a chord by, at most, per N-unit.
 EXCESS_PER_N_UNIT_M = 0.3
@@ -70,8 +78,8 @@ class _Cached:
 
     ``state``: what the last full placement of each radar's plots left
     (:class:`pipeline.estimate.model.PlacementState`), ``placed_with`` the
-    (azimuth bias, range bias, range gain, N0, site frames, scale height, with azimuth slopes) it was
-    made with, per radar (None: none yet, or being replaced); ``placed_once`` the radars that had one.
+    (azimuth bias, range bias, range gain, N0, site frames, scale height) it was made with, per radar
+    (None: none yet, or being replaced).
     """
 
     params: dict
@@ -83,7 +91,6 @@ class _Cached:
     radar_start: np.ndarray    # (R + 1,) first row of each radar's plots, then the row count
     state: PlacementState | None = None
     placed_with: list = field(default_factory=list)
-    placed_once: set = field(default_factory=set)
     stateful: bool = True      # False: no memory for the state, every pass places the plots anew
     starts: dict = field(default_factory=dict)      # block's first row -> its run_starts
 
@@ -98,12 +105,13 @@ class _Cached:
             yield (self.gid[s], radar, self.range_m[s], self.azimuth_deg[s], self.height_m[s], self.time_s[s])
 
     def plan(self, network: Network, biases: Biases) -> list:
-        """Per radar: the (range bias, gain, N0, azimuth bias) to place its plots from ``state`` with, or None: anew.
+        """Per radar: (range bias, gain, N0, azimuth bias, newton) to place its plots from ``state`` with, or None: anew.
 
         From the state when, since it was made, the azimuth bias moved less
         than WARM_AZIMUTH_STEP_DEG and the chords less than WARM_RANGE_STEP_M
         (the slant range at any of its plots' ranges, and N0's step times
-        EXCESS_PER_N_UNIT_M), with the same sites and scale height.  The
+        EXCESS_PER_N_UNIT_M), or with a Newton step (``newton`` True) within
+        the NEWTON_* limits, with the same sites and scale height.  The
         radars placed anew are marked as having no state until :meth:`commit`.
         """
         n = len(self.radar_start) - 1
@@ -114,6 +122,7 @@ class _Cached:
             self.placed_with = [None] * n
         n0 = refractivity_n0(network)
         scale = None if n0 == 0.0 else network.refraction.scale_height_m
+        newton_range_m = NEWTON_RANGE_STEP_M * np.sqrt(NEWTON_REFERENCE_N0 / max(abs(n0), _NEWTON_N0_FLOOR))
         plan = []
         for r in range(n):
             old = self.placed_with[r]
@@ -125,10 +134,11 @@ class _Cached:
                 step = max(abs(old[1] / g_old - biases.range_m[r] / g_new),
                            abs((top - biases.range_m[r]) / g_new - (top - old[1]) / g_old))
                 step += abs(n0 - old[3]) * EXCESS_PER_N_UNIT_M
-                az_limit, range_limit = ((WARM_AZIMUTH_STEP_DEG, WARM_RANGE_STEP_M) if old[6] else
-                                         (FLAT_AZIMUTH_STEP_DEG, FLAT_RANGE_STEP_M))
-                if abs(biases.azimuth_deg[r] - old[0]) <= az_limit and step <= range_limit:
-                    warm = (old[1], old[2], old[3], old[0], old[6])
+                step_az = abs(biases.azimuth_deg[r] - old[0])
+                if step_az <= WARM_AZIMUTH_STEP_DEG and step <= WARM_RANGE_STEP_M:
+                    warm = (old[1], old[2], old[3], old[0], False)
+                elif step_az <= NEWTON_AZIMUTH_STEP_DEG and step <= newton_range_m:
+                    warm = (old[1], old[2], old[3], old[0], True)
             if warm is None:
                 self.placed_with[r] = None
             plan.append(warm)
@@ -143,9 +153,7 @@ class _Cached:
             if warm is None:
                 self.placed_with[r] = (float(biases.azimuth_deg[r]), float(biases.range_m[r]),
                                        float(biases.range_gain[r]), n0, network.frames,
-                                       None if n0 == 0.0 else network.refraction.scale_height_m,
-                                       r not in self.placed_once)
-                self.placed_once.add(r)
+                                       None if n0 == 0.0 else network.refraction.scale_height_m)
 
     def max_range_m(self, radar: int) -> float:
         lo, hi = int(self.radar_start[radar]), int(self.radar_start[radar + 1])
@@ -160,7 +168,7 @@ class _Cached:
         return corrected_ecef_of_radar(network, biases, radar, self.range_m[rows], self.azimuth_deg[rows],
                                        self.height_m[rows], relative=relative,
                                        state=None if self.state is None else self.state[rows],
-                                       reference=plan[radar], out=out, slopes=radar not in self.placed_once)
+                                       reference=plan[radar], out=out)
 
     def run_starts(self, rows: slice) -> np.ndarray:
         """First row (in ``rows``) of each group's run of plots: the same on every pass."""

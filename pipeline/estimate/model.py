@@ -90,26 +90,18 @@ def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, 
 
 @dataclass
 class PlacementState:
-    """Per plot, what placing it leaves for placing it again with other biases (a step away).
-
-    The chord and the elevation's Newton offset with their first derivatives
-    in the plot's inputs, so that a placement from the state follows a step
-    of the azimuth, the slant range and N0 at first order.
-    """
+    """Per plot, what placing it leaves for placing it again with other biases (a step away)."""
 
     chord_m: np.ndarray        # straight chord (m; the corrected slant range without refraction)
     slope_per_n: np.ndarray    # d excess / d chord there, per N-unit of N0 (0 without refraction)
-    excess_per_az: np.ndarray  # d excess / d azimuth (m per rad) at that chord, per N-unit (the Euler radius moves)
     sin_el_offset: np.ndarray  # what the Newton steps added to the Euler sphere's sine of elevation
-    offset_per_az: np.ndarray  # d sin_el_offset / d azimuth (per rad); in the chord it is 2 offset / chord
 
     @classmethod
     def empty(cls, n: int) -> "PlacementState":
-        return cls(*(np.empty(n) for _ in range(5)))
+        return cls(np.empty(n), np.empty(n), np.empty(n))
 
     def __getitem__(self, rows: slice) -> "PlacementState":
-        return PlacementState(self.chord_m[rows], self.slope_per_n[rows], self.excess_per_az[rows],
-                              self.sin_el_offset[rows], self.offset_per_az[rows])
+        return PlacementState(self.chord_m[rows], self.slope_per_n[rows], self.sin_el_offset[rows])
 
 
 def refractivity_n0(network: Network) -> float:
@@ -119,45 +111,40 @@ def refractivity_n0(network: Network) -> float:
 
 def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
                             relative: bool = False, state: PlacementState | None = None,
-                            reference: tuple | None = None, out: np.ndarray | None = None,
-                            slopes: bool = True):
+                            reference: tuple | None = None, out: np.ndarray | None = None):
     """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
 
     ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
-    later placement of the same plots (its azimuth slopes too, with
-    ``slopes``); with ``reference`` = (range_bias_m, range_gain, N0,
-    azimuth_bias_deg, slopes) it was filled with, the plots are placed
-    from it: the chord follows the slant range, N0 and the azimuth at first
-    order (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and the
-    elevation starts from the sphere plus the old Newton offset moved by its
-    slopes, with no Newton step and no refraction integral (what that costs
-    in accuracy for given steps: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`;
-    with N0 0 then, it must be 0 now).  ``out`` ((3, N), with ``relative``):
-    where the components are written.
+    later placement of the same plots; with ``reference`` = (range_bias_m,
+    range_gain, N0, azimuth_bias_deg, newton) it was filled with (and whether
+    to take a Newton step), the plots are placed from it with no refraction
+    integral: the chord follows the slant range, N0 and the Euler radius at
+    first order (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and
+    the elevation starts from the sphere plus the old Newton offset, then
+    ``newton`` one Newton step (what that costs in accuracy for given steps:
+    :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M` and
+    NEWTON_RANGE_STEP_M; with N0 0 then, it must be 0 now).  ``out`` ((3, N),
+    with ``relative``): where the components are written.
     """
     frames = network.frames
     g_new = 1.0 + biases.range_gain[radar]
     rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
     # No mod 360: only the sine and cosine of the azimuth are used.
-    saz, caz = sin_cos((np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0))
+    az_rad = (np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0)
+    saz, caz = sin_cos(az_rad)
     radius = frames.euler_radius_m(radar, saz, caz)
     refr, n0 = network.refraction, refractivity_n0(network)
     if reference is not None:
-        return _place_from_state(frames, biases, radar, range_m, alt_m, saz, caz, radius, n0, state, reference,
-                                 relative, out)
+        if reference[2] == 0.0:
+            chord = rng
+        else:
+            chord = _chord_from_state(frames, biases, radar, range_m, az_rad, radius, n0, state, reference)
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, int(reference[4]), relative,
+                                 sin_el_offset=state.sin_el_offset, out=out)
     if n0 == 0.0:
         chord, slope = rng, 0.0
     elif state is not None:
         chord, slope = chord_and_slope_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
-        if slopes:
-            # d excess / d radius at a fixed chord: the sag u (1 - u) r^2 / 2R of the
-            # nodes moves them up by it / R, so (E - r slope) / 2R with E the excess
-            # (within 2e-6 m per deg of azimuth of the nodes' sum; no per-node work).
-            per_radius = np.multiply(chord, slope)
-            np.subtract(rng, per_radius, out=per_radius)
-            per_radius -= chord
-            per_radius /= 2.0 * n0 * radius
-            per_radius *= frames.radius_per_azimuth_m(radar, saz, caz, radius)
         slope /= n0
     else:
         chord = chord_from_slant_m(rng, frames.h_m[radar], alt_m, radius, n0, refr.scale_height_m)
@@ -165,40 +152,44 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
         return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative, out=out)
     state.chord_m[...] = chord
     state.slope_per_n[...] = slope
-    if slopes:
-        state.excess_per_az[...] = 0.0 if n0 == 0.0 else per_radius
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
-                             offset_out=state.sin_el_offset, out=out,
-                             slope_out=state.offset_per_az if slopes else None)
+                             offset_out=state.sin_el_offset, out=out)
 
 
-def _place_from_state(frames, biases: Biases, radar: int, range_m, alt_m, saz, caz, radius, n0: float,
-                      state: PlacementState, reference, relative: bool, out):
-    """:func:`corrected_ecef_of_radar` from ``state``, made with ``reference`` (its docstring)."""
-    b_old, g_old, n0_old, az_old, sloped = reference[0], 1.0 + reference[1], *reference[2:5]
+def _chord_from_state(frames, biases: Biases, radar: int, range_m, az_rad, radius, n0: float,
+                      state: PlacementState, reference) -> np.ndarray:
+    """The chords (m) of plots placed from ``state`` made with ``reference`` (N0 then not 0).
+
+    chord = c + (s' - c - k (s - c) - N0' X_R (R' - R)) / (1 + N0' slope), k = N0' / N0,
+    where s' - k s = a * range + b from the biases then and now, and X_R the excess's
+    slope in the Euler radius per N-unit: the radius moves the nodes' sag u (1 - u) r^2 / 2R
+    by its ratio, so X_R = (X - c X_c) / 2R for an excess X and its chord slope X_c
+    (within 2e-6 m a degree of azimuth of the nodes' own sum; no per-node work).
+    """
+    b_old, g_old, n0_old, az_old = reference[0], 1.0 + reference[1], reference[2], reference[3]
     g_new = 1.0 + biases.range_gain[radar]
-    # The corrected azimuth moves against its bias (a state without azimuth slopes: held for small steps).
-    step_az_rad = (az_old - biases.azimuth_deg[radar]) * (np.pi / 180.0) if sloped else 0.0
-    if n0_old == 0.0:
-        chord = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
-    else:
-        # chord = c + (s' - c - k (s - c) - N0' excess_per_az daz) / (1 + N0' slope),
-        # k = N0' / N0, where s' - k s = a * range + b from the biases then and now.
-        k = n0 / n0_old
-        chord = np.multiply(1.0 / g_new - k / g_old, range_m)
-        chord += k * b_old / g_old - biases.range_m[radar] / g_new
-        chord -= (1.0 - k) * state.chord_m
-        if step_az_rad != 0.0:
-            chord -= (n0 * step_az_rad) * state.excess_per_az
-        den = np.multiply(n0, state.slope_per_n)
-        den += 1.0
-        chord /= den
-        chord += state.chord_m
-    # The offset grows as the chord squared (pipeline.elevation_slopes).
-    offset = np.divide(chord, state.chord_m)
-    offset *= 2.0
-    offset -= 1.0
-    offset *= state.sin_el_offset
-    if step_az_rad != 0.0:
-        offset += step_az_rad * state.offset_per_az
-    return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative, sin_el_offset=offset, out=out)
+    k = n0 / n0_old
+    chord = np.multiply(1.0 / g_new - k / g_old, range_m)
+    chord += k * b_old / g_old - biases.range_m[radar] / g_new
+    chord -= (1.0 - k) * state.chord_m
+    if az_old != biases.azimuth_deg[radar] and n0 != 0.0:
+        # R' - R exactly: the radius at the old azimuth (a step of degrees moves
+        # R by kilometres, its curvature in the azimuth by tens of metres).
+        s_old, c_old = sin_cos(az_rad + (biases.azimuth_deg[radar] - az_old) * (np.pi / 180.0))
+        step_r = frames.euler_radius_m(radar, s_old, c_old)
+        per_radius = np.subtract(range_m, b_old)
+        per_radius *= 1.0 / g_old                          # the old slant range
+        per_radius -= state.chord_m                        # its excess, per N0
+        per_radius *= 1.0 / n0_old
+        tmp = np.multiply(state.chord_m, state.slope_per_n)
+        per_radius -= tmp
+        np.divide(per_radius, step_r, out=tmp)             # / R (the old radius), then * (R' - R)
+        np.subtract(radius, step_r, out=step_r)
+        tmp *= step_r
+        tmp *= 0.5 * n0
+        chord -= tmp
+    den = np.multiply(n0, state.slope_per_n)
+    den += 1.0
+    chord /= den
+    chord += state.chord_m
+    return chord

@@ -163,8 +163,8 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
 
 
 def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
-    """Placed from the last full placement (steps within the warm limits of a first placement, the flat
-    ones of a later) or anew (large steps, a new height model): within 0.5 mm of the general path (bias
+    """Placed from the last full placement (small steps; degrees and hundreds of metres with a Newton
+    step) or anew (larger steps, a new height model): within 0.5 mm of the general path (bias
     correction, refraction chord, Newton elevation) per plot."""
     with _grouped(store_db) as (con, net, settings, cols, g_radar):
         params, n_plots = align.window_params(settings), int(cols["n_plots"].sum())
@@ -177,7 +177,8 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
         small = Biases(first.azimuth_deg + sign[0] * align_plots.WARM_AZIMUTH_STEP_DEG * 0.999,
                        first.range_m + sign[1] * align_plots.WARM_RANGE_STEP_M * 0.4,
                        first.range_gain + sign[2] * align_plots.WARM_RANGE_STEP_M * 0.3 / kept.range_m.max())
-        large = Biases(small.azimuth_deg + 0.3, small.range_m - 200.0, small.range_gain)
+        large = Biases(small.azimuth_deg + 1.2 * align_plots.NEWTON_AZIMUTH_STEP_DEG, small.range_m - 200.0,
+                       small.range_gain)
 
         def check(biases, warm, atol_m):
             plan = kept.plan(net, biases)
@@ -198,16 +199,34 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
         n0 = net.refraction.n0
         net.refraction = Refraction(n0 - 0.25 * align_plots.WARM_RANGE_STEP_M / align_plots.EXCESS_PER_N_UNIT_M,
                                     net.refraction.scale_height_m)
+        assert not any(p[4] for p in kept.plan(net, small))        # no Newton step
         assert 1e-6 < check(small, warm=True, atol_m=5e-4)        # not trivially the same placement
         check(large, warm=False, atol_m=1e-6)
         assert check(large, warm=True, atol_m=1e-6) < 1e-6        # unchanged biases: the same plots
-        # A state made after the first keeps no azimuth slopes: from it only within the flat limits.
-        beyond_flat = Biases(large.azimuth_deg + 2.0 * align_plots.FLAT_AZIMUTH_STEP_DEG, large.range_m,
-                             large.range_gain)
-        check(beyond_flat, warm=False, atol_m=1e-6)
-        flat = Biases(beyond_flat.azimuth_deg + sign[0] * align_plots.FLAT_AZIMUTH_STEP_DEG * 0.999,
-                      beyond_flat.range_m + sign[1] * align_plots.FLAT_RANGE_STEP_M * 0.9, beyond_flat.range_gain)
-        assert 1e-6 < check(flat, warm=True, atol_m=5e-4)
+        # Degrees and hundreds of metres (a second pass's steps): from the state with a Newton step.
+        newton_m = align_plots.NEWTON_RANGE_STEP_M * np.sqrt(
+            align_plots.NEWTON_REFERENCE_N0 / max(abs(net.refraction.n0), align_plots._NEWTON_N0_FLOOR))
+        assert newton_m < 0.5 * kept.range_m.max()
+        far = Biases(large.azimuth_deg + sign[0] * align_plots.NEWTON_AZIMUTH_STEP_DEG * 0.999,
+                     large.range_m + sign[1] * newton_m * 0.6,
+                     large.range_gain + sign[2] * newton_m * 0.35 / kept.range_m.max())
+        plan = kept.plan(net, far)
+        assert all(p is not None and p[4] for p in plan)
+        assert 1e-5 < check(far, warm=True, atol_m=5e-4)
+        # Beyond them (from the state, still the one made at large): anew.
+        beyond = Biases(large.azimuth_deg + 1.01 * align_plots.NEWTON_AZIMUTH_STEP_DEG, far.range_m, far.range_gain)
+        check(beyond, warm=False, atol_m=1e-6)
+        # N0 estimated near 0 (an archive without refraction): the chord's error shrinks with it, a kilometre's move.
+        state_n0 = net.refraction.n0
+        net.refraction = Refraction(5.0, net.refraction.scale_height_m)
+        newton_m = align_plots.NEWTON_RANGE_STEP_M * np.sqrt(align_plots.NEWTON_REFERENCE_N0
+                                                             / align_plots._NEWTON_N0_FLOOR)
+        room_m = newton_m - (state_n0 - 5.0) * align_plots.EXCESS_PER_N_UNIT_M
+        assert room_m > 900.0
+        assert 1e-5 < check(Biases(beyond.azimuth_deg - sign[0] * align_plots.NEWTON_AZIMUTH_STEP_DEG * 0.999,
+                                   beyond.range_m + sign[1] * room_m * 0.99, beyond.range_gain),
+                            warm=True, atol_m=5e-4)
+        net.refraction = Refraction(state_n0, net.refraction.scale_height_m)
         net.refraction = Refraction(n0, net.refraction.scale_height_m + 100.0)   # another profile: anew
         check(large, warm=False, atol_m=1e-6)
         # Another height model: the kept plots (their heights) are read again, and placed anew.
