@@ -272,7 +272,7 @@ class SiteFrames:
         with the refraction chord).  The elevation starts on that sphere;
         ``iterations`` Newton steps on the exact height follow.
         ``offset_out`` (array like ``r``): receives what the steps added to the
-        sphere's sine of elevation.  ``sin_el_offset``: such an offset, from a
+        sphere's sine of elevation (and ``sin_el_offset``, when given).  ``sin_el_offset``: such an offset, from a
         solve of the same plots with nearly the same range and azimuth, added
         to the sphere's start (then ``iterations`` is usually 0: the offset
         changes with range and azimuth far more slowly than it is large).
@@ -306,7 +306,8 @@ class SiteFrames:
         if sin_el_offset is not None:
             sin_el += sin_el_offset
         if offset_out is not None:
-            offset_out[...] = 0.0
+            # From the given offset (``offset_out`` may be that array: then it is only added to).
+            offset_out[...] = 0.0 if sin_el_offset is None else sin_el_offset
         # Horizontal unit direction of the ray, in ECEF, times the range.
         hv = []
         for ec, nc in ((ex, nx), (ey, ny), (ez, nz)):

@@ -121,8 +121,9 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     integral: the chord follows the slant range, N0 and the Euler radius at
     first order (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and
     the elevation starts from the sphere plus the old Newton offset, then
-    ``newton`` one Newton step (what that costs in accuracy for given steps:
-    :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M` and
+    with ``newton`` one Newton step, which makes it the state's new placement
+    (what that costs in accuracy for given steps:
+    :data:`pipeline.estimate.placement_cache.WARM_RANGE_STEP_M` and
     NEWTON_RANGE_STEP_M; with N0 0 then, it must be 0 now).  ``out`` ((3, N),
     with ``relative``): where the components are written.
     """
@@ -139,8 +140,14 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
             chord = rng
         else:
             chord = _chord_from_state(frames, biases, radar, range_m, az_rad, radius, n0, state, reference)
-        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, int(reference[4]), relative,
-                                 sin_el_offset=state.sin_el_offset, out=out)
+        if not reference[4]:
+            return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
+                                     sin_el_offset=state.sin_el_offset, out=out)
+        # With a Newton step the placement is a new state (the excess's slope kept: it moves
+        # 1e-8 a metre), so that the next, small steps are taken from here.
+        state.chord_m[...] = chord
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 1, relative,
+                                 sin_el_offset=state.sin_el_offset, offset_out=state.sin_el_offset, out=out)
     if n0 == 0.0:
         chord, slope = rng, 0.0
     elif state is not None:
