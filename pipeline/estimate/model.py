@@ -139,7 +139,7 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
         if reference[2] == 0.0:
             chord = rng
         else:
-            chord = _chord_from_state(frames, biases, radar, range_m, az_rad, radius, n0, state, reference)
+            chord = _chord_from_state(frames, biases, radar, range_m, saz, caz, radius, n0, state, reference)
         if not reference[4]:
             return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
                                      sin_el_offset=state.sin_el_offset, out=out)
@@ -163,7 +163,7 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
                              offset_out=state.sin_el_offset, out=out)
 
 
-def _chord_from_state(frames, biases: Biases, radar: int, range_m, az_rad, radius, n0: float,
+def _chord_from_state(frames, biases: Biases, radar: int, range_m, saz, caz, radius, n0: float,
                       state: PlacementState, reference) -> np.ndarray:
     """The chords (m) of plots placed from ``state`` made with ``reference`` (N0 then not 0).
 
@@ -182,7 +182,14 @@ def _chord_from_state(frames, biases: Biases, radar: int, range_m, az_rad, radiu
     if az_old != biases.azimuth_deg[radar] and n0 != 0.0:
         # R' - R exactly: the radius at the old azimuth (a step of degrees moves
         # R by kilometres, its curvature in the azimuth by tens of metres).
-        s_old, c_old = sin_cos(az_rad + (biases.azimuth_deg[radar] - az_old) * (np.pi / 180.0))
+        # The old azimuth's sine and cosine: the new ones turned by the bias's step.
+        turn = (biases.azimuth_deg[radar] - az_old) * (np.pi / 180.0)
+        s_turn, c_turn = np.sin(turn), np.cos(turn)
+        s_old, tmp = np.multiply(saz, c_turn), np.multiply(caz, s_turn)
+        s_old += tmp
+        c_old = np.multiply(caz, c_turn)
+        np.multiply(saz, s_turn, out=tmp)
+        c_old -= tmp
         step_r = frames.euler_radius_m(radar, s_old, c_old)
         per_radius = np.subtract(range_m, b_old)
         per_radius *= 1.0 / g_old                          # the old slant range
