@@ -7,7 +7,8 @@ block by block, for the clock stage).
 
 Every iteration of a run aligns the same plots (those of ``frag_groups``)
 corrected by other biases.  The first pass reads them from DuckDB
-(``sql/estimate/align/plots.sql``) and, when they fit in
+(``sql/estimate/align/plots.sql``, or ``plots_geometric.sql`` when every plot
+has its geometric height) and, when they fit in
 ``RunSettings.plot_cache_mb``, keeps them in memory (first: that pass then
 computes on them as the next passes do), ordered by radar, then group (gid), each group's plots in stream order: a
 block of them then belongs to one radar (the geometry runs with the site's
@@ -68,7 +69,7 @@ def _stream(con, params: dict, batch_rows: int):
     A background thread pulls the next batch from DuckDB (which releases the
     GIL while it scans and joins) while the caller computes on this one.
     """
-    reader = con.sql(sqlfiles.load("estimate/align/plots"), params=params).to_arrow_reader(batch_rows)
+    reader = con.sql(_plots_sql(con, params), params=params).to_arrow_reader(batch_rows)
     batches: queue.Queue = queue.Queue(maxsize=2)
     stop = threading.Event()
 
@@ -100,6 +101,19 @@ def _stream(con, params: dict, batch_rows: int):
     finally:
         stop.set()
         worker.join()
+
+
+def _plots_sql(con, params: dict) -> str:
+    """The query of frag_groups' plots: ``estimate/align/plots``, or ``plots_geometric`` when no plot lacks altitude_m.
+
+    Whether one does is asked once per formed frag_groups (the store's column
+    statistics answer most archives without reading a plot).
+    """
+    def pressure() -> bool:
+        window = {"t_from": params["t_from"], "t_to": params["t_to"]}
+        return bool(con.execute(sqlfiles.load("estimate/align/slice_kinds"), window).fetchall()[0][0])
+    needs_model = memo(con, ("pressure", params["t_from"], params["t_to"]), pressure)
+    return sqlfiles.load("estimate/align/plots" if needs_model else "estimate/align/plots_geometric")
 
 
 def _numpy_of(column) -> np.ndarray:
@@ -157,7 +171,7 @@ def _read_all(con, params: dict) -> list:
     Materialised in one query: DuckDB then scans and joins on all its
     threads (a tenth less CPU than pulling the same batches one by one).
     """
-    table = con.sql(sqlfiles.load("estimate/align/plots"), params=params).to_arrow_table()
+    table = con.sql(_plots_sql(con, params), params=params).to_arrow_table()
     return [tuple(_numpy_of(b.column(i)) for i in range(b.num_columns)) for b in table.to_batches()]
 
 

@@ -24,6 +24,7 @@ from pipeline.estimate.refraction import Refraction
 from pipeline.estimate.measurement import height_model_of, refraction_of
 from pipeline.settings import RunSettings
 from pipeline.store import db as store
+from pipeline.store import sqlfiles
 from pipeline.store.sites import load_sites
 
 SIM = dict(seed=11, n_radars=8, hours=0.5, n_aircraft_concurrent=80, refraction_n0=315.0)
@@ -262,3 +263,33 @@ def test_plots_kept_without_room_for_the_state_are_placed_anew_each_pass(store_d
     for s in sums:
         np.testing.assert_array_equal(s[9], roomy[9])
         np.testing.assert_allclose(s[:3] / s[9], roomy[:3] / roomy[9], rtol=0, atol=1e-9)
+
+
+def _rows_sorted(parts):
+    cols = [np.concatenate([p[i] for p in parts]) for i in range(5)]
+    order = np.lexsort((cols[4], cols[1], cols[0]))
+    return [c[order] for c in cols]
+
+
+def test_plots_of_a_slice_with_every_height_read_as_stored(store_db, tmp_path):
+    """No plot lacks altitude_m: the plots are read without the height model (plots_geometric.sql),
+    the same rows and values as plots.sql; a slice with pressure-only plots is read through it."""
+    with _grouped(store_db) as (con, net, settings, cols, g_radar):
+        params = align.window_params(settings)
+        assert align_plots._plots_sql(con, params) == sqlfiles.load("estimate/align/plots_geometric")
+        fast = _rows_sorted(align_plots._read_all(con, params))
+        full = con.sql(sqlfiles.load("estimate/align/plots"), params=params).to_arrow_table()
+        ref = _rows_sorted([tuple(full.column(i).to_numpy() for i in range(5))])
+    assert len(fast[0]) == int(cols["n_plots"].sum()) > 2e4
+    for f, r in zip(fast, ref):
+        np.testing.assert_array_equal(f, r)
+    db = tmp_path / "pressure.duckdb"
+    shutil.copy(store_db, db)
+    with store.connect(db) as con:
+        con.execute("UPDATE plots SET pressure_altitude_ft = altitude_m / 0.3048, altitude_m = NULL "
+                    "WHERE rowid % 7 = 0")
+    with _grouped(db) as (con, net, settings, cols, g_radar):
+        params = align.window_params(settings)
+        assert align_plots._plots_sql(con, params) == sqlfiles.load("estimate/align/plots")
+        heights_m = np.concatenate([p[3] for p in align_plots._read_all(con, params)])
+    assert np.isfinite(heights_m).all() and len(heights_m) > 2e4
