@@ -308,13 +308,14 @@ class SiteFrames:
         if offset_out is not None:
             # From the given offset (``offset_out`` may be that array: then it is only added to).
             offset_out[...] = 0.0 if sin_el_offset is None else sin_el_offset
-        # Horizontal unit direction of the ray, in ECEF, times the range.
+        # Horizontal unit direction of the ray, in ECEF (the range comes with the
+        # elevation's cosine).  East has no z component: that product is skipped.
         hv = []
         for ec, nc in ((ex, nx), (ey, ny), (ez, nz)):
-            hc = np.multiply(saz, ec)
-            np.multiply(caz, nc, out=tmp)
-            hc += tmp
-            hc *= r
+            hc = np.multiply(caz, nc)
+            if np.any(ec != 0.0):
+                np.multiply(saz, ec, out=tmp)
+                hc += tmp
             hv.append(hc)
         if iterations:
             gain = np.multiply(2.0, rt, out=rt)
@@ -326,6 +327,7 @@ class SiteFrames:
             np.subtract(1.0, c_el, out=c_el)
             np.maximum(0.0, c_el, out=c_el)
             np.sqrt(c_el, out=c_el)
+            c_el *= r                              # r cos(el)
             np.multiply(r, sin_el, out=rs_el)
             for dc, hc, uc in zip(d, hv, (ux, uy, uz)):
                 np.multiply(c_el, hc, out=dc)
