@@ -129,12 +129,12 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     """
     frames = network.frames
     g_new = 1.0 + biases.range_gain[radar]
-    rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
     # No mod 360: only the sine and cosine of the azimuth are used.
-    az_rad = (np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0)
-    saz, caz = sin_cos(az_rad)
+    saz, caz = sin_cos((np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0))
     radius = frames.euler_radius_m(radar, saz, caz)
     refr, n0 = network.refraction, refractivity_n0(network)
+    if reference is None or reference[2] == 0.0:
+        rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
     if reference is not None:
         if reference[2] == 0.0:
             chord = rng
