@@ -10,11 +10,12 @@ run's measurement model (refraction N0 = 315, the SQL height macros):
   * the first alignment pass (``align.align``: plots read from DuckDB, kept in
     memory, corrected by biases of a first iteration, refraction chord,
     ECEF, sums, PCA, gate), a second pass on the kept plots with biases
-    degrees and hundreds of metres away (every plot placed anew), a late
-    pass with the biases moved by 0.003 deg and 5 m since (a third
-    iteration's step: placed from the second pass's placement where the tree
-    can), and the pass over the plots alone (``align_plots.group_sums``,
-    placed anew: the rest is per group);
+    degrees and hundreds of metres away (a second iteration's steps: placed
+    anew, or from the first pass's placement with a Newton step where the
+    tree can: radars within 6 deg and 350 m), a late pass with the biases
+    moved by 0.003 deg and 5 m since (a third iteration's step: placed from
+    the second pass's placement where the tree can), and the pass over the
+    plots alone (``align_plots.group_sums`` with the first biases again);
 CPU seconds (process user + system, all threads) and wall seconds of each,
 plots/s of a kept pass, peak RSS.  ``--base TREE`` (a checkout of another
 version, e.g. ``git worktree add --detach /tmp/base main``) measures that
