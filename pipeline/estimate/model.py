@@ -179,9 +179,11 @@ def _chord_from_state(frames, biases: Biases, radar: int, range_m, saz, caz, rad
     chord = np.multiply(1.0 / g_new - k / g_old, range_m)
     chord += k * b_old / g_old - biases.range_m[radar] / g_new
     chord -= (1.0 - k) * state.chord_m
-    if az_old != biases.azimuth_deg[radar] and n0 != 0.0:
+    if reference[4] and az_old != biases.azimuth_deg[radar] and n0 != 0.0:
         # R' - R exactly: the radius at the old azimuth (a step of degrees moves
-        # R by kilometres, its curvature in the azimuth by tens of metres).
+        # R by kilometres, its curvature in the azimuth by tens of metres; the
+        # steps taken without a Newton step, thousandths of a degree, move the
+        # chord by hundredths of a millimetre: left out).
         # The old azimuth's sine and cosine: the new ones turned by the bias's step.
         turn = (biases.azimuth_deg[radar] - az_old) * (np.pi / 180.0)
         s_turn, c_turn = np.sin(turn), np.cos(turn)
