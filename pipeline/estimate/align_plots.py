@@ -176,7 +176,11 @@ def _read_all(con, params: dict) -> list:
 
 
 def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> KeptPlots:
-    """The streamed batches as one sorted copy; each column's batches are let go once it is copied."""
+    """The streamed batches as one sorted copy; each column's batches are let go once it is copied.
+
+    Each column is copied whole, then gathered in order, two columns at a
+    time (6 h: 70-80 against 100-200 ms wall one by one).
+    """
     columns = [[p[i] for p in parts] for i in range(5)]
     parts.clear()
     gid = np.concatenate(columns[0]).astype(np.int32) if columns[0] else np.zeros(0, np.int32)
@@ -196,14 +200,17 @@ def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> KeptPlots:
     order &= 0xFFFFFFFF
     n_radars = int(g_radar.max()) + 1 if len(g_radar) else 0
     radar_start = np.cumsum(np.r_[0, np.bincount(g_radar[gid], minlength=n_radars)])
-    sorted_cols = [gid[order]]
+    sorted_gid = gid[order]
     del gid
-    for i in range(1, 5):
+
+    def sorted_column(i: int) -> np.ndarray:
         col = np.concatenate(columns[i]).astype(float, copy=False) if columns[i] else np.zeros(0)
         columns[i] = None
-        sorted_cols.append(col[order])
-        del col
-    return KeptPlots(params, *sorted_cols, radar_start=radar_start)
+        return np.take(col, order)
+    # The gathers (random reads, GIL released) on the compute threads: two columns at a time.
+    with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-sort") as pool:
+        sorted_cols = list(pool.map(sorted_column, range(1, 5)))
+    return KeptPlots(params, sorted_gid, *sorted_cols, radar_start=radar_start)
 
 
 def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = None,
