@@ -71,6 +71,38 @@ def ecef_to_geodetic(x_m, y_m, z_m):
     return lat / _DEG, lon / _DEG, h
 
 
+def geodetic_frame(x_m, y_m, z_m):
+    """(lat_deg, lon_deg, h_m, basis) of ECEF points (N,): :func:`ecef_to_geodetic` and :func:`enu_basis` at once.
+
+    ``basis`` (N, 3, 3): rows east, north, up (ECEF unit vectors).  The same
+    Bowring start and two refinements as :func:`ecef_to_geodetic`, carried
+    as (sine, cosine) pairs of the parametric and geodetic latitudes (no
+    trigonometric function but the two arctangents of the angles returned):
+    numpy's sin and cos are not vectorised, and the frame needs only them.
+    """
+    x, y, z = (np.asarray(v, dtype=float) for v in (x_m, y_m, z_m))
+    p = np.hypot(x, y)
+    tb_num, tb_den = WGS84_A_M * z, WGS84_B_M * p          # tan(beta) as a fraction
+    for it in range(3):
+        inv = 1.0 / np.hypot(tb_num, tb_den)
+        sb, cb = tb_num * inv, tb_den * inv
+        num = z + WGS84_EP2 * WGS84_B_M * sb * sb * sb
+        den = p - WGS84_E2 * WGS84_A_M * cb * cb * cb
+        # tan(beta) = (1 - f) tan(lat)
+        tb_num, tb_den = (1.0 - WGS84_F) * num, den
+    inv = 1.0 / np.hypot(num, den)
+    slat, clat = num * inv, den * inv
+    n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * slat * slat)
+    h = p * clat + z * slat - WGS84_A_M * WGS84_A_M / n
+    safe_p = np.where(p > 0.0, p, 1.0)
+    slon, clon = np.where(p > 0.0, y / safe_p, 0.0), np.where(p > 0.0, x / safe_p, 1.0)
+    basis = np.empty(x.shape + (3, 3))
+    basis[..., 0, 0], basis[..., 0, 1], basis[..., 0, 2] = -slon, clon, 0.0
+    basis[..., 1, 0], basis[..., 1, 1], basis[..., 1, 2] = -slat * clon, -slat * slon, clat
+    basis[..., 2, 0], basis[..., 2, 1], basis[..., 2, 2] = clat * clon, clat * slon, slat
+    return np.degrees(np.arctan2(num, den)), np.degrees(np.arctan2(y, x)), h, basis
+
+
 def enu_basis(lat_deg, lon_deg):
     """Unit vectors (east, north, up) in ECEF at the given geodetic point.
 

@@ -373,3 +373,21 @@ def test_site_order_is_the_stable_sort_by_site_that_polar_to_ecef_makes():
         presorted = frames.polar_to_ecef(idx[order], r[order], az[order], alt[order], iterations=it)
         for a, b in zip(inside, presorted):
             np.testing.assert_array_equal(a[order], b)
+
+
+def test_geodetic_frame_matches_the_geodetic_and_enu_forms():
+    """geodetic_frame (algebraic sines and cosines) against ecef_to_geodetic + enu_basis, pole to pole."""
+    rng = np.random.default_rng(8)
+    lat = np.r_[rng.uniform(-89.9, 89.9, 5000), 0.0, 45.0, -60.0]
+    lon = np.r_[rng.uniform(-180.0, 180.0, 5000), 0.0, 179.9, -90.0]
+    h = np.r_[rng.uniform(-500.0, 15000.0, 5000), 0.0, 10000.0, 300.0]
+    x, y, z = geodesy.geodetic_to_ecef(lat, lon, h)
+    got_lat, got_lon, got_h, basis = geodesy.geodetic_frame(x, y, z)
+    ref_lat, ref_lon, ref_h = geodesy.ecef_to_geodetic(x, y, z)
+    np.testing.assert_allclose(got_lat, ref_lat, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got_lon, ref_lon, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got_h, ref_h, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(got_lat, lat, rtol=0, atol=1e-10)       # and the truth
+    np.testing.assert_allclose(got_h, h, rtol=0, atol=1e-6)
+    for k, ref in enumerate(geodesy.enu_basis(ref_lat, ref_lon)):
+        np.testing.assert_allclose(basis[:, k, :], ref, rtol=0, atol=1e-14)

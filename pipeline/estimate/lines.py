@@ -96,10 +96,8 @@ def fragment_frames(g_fid, g_n, g_ecef, n_frag: int) -> Frames:
     n_plots = np.bincount(g_fid, weights=g_n, minlength=n_frag)
     f_ecef = np.stack([np.bincount(g_fid, weights=g_ecef[:, k] * g_n, minlength=n_frag) for k in range(3)],
                       -1) / np.maximum(n_plots, 1)[:, None]
-    lat, lon, h = geodesy.ecef_to_geodetic(f_ecef[:, 0], f_ecef[:, 1], f_ecef[:, 2])
-    east, north, up = geodesy.enu_basis(lat, lon)
-    return Frames(n_plots=n_plots, ecef=f_ecef, lla=np.stack([lat, lon, h], -1),
-                  basis=np.stack([east, north, up], axis=1))
+    lat, lon, h, basis = geodesy.geodetic_frame(f_ecef[:, 0], f_ecef[:, 1], f_ecef[:, 2])
+    return Frames(n_plots=n_plots, ecef=f_ecef, lla=np.stack([lat, lon, h], -1), basis=basis)
 
 
 def _rows(a, idx=None):
