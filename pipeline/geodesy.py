@@ -83,7 +83,7 @@ def geodetic_frame(x_m, y_m, z_m):
     x, y, z = (np.asarray(v, dtype=float) for v in (x_m, y_m, z_m))
     p = np.hypot(x, y)
     tb_num, tb_den = WGS84_A_M * z, WGS84_B_M * p          # tan(beta) as a fraction
-    for it in range(3):
+    for _ in range(3):
         inv = 1.0 / np.hypot(tb_num, tb_den)
         sb, cb = tb_num * inv, tb_den * inv
         num = z + WGS84_EP2 * WGS84_B_M * sb * sb * sb
