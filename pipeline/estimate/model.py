@@ -90,7 +90,7 @@ def corrected_ecef(network: Network, biases: Biases, idx, range_m, azimuth_deg, 
 
 @dataclass
 class PlacementState:
-    """Per plot, what placing it leaves for placing it again with nearly the same biases."""
+    """Per plot, what placing it leaves for placing it again with other biases (a step away)."""
 
     chord_m: np.ndarray        # straight chord (m; the corrected slant range without refraction)
     slope_per_n: np.ndarray    # d excess / d chord there, per N-unit of N0 (0 without refraction)
@@ -111,44 +111,43 @@ def refractivity_n0(network: Network) -> float:
 
 def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_m, azimuth_deg, alt_m, *,
                             relative: bool = False, state: PlacementState | None = None,
-                            reference: tuple[float, float, float] | None = None, out: np.ndarray | None = None):
+                            reference: tuple | None = None, out: np.ndarray | None = None):
     """:func:`corrected_ecef` of plots of one radar, the azimuth's sine, cosine and Euler radius made once.
 
     ``state`` (arrays like ``range_m``): with ``reference`` None, filled for a
     later placement of the same plots; with ``reference`` = (range_bias_m,
-    range_gain, N0) it was filled with, the plots are placed from it: the
-    chord follows the slant range and N0 at first order
-    (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and the
-    elevation starts from the sphere plus the old Newton offset, with no
-    Newton step and no refraction integral (what that costs in accuracy for
-    given steps: :data:`pipeline.estimate.align_plots.WARM_RANGE_STEP_M`;
-    with N0 0 then, it must be 0 now).  ``out`` ((3, N), with ``relative``):
-    where the components are written.
+    range_gain, N0, azimuth_bias_deg, newton) it was filled with (and whether
+    to take a Newton step), the plots are placed from it with no refraction
+    integral: the chord follows the slant range, N0 and the Euler radius at
+    first order (:func:`pipeline.estimate.refraction.chord_and_slope_m`) and
+    the elevation starts from the sphere plus the old Newton offset, then
+    with ``newton`` one Newton step, which makes it the state's new placement
+    (what that costs in accuracy for given steps:
+    :data:`pipeline.estimate.placement_cache.WARM_RANGE_STEP_M` and
+    NEWTON_RANGE_STEP_M; with N0 0 then, it must be 0 now).  ``out`` ((3, N),
+    with ``relative``): where the components are written.
     """
     frames = network.frames
     g_new = 1.0 + biases.range_gain[radar]
-    rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
     # No mod 360: only the sine and cosine of the azimuth are used.
     saz, caz = sin_cos((np.asarray(azimuth_deg, dtype=float) - biases.azimuth_deg[radar]) * (np.pi / 180.0))
     radius = frames.euler_radius_m(radar, saz, caz)
     refr, n0 = network.refraction, refractivity_n0(network)
+    if reference is None or reference[2] == 0.0:
+        rng = (np.asarray(range_m, dtype=float) - biases.range_m[radar]) / g_new
     if reference is not None:
-        b_old, g_old, n0_old = reference[0], 1.0 + reference[1], reference[2]
-        if n0_old == 0.0:
+        if reference[2] == 0.0:
             chord = rng
         else:
-            # chord = c + (s' - c - k (s - c)) / (1 + N0' slope), k = N0' / N0, where
-            # s' - k s = a * range + b from the biases then and now.
-            k = n0 / n0_old
-            chord = np.multiply(1.0 / g_new - k / g_old, range_m)
-            chord += k * b_old / g_old - biases.range_m[radar] / g_new
-            chord -= (1.0 - k) * state.chord_m
-            den = np.multiply(n0, state.slope_per_n)
-            den += 1.0
-            chord /= den
-            chord += state.chord_m
-        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
-                                 sin_el_offset=state.sin_el_offset, out=out)
+            chord = _chord_from_state(frames, biases, radar, range_m, saz, caz, radius, n0, state, reference)
+        if not reference[4]:
+            return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 0, relative,
+                                     sin_el_offset=state.sin_el_offset, out=out)
+        # With a Newton step the placement is a new state (the excess's slope kept: it moves
+        # 1e-8 a metre), so that the next, small steps are taken from here.
+        state.chord_m[...] = chord
+        return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, 1, relative,
+                                 sin_el_offset=state.sin_el_offset, offset_out=state.sin_el_offset, out=out)
     if n0 == 0.0:
         chord, slope = rng, 0.0
     elif state is not None:
@@ -162,3 +161,51 @@ def corrected_ecef_of_radar(network: Network, biases: Biases, radar: int, range_
     state.slope_per_n[...] = slope
     return frames.solve_trig(radar, chord, saz, caz, radius, alt_m, HOT_LOOP_ITERATIONS, relative,
                              offset_out=state.sin_el_offset, out=out)
+
+
+def _chord_from_state(frames, biases: Biases, radar: int, range_m, saz, caz, radius, n0: float,
+                      state: PlacementState, reference) -> np.ndarray:
+    """The chords (m) of plots placed from ``state`` made with ``reference`` (N0 then not 0).
+
+    chord = c + (s' - c - k (s - c) - N0' X_R (R' - R)) / (1 + N0' slope), k = N0' / N0,
+    where s' - k s = a * range + b from the biases then and now, and X_R the excess's
+    slope in the Euler radius per N-unit: the radius moves the nodes' sag u (1 - u) r^2 / 2R
+    by its ratio, so X_R = (X - c X_c) / 2R for an excess X and its chord slope X_c
+    (within 2e-6 m a degree of azimuth of the nodes' own sum; no per-node work).
+    """
+    b_old, g_old, n0_old, az_old = reference[0], 1.0 + reference[1], reference[2], reference[3]
+    g_new = 1.0 + biases.range_gain[radar]
+    k = n0 / n0_old
+    chord = np.multiply(1.0 / g_new - k / g_old, range_m)
+    chord += k * b_old / g_old - biases.range_m[radar] / g_new
+    chord -= (1.0 - k) * state.chord_m
+    if reference[4] and az_old != biases.azimuth_deg[radar] and n0 != 0.0:
+        # R' - R exactly: the radius at the old azimuth (a step of degrees moves
+        # R by kilometres, its curvature in the azimuth by tens of metres; the
+        # steps taken without a Newton step, thousandths of a degree, move the
+        # chord by hundredths of a millimetre: left out).
+        # The old azimuth's sine and cosine: the new ones turned by the bias's step.
+        turn = (biases.azimuth_deg[radar] - az_old) * (np.pi / 180.0)
+        s_turn, c_turn = np.sin(turn), np.cos(turn)
+        s_old, tmp = np.multiply(saz, c_turn), np.multiply(caz, s_turn)
+        s_old += tmp
+        c_old = np.multiply(caz, c_turn)
+        np.multiply(saz, s_turn, out=tmp)
+        c_old -= tmp
+        step_r = frames.euler_radius_m(radar, s_old, c_old)
+        per_radius = np.subtract(range_m, b_old)
+        per_radius *= 1.0 / g_old                          # the old slant range
+        per_radius -= state.chord_m                        # its excess, per N0
+        per_radius *= 1.0 / n0_old
+        tmp = np.multiply(state.chord_m, state.slope_per_n)
+        per_radius -= tmp
+        np.divide(per_radius, step_r, out=tmp)             # / R (the old radius), then * (R' - R)
+        np.subtract(radius, step_r, out=step_r)
+        tmp *= step_r
+        tmp *= 0.5 * n0
+        chord -= tmp
+    den = np.multiply(n0, state.slope_per_n)
+    den += 1.0
+    chord /= den
+    chord += state.chord_m
+    return chord

@@ -18,12 +18,13 @@ import pytest
 
 from conftest import simulated_store
 from pipeline import run as run_mod
-from pipeline.estimate import align, align_plots, heights, lines, model, refraction, solve_part
+from pipeline.estimate import align, align_plots, heights, lines, model, placement_cache, refraction, solve_part
 from pipeline.estimate.model import Biases, Network
 from pipeline.estimate.refraction import Refraction
 from pipeline.estimate.measurement import height_model_of, refraction_of
 from pipeline.settings import RunSettings
 from pipeline.store import db as store
+from pipeline.store import sqlfiles
 from pipeline.store.sites import load_sites
 
 SIM = dict(seed=11, n_radars=8, hours=0.5, n_aircraft_concurrent=80, refraction_n0=315.0)
@@ -163,8 +164,9 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
 
 
 def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
-    """Placed from the last full placement (small steps) or anew (large steps, a new height model):
-    within 0.5 mm of the general path (bias correction, refraction chord, Newton elevation) per plot."""
+    """Placed from the last full placement (small steps; degrees and hundreds of metres with a Newton
+    step) or anew (larger steps, a new height model): within 0.5 mm of the general path (bias
+    correction, refraction chord, Newton elevation) per plot."""
     with _grouped(store_db) as (con, net, settings, cols, g_radar):
         params, n_plots = align.window_params(settings), int(cols["n_plots"].sum())
         kept = align_plots.kept_plots(con, params, settings, g_radar, n_plots)
@@ -173,14 +175,16 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
         first = Biases(rng.uniform(-2.0, 2.0, R), rng.uniform(-500.0, 500.0, R), rng.uniform(-1e-4, 1e-4, R))
         # At the limits of a placement from the state, and each radar's step signed at random.
         sign = rng.choice([-1.0, 1.0], (3, R))
-        small = Biases(first.azimuth_deg + sign[0] * align_plots.WARM_AZIMUTH_STEP_DEG * 0.999,
-                       first.range_m + sign[1] * align_plots.WARM_RANGE_STEP_M * 0.4,
-                       first.range_gain + sign[2] * align_plots.WARM_RANGE_STEP_M * 0.3 / kept.range_m.max())
-        large = Biases(small.azimuth_deg + 0.3, small.range_m - 200.0, small.range_gain)
+        small = Biases(first.azimuth_deg + sign[0] * placement_cache.WARM_AZIMUTH_STEP_DEG * 0.999,
+                       first.range_m + sign[1] * placement_cache.WARM_RANGE_STEP_M * 0.4,
+                       first.range_gain + sign[2] * placement_cache.WARM_RANGE_STEP_M * 0.3 / kept.range_m.max())
+        large = Biases(small.azimuth_deg + 1.2 * placement_cache.NEWTON_AZIMUTH_STEP_DEG, small.range_m - 200.0,
+                       small.range_gain)
 
-        def check(biases, warm, atol_m):
+        def check(biases, warm, atol_m, newton=None):
             plan = kept.plan(net, biases)
             assert all((p is not None) == warm for p in plan)
+            assert newton is None or all(p[4] == newton for p in plan)
             worst = 0.0
             for radar, rows in kept.slices(align_plots.BLOCK_ROWS):
                 got = kept.place(radar, rows, net, biases, plan, relative=True)
@@ -195,11 +199,37 @@ def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
         check(first, warm=False, atol_m=1e-6)
         # N0 estimated each iteration moves too: the chord follows it (the excess is N0 times a function).
         n0 = net.refraction.n0
-        net.refraction = Refraction(n0 - 0.25 * align_plots.WARM_RANGE_STEP_M / align_plots.EXCESS_PER_N_UNIT_M,
+        net.refraction = Refraction(n0 - 0.25 * placement_cache.WARM_RANGE_STEP_M / placement_cache.EXCESS_PER_N_UNIT_M,
                                     net.refraction.scale_height_m)
-        assert 1e-6 < check(small, warm=True, atol_m=5e-4)        # not trivially the same placement
+        assert 1e-6 < check(small, warm=True, atol_m=5e-4, newton=False)  # not trivially the same placement
         check(large, warm=False, atol_m=1e-6)
         assert check(large, warm=True, atol_m=1e-6) < 1e-6        # unchanged biases: the same plots
+        # Degrees and hundreds of metres (a second pass's steps): from the state with a Newton step.
+        newton_m = placement_cache.NEWTON_RANGE_STEP_M * np.sqrt(
+            placement_cache.NEWTON_REFERENCE_N0 / max(abs(net.refraction.n0), placement_cache._NEWTON_N0_FLOOR))
+        assert newton_m < 0.5 * kept.range_m.max()
+        far = Biases(large.azimuth_deg + sign[0] * placement_cache.NEWTON_AZIMUTH_STEP_DEG * 0.999,
+                     large.range_m + sign[1] * newton_m * 0.6,
+                     large.range_gain + sign[2] * newton_m * 0.35 / kept.range_m.max())
+        assert 1e-5 < check(far, warm=True, atol_m=5e-4, newton=True)
+        # That placement is the new state: the next, small steps are taken from it without a Newton step.
+        after = Biases(far.azimuth_deg + sign[0] * placement_cache.WARM_AZIMUTH_STEP_DEG * 0.999,
+                       far.range_m + sign[1] * placement_cache.WARM_RANGE_STEP_M * 0.9, far.range_gain)
+        assert 1e-6 < check(after, warm=True, atol_m=5e-4, newton=False)
+        # Beyond the limits: anew.
+        beyond = Biases(after.azimuth_deg + 1.01 * placement_cache.NEWTON_AZIMUTH_STEP_DEG, far.range_m, far.range_gain)
+        check(beyond, warm=False, atol_m=1e-6)
+        # N0 estimated near 0 (an archive without refraction): the chord's error shrinks with it, a kilometre's move.
+        state_n0 = net.refraction.n0
+        net.refraction = Refraction(5.0, net.refraction.scale_height_m)
+        newton_m = placement_cache.NEWTON_RANGE_STEP_M * np.sqrt(placement_cache.NEWTON_REFERENCE_N0
+                                                             / placement_cache._NEWTON_N0_FLOOR)
+        room_m = newton_m - (state_n0 - 5.0) * placement_cache.EXCESS_PER_N_UNIT_M
+        assert room_m > 900.0
+        assert 1e-5 < check(Biases(beyond.azimuth_deg - sign[0] * placement_cache.NEWTON_AZIMUTH_STEP_DEG * 0.999,
+                                   beyond.range_m + sign[1] * room_m * 0.99, beyond.range_gain),
+                            warm=True, atol_m=5e-4)
+        net.refraction = Refraction(state_n0, net.refraction.scale_height_m)
         net.refraction = Refraction(n0, net.refraction.scale_height_m + 100.0)   # another profile: anew
         check(large, warm=False, atol_m=1e-6)
         # Another height model: the kept plots (their heights) are read again, and placed anew.
@@ -220,7 +250,7 @@ def test_plots_kept_without_room_for_the_state_are_placed_anew_each_pass(store_d
     with _grouped(store_db) as (con, net, settings, cols, g_radar):
         n_plots = int(cols["n_plots"].sum())
         mb = -(-n_plots * align_plots._BYTES_PER_PLOT // 2 ** 20)             # the plots fit, the state not
-        assert n_plots * (align_plots._BYTES_PER_PLOT + align_plots._STATE_BYTES_PER_PLOT) > mb * 2 ** 20
+        assert n_plots * (align_plots._BYTES_PER_PLOT + placement_cache.STATE_BYTES_PER_PLOT) > mb * 2 ** 20
         tight = dataclasses.replace(settings, plot_cache_mb=mb)
         params = align.window_params(tight)
         b = Biases(np.full(len(net), 0.1), np.full(len(net), 30.0), np.zeros(len(net)))
@@ -233,3 +263,33 @@ def test_plots_kept_without_room_for_the_state_are_placed_anew_each_pass(store_d
     for s in sums:
         np.testing.assert_array_equal(s[9], roomy[9])
         np.testing.assert_allclose(s[:3] / s[9], roomy[:3] / roomy[9], rtol=0, atol=1e-9)
+
+
+def _rows_sorted(parts):
+    cols = [np.concatenate([p[i] for p in parts]) for i in range(5)]
+    order = np.lexsort((cols[4], cols[1], cols[0]))
+    return [c[order] for c in cols]
+
+
+def test_plots_of_a_slice_with_every_height_read_as_stored(store_db, tmp_path):
+    """No plot lacks altitude_m: the plots are read without the height model (plots_geometric.sql),
+    the same rows and values as plots.sql; a slice with pressure-only plots is read through it."""
+    with _grouped(store_db) as (con, net, settings, cols, g_radar):
+        params = align.window_params(settings)
+        assert align_plots._plots_sql(con, params) == sqlfiles.load("estimate/align/plots_geometric")
+        fast = _rows_sorted(align_plots._read_all(con, params))
+        full = con.sql(sqlfiles.load("estimate/align/plots"), params=params).to_arrow_table()
+        ref = _rows_sorted([tuple(full.column(i).to_numpy() for i in range(5))])
+    assert len(fast[0]) == int(cols["n_plots"].sum()) > 2e4
+    for f, r in zip(fast, ref):
+        np.testing.assert_array_equal(f, r)
+    db = tmp_path / "pressure.duckdb"
+    shutil.copy(store_db, db)
+    with store.connect(db) as con:
+        con.execute("UPDATE plots SET pressure_altitude_ft = altitude_m / 0.3048, altitude_m = NULL "
+                    "WHERE rowid % 7 = 0")
+    with _grouped(db) as (con, net, settings, cols, g_radar):
+        params = align.window_params(settings)
+        assert align_plots._plots_sql(con, params) == sqlfiles.load("estimate/align/plots")
+        heights_m = np.concatenate([p[3] for p in align_plots._read_all(con, params)])
+    assert np.isfinite(heights_m).all() and len(heights_m) > 2e4
