@@ -17,6 +17,6 @@ The stages, in the order a run calls them:
 * ``timing``: clock offsets from along-track matching; entry point
   :func:`pipeline.estimate.timing.clock_offsets`.
 
-:func:`pipeline.run.calibrate` iterates align -> solve until the increment is
+:func:`pipeline.calibration.calibrate` iterates align -> solve until the increment is
 negligible, then calls ``timing``.
 """

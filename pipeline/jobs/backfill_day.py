@@ -111,7 +111,7 @@ class _Phase:
 def _calibrate_files(files: list[str], sites: list, settings, phases: dict) -> dict:
     with _Phase(phases, "imports"):
         from pipeline import results
-        from pipeline.run import calibrate, measured_network
+        from pipeline.calibration import calibrate, measured_network
         from pipeline.store import ingest, sqlfiles
         from pipeline.store.db import connect
         from pipeline.store.sites import store_sites

@@ -3,7 +3,7 @@
 Entry point: :func:`pooled_run`.  Each day of [date_from, date_to) of a
 date-partitioned archive (``.../date=YYYY-MM-DD/*.parquet``) is held by a
 Dask actor (:class:`pipeline.jobs.pool_day.PoolDay`) on a worker, with its
-plots in a DuckDB of its own.  The run itself is :func:`pipeline.run.calibrate`
+plots in a DuckDB of its own.  The run itself is :func:`pipeline.calibration.calibrate`
 on the client, with :class:`DaysOnDask` as its plots: every alignment is a
 map over the days (each corrects its plots by the current biases and reduces
 them to per-(fragment, radar) sums, G x 10 numbers however many plots) and a
@@ -125,7 +125,7 @@ def pool_settings(settings: RunSettings, date_from: dt.date, date_to: dt.date) -
 
 
 class DaysOnDask:
-    """The plots of :func:`pipeline.run.calibrate` (the methods of :class:`pipeline.run.StorePlots`),
+    """The plots of :func:`pipeline.calibration.calibrate` (the methods of :class:`pipeline.calibration.StorePlots`),
     held by one :class:`~pipeline.jobs.pool_day.PoolDay` actor per day.
 
     The days' groups and fragments are numbered one after the other in day
@@ -184,7 +184,7 @@ class DaysOnDask:
                 progress(int(self.tables[i]["n_plots"].sum()) if self.tables else 0)
         return out
 
-    # The methods calibrate() calls (pipeline.run.StorePlots).
+    # The methods calibrate() calls (pipeline.calibration.StorePlots).
 
     def count_window(self, settings: RunSettings) -> int:
         return sum(t["n_window"] for t in self.tables)

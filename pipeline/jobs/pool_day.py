@@ -58,7 +58,7 @@ class PoolDay:
     def _open(self, network) -> dict:
         from pipeline.estimate import align as align_mod, joint
         from pipeline.jobs.backfill_day import tune_malloc
-        from pipeline.run import StorePlots, measured_network
+        from pipeline.calibration import StorePlots, measured_network
         from pipeline.store import ingest
         from pipeline.store.db import connect
         from pipeline.store.sites import store_sites

@@ -21,7 +21,7 @@ import pyarrow as pa
 import pytest
 
 from conftest import simulated_store
-from pipeline import run as run_mod
+from pipeline import calibration
 from pipeline.estimate import align as align_mod, align_plots, timing, timing_fit, timing_inverse, timing_sums
 from pipeline.settings import RunSettings
 from pipeline.store import sqlfiles
@@ -39,7 +39,7 @@ def calibrated(tmp_path_factory):
     db = simulated_store(folder, SIM, "db.duckdb")
     settings = RunSettings()
     con = connect(db, read_only=True)
-    out = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings)
+    out = calibration.calibrate(con, calibration.measured_network(con, settings), settings)
     yield con, out, settings, db
     con.close()
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import simulated_store
-from pipeline import run as run_mod
+from pipeline import calibration
 from pipeline.estimate import timing
 from pipeline.settings import RunSettings
 from pipeline.store.db import connect
@@ -23,7 +23,7 @@ def calibrated(tmp_path_factory):
     truth = json.loads((folder / "sim" / "truth.json").read_text())
     settings = RunSettings()
     con = connect(db, read_only=True)
-    out = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings)
+    out = calibration.calibrate(con, calibration.measured_network(con, settings), settings)
     yield con, out, truth, settings
     con.close()
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import cli, query
-from pipeline import run as run_mod
+from pipeline import calibration, run as run_mod
 from pipeline import sim as simulate
 from pipeline.estimate import adsb_heights, reference
 from pipeline.errors import InputError
@@ -36,7 +36,7 @@ def test_anchors_recover_biases_and_absolute_clock_offsets(world):
     settings = RunSettings(reference="adsb")
     con = connect(db, read_only=True)
     try:
-        net = run_mod.measured_network(con, settings)
+        net = calibration.measured_network(con, settings)
         anchors, matches = reference.adsb_anchors(con, net, settings)
     finally:
         con.close()
@@ -64,7 +64,7 @@ def test_height_model_calibrated_by_aircraft_with_both_heights(world):
     settings = RunSettings(reference="adsb", geoid_offset_m=atm["geoid_offset_m"])
     con = connect(db, read_only=True)
     try:
-        net = run_mod.measured_network(con, settings)
+        net = calibration.measured_network(con, settings)
         calibrated, anchor = adsb_heights.calibrated_network(con, net, settings)
         mid_h = (con.execute("SELECT (epoch_us(max(time)) + epoch_us(min(time))) * 0.5e-6 FROM adsb_reports")
                  .fetchall()[0][0] - simulate.ScenarioConfig().start_time.timestamp()) / 3600.0

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline import run as run_mod
+from pipeline import calibration
 from pipeline import sim
 from pipeline.estimate import solve_base, solve_part, solve_robust
 from pipeline.settings import RunSettings
@@ -39,7 +39,7 @@ def _calibrated(db, monkeypatch, reference: bool):
         settings = RunSettings()
         con = connect(db, read_only=True)
         try:
-            out = run_mod.calibrate(con, run_mod.measured_network(con, settings), settings)
+            out = calibration.calibrate(con, calibration.measured_network(con, settings), settings)
         finally:
             con.close()
     return out, len(calls)

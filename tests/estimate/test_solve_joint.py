@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from pipeline import run as run_mod
+from pipeline import calibration
 from pipeline import sim
 from pipeline.demo import compare_with_truth
 from pipeline.estimate.anchors import Anchors, BiasAnchor
@@ -27,7 +27,7 @@ def _store(folder, **world):
 def _calibrate(db, settings, anchors=None):
     con = connect(db, read_only=True)
     try:
-        return run_mod.calibrate(con, run_mod.measured_network(con, settings), settings, anchors=anchors)
+        return calibration.calibrate(con, calibration.measured_network(con, settings), settings, anchors=anchors)
     finally:
         con.close()
 
@@ -145,7 +145,7 @@ def test_anchored_radar_is_not_ruled_out_for_few_fragments(nominal_world):
                                        np.diag([1e-6, 1.0]))])
     con = connect(db, read_only=True)
     try:
-        network = run_mod.measured_network(con, settings)
+        network = calibration.measured_network(con, settings)
         from pipeline.estimate import align as align_mod
         from pipeline.estimate import solve
         from pipeline.estimate.model import Biases
@@ -171,7 +171,7 @@ def test_height_columns_of_the_solve_match_the_reference_columns(nominal_world):
     settings = RunSettings(refractivity_n0=0.0)
     con = connect(db, read_only=True)
     try:
-        network = run_mod.measured_network(con, settings)
+        network = calibration.measured_network(con, settings)
         align_mod.form_groups(con, settings)
         al = align_mod.align(con, network, Biases.zeros(len(network)), settings)
     finally:

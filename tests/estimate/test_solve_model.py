@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline import run as run_mod
+from pipeline import calibration
 from pipeline import sim
 from pipeline.estimate import align as align_mod, joint as joint_mod, solve_base, solve_part
 from pipeline.estimate.model import Biases
@@ -23,7 +23,7 @@ def problem(tmp_path_factory):
     ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
     settings = RunSettings()
     con = connect(db, read_only=True)
-    network = run_mod.measured_network(con, settings)
+    network = calibration.measured_network(con, settings)
     align_mod.form_groups(con, settings)
     R = len(network)
     biases = Biases(np.linspace(-0.05, 0.05, R), np.linspace(-20.0, 20.0, R), np.zeros(R))
