@@ -9,7 +9,7 @@ import pyarrow as pa
 import pytest
 
 from conftest import ingest_tables
-from pipeline.estimate import align, align_plots
+from pipeline.estimate import align, align_plots, kept_sort
 from pipeline import geodesy
 from pipeline.store import db as store
 from pipeline.estimate.model import Biases, Network
@@ -445,7 +445,7 @@ def test_kept_plots_gathered_by_gid_range_keep_the_old_order(monkeypatch):
     few dozen plots, so that pieces cut through windows and some radars have none in a range.
     """
     rng = np.random.default_rng(21)
-    monkeypatch.setattr(align_plots, "GATHER_RANGE_ROWS", 37)
+    monkeypatch.setattr(kept_sort, "GATHER_RANGE_ROWS", 37)
     g_radar, gids = [], []
     for _window in range(40):
         radars = [r for r in range(7) if rng.random() < 0.7]
@@ -476,8 +476,8 @@ def test_gather_pieces_tile_the_sorted_rows(monkeypatch):
     group_plots = np.bincount(gid, minlength=500)
     sorted_gid = gid[_old_kept_order(gid, g_radar)]
     for rows in (50, 1000, 10 ** 6):
-        monkeypatch.setattr(align_plots, "GATHER_RANGE_ROWS", rows)
-        pieces = align_plots._gather_pieces(g_radar, by_radar, group_plots, 4, len(gid))
+        monkeypatch.setattr(kept_sort, "GATHER_RANGE_ROWS", rows)
+        pieces = kept_sort._gather_pieces(g_radar, by_radar, group_plots, 4, len(gid))
         covered = np.zeros(len(gid), int)
         for lo, hi in pieces:
             assert hi > lo
@@ -485,4 +485,4 @@ def test_gather_pieces_tile_the_sorted_rows(monkeypatch):
             assert len(set(g_radar[sorted_gid[lo:hi]])) == 1
         np.testing.assert_array_equal(covered, 1)
         assert len(pieces) >= min(len(gid) // rows, 4)
-    assert align_plots._gather_pieces(np.zeros(0, np.int32), np.zeros(0, np.int64), np.zeros(0, np.int64), 0, 0) == []
+    assert kept_sort._gather_pieces(np.zeros(0, np.int32), np.zeros(0, np.int64), np.zeros(0, np.int64), 0, 0) == []
