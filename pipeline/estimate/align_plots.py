@@ -32,6 +32,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from pipeline.estimate import kept_sort
 from pipeline.estimate.model import Biases, Network, corrected_ecef, corrected_ecef_of_radar
 from pipeline.estimate.placement_cache import STATE_BYTES_PER_PLOT as _STATE_BYTES_PER_PLOT, KeptPlots
 from pipeline.settings import RunSettings
@@ -176,41 +177,8 @@ def _read_all(con, params: dict) -> list:
 
 
 def _sorted_cache(params: dict, parts: list, g_radar: np.ndarray) -> KeptPlots:
-    """The streamed batches as one sorted copy; each column's batches are let go once it is copied.
-
-    Each column is copied whole, then gathered in order, two columns at a
-    time (6 h: 70-80 against 100-200 ms wall one by one).
-    """
-    columns = [[p[i] for p in parts] for i in range(5)]
-    parts.clear()
-    gid = np.concatenate(columns[0]).astype(np.int32) if columns[0] else np.zeros(0, np.int32)
-    columns[0] = None
-    # Each group's rank in (radar, gid) order; sorted stably on it, each
-    # group's plots stay in stream order, so its sums add them in the same
-    # order.  Stable as one plain sort of (rank, row) packed in an int64
-    # (numpy's vectorised sort: a third cheaper than a stable argsort of int32;
-    # rows < 2^32, far beyond plot_cache_mb).
-    by_radar = np.argsort(g_radar, kind="stable")
-    rank = np.empty(len(g_radar), np.int64)
-    rank[by_radar] = np.arange(len(g_radar))
-    order = rank[gid]
-    order <<= 32
-    order |= np.arange(len(gid), dtype=np.int64)
-    order.sort()
-    order &= 0xFFFFFFFF
-    n_radars = int(g_radar.max()) + 1 if len(g_radar) else 0
-    radar_start = np.cumsum(np.r_[0, np.bincount(g_radar[gid], minlength=n_radars)])
-    sorted_gid = gid[order]
-    del gid
-
-    def sorted_column(i: int) -> np.ndarray:
-        col = np.concatenate(columns[i]).astype(float, copy=False) if columns[i] else np.zeros(0)
-        columns[i] = None
-        return np.take(col, order)
-    # The gathers (random reads, GIL released) on the compute threads: two columns at a time.
-    with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-sort") as pool:
-        sorted_cols = list(pool.map(sorted_column, range(1, 5)))
-    return KeptPlots(params, sorted_gid, *sorted_cols, radar_start=radar_start)
+    """The streamed batches as one sorted copy (:func:`pipeline.estimate.kept_sort.sorted_plots`)."""
+    return kept_sort.sorted_plots(params, parts, g_radar, COMPUTE_THREADS)
 
 
 def map_blocks(fn: Callable, blocks, progress: Callable[[int], None] | None = None,
