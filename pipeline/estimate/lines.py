@@ -11,6 +11,7 @@ coordinate ``y = <c, n>``, so that ``D_ij = y_i - y_j``.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -111,45 +112,74 @@ def _rows(a, idx=None):
     return t if idx is None else [c[idx] for c in t]
 
 
+# Groups per block of group_geometry: its few dozen (B,) temporaries then stay in
+# a core's L2 cache (2 MB) instead of streaming G-long arrays through memory.
+GEOMETRY_BLOCK = 16384
+GEOMETRY_THREADS = 2
+
+
 def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames,
                    site_rel=None) -> Groups:
     """Each group in its fragment's (east, north) frame: centroid, covariance, own line, radial direction.
 
     ``g_cov_ecef``: the six components of :func:`group_moments`; ``site_rel``
     (optional, from it too): each centroid minus its radar's site, three (G,)
-    rows, ECEF m.  Every product is written out over contiguous (G,) arrays:
-    per group it is a few dozen operations.
+    rows, ECEF m.  Every product is written out over contiguous arrays, block
+    by block of :data:`GEOMETRY_BLOCK` groups (the same numbers as over all
+    at once: each group's are its own).
     """
-    ex, ey, ez = _rows(frames.basis[:, 0, :], g_fid)
-    nx, ny, nz = _rows(frames.basis[:, 1, :], g_fid)
-    fx, fy, fz = _rows(frames.ecef, g_fid)
+    n_groups = len(g_fid)
     gx, gy, gz = _rows(g_ecef)
+    if site_rel is None:
+        sx, sy, sz = _rows(network.frames.ecef, g_radar)
+        site_rel = (gx - sx, gy - sy, gz - sz)
+    # The frames' rows once, contiguous: each block gathers from them.
+    frame_rows = (*_rows(frames.basis[:, 0, :]), *_rows(frames.basis[:, 1, :]), *_rows(frames.ecef))
+    out = dict(en=np.empty((n_groups, 2)), cov=np.empty((n_groups, 2, 2)), own_var=np.empty(n_groups),
+               own_normal=np.empty((n_groups, 2)), radial=np.empty((n_groups, 2)), polar=np.empty((n_groups, 3)))
+
+    def block(lo):
+        s = slice(lo, lo + GEOMETRY_BLOCK)
+        _geometry_block(network, g_fid[s], g_radar[s], (gx[s], gy[s], gz[s]), [c[s] for c in g_cov_ecef],
+                        [c[s] for c in site_rel], frame_rows, {k: v[s] for k, v in out.items()})
+    starts = range(0, n_groups, GEOMETRY_BLOCK)
+    if len(starts) < 2:
+        list(map(block, starts))
+    else:
+        # Disjoint blocks on the second core too (numpy releases the GIL in its loops).
+        with ThreadPoolExecutor(max_workers=GEOMETRY_THREADS, thread_name_prefix="radalign-lines") as pool:
+            list(pool.map(block, starts))
+    return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, **out)
+
+
+def _geometry_block(network: Network, fid, radar, rows, cov6, site_rel, frame_rows, out: dict) -> None:
+    """:func:`group_geometry` of one block of groups, written into ``out``'s views of its arrays."""
+    ex, ey, ez, nx, ny, nz, fx, fy, fz = (c[fid] for c in frame_rows)
+    gx, gy, gz = rows
     rx, ry, rz = gx - fx, gy - fy, gz - fz
-    en = np.stack([ex * rx + ey * ry + ez * rz, nx * rx + ny * ry + nz * rz], -1)
-    cxx, cyy, czz, cxy, cxz, cyz = g_cov_ecef
+    en = out["en"]
+    en[:, 0] = ex * rx + ey * ry + ez * rz
+    en[:, 1] = nx * rx + ny * ry + nz * rz
+    cxx, cyy, czz, cxy, cxz, cyz = cov6
     # The covariance times the east and north rows, then dotted with them.
     ce = (cxx * ex + cxy * ey + cxz * ez, cxy * ex + cyy * ey + cyz * ez, cxz * ex + cyz * ey + czz * ez)
     cn = (cxx * nx + cxy * ny + cxz * nz, cxy * nx + cyy * ny + cyz * nz, cxz * nx + cyz * ny + czz * nz)
     s_ee = ex * ce[0] + ey * ce[1] + ez * ce[2]
     s_en = ex * cn[0] + ey * cn[1] + ez * cn[2]
     s_nn = nx * cn[0] + ny * cn[1] + nz * cn[2]
-    cov = np.empty((len(g_fid), 2, 2))
+    cov = out["cov"]
     cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1] = s_ee, s_en, s_en, s_nn
-    own_var, own_normal = _own_line(s_ee, s_en, s_nn)
-    if site_rel is None:
-        sx, sy, sz = _rows(network.frames.ecef, g_radar)
-        site_rel = (gx - sx, gy - sy, gz - sz)
+    out["own_var"][:], out["own_normal"][:] = _own_line(s_ee, s_en, s_nn)
     # The radial direction in the fragment's frame: the site-relative centroid
     # projected on its east and north (the site's own offset from the frame cancels).
     dx, dy, dz = site_rel
     re = ex * dx + ey * dy + ez * dz
     rn = nx * dx + ny * dy + nz * dz
     scale = np.maximum(np.hypot(re, rn), 1.0)
-    radial = np.stack([re / scale, rn / scale], -1)
-    polar = (np.stack(polar_of(network, g_radar, g_ecef, rows=(gx, gy, gz), site_rel=site_rel), -1)
-             if len(g_radar) else np.zeros((0, 3)))
-    return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, en=en, cov=cov, own_var=own_var,
-                  own_normal=own_normal, radial=radial, polar=polar)
+    radial = out["radial"]
+    radial[:, 0], radial[:, 1] = re / scale, rn / scale
+    polar = out["polar"]
+    polar[:, 0], polar[:, 1], polar[:, 2] = polar_of(network, radar, None, rows=rows, site_rel=site_rel)
 
 
 def own_line(cov):

@@ -163,6 +163,24 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
     np.testing.assert_allclose(site_rel.T, groups.ecef - net.frames.ecef[g_radar], rtol=0, atol=1e-8)
 
 
+
+def test_group_geometry_in_blocks_on_threads_is_the_whole_at_once(store_db, monkeypatch):
+    """Blocks of groups on two threads give, bit for bit, what one block of all gives (each group's own)."""
+    def biases_of(n):
+        rng = np.random.default_rng(6)
+        return Biases(rng.uniform(-0.3, 0.3, n), rng.uniform(-150.0, 150.0, n), np.zeros(n))
+    net, _, g_fid, g_radar, (sums,), _ = _aligned(store_db, biases_of, passes=1)
+    *moments, site_rel = lines.group_moments(net, g_radar, sums, site_relative=True)
+    frames = lines.fragment_frames(g_fid, moments[0], moments[1], int(g_fid.max()) + 1)
+    monkeypatch.setattr(lines, "GEOMETRY_BLOCK", len(g_fid) + 1)
+    whole = lines.group_geometry(net, g_fid, g_radar, *moments, frames, site_rel)
+    monkeypatch.setattr(lines, "GEOMETRY_BLOCK", 157)            # blocks of odd sizes, the last one short
+    assert len(g_fid) > 10 * 157 and len(g_fid) % 157
+    blocked = lines.group_geometry(net, g_fid, g_radar, *moments, frames, site_rel)
+    for name in ("en", "cov", "own_var", "own_normal", "radial", "polar"):
+        np.testing.assert_array_equal(getattr(blocked, name), getattr(whole, name), err_msg=name)
+    assert np.ptp(whole.polar[:, 0]) > 1e4 and np.all(np.isfinite(whole.cov))
+
 def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
     """Placed from the last full placement (small steps; degrees and hundreds of metres with a Newton
     step) or anew (larger steps, a new height model): within 0.5 mm of the general path (bias
