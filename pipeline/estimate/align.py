@@ -209,14 +209,15 @@ def assemble(network: Network, settings: RunSettings, g_fid: np.ndarray, g_radar
         noise_model, projected = _fit_noise(groups, network, settings)
     else:
         projected = noise_model.projection_of(groups.radar, slant, height)
-    # The noise's ground projection at each centroid, once for all the directions below.
+    # The noise's ground projection and scales at each centroid, once for all the directions below.
+    scales = noise_model.ground_scales(groups.radar, projected)
     expected_own_var = noise_model.variance_along(groups.radar, groups.own_normal, groups.radial,
-                                                  slant, height, projected)
+                                                  slant, height, projected, scales)
     verdict = _judge(groups, expected_own_var, n_frag, settings, excluded_radars)
     # Over the usable groups: the same as the used ones in a used fragment, and a
     # fragment left with one usable radar still gets that radar's line (stored).
     mean = lines.mean_lines(groups, verdict.g_usable, n_frag)
-    g_y, g_sigma_y, var_along = lines.cross_track(groups, mean, noise_model, projected)
+    g_y, g_sigma_y, var_along = lines.cross_track(groups, mean, noise_model, projected, scales)
     return Alignment(
         g_fid=g_fid, g_radar=g_radar, g_n=groups.n, g_ecef=groups.ecef, g_en=groups.en,
         g_cov=groups.cov, g_own_var=groups.own_var, g_expected_var=expected_own_var,

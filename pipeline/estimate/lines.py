@@ -246,30 +246,35 @@ def mean_lines(groups: Groups, g_pooled, n_frag: int) -> Lines:
                  var_along=var_along, var_cross=var_cross)
 
 
-def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel, projected=None):
+def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel, projected=None, scales=None):
     """Per group: cross-track coordinate y = <c, n> (m), its standard deviation (m), along-track variance (m^2).
 
     ``projected``: the noise model's ground projection at the centroids
-    (:meth:`noise.NoiseModel.projection_of`), when the caller has it.
+    (:meth:`noise.NoiseModel.projection_of`), and ``scales`` its
+    :meth:`noise.NoiseModel.ground_scales` there, when the caller has them.
 
     The variance of y is the centroid's noise across the line plus the
     heading's uncertainty times the centroid's along-track distance from the
     pooled centre.
     """
-    fid, en, w, wsum = groups.fid, groups.en, lines.weight, lines.weight_sum
+    fid, w, wsum = groups.fid, lines.weight, lines.weight_sum
     n_frag = len(wsum)
-    nf, df = lines.normal_en[fid], lines.direction_en[fid]
+    # d = (sin A, cos A) and n = (-cos A, sin A) in (east, north): two gathers make both,
+    # as contiguous (G,) rows (a gather of (G, 2) rows and strided columns cost several times that).
+    ds, dc = (c[fid] for c in _rows(lines.direction_en))
+    e, n = _rows(groups.en)
     slant = groups.polar[:, 0]
-    g_y = en[:, 0] * nf[:, 0] + en[:, 1] * nf[:, 1]
+    g_y = e * -dc + n * ds
     height = groups.polar[:, 2]          # projects the noise at elevation (noise.NoiseModel)
-    if projected is None:
-        projected = noise_model.projection_of(groups.radar, slant, height)
-    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height, projected)
-    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height, projected)
-    c_bar = np.stack([np.bincount(fid, weights=w * en[:, k], minlength=n_frag) for k in range(2)], -1) \
-        / wsum[:, None]
-    rel = en - c_bar[fid]
-    along = rel[:, 0] * df[:, 0] + rel[:, 1] * df[:, 1]
+    if scales is None:
+        if projected is None:
+            projected = noise_model.projection_of(groups.radar, slant, height)
+        scales = noise_model.ground_scales(groups.radar, projected)
+    var_cross = noise_model.variance_along(groups.radar, (-dc, ds), groups.radial, slant, scales=scales)
+    var_along = noise_model.variance_along(groups.radar, (ds, dc), groups.radial, slant, scales=scales)
+    c_east = np.bincount(fid, weights=w * e, minlength=n_frag) / wsum
+    c_north = np.bincount(fid, weights=w * n, minlength=n_frag) / wsum
+    along = (e - c_east[fid]) * ds + (n - c_north[fid]) * dc
     var_perp_f = np.bincount(fid, weights=w * var_cross, minlength=n_frag) / wsum
     var_heading = var_perp_f / (wsum * np.maximum(lines.var_along, 1.0))
     g_sigma_y = np.sqrt(var_cross / np.maximum(groups.n, 1) + along ** 2 * var_heading[fid])

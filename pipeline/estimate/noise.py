@@ -52,21 +52,36 @@ class NoiseModel:
     n_groups: np.ndarray            # (R,) fragments the fit used (0: nominal values)
     site_h_m: np.ndarray | None = None   # (R,) radar heights above the ellipsoid, m (None: flat, slant = ground)
 
-    def variance_along(self, radar, v, radial, slant_m, height_m=None, projected=None):
+    def variance_along(self, radar, v, radial, slant_m, height_m=None, projected=None, scales=None):
         """Modelled per-plot error variance (m^2) on the ground along unit vectors ``v`` (east, north).
 
+        ``v``: (G, 2), or its east and north components as two (G,) arrays;
         ``radial``: unit (east, north) vectors from the radar; ``slant_m`` its
         slant ranges; ``height_m`` (optional, with ``site_h_m`` known) the
         targets' heights above the ellipsoid, for the projection at elevation.
-        ``projected``: :meth:`projection_of` the same points, when the caller
-        has it (several directions at the same points need it once).
+        ``projected``: :meth:`projection_of` the same points, and ``scales``:
+        :meth:`ground_scales` of them, when the caller has them (several
+        directions at the same points need them once; the same numbers).
         """
-        vr = v[:, 0] * radial[:, 0] + v[:, 1] * radial[:, 1]
+        ve, vn = (v[:, 0], v[:, 1]) if isinstance(v, np.ndarray) else v
+        vr = ve * radial[:, 0] + vn * radial[:, 1]
         vt2 = np.maximum(1.0 - vr * vr, 0.0)
-        ground, dg_dr = projected if projected is not None else self.projection_of(radar, slant_m, height_m)
+        if scales is None:
+            scales = self.ground_scales(radar, projected if projected is not None
+                                        else self.projection_of(radar, slant_m, height_m))
+        sr2, sa2 = scales
+        return sr2 * vr * vr + sa2 * vt2
+
+    def ground_scales(self, radar, projected):
+        """Per point: (range noise times d(ground)/d(slant))^2 and (azimuth noise times ground range)^2, m^2.
+
+        ``projected``: :meth:`projection_of` the points; the variance along the
+        radial and across it, what :meth:`variance_along` weighs by direction.
+        """
+        ground, dg_dr = projected
         sr = self.range_noise_m[radar] * dg_dr
         sa = np.radians(self.azimuth_noise_deg[radar]) * ground
-        return sr * sr * vr * vr + sa * sa * vt2
+        return sr * sr, sa * sa
 
     def projection_of(self, radar, slant_m, height_m=None):
         """(ground range m, d(ground)/d(slant)) of targets seen by ``radar`` in this model's frame (:func:`projection`)."""

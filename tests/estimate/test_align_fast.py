@@ -181,6 +181,56 @@ def test_group_geometry_in_blocks_on_threads_is_the_whole_at_once(store_db, monk
         np.testing.assert_array_equal(getattr(blocked, name), getattr(whole, name), err_msg=name)
     assert np.ptp(whole.polar[:, 0]) > 1e4 and np.all(np.isfinite(whole.cov))
 
+
+def _reference_cross_track(groups, mean, model, projected):
+    """lines.cross_track and NoiseModel.variance_along before the shared scales and row gathers."""
+    fid, en, w, wsum = groups.fid, groups.en, mean.weight, mean.weight_sum
+    n_frag = len(wsum)
+    nf, df = mean.normal_en[fid], mean.direction_en[fid]
+    ground, dg_dr = projected
+
+    def variance_along(v):
+        vr = v[:, 0] * groups.radial[:, 0] + v[:, 1] * groups.radial[:, 1]
+        vt2 = np.maximum(1.0 - vr * vr, 0.0)
+        sr = model.range_noise_m[groups.radar] * dg_dr
+        sa = np.radians(model.azimuth_noise_deg[groups.radar]) * ground
+        return sr * sr * vr * vr + sa * sa * vt2
+    g_y = en[:, 0] * nf[:, 0] + en[:, 1] * nf[:, 1]
+    var_cross, var_along = variance_along(nf), variance_along(df)
+    c_bar = np.stack([np.bincount(fid, weights=w * en[:, k], minlength=n_frag) for k in range(2)], -1) \
+        / wsum[:, None]
+    rel = en - c_bar[fid]
+    along = rel[:, 0] * df[:, 0] + rel[:, 1] * df[:, 1]
+    var_perp_f = np.bincount(fid, weights=w * var_cross, minlength=n_frag) / wsum
+    var_heading = var_perp_f / (wsum * np.maximum(mean.var_along, 1.0))
+    g_sigma_y = np.sqrt(var_cross / np.maximum(groups.n, 1) + along ** 2 * var_heading[fid])
+    return variance_along(groups.own_normal), (g_y, g_sigma_y, var_along)
+
+
+def test_cross_track_with_shared_noise_scales_is_the_reference(store_db):
+    """The cross-track coordinates, their sigmas and the noise variances: the earlier forms' bits."""
+    def biases_of(n):
+        rng = np.random.default_rng(8)
+        return Biases(rng.uniform(-0.2, 0.2, n), rng.uniform(-100.0, 100.0, n), np.zeros(n))
+    net, settings, g_fid, g_radar, (sums,), _ = _aligned(store_db, biases_of, passes=1)
+    n_frag = int(g_fid.max()) + 1
+    *moments, site_rel = lines.group_moments(net, g_radar, sums, site_relative=True)
+    frames = lines.fragment_frames(g_fid, moments[0], moments[1], n_frag)
+    groups = lines.group_geometry(net, g_fid, g_radar, *moments, frames, site_rel)
+    model, projected = align._fit_noise(groups, net, settings)
+    assert model.n_groups.min() > 0 and np.ptp(model.range_noise_m) > 1.0     # fitted, per radar
+    mean = lines.mean_lines(groups, groups.n >= settings.min_plots_per_radar, n_frag)
+    ref_own, ref = _reference_cross_track(groups, mean, model, projected)
+    scales = model.ground_scales(groups.radar, projected)
+    own = model.variance_along(groups.radar, groups.own_normal, groups.radial, groups.polar[:, 0],
+                               groups.polar[:, 2], projected, scales)
+    np.testing.assert_array_equal(own, ref_own)
+    for got in (lines.cross_track(groups, mean, model, projected, scales),
+                lines.cross_track(groups, mean, model, projected), lines.cross_track(groups, mean, model)):
+        for g, r in zip(got, ref):
+            np.testing.assert_array_equal(g, r)
+    assert np.ptp(ref[0]) > 100.0 and np.all(ref[1] > 0)
+
 def test_later_passes_place_the_kept_plots_as_a_full_placement(store_db):
     """Placed from the last full placement (small steps; degrees and hundreds of metres with a Newton
     step) or anew (larger steps, a new height model): within 0.5 mm of the general path (bias
