@@ -201,7 +201,8 @@ def assemble(network: Network, settings: RunSettings, g_fid: np.ndarray, g_radar
     run assembles its days' sums here, on the client.
     """
     n_frag = int(g_fid.max()) + 1 if len(g_radar) else 0
-    g_n, g_ecef, g_cov_ecef, site_rel = lines.group_moments(network, g_radar, sums, site_relative=True)
+    g_n, g_ecef, g_cov_ecef, site_rel = lines.group_moments(network, g_radar, sums, site_relative=True,
+                                                              deferred=True)
     frames = lines.fragment_frames(g_fid, g_n, g_ecef, n_frag)
     groups = lines.group_geometry(network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames, site_rel)
     slant, height = groups.polar[:, 0], groups.polar[:, 2]

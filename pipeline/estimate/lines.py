@@ -72,7 +72,29 @@ class Lines:
     var_cross: np.ndarray      # (F,) pooled variance across it, m^2
 
 
-def group_moments(network: Network, g_radar, sums, site_relative: bool = False):
+@dataclass
+class CovarianceSums:
+    """The covariance of :func:`group_moments` left as its sums: :func:`group_geometry` forms it block by block.
+
+    ``sums`` (10, G) as :func:`group_moments` reads them; ``n`` (G,) the
+    plots as floats (at least 1); ``m`` (3, G) the site-relative centroids, m.
+    """
+
+    sums: np.ndarray
+    n: np.ndarray
+    m: np.ndarray
+
+    def components(self, rows=slice(None)):
+        """The six components (xx, yy, zz, xy, xz, yz), m^2, of groups ``rows`` (a slice)."""
+        return _covariance(self.sums[:, rows], self.n[rows], self.m[:, rows])
+
+
+def _covariance(sums, n, m):
+    return (sums[3] / n - m[0] ** 2, sums[4] / n - m[1] ** 2, sums[5] / n - m[2] ** 2,
+            sums[6] / n - m[0] * m[1], sums[7] / n - m[0] * m[2], sums[8] / n - m[1] * m[2])
+
+
+def group_moments(network: Network, g_radar, sums, site_relative: bool = False, deferred: bool = False):
     """Plots (G,), centroid (G, 3) and population covariance of each group, ECEF m.
 
     From the ten sums about each group's radar site that the alignment stage
@@ -81,14 +103,15 @@ def group_moments(network: Network, g_radar, sums, site_relative: bool = False):
     (G,), m^2: :func:`group_geometry` projects them without forming the
     (G, 3, 3) stack.  ``site_relative``: also return the centroid relative to
     its radar's site as three (G,) rows, ECEF m (``site_rel`` of
-    :func:`group_geometry`), before adding the site rounds it.
+    :func:`group_geometry`), before adding the site rounds it.  ``deferred``:
+    the covariance as :class:`CovarianceSums` (the same numbers, formed in
+    :func:`group_geometry`'s blocks, where they stay in cache).
     """
     g_n = sums[9].astype(np.int64)
     n = np.maximum(g_n, 1).astype(float)
     m = sums[0:3] / n                                       # (3, G) site-relative centroid
     ref = network.frames.ecef[g_radar] if len(g_radar) else np.zeros((0, 3))
-    cov = (sums[3] / n - m[0] ** 2, sums[4] / n - m[1] ** 2, sums[5] / n - m[2] ** 2,
-           sums[6] / n - m[0] * m[1], sums[7] / n - m[0] * m[2], sums[8] / n - m[1] * m[2])
+    cov = CovarianceSums(sums, n, m) if deferred else _covariance(sums, n, m)
     return (g_n, ref + m.T, cov, m) if site_relative else (g_n, ref + m.T, cov)
 
 
@@ -122,7 +145,7 @@ def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, fr
                    site_rel=None) -> Groups:
     """Each group in its fragment's (east, north) frame: centroid, covariance, own line, radial direction.
 
-    ``g_cov_ecef``: the six components of :func:`group_moments`; ``site_rel``
+    ``g_cov_ecef``: the six components of :func:`group_moments` (or its :class:`CovarianceSums`); ``site_rel``
     (optional, from it too): each centroid minus its radar's site, three (G,)
     rows, ECEF m.  Every product is written out over contiguous arrays, block
     by block of :data:`GEOMETRY_BLOCK` groups (the same numbers as over all
@@ -137,10 +160,12 @@ def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, fr
     frame_rows = (*_rows(frames.basis[:, 0, :]), *_rows(frames.basis[:, 1, :]), *_rows(frames.ecef))
     out = dict(en=np.empty((n_groups, 2)), cov=np.empty((n_groups, 2, 2)), own_var=np.empty(n_groups),
                own_normal=np.empty((n_groups, 2)), radial=np.empty((n_groups, 2)), polar=np.empty((n_groups, 3)))
+    cov_of = (g_cov_ecef.components if isinstance(g_cov_ecef, CovarianceSums)
+              else lambda rows: [c[rows] for c in g_cov_ecef])
 
     def block(lo):
         s = slice(lo, lo + GEOMETRY_BLOCK)
-        _geometry_block(network, g_fid[s], g_radar[s], (gx[s], gy[s], gz[s]), [c[s] for c in g_cov_ecef],
+        _geometry_block(network, g_fid[s], g_radar[s], (gx[s], gy[s], gz[s]), cov_of(s),
                         [c[s] for c in site_rel], frame_rows, {k: v[s] for k, v in out.items()})
     starts = range(0, n_groups, GEOMETRY_BLOCK)
     if len(starts) < 2:

@@ -165,7 +165,8 @@ def test_group_geometry_matches_the_einsum_forms(store_db):
 
 
 def test_group_geometry_in_blocks_on_threads_is_the_whole_at_once(store_db, monkeypatch):
-    """Blocks of groups on two threads give, bit for bit, what one block of all gives (each group's own)."""
+    """Blocks of groups on two threads (the covariance given or formed from the sums in them) give, bit for bit,
+    what one block of all gives (each group's own)."""
     def biases_of(n):
         rng = np.random.default_rng(6)
         return Biases(rng.uniform(-0.3, 0.3, n), rng.uniform(-150.0, 150.0, n), np.zeros(n))
@@ -177,8 +178,13 @@ def test_group_geometry_in_blocks_on_threads_is_the_whole_at_once(store_db, monk
     monkeypatch.setattr(lines, "GEOMETRY_BLOCK", 157)            # blocks of odd sizes, the last one short
     assert len(g_fid) > 10 * 157 and len(g_fid) % 157
     blocked = lines.group_geometry(net, g_fid, g_radar, *moments, frames, site_rel)
+    # The covariance left as its sums, formed block by block (what assemble passes).
+    *deferred, _ = lines.group_moments(net, g_radar, sums, site_relative=True, deferred=True)
+    assert isinstance(deferred[2], lines.CovarianceSums)
+    from_sums = lines.group_geometry(net, g_fid, g_radar, *deferred, frames, site_rel)
     for name in ("en", "cov", "own_var", "own_normal", "radial", "polar"):
         np.testing.assert_array_equal(getattr(blocked, name), getattr(whole, name), err_msg=name)
+        np.testing.assert_array_equal(getattr(from_sums, name), getattr(whole, name), err_msg=name)
     assert np.ptp(whole.polar[:, 0]) > 1e4 and np.all(np.isfinite(whole.cov))
 
 
