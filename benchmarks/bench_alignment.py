@@ -15,7 +15,8 @@ run's measurement model (refraction N0 = 315, the SQL height macros):
     tree can: radars within 6 deg and 350 m), a late pass with the biases
     moved by 0.003 deg and 5 m since (a third iteration's step: placed from
     the second pass's placement where the tree can), and the pass over the
-    plots alone (``align_plots.group_sums`` with the first biases again);
+    plots alone (``align_plots.group_sums`` with the first biases again), and
+    ``align.assemble`` alone on those sums (lines, noise fit, gate, cross-track; a call);
 CPU seconds (process user + system, all threads) and wall seconds of each,
 plots/s of a kept pass, peak RSS.  ``--base TREE`` (a checkout of another
 version, e.g. ``git worktree add --detach /tmp/base main``) measures that
@@ -41,7 +42,7 @@ SELECT aircraft_id, CAST(floor(epoch_us(time) / 150000000) AS BIGINT) AS win, ra
        var_pop(lat_deg), var_pop(lon_deg), covar_pop(lat_deg, lon_deg)
 FROM plots GROUP BY ALL
 """
-STAGES = ("floor", "groups", "first_pass", "kept_pass", "late_pass", "kept_sums")
+STAGES = ("floor", "groups", "first_pass", "kept_pass", "late_pass", "kept_sums", "assemble")
 
 
 def _timed(fn):
@@ -80,18 +81,31 @@ def measure(db: Path, repeats: int) -> dict:
 
     def sums():
         cols, g_radar = align.group_table(con, net)
-        return align_plots.group_sums(con, align.window_params(settings), settings, net, b, g_radar,
-                                      int(cols["n_plots"].sum()))
+        return cols, g_radar, align_plots.group_sums(con, align.window_params(settings), settings, net, b,
+                                                     g_radar, int(cols["n_plots"].sum()))
+
+    def assemble():
+        # The lines from the sums alone (noise model fitted, as in an iteration), several times:
+        # a call is a few tenths of a second.
+        (cols, g_radar, s), frags = kept
+        for _ in range(3):
+            out = align.assemble(net, settings, cols["fid"].astype(np.int64), g_radar, s, frags)
+        return out
     for _ in range(repeats):
         steps = {"floor": lambda: con.sql(FLOOR_SQL).fetchall(),
                  "groups": lambda: align.form_groups(con, settings),
                  "first_pass": lambda: align.align(con, net, b, settings),
                  "kept_pass": lambda: align.align(con, net, b2, settings),
-                 "late_pass": lambda: align.align(con, net, b3, settings), "kept_sums": sums}
+                 "late_pass": lambda: align.align(con, net, b3, settings), "kept_sums": sums,
+                 "assemble": assemble}
         for k in STAGES:
             out, cpu, wall = _timed(steps[k])
             if k == "kept_pass":
                 al = out
+            elif k == "kept_sums":
+                kept = out, align.fragment_table(con)
+            elif k == "assemble":
+                cpu, wall = cpu / 3, wall / 3
             best[k] = (min(best[k][0], cpu), min(best[k][1], wall))
     con.close()
     return {"plots": n, "aligned_plots": int(al.g_n.sum()), "fragments": al.n_fragments,
@@ -138,7 +152,8 @@ def main() -> None:
                   f"{c['floor']:.2f}, groups {c['groups']:.2f}, first pass {c['first_pass']:.2f}, kept pass "
                   f"{c['kept_pass']:.2f}, late pass {c['late_pass']:.2f}, of which the sums over the kept plots {c['kept_sums']:.2f} (wall "
                   f"{w['kept_sums']:.2f} s = {r['aligned_plots'] / w['kept_sums'] / 1e6:.2f} M plots/s); kept "
-                  f"pass / floor CPU {c['kept_pass'] / c['floor']:.2f}; {r['fragments']:,} fragments, {r['used']:,} used; "
+                  f"pass / floor CPU {c['kept_pass'] / c['floor']:.2f}; assemble alone (the lines from the sums, noise fitted) CPU "
+                  f"{c['assemble']:.3f} s, wall {w['assemble']:.3f} s a call; {r['fragments']:,} fragments, {r['used']:,} used; "
                   f"peak RSS {r['rss_mb']:.0f} MB", flush=True)
         if args.base:
             b, t = rows["base"]["cpu_s"], rows["this"]["cpu_s"]
