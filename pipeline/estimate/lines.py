@@ -11,6 +11,7 @@ coordinate ``y = <c, n>``, so that ``D_ij = y_i - y_j``.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -71,7 +72,29 @@ class Lines:
     var_cross: np.ndarray      # (F,) pooled variance across it, m^2
 
 
-def group_moments(network: Network, g_radar, sums, site_relative: bool = False):
+@dataclass
+class CovarianceSums:
+    """The covariance of :func:`group_moments` left as its sums: :func:`group_geometry` forms it block by block.
+
+    ``sums`` (10, G) as :func:`group_moments` reads them; ``n`` (G,) the
+    plots as floats (at least 1); ``m`` (3, G) the site-relative centroids, m.
+    """
+
+    sums: np.ndarray
+    n: np.ndarray
+    m: np.ndarray
+
+    def components(self, rows=slice(None)):
+        """The six components (xx, yy, zz, xy, xz, yz), m^2, of groups ``rows`` (a slice)."""
+        return _covariance(self.sums[:, rows], self.n[rows], self.m[:, rows])
+
+
+def _covariance(sums, n, m):
+    return (sums[3] / n - m[0] ** 2, sums[4] / n - m[1] ** 2, sums[5] / n - m[2] ** 2,
+            sums[6] / n - m[0] * m[1], sums[7] / n - m[0] * m[2], sums[8] / n - m[1] * m[2])
+
+
+def group_moments(network: Network, g_radar, sums, site_relative: bool = False, deferred: bool = False):
     """Plots (G,), centroid (G, 3) and population covariance of each group, ECEF m.
 
     From the ten sums about each group's radar site that the alignment stage
@@ -80,14 +103,15 @@ def group_moments(network: Network, g_radar, sums, site_relative: bool = False):
     (G,), m^2: :func:`group_geometry` projects them without forming the
     (G, 3, 3) stack.  ``site_relative``: also return the centroid relative to
     its radar's site as three (G,) rows, ECEF m (``site_rel`` of
-    :func:`group_geometry`), before adding the site rounds it.
+    :func:`group_geometry`), before adding the site rounds it.  ``deferred``:
+    the covariance as :class:`CovarianceSums` (the same numbers, formed in
+    :func:`group_geometry`'s blocks, where they stay in cache).
     """
     g_n = sums[9].astype(np.int64)
     n = np.maximum(g_n, 1).astype(float)
     m = sums[0:3] / n                                       # (3, G) site-relative centroid
     ref = network.frames.ecef[g_radar] if len(g_radar) else np.zeros((0, 3))
-    cov = (sums[3] / n - m[0] ** 2, sums[4] / n - m[1] ** 2, sums[5] / n - m[2] ** 2,
-           sums[6] / n - m[0] * m[1], sums[7] / n - m[0] * m[2], sums[8] / n - m[1] * m[2])
+    cov = CovarianceSums(sums, n, m) if deferred else _covariance(sums, n, m)
     return (g_n, ref + m.T, cov, m) if site_relative else (g_n, ref + m.T, cov)
 
 
@@ -111,45 +135,76 @@ def _rows(a, idx=None):
     return t if idx is None else [c[idx] for c in t]
 
 
+# Groups per block of group_geometry: its few dozen (B,) temporaries then stay in
+# a core's L2 cache (2 MB) instead of streaming G-long arrays through memory.
+GEOMETRY_BLOCK = 16384
+GEOMETRY_THREADS = 2
+
+
 def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames,
                    site_rel=None) -> Groups:
     """Each group in its fragment's (east, north) frame: centroid, covariance, own line, radial direction.
 
-    ``g_cov_ecef``: the six components of :func:`group_moments`; ``site_rel``
+    ``g_cov_ecef``: the six components of :func:`group_moments` (or its :class:`CovarianceSums`); ``site_rel``
     (optional, from it too): each centroid minus its radar's site, three (G,)
-    rows, ECEF m.  Every product is written out over contiguous (G,) arrays:
-    per group it is a few dozen operations.
+    rows, ECEF m.  Every product is written out over contiguous arrays, block
+    by block of :data:`GEOMETRY_BLOCK` groups (the same numbers as over all
+    at once: each group's are its own).
     """
-    ex, ey, ez = _rows(frames.basis[:, 0, :], g_fid)
-    nx, ny, nz = _rows(frames.basis[:, 1, :], g_fid)
-    fx, fy, fz = _rows(frames.ecef, g_fid)
+    n_groups = len(g_fid)
     gx, gy, gz = _rows(g_ecef)
+    if site_rel is None:
+        sx, sy, sz = _rows(network.frames.ecef, g_radar)
+        site_rel = (gx - sx, gy - sy, gz - sz)
+    # The frames' rows once, contiguous: each block gathers from them.
+    frame_rows = (*_rows(frames.basis[:, 0, :]), *_rows(frames.basis[:, 1, :]), *_rows(frames.ecef))
+    out = dict(en=np.empty((n_groups, 2)), cov=np.empty((n_groups, 2, 2)), own_var=np.empty(n_groups),
+               own_normal=np.empty((n_groups, 2)), radial=np.empty((n_groups, 2)), polar=np.empty((n_groups, 3)))
+    cov_of = (g_cov_ecef.components if isinstance(g_cov_ecef, CovarianceSums)
+              else lambda rows: [c[rows] for c in g_cov_ecef])
+
+    def block(lo):
+        s = slice(lo, lo + GEOMETRY_BLOCK)
+        _geometry_block(network, g_fid[s], g_radar[s], (gx[s], gy[s], gz[s]), cov_of(s),
+                        [c[s] for c in site_rel], frame_rows, {k: v[s] for k, v in out.items()})
+    starts = range(0, n_groups, GEOMETRY_BLOCK)
+    if len(starts) < 2:
+        list(map(block, starts))
+    else:
+        # Disjoint blocks on the second core too (numpy releases the GIL in its loops).
+        with ThreadPoolExecutor(max_workers=GEOMETRY_THREADS, thread_name_prefix="radalign-lines") as pool:
+            list(pool.map(block, starts))
+    return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, **out)
+
+
+def _geometry_block(network: Network, fid, radar, rows, cov6, site_rel, frame_rows, out: dict) -> None:
+    """:func:`group_geometry` of one block of groups, written into ``out``'s views of its arrays."""
+    ex, ey, ez, nx, ny, nz, fx, fy, fz = (c[fid] for c in frame_rows)
+    gx, gy, gz = rows
     rx, ry, rz = gx - fx, gy - fy, gz - fz
-    en = np.stack([ex * rx + ey * ry + ez * rz, nx * rx + ny * ry + nz * rz], -1)
-    cxx, cyy, czz, cxy, cxz, cyz = g_cov_ecef
+    en = out["en"]
+    en[:, 0] = ex * rx + ey * ry + ez * rz
+    en[:, 1] = nx * rx + ny * ry + nz * rz
+    cxx, cyy, czz, cxy, cxz, cyz = cov6
     # The covariance times the east and north rows, then dotted with them.
     ce = (cxx * ex + cxy * ey + cxz * ez, cxy * ex + cyy * ey + cyz * ez, cxz * ex + cyz * ey + czz * ez)
     cn = (cxx * nx + cxy * ny + cxz * nz, cxy * nx + cyy * ny + cyz * nz, cxz * nx + cyz * ny + czz * nz)
     s_ee = ex * ce[0] + ey * ce[1] + ez * ce[2]
     s_en = ex * cn[0] + ey * cn[1] + ez * cn[2]
     s_nn = nx * cn[0] + ny * cn[1] + nz * cn[2]
-    cov = np.empty((len(g_fid), 2, 2))
+    cov = out["cov"]
     cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1] = s_ee, s_en, s_en, s_nn
-    own_var, own_normal = _own_line(s_ee, s_en, s_nn)
-    if site_rel is None:
-        sx, sy, sz = _rows(network.frames.ecef, g_radar)
-        site_rel = (gx - sx, gy - sy, gz - sz)
+    out["own_var"][:], out["own_normal"][:] = _own_line(s_ee, s_en, s_nn)
     # The radial direction in the fragment's frame: the site-relative centroid
     # projected on its east and north (the site's own offset from the frame cancels).
     dx, dy, dz = site_rel
     re = ex * dx + ey * dy + ez * dz
     rn = nx * dx + ny * dy + nz * dz
     scale = np.maximum(np.hypot(re, rn), 1.0)
-    radial = np.stack([re / scale, rn / scale], -1)
-    polar = (np.stack(polar_of(network, g_radar, g_ecef, rows=(gx, gy, gz), site_rel=site_rel), -1)
-             if len(g_radar) else np.zeros((0, 3)))
-    return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, en=en, cov=cov, own_var=own_var,
-                  own_normal=own_normal, radial=radial, polar=polar)
+    radial = out["radial"]
+    radial[:, 0], radial[:, 1] = re / scale, rn / scale
+    polar = out["polar"]
+    polar[:, 0], polar[:, 1], polar[:, 2] = polar_of(network, radar, None, rows=rows, site_rel=site_rel)
 
 
 def own_line(cov):
@@ -216,30 +271,35 @@ def mean_lines(groups: Groups, g_pooled, n_frag: int) -> Lines:
                  var_along=var_along, var_cross=var_cross)
 
 
-def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel, projected=None):
+def cross_track(groups: Groups, lines: Lines, noise_model: noise.NoiseModel, projected=None, scales=None):
     """Per group: cross-track coordinate y = <c, n> (m), its standard deviation (m), along-track variance (m^2).
 
     ``projected``: the noise model's ground projection at the centroids
-    (:meth:`noise.NoiseModel.projection_of`), when the caller has it.
+    (:meth:`noise.NoiseModel.projection_of`), and ``scales`` its
+    :meth:`noise.NoiseModel.ground_scales` there, when the caller has them.
 
     The variance of y is the centroid's noise across the line plus the
     heading's uncertainty times the centroid's along-track distance from the
     pooled centre.
     """
-    fid, en, w, wsum = groups.fid, groups.en, lines.weight, lines.weight_sum
+    fid, w, wsum = groups.fid, lines.weight, lines.weight_sum
     n_frag = len(wsum)
-    nf, df = lines.normal_en[fid], lines.direction_en[fid]
+    # d = (sin A, cos A) and n = (-cos A, sin A) in (east, north): two gathers make both,
+    # as contiguous (G,) rows (a gather of (G, 2) rows and strided columns cost several times that).
+    ds, dc = (c[fid] for c in _rows(lines.direction_en))
+    e, n = _rows(groups.en)
     slant = groups.polar[:, 0]
-    g_y = en[:, 0] * nf[:, 0] + en[:, 1] * nf[:, 1]
+    g_y = e * -dc + n * ds
     height = groups.polar[:, 2]          # projects the noise at elevation (noise.NoiseModel)
-    if projected is None:
-        projected = noise_model.projection_of(groups.radar, slant, height)
-    var_cross = noise_model.variance_along(groups.radar, nf, groups.radial, slant, height, projected)
-    var_along = noise_model.variance_along(groups.radar, df, groups.radial, slant, height, projected)
-    c_bar = np.stack([np.bincount(fid, weights=w * en[:, k], minlength=n_frag) for k in range(2)], -1) \
-        / wsum[:, None]
-    rel = en - c_bar[fid]
-    along = rel[:, 0] * df[:, 0] + rel[:, 1] * df[:, 1]
+    if scales is None:
+        if projected is None:
+            projected = noise_model.projection_of(groups.radar, slant, height)
+        scales = noise_model.ground_scales(groups.radar, projected)
+    var_cross = noise_model.variance_along(groups.radar, (-dc, ds), groups.radial, slant, scales=scales)
+    var_along = noise_model.variance_along(groups.radar, (ds, dc), groups.radial, slant, scales=scales)
+    c_east = np.bincount(fid, weights=w * e, minlength=n_frag) / wsum
+    c_north = np.bincount(fid, weights=w * n, minlength=n_frag) / wsum
+    along = (e - c_east[fid]) * ds + (n - c_north[fid]) * dc
     var_perp_f = np.bincount(fid, weights=w * var_cross, minlength=n_frag) / wsum
     var_heading = var_perp_f / (wsum * np.maximum(lines.var_along, 1.0))
     g_sigma_y = np.sqrt(var_cross / np.maximum(groups.n, 1) + along ** 2 * var_heading[fid])
