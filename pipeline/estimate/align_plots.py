@@ -33,12 +33,12 @@ from typing import Callable, Iterator
 import numpy as np
 
 from pipeline.estimate import kept_sort
+from pipeline.estimate.compute import COMPUTE_THREADS
 from pipeline.estimate.model import Biases, Network, corrected_ecef, corrected_ecef_of_radar
 from pipeline.estimate.placement_cache import STATE_BYTES_PER_PLOT as _STATE_BYTES_PER_PLOT, KeptPlots
 from pipeline.settings import RunSettings
 from pipeline.store import sqlfiles
 
-COMPUTE_THREADS = 2
 # Plots per block of the in-memory pass: the temporaries of the geometry and
 # refraction of one block (tens of arrays) stay in the CPU's cache.
 BLOCK_ROWS = 32_768

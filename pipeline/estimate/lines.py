@@ -19,6 +19,7 @@ import numpy as np
 
 from pipeline import geodesy
 from pipeline.estimate import noise
+from pipeline.estimate.compute import COMPUTE_THREADS
 from pipeline.estimate.model import Network
 
 
@@ -138,7 +139,6 @@ def _rows(a, idx=None):
 # Groups per block of group_geometry: its few dozen (B,) temporaries then stay in
 # a core's L2 cache (2 MB) instead of streaming G-long arrays through memory.
 GEOMETRY_BLOCK = 16384
-GEOMETRY_THREADS = 2
 
 
 def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, frames: Frames,
@@ -172,7 +172,7 @@ def group_geometry(network: Network, g_fid, g_radar, g_n, g_ecef, g_cov_ecef, fr
         list(map(block, starts))
     else:
         # Disjoint blocks on the second core too (numpy releases the GIL in its loops).
-        with ThreadPoolExecutor(max_workers=GEOMETRY_THREADS, thread_name_prefix="radalign-lines") as pool:
+        with ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-lines") as pool:
             list(pool.map(block, starts))
     return Groups(fid=g_fid, radar=g_radar, n=g_n, ecef=g_ecef, **out)
 

@@ -26,6 +26,7 @@ from typing import Protocol
 import numpy as np
 
 from pipeline.estimate import joint as joint_mod
+from pipeline.estimate.compute import COMPUTE_THREADS
 from pipeline.estimate.model import Biases, Network
 from pipeline.estimate.solve_normal import half_slices
 from pipeline.estimate.solve_part import PartModel
@@ -34,8 +35,7 @@ AZ_STEP_DEG = 1e-4
 RANGE_STEP_M = 0.1
 GAIN_STEP = 1e-6
 GLOBAL_STEPS = {name: spec[1] for name, spec in joint_mod.GLOBALS.items()}
-# The model's evaluations over many groups run in this many parts on threads.
-MODEL_THREADS = 2
+# The model's evaluations over this many groups or more run in COMPUTE_THREADS parts on threads.
 MODEL_PARALLEL_GROUPS = 20_000
 # How the model's Jacobian is formed: "analytic" (solve_jacobian) or "differences" (the
 # forward differences of the releases before it, kept to check it against).
@@ -115,7 +115,7 @@ class Problem:
             sigma_a = self.transponder_sigma_m()
             air = Aircraft(index, n_air, 1.0 / sigma_a ** 2) if sigma_a > 0 else None
             return Layout(fid_local, self.al.g_radar[self.sel], n_frag, self.k, self.n_radar_params,
-                          self.n_params, air, pool=_pool() if MODEL_THREADS > 1 else None)
+                          self.n_params, air, pool=_pool() if COMPUTE_THREADS > 1 else None)
         return self._once("layout", make)
 
     @property
@@ -203,7 +203,7 @@ def model(problem: Problem, jacobian: str | None = None):
     # Every evaluation places the same groups' radars: sorted by radar once,
     # and cut into parts evaluated on threads (numpy releases the GIL in its
     # loops).  Each group's value is computed alone, so the parts give the same bits.
-    n_parts = MODEL_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
+    n_parts = COMPUTE_THREADS if len(ridx) >= MODEL_PARALLEL_GROUPS else 1
     halves = half_slices(*problem.fragments(), ridx) if n_parts == 2 else None
     if halves is not None:
         # Ordered in the normal equations' halves (solve_increment orders them so): the same parts.
@@ -321,7 +321,7 @@ def _pool() -> ThreadPoolExecutor:
     pid = os.getpid()
     if pid not in _POOL:
         _POOL.clear()
-        _POOL[pid] = ThreadPoolExecutor(max_workers=MODEL_THREADS, thread_name_prefix="radalign-model")
+        _POOL[pid] = ThreadPoolExecutor(max_workers=COMPUTE_THREADS, thread_name_prefix="radalign-model")
     return _POOL[pid]
 
 

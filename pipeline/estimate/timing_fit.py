@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.estimate import noise
+from pipeline.estimate.compute import COMPUTE_THREADS
 from pipeline.estimate.timing_inverse import stacked_inverse
 
 # Degree of the shared along-track motion in true time: 2 is exact under
@@ -44,9 +45,8 @@ GN_TOLERANCE_S = 1e-6
 GROUP_GATE_P = 0.9999             # chi-square quantile of a group's scatter about the fit
 GATE_ROUNDS = 4
 MIN_SPEED_MPS = 1.0
-# Threads of the fit (the second core idles in this stage otherwise), and the
-# fewest groups a thread is given: below, a thread costs more than it saves.
-FIT_THREADS = 2
+# The fit runs on COMPUTE_THREADS threads (the second core idles in this stage
+# otherwise); the fewest groups a thread is given: below, it costs more than it saves.
 MIN_GROUPS_PER_THREAD = 4000
 # Binomial coefficients C(n, j), n, j <= 2 * MAX_DEGREE, as floats (exact).
 _BINOMIAL = np.array([[float(math.comb(n, j)) for j in range(2 * MAX_DEGREE + 1)]
@@ -337,7 +337,7 @@ def _inputs(mom: dict, var_along_m2, shift_m, degree: int, gate_p):
 
 
 def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
-        degree: int = DEGREE, gate_p: float | None = GROUP_GATE_P, threads: int = FIT_THREADS) -> FragmentOffsets:
+        degree: int = DEGREE, gate_p: float | None = GROUP_GATE_P, threads: int = COMPUTE_THREADS) -> FragmentOffsets:
     """Pair offsets per fragment from group power sums (rows sorted by fid, radar).
 
     ``var_along_m2`` (G,): per-plot along-track noise variance of each group,
