@@ -263,7 +263,7 @@ def run(workflow: Optional[Path] = typer.Option(None, "--workflow", help="Workfl
 
 
 def _arrow_without_pandas() -> None:
-    import pipeline.calibration          # noqa: F401  (the run's own import of it then waits for this one)
+    # pipeline.calibration itself is imported on pipeline.run's own thread (for API callers too).
     from pipeline.results import keep_pandas_out
     keep_pandas_out()
 
