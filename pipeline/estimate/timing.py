@@ -118,37 +118,56 @@ def bias_sensitivity_m(network, al, g, k, geometry=None):
 
 
 def _pair_jacobians(pairs, fo, sens, R, k):
-    """(P, R*k): each pooled pair offset's derivative (s) by every radar's bias parameters."""
-    out = np.zeros((len(pairs), R * k))
-    for i, p in enumerate(pairs):
-        rows, w = p[7], p[6][2]
-        v = np.maximum(fo.speed_mps[rows], timing_fit.MIN_SPEED_MPS)
-        # A group displaced forward by ds looks early by ds / v: its radar's offset drops.
-        ja = -(w / v) @ sens[fo.group_a[rows]] / w.sum()
-        jb = (w / v) @ sens[fo.group_b[rows]] / w.sum()
-        out[i, p[0] * k:(p[0] + 1) * k] += ja
-        out[i, p[1] * k:(p[1] + 1) * k] += jb
-    return out
+    """(P, R*k): each pooled pair offset's derivative (s) by every radar's bias parameters.
+
+    One weighted bincount per parameter over all pairs' fragments (a loop
+    over pairs made a small product per pair: 0.35 s at 24 h against 0.05).
+    """
+    P = len(pairs)
+    rows = np.concatenate([p[7] for p in pairs])
+    w = np.concatenate([p[6][2] for p in pairs])
+    pair = np.repeat(np.arange(P), [len(p[7]) for p in pairs])
+    # A group displaced forward by ds looks early by ds / v: its radar's offset drops.
+    c = w / np.maximum(fo.speed_mps[rows], timing_fit.MIN_SPEED_MPS)
+    c /= np.array([p[6][2].sum() for p in pairs])[pair]
+    ga, gb = fo.group_a[rows], fo.group_b[rows]
+    # Gathers of one column at a time: numpy's row gather of an (n, 3) array costs 4x.
+    sens_t = np.ascontiguousarray(np.asarray(sens).T)
+    width = R * k
+    # Each row's first column of its pair's a and b blocks (a != b: they never coincide).
+    at_a = (np.arange(P) * width + np.array([p[0] for p in pairs], dtype=np.int64) * k)[pair]
+    at_b = (np.arange(P) * width + np.array([p[1] for p in pairs], dtype=np.int64) * k)[pair]
+    out = np.zeros(P * width)
+    for j in range(k):
+        out += np.bincount(at_a + j, weights=-c * sens_t[j][ga], minlength=P * width)
+        out += np.bincount(at_b + j, weights=c * sens_t[j][gb], minlength=P * width)
+    return out.reshape(P, width)
 
 
 def _pool_pairs(fo, cluster_of_fid, min_plots):
-    """Weighted mean over fragments per radar pair, outlying fragments dropped."""
-    a, b, o, var_o, n, fid = fo.radar_a, fo.radar_b, fo.offset_s, fo.var_s2, fo.n_plots, fo.fid
-    ok = np.isfinite(o) & np.isfinite(var_o) & (var_o > 0)
+    """Weighted mean over fragments per radar pair, outlying fragments dropped.
+
+    Returns per pooled pair (a, b, offset s, sigma s, plots, fragments,
+    (aircraft cluster, offset s, weight 1/s^2) of its kept fragments, their
+    rows of ``fo``).  The rows are sorted once by pair (a radix sort of the
+    small pair keys), so each pair's fragments are a slice, in ``fo``'s order.
+    """
+    ok = np.isfinite(fo.offset_s) & np.isfinite(fo.var_s2) & (fo.var_s2 > 0)
     row = np.flatnonzero(ok)
-    a, b, o, var_o, n, fid = a[ok], b[ok], o[ok], var_o[ok], n[ok], fid[ok]
-    if len(a) == 0:
+    if len(row) == 0:
         return []
+    a, b = fo.radar_a[row], fo.radar_b[row]
     R = int(max(a.max(), b.max())) + 1
-    out = []
     key = a * R + b
-    order = np.argsort(key, kind="stable")
-    key_s = key[order]
+    # numpy's stable sort of 16-bit integers is a radix sort (a tenth of int64's merge sort here).
+    order = np.argsort(key.astype(np.uint16) if R * R < 2 ** 16 else key, kind="stable")
+    row, key_s = row[order], key[order]
+    o, var_o, n, fid = fo.offset_s[row], fo.var_s2[row], fo.n_plots[row], fo.fid[row]
     starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
-    ends = np.r_[starts[1:], len(order)]
+    ends = np.r_[starts[1:], len(row)]
+    out = []
     for st, en in zip(starts, ends):       # one iteration per radar pair (tens), not per row
-        idx = order[st:en]
-        oi, vi, ni = o[idx], var_o[idx], n[idx]
+        oi, vi, ni = o[st:en], var_o[st:en], n[st:en]
         keep = np.ones(len(oi), dtype=bool)
         for _ in range(3):
             if keep.sum() < MIN_PAIR_FRAGMENTS:
@@ -161,15 +180,18 @@ def _pool_pairs(fo, cluster_of_fid, min_plots):
             if np.array_equal(new_keep, keep):
                 break
             keep = new_keep
-        oi, vi, ni, fi = oi[keep], vi[keep], ni[keep], fid[idx][keep]
+        if keep.all():
+            fi, ri = fid[st:en], row[st:en]
+        else:
+            oi, vi, ni, fi, ri = oi[keep], vi[keep], ni[keep], fid[st:en][keep], row[st:en][keep]
         if len(oi) < MIN_PAIR_FRAGMENTS or ni.sum() < min_plots:
             continue
         w = 1.0 / vi
         mean = np.sum(w * oi) / w.sum()
         # The model's variance, scaled by the spread actually seen between fragments.
         chi2 = np.sum(w * (oi - mean) ** 2) / (len(oi) - 1)
-        out.append((a[idx[0]], b[idx[0]], mean, np.sqrt(max(chi2, 1.0) / w.sum()), ni.sum(), len(oi),
-                    (cluster_of_fid[fi], oi, w), row[idx][keep]))
+        out.append((int(key_s[st] // R), int(key_s[st] % R), mean, np.sqrt(max(chi2, 1.0) / w.sum()), ni.sum(),
+                    len(oi), (cluster_of_fid[fi], oi, w), ri))
     return out
 
 

@@ -244,14 +244,21 @@ def _cluster_variance_loop(pairs, sel, A, w, Ni, x):
     return np.einsum("fi,fi->i", S, S) * (len(uniq) / max(len(uniq) - 1, 1))
 
 
-def test_cluster_variance_equals_its_loop(calibrated):
-    """The aircraft clusters' sums: per (aircraft, pair) first, then through G, against every fragment's row."""
+def _fragment_offsets(calibrated):
+    """The run's fragment offsets (no transponder shift), each fragment's aircraft cluster, its groups."""
     con, out, settings, _ = calibrated
     al, inc, R = out.alignment, out.increment, len(out.network)
     mom = timing.track_moments(con, out.network, out.biases, al, settings, inc.estimable)
     g = timing._group_lookup(al, mom["fid"], mom["radar"], R)
-    fo = timing_fit.fit(mom, al.g_var_along[g])
     _, cluster = np.unique(np.asarray(al.f_aircraft, dtype=str), return_inverse=True)
+    return timing_fit.fit(mom, al.g_var_along[g]), cluster, g
+
+
+def test_cluster_variance_equals_its_loop(calibrated):
+    """The aircraft clusters' sums: per (aircraft, pair) first, then through G, against every fragment's row."""
+    _, out, settings, _ = calibrated
+    al, inc, R = out.alignment, out.increment, len(out.network)
+    fo, cluster, g = _fragment_offsets(calibrated)
     pairs = timing._pool_pairs(fo, cluster, settings.min_time_plots)
     assert len(pairs) >= 20
     # The per-radar system as _per_radar makes it (every radar estimable here, mean-zero gauge).
@@ -265,3 +272,29 @@ def test_cluster_variance_equals_its_loop(calibrated):
     new_v, old_v = timing._cluster_variance(pairs, sel, A, w, Ni, x), _cluster_variance_loop(pairs, sel, A, w, Ni, x)
     assert np.all(old_v > 0)
     np.testing.assert_allclose(new_v, old_v, rtol=1e-10)
+
+
+def test_pooled_pairs_and_their_jacobians_equal_the_loop_over_pairs(calibrated):
+    """Pairs pooled on one sort of all rows, Jacobians by bincounts: the previous loops' numbers."""
+    import timing_pool_reference as ref
+    _, out, settings, _ = calibrated
+    al, inc, R = out.alignment, out.increment, len(out.network)
+    fo, cluster, g = _fragment_offsets(calibrated)
+    # A fragment offset made an outlier, so that the median/MAD rounds drop a row somewhere.
+    outlier = np.flatnonzero(np.isfinite(fo.offset_s))[7]
+    fo.offset_s[outlier] += 5.0
+    new, old = timing._pool_pairs(fo, cluster, settings.min_time_plots), ref.pool_pairs(fo, cluster,
+                                                                                       settings.min_time_plots)
+    assert len(new) == len(old) >= 20
+    assert not any(outlier in p[7] for p in new) and any(outlier in q[7] for q in ref.pool_pairs(
+        dataclasses.replace(fo, offset_s=np.where(np.arange(len(fo.fid)) == outlier, fo.offset_s - 5.0,
+                                                  fo.offset_s)), cluster, settings.min_time_plots))
+    for p, q in zip(new, old):
+        assert p[:6] == tuple(q[:6])
+        for x, y in zip((*p[6], p[7]), (*q[6], q[7])):
+            assert np.array_equal(x, y)
+    k = inc.k
+    sens = timing.bias_sensitivity_m(out.network, al, g, k)
+    jn, jo = timing._pair_jacobians(new, fo, sens, R, k), ref.pair_jacobians(old, fo, sens, R, k)
+    assert np.abs(jo).max() > 0
+    np.testing.assert_allclose(jn, jo, rtol=1e-12, atol=1e-15 * np.abs(jo).max())
