@@ -117,6 +117,11 @@ class _Groups:
         return np.add.reduceat(x, self.seg, axis=0)
 
 
+def _take(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``x[rows]`` of an array of rows (G, ...): numpy's fancy index of a 2-D array costs ~5x this take."""
+    return np.take(x, rows, axis=0)
+
+
 def _hankel(k: int) -> np.ndarray:
     """(k, k) indices i + j: a matrix of power sums (sum u^(i+j)) as a gather of one row of them."""
     return np.add.outer(np.arange(k), np.arange(k))
@@ -147,7 +152,7 @@ def _schur(gr: _Groups, A, g_p, b, D, g_d, held):
     Si = stacked_inverse(S)
     # One sum per fragment of the eliminated right-hand side: g_p - V g_d.
     x_p = np.einsum("fij,fj->fi", Si, gr.per_fragment(g_p - v * g_d[:, None]))
-    x_d = inv_d * g_d - np.einsum("gk,gk->g", v, x_p[gr.fr])
+    x_d = inv_d * g_d - np.einsum("gk,gk->g", v, _take(x_p, gr.fr))
     return x_p, x_d, Si, inv_d, v
 
 
@@ -243,7 +248,7 @@ class _State:
         g_ok = res.good[np.cumsum(first) - 1]
         at = rows[g_ok]
         self.d[at], self.chi2[at], self.inv_d[at], self.v[at] = res.d[g_ok], res.chi2[g_ok], res.inv_d[g_ok], \
-            res.v[g_ok]
+            np.compress(g_ok, res.v, axis=0)
         f = fid[rows[first]]
         self.Si[f], self.scale[f], self.speed[f], self.good[f] = res.Si, res.scale, res.speed, res.good
 
@@ -270,7 +275,7 @@ def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
     its own groups only, so fitting a subset gives what fitting all would.
     """
     F, G = len(gr.seg), len(gr.rows)
-    Mt, St, SS, w = Mt[gr.rows], St[gr.rows], SS[gr.rows], w[gr.rows]
+    Mt, St, SS, w = _take(Mt, gr.rows), _take(St, gr.rows), SS[gr.rows], w[gr.rows]
     p, d, ok = _start(gr, Mt, St, w, K)
     Si = np.full((F, K + 1, K + 1), np.nan)
     inv_d = np.full(G, np.nan)
@@ -284,13 +289,13 @@ def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
         if active.all():
             # Every fragment still moves (the first steps): no subset to gather.
             sub, fa, ga = gr, slice(None), slice(None)
-            wMu, g_p, b, D, g_d = _gn_terms(Mt, St, w, d, p[gr.fr], K)
+            wMu, g_p, b, D, g_d = _gn_terms(Mt, St, w, d, _take(p, gr.fr), K)
         else:
             sub = gr.sub(active)
             fa = np.flatnonzero(active)
             ga = np.flatnonzero(active[gr.fr])
-            wMu, g_p, b, D, g_d = _gn_terms(Mt[ga], St[ga], w[ga], d[ga], p[fa][sub.fr], K)
-        x_p, x_d, Si_a, inv_d_a, v_a = _schur(sub, sub.per_fragment(wMu)[:, hk], g_p, b, D, g_d, sub.ref)
+            wMu, g_p, b, D, g_d = _gn_terms(_take(Mt, ga), _take(St, ga), w[ga], d[ga], _take(p, fa[sub.fr]), K)
+        x_p, x_d, Si_a, inv_d_a, v_a = _schur(sub, np.take(sub.per_fragment(wMu), hk, axis=1), g_p, b, D, g_d, sub.ref)
         p[fa] += x_p
         d[ga] += x_d
         Si[fa], inv_d[ga], v[ga] = Si_a, inv_d_a, v_a
@@ -298,10 +303,10 @@ def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
         failed = np.logical_or.reduceat(~np.isfinite(x_d), sub.seg)
         moving = np.logical_or.reduceat(np.abs(x_d) >= GN_TOLERANCE_S, sub.seg)
         active[fa] = moving & ~failed
-    pg = p[gr.fr]
+    pg = _take(p, gr.fr)
     Mu = _shifted(Mt, d, 2 * K)
     Su = _shifted(St, d, K)
-    chi2 = w * (SS - 2.0 * np.einsum("gk,gk->g", pg, Su) + np.einsum("gj,gk,gjk->g", pg, pg, Mu[:, hk]))
+    chi2 = w * (SS - 2.0 * np.einsum("gk,gk->g", pg, Su) + np.einsum("gj,gk,gjk->g", pg, pg, np.take(Mu, hk, axis=1)))
     chi2 = np.maximum(chi2, 0.0)
     m = np.diff(np.r_[gr.seg, G])
     dof = np.maximum(gr.per_fragment(Mt[:, 0]) - (K + m), 1)
@@ -383,8 +388,8 @@ def _pairs(state: _State, keep, fid, radar, n, n_gated) -> FragmentOffsets:
             ia, ib = np.triu_indices(m, 1)
             ff = fid[mat[:, 0]]
             ga, gb = mat[:, ia], mat[:, ib]
-            dv = state.v[ga] - state.v[gb]                                       # (F_m, pairs, K+1)
-            var = state.inv_d[ga] + state.inv_d[gb] + np.einsum("fpi,fij,fpj->fp", dv, state.Si[ff], dv)
+            dv = _take(state.v, ga) - _take(state.v, gb)                         # (F_m, pairs, K+1)
+            var = state.inv_d[ga] + state.inv_d[gb] + np.einsum("fpi,fij,fpj->fp", dv, _take(state.Si, ff), dv)
             out["fid"].append(np.repeat(ff, len(ia)))
             out["a"].append(radar[ga].ravel())
             out["b"].append(radar[gb].ravel())
