@@ -102,12 +102,12 @@ def _along_sums(con, network, biases, al, settings, used, warm, degree) -> np.nd
 
             def per_plot(values):
                 return values[gid]
+        # Row 0 (the count) is not summed from the plots: each group's count is its run's length.
         m = np.empty((n_rows, len(gid)))
         # u = (t - fragment start) - half its length: the first difference is
         # exact, the start plus 75 s would round to 0.2 us at 1.7e9 s.
         u = np.subtract(t_s, per_plot(g_t_start), out=m[1])
         u -= t_centre_s
-        m[0] = 1.0
         for i in range(2, n_t + 1):                   # u, u^2, ..., u^(2 degree)
             np.multiply(m[i - 1], u, out=m[i])
         s = np.multiply(per_plot(g_dir[0]), xyz[0], out=m[n_t + 1])
@@ -118,12 +118,14 @@ def _along_sums(con, network, biases, al, settings, used, warm, degree) -> np.nd
             np.multiply(s, m[i], out=m[n_t + 1 + i])
         np.multiply(s, s, out=m[-1])
         if starts is not None:
-            acc[:, groups] += np.add.reduceat(m, starts, axis=1)
+            acc[1:, groups] += np.add.reduceat(m[1:], starts, axis=1)
+            acc[0, groups] += counts
             return
         lo, hi = int(gid.min()), int(gid.max()) + 1
         k = gid - lo
         part = acc[:, lo:hi]
-        for i in range(n_rows):
+        part[0] += np.bincount(k, minlength=hi - lo)
+        for i in range(1, n_rows):
             part[i] += np.bincount(k, weights=m[i], minlength=hi - lo)
 
     for _ in align_plots.map_placed(reduce_block, con, align_mod.window_params(settings), settings, network, biases,
