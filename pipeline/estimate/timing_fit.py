@@ -281,28 +281,38 @@ def _fit_fragments(gr: _Groups, Mt, St, SS, w, K) -> _State:
     inv_d = np.full(G, np.nan)
     v = np.full((G, K + 1), np.nan)
     # A fragment too slow to time (not ok) is not iterated: its results are not used.
-    active = ok.copy()
+    # The fragments still iterating, compacted as they stop, hold their groups'
+    # inputs and their fit so far; a fragment's results are written out once, at
+    # its last step (not scattered into the whole arrays on every step).
+    fa = np.flatnonzero(ok)
+    if ok.all():
+        sub, ga, Mt_a, St_a, w_a = gr, np.arange(G), Mt, St, w
+    else:
+        sub, ga = gr.sub(ok), np.flatnonzero(ok[gr.fr])
+        Mt_a, St_a, w_a = _take(Mt, ga), _take(St, ga), w[ga]
+    p_a, d_a = _take(p, fa), d[ga]
     hk = _hankel(K + 1)
-    for _ in range(GN_ITERATIONS):
-        if not active.any():
+    for step in range(GN_ITERATIONS):
+        if len(fa) == 0:
             break
-        if active.all():
-            # Every fragment still moves (the first steps): no subset to gather.
-            sub, fa, ga = gr, slice(None), slice(None)
-            wMu, g_p, b, D, g_d = _gn_terms(Mt, St, w, d, _take(p, gr.fr), K)
-        else:
-            sub = gr.sub(active)
-            fa = np.flatnonzero(active)
-            ga = np.flatnonzero(active[gr.fr])
-            wMu, g_p, b, D, g_d = _gn_terms(_take(Mt, ga), _take(St, ga), w[ga], d[ga], _take(p, fa[sub.fr]), K)
+        wMu, g_p, b, D, g_d = _gn_terms(Mt_a, St_a, w_a, d_a, _take(p_a, sub.fr), K)
         x_p, x_d, Si_a, inv_d_a, v_a = _schur(sub, np.take(sub.per_fragment(wMu), hk, axis=1), g_p, b, D, g_d, sub.ref)
-        p[fa] += x_p
-        d[ga] += x_d
-        Si[fa], inv_d[ga], v[ga] = Si_a, inv_d_a, v_a
+        p_a += x_p
+        d_a += x_d
         # A NaN step (a singular fragment) stops it too: its offsets stay NaN and are not used.
         failed = np.logical_or.reduceat(~np.isfinite(x_d), sub.seg)
         moving = np.logical_or.reduceat(np.abs(x_d) >= GN_TOLERANCE_S, sub.seg)
-        active[fa] = moving & ~failed
+        go_on = moving & ~failed if step < GN_ITERATIONS - 1 else np.zeros(len(fa), bool)
+        if go_on.all():
+            continue
+        stop, g_stop = ~go_on, ~go_on[sub.fr]
+        fs, gs = fa[stop], ga[g_stop]
+        p[fs], Si[fs] = np.compress(stop, p_a, axis=0), np.compress(stop, Si_a, axis=0)
+        d[gs], inv_d[gs], v[gs] = d_a[g_stop], inv_d_a[g_stop], np.compress(g_stop, v_a, axis=0)
+        g_on = ~g_stop
+        fa, ga, sub = fa[go_on], ga[g_on], sub.sub(go_on)
+        Mt_a, St_a, w_a, d_a = np.compress(g_on, Mt_a, axis=0), np.compress(g_on, St_a, axis=0), w_a[g_on], d_a[g_on]
+        p_a = np.compress(go_on, p_a, axis=0)
     pg = _take(p, gr.fr)
     Mu = _shifted(Mt, d, 2 * K)
     Su = _shifted(St, d, K)
