@@ -382,34 +382,50 @@ def fit(mom: dict, var_along_m2: np.ndarray, shift_m: np.ndarray | None = None,
         refit = np.zeros(len(state.good), bool)
         refit[fid[drop]] = True
     n_gated = int(np.sum(np.isfinite(w) & (n > K + 1) & ~keep))
-    return _pairs(state, keep, fid, radar, n, n_gated)
+    return _pairs(state, keep, fid, radar, n, n_gated, threads)
 
 
-def _pairs(state: _State, keep, fid, radar, n, n_gated) -> FragmentOffsets:
-    """Every pair a < b of the kept groups of each good fragment, by fragment width, then fid."""
+_PAIR_COLUMNS = ("fid", "a", "b", "o", "v", "n", "ga", "gb", "speed")
+
+
+def _pairs(state: _State, keep, fid, radar, n, n_gated, threads: int = 1) -> FragmentOffsets:
+    """Every pair a < b of the kept groups of each good fragment, by fragment width, then fid.
+
+    On ``threads`` parts of whole fragments at once (:func:`_split`); each
+    width's rows are the parts' in fid order, so the rows are those of one part.
+    """
     rows = np.flatnonzero(keep & state.good[fid])
-    out = {k: [] for k in ("fid", "a", "b", "o", "v", "n", "ga", "gb", "speed")}
-    if rows.size:
-        f = fid[rows]
-        starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
-        counts = np.diff(np.r_[starts, rows.size])
-        for m in np.unique(counts):
-            mat = rows[starts[counts == m][:, None] + np.arange(m)[None, :]]      # (F_m, m)
-            ia, ib = np.triu_indices(m, 1)
-            ff = fid[mat[:, 0]]
-            ga, gb = mat[:, ia], mat[:, ib]
-            dv = _take(state.v, ga) - _take(state.v, gb)                         # (F_m, pairs, K+1)
-            var = state.inv_d[ga] + state.inv_d[gb] + np.einsum("fpi,fij,fpj->fp", dv, _take(state.Si, ff), dv)
-            out["fid"].append(np.repeat(ff, len(ia)))
-            out["a"].append(radar[ga].ravel())
-            out["b"].append(radar[gb].ravel())
-            out["o"].append((state.d[ga] - state.d[gb]).ravel())
-            out["v"].append((var * state.scale[ff][:, None]).ravel())
-            out["n"].append((n[ga] + n[gb]).ravel())
-            out["ga"].append(ga.ravel())
-            out["gb"].append(gb.ravel())
-            out["speed"].append(np.repeat(state.speed[ff], len(ia)))
-    cat = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
-    return FragmentOffsets(cat["fid"].astype(np.int64), cat["a"].astype(np.int64), cat["b"].astype(np.int64),
-                           cat["o"], cat["v"], cat["n"], cat["ga"].astype(np.int64), cat["gb"].astype(np.int64),
-                           cat["speed"], n_gated)
+    parts = _split(rows, fid, threads)
+    if len(parts) == 1:
+        made = [_pairs_by_width(state, parts[0], fid, radar, n)]
+    else:
+        with ThreadPoolExecutor(max_workers=len(parts) - 1, thread_name_prefix="radalign-clock") as pool:
+            later = [pool.submit(_pairs_by_width, state, r, fid, radar, n) for r in parts[1:]]
+            made = [_pairs_by_width(state, parts[0], fid, radar, n)] + [f.result() for f in later]
+    widths = sorted(set().union(*made))
+    cat = {k: (np.concatenate([part[m][i] for m in widths for part in made if m in part]) if widths
+               else np.zeros(0)) for i, k in enumerate(_PAIR_COLUMNS)}
+    as_int = {k: cat[k].astype(np.int64, copy=False) for k in ("fid", "a", "b", "ga", "gb")}
+    return FragmentOffsets(as_int["fid"], as_int["a"], as_int["b"], cat["o"], cat["v"], cat["n"], as_int["ga"],
+                           as_int["gb"], cat["speed"], n_gated)
+
+
+def _pairs_by_width(state: _State, rows, fid, radar, n) -> dict:
+    """:func:`_pairs` of the groups ``rows`` (whole fragments, sorted): per fragment width, _PAIR_COLUMNS' arrays."""
+    out = {}
+    if rows.size == 0:
+        return out
+    f = fid[rows]
+    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
+    counts = np.diff(np.r_[starts, rows.size])
+    for m in np.unique(counts):
+        mat = rows[starts[counts == m][:, None] + np.arange(m)[None, :]]      # (F_m, m)
+        ia, ib = np.triu_indices(m, 1)
+        ff = fid[mat[:, 0]]
+        ga, gb = mat[:, ia], mat[:, ib]
+        dv = _take(state.v, ga) - _take(state.v, gb)                         # (F_m, pairs, K+1)
+        var = state.inv_d[ga] + state.inv_d[gb] + np.einsum("fpi,fij,fpj->fp", dv, _take(state.Si, ff), dv)
+        out[int(m)] = (np.repeat(ff, len(ia)), radar[ga].ravel(), radar[gb].ravel(),
+                       (state.d[ga] - state.d[gb]).ravel(), (var * state.scale[ff][:, None]).ravel(),
+                       (n[ga] + n[gb]).ravel(), ga.ravel(), gb.ravel(), np.repeat(state.speed[ff], len(ia)))
+    return out
