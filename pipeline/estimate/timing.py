@@ -214,8 +214,11 @@ def _cluster_variance(pairs, sel, A, w, Ni, x):
         coef.append(wi * e / wi.sum())
         fids.append(fi)
     col_of = np.repeat(np.arange(len(sel)), [len(f) for f in fids])
-    uniq, inv = np.unique(np.concatenate(fids), return_inverse=True)
-    F = len(uniq)
+    # The clusters are small integers (aircraft numbers): numbered by a table, not a sort.
+    cl = np.concatenate(fids)
+    present = np.bincount(cl) > 0
+    inv = (np.cumsum(present) - 1)[cl]
+    F = int(present.sum())
     # A fragment's influence on the members is its coefficient times its pair's
     # column of G: summed per (aircraft, pair) first, one bincount, then per
     # aircraft through G (a bincount per member over every fragment: 3x the CPU).
