@@ -82,18 +82,24 @@ def _along_sums(con, network, biases, al, settings, used, warm, degree) -> np.nd
     def reduce_block(gid, radar, xyz, t_s):
         # The plots of groups ``used`` leaves out (some, where placed anew) are
         # summed too, their sums not read: dropping them would cost a copy of every plot.
-        if not used[gid].any():
+        # Kept plots (``radar`` one int) come in gid order, so their groups are
+        # contiguous runs: whether any is used is asked per run, not per plot.
+        kept = np.ndim(radar) == 0
+        if kept:
+            starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
+            groups = gid[starts]
+            if not used[groups].any():
+                return
+        elif not used[gid].any():
             return
         acc = getattr(local, "acc", None)
         if acc is None:
             acc = local.acc = np.zeros((n_rows, G))
             with lock:
                 accumulators.append(acc)
-        if np.all(gid[1:] >= gid[:-1]):
-            # Kept plots: one radar's block, its groups contiguous runs.  A
-            # group's values are repeated over its run (a gather per plot costs more).
-            starts = np.flatnonzero(np.r_[True, gid[1:] != gid[:-1]])
-            groups, counts = gid[starts], np.diff(np.r_[starts, len(gid)])
+        if kept:
+            # A group's values are repeated over its run (a gather per plot costs more).
+            counts = np.diff(np.r_[starts, len(gid)])
 
             def per_plot(values):
                 return np.repeat(values[groups], counts)
