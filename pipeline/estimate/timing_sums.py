@@ -71,8 +71,8 @@ def _along_sums(con, network, biases, al, settings, used, warm, degree) -> np.nd
     # centre: along_m = xyz . d - (centre - site) . d, the second term one per group.
     centre_rel = centre_ecef[al.g_fid] - network.frames.ecef[al.g_radar]
     g_dir = np.ascontiguousarray(d_ecef[al.g_fid].T)
-    g_offset = np.einsum("gi,ig->g", centre_rel, g_dir)
-    g_t_start = t_start[al.g_fid]
+    # Per group: fragment start (s), along-track direction (3), centre's along offset (m), one table.
+    per_group = np.vstack([t_start[al.g_fid], g_dir, np.einsum("gi,ig->g", centre_rel, g_dir)])
     G = len(al.g_fid)
     n_t = 2 * degree                                   # rows 1..n_t: u^k; then s u^k, k <= degree; then s^2
     accumulators = []
@@ -98,28 +98,25 @@ def _along_sums(con, network, biases, al, settings, used, warm, degree) -> np.nd
             with lock:
                 accumulators.append(acc)
         if kept:
-            # A group's values are repeated over its run (a gather per plot costs more).
+            # A group's values are repeated over its run (a gather per plot costs more),
+            # the table's rows at once (6x faster than a repeat of each row).
             counts = np.diff(np.r_[starts, len(gid)])
-
-            def per_plot(values):
-                return np.repeat(values[groups], counts)
+            at_plot = np.repeat(per_group[:, groups], counts, axis=1)
         else:
             starts = None
-
-            def per_plot(values):
-                return values[gid]
+            at_plot = np.take(per_group, gid, axis=1)
         # Row 0 (the count) is not summed from the plots: each group's count is its run's length.
         m = np.empty((n_rows, len(gid)))
         # u = (t - fragment start) - half its length: the first difference is
         # exact, the start plus 75 s would round to 0.2 us at 1.7e9 s.
-        u = np.subtract(t_s, per_plot(g_t_start), out=m[1])
+        u = np.subtract(t_s, at_plot[0], out=m[1])
         u -= t_centre_s
         for i in range(2, n_t + 1):                   # u, u^2, ..., u^(2 degree)
             np.multiply(m[i - 1], u, out=m[i])
-        s = np.multiply(per_plot(g_dir[0]), xyz[0], out=m[n_t + 1])
+        s = np.multiply(at_plot[1], xyz[0], out=m[n_t + 1])
         for k in (1, 2):
-            s += per_plot(g_dir[k]) * xyz[k]
-        s -= per_plot(g_offset)
+            s += at_plot[1 + k] * xyz[k]
+        s -= at_plot[4]
         for i in range(1, degree + 1):                # s u, ..., s u^degree
             np.multiply(s, m[i], out=m[n_t + 1 + i])
         np.multiply(s, s, out=m[-1])
