@@ -76,15 +76,18 @@ def _alignment_terms(network, al, bias_estimable, need_geometry):
 
 def _group_geometry(network, al, g):
     """Per group ``g``: radial and track unit vectors (east, north), ground range m, dg/dr, slant m."""
-    fid = al.g_fid[g]
-    basis = al.f_basis[fid]
-    centre = np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1)[fid]
-    site_en = np.einsum("gij,gj->gi", basis[:, :2, :], network.frames.ecef[al.g_radar[g]] - centre)
-    radial = al.g_en[g] - site_en
+    # Rows gathered by np.take: numpy's fancy index of rows of 2-D and 3-D arrays costs 5-10x.
+    fid, radar = al.g_fid[g], al.g_radar[g]
+    basis = np.take(al.f_basis[:, :2, :], fid, axis=0)
+    centre = np.take(np.stack(geodesy.geodetic_to_ecef(al.f_centre[:, 0], al.f_centre[:, 1], al.f_centre[:, 2]), -1),
+                     fid, axis=0)
+    site_en = np.einsum("gij,gj->gi", basis, np.take(network.frames.ecef, radar, axis=0) - centre)
+    radial = np.take(al.g_en, g, axis=0) - site_en
     radial = radial / np.maximum(np.linalg.norm(radial, axis=1), 1.0)[:, None]
-    site_h = np.array([s.height_m for s in network.sites])[al.g_radar[g]]
-    ground, dg_dr = noise.ground_range_m(al.g_polar[g, 0], site_h, al.g_polar[g, 2])
-    return radial, al.direction_en()[fid], ground, dg_dr, al.g_polar[g, 0]
+    site_h = np.array([s.height_m for s in network.sites])[radar]
+    polar = np.take(al.g_polar, g, axis=0)
+    ground, dg_dr = noise.ground_range_m(polar[:, 0], site_h, polar[:, 2])
+    return radial, np.take(al.direction_en(), fid, axis=0), ground, dg_dr, polar[:, 0]
 
 
 def transponder_along_shift_m(network, al, g, fragment_range_offset_m, geometry=None):
