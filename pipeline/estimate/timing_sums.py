@@ -69,8 +69,9 @@ def _along_sums(con, network, biases, al, settings, used, warm, degree) -> np.nd
     d_ecef = d_en[:, :1] * basis[:, 0, :] + d_en[:, 1:] * basis[:, 1, :]
     # The plots come relative to their radar's site, so does each group's
     # centre: along_m = xyz . d - (centre - site) . d, the second term one per group.
-    centre_rel = centre_ecef[al.g_fid] - network.frames.ecef[al.g_radar]
-    g_dir = np.ascontiguousarray(d_ecef[al.g_fid].T)
+    # (Rows gathered by np.take: numpy's fancy index of rows of a 2-D array costs 5-10x.)
+    centre_rel = np.take(centre_ecef, al.g_fid, axis=0) - np.take(network.frames.ecef, al.g_radar, axis=0)
+    g_dir = np.ascontiguousarray(np.take(d_ecef, al.g_fid, axis=0).T)
     # Per group: fragment start (s), along-track direction (3), centre's along offset (m), one table.
     per_group = np.vstack([t_start[al.g_fid], g_dir, np.einsum("gi,ig->g", centre_rel, g_dir)])
     G = len(al.g_fid)
