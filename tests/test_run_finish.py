@@ -38,3 +38,24 @@ def test_a_run_stores_the_rows_of_its_result_tables(small, tmp_path):
         assert stored_cols == list(results.STORED_AS["alignment_pair"][1])
     finally:
         con.close()
+
+
+def test_pairs_of_groups_in_order_are_those_of_the_sorted_groups():
+    """align.pairs skips its sort when the groups come in (fragment, radar) order: the same pairs."""
+    from types import SimpleNamespace
+    rng = np.random.default_rng(8)
+    n_frag = 400
+    keys = np.unique(rng.integers(0, n_frag, 3000) * 16 + rng.integers(0, 12, 3000))
+    fid, radar = (keys // 16).astype(np.int64), (keys % 16).astype(np.int16)
+    used = rng.random(len(keys)) < 0.8
+    in_order = SimpleNamespace(g_fid=fid, g_radar=radar, g_used=used)
+    shuffle = rng.permutation(len(keys))
+    shuffled = SimpleNamespace(g_fid=fid[shuffle], g_radar=radar[shuffle], g_used=used[shuffle])
+    f1, a1, b1 = align_mod.pairs(in_order)
+    f2, a2, b2 = align_mod.pairs(shuffled)
+    assert len(f1) > 1000
+    assert np.array_equal(f1, f2)
+    # the same groups (by fragment and radar) in the same pair order
+    assert np.array_equal(radar[a1], shuffled.g_radar[a2]) and np.array_equal(radar[b1], shuffled.g_radar[b2])
+    assert np.array_equal(a1, shuffle[a2]) and np.array_equal(b1, shuffle[b2])
+    assert (radar[a1] < radar[b1]).all() and np.array_equal(fid[a1], f1) and np.array_equal(fid[b1], f1)

@@ -298,7 +298,11 @@ def pairs(al: Alignment):
     if used.size == 0:
         z = np.zeros(0, dtype=np.int64)
         return z, z, z
-    order = used[np.lexsort((al.g_radar[used], al.g_fid[used]))]
+    f_used, r_used = al.g_fid[used], al.g_radar[used]
+    # form_groups makes the groups in (fragment, radar) order: the sort (a third of the
+    # result tables' pair work on 24 h) only when they are not; strictly ordered, no ties to keep.
+    ordered = bool(np.all((f_used[1:] > f_used[:-1]) | ((f_used[1:] == f_used[:-1]) & (r_used[1:] > r_used[:-1]))))
+    order = used if ordered else used[np.lexsort((r_used, f_used))]
     fid = al.g_fid[order]
     starts = np.flatnonzero(np.r_[True, fid[1:] != fid[:-1]])
     counts = np.diff(np.r_[starts, len(order)])
