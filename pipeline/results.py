@@ -95,12 +95,14 @@ def _labels(names, index) -> pa.Array:
         # One take of fixed-width byte strings: a third of the time of gathering matrix rows.
         data = blob[:len(names) * width].view(f"S{width}")[index] if width else np.zeros(0, np.uint8)
         return pa.Array.from_buffers(pa.string(), len(index), [None, pa.py_buffer(offsets), pa.py_buffer(data)])
-    row_lengths = lengths[index].astype(np.int32)
+    row_lengths = lengths.astype(np.int32)[index]
     offsets = np.zeros(len(index) + 1, dtype=np.int32)
     np.cumsum(row_lengths, out=offsets[1:])
-    # Byte k of the column is byte k - offsets[row] of its row's name.
+    # Byte k of the column is byte k - offsets[row] of its row's name; only rows with bytes are
+    # spread (a reason column is mostly null: its used rows).
+    filled = np.flatnonzero(row_lengths)
     data = blob[np.arange(offsets[-1], dtype=np.int32)
-                + np.repeat(starts[index].astype(np.int32) - offsets[:-1], row_lengths)]
+                + np.repeat(starts.astype(np.int32)[index[filled]] - offsets[filled], row_lengths[filled])]
     null = is_none[index]
     validity = pa.py_buffer(np.packbits(~null, bitorder="little")) if null.any() else None
     return pa.Array.from_buffers(pa.string(), len(index), [validity, pa.py_buffer(offsets), pa.py_buffer(data)],
@@ -212,24 +214,16 @@ def fragment_tables(run_id: int, out: RunOutput) -> tuple[pa.Table, pa.Table, pa
     fid, ga, gb = align_mod.pairs(al)
     raw = out.raw_y if out.raw_y is not None else al.g_y
     nrm = al.f_normal_en[fid] if len(fid) else np.zeros((0, 2))
+    # Only what is per pair: the store's alignment_pair view derives the per-radar columns (d_var_m2,
+    # n_a, n_b, both centroids, residual_m) from fragment_radar, to the bit of what a run computed.
     pairs = pa.table({
         "run_id": pa.array(np.full(len(fid), run_id, np.int32)),
         "fragment_id": pa.array(fid.astype(np.int64)),
         "radar_a": _labels(net.radar_ids, al.g_radar[ga]),
         "radar_b": _labels(net.radar_ids, al.g_radar[gb]),
         "d_m": pa.array(raw[ga] - raw[gb]),
-        "d_var_m2": pa.array(al.g_sigma_y[ga] ** 2 + al.g_sigma_y[gb] ** 2),
-        "n_a": pa.array(al.g_n[ga].astype(np.int64)),
-        "n_b": pa.array(al.g_n[gb].astype(np.int64)),
         "normal_north": pa.array(nrm[:, 1]),
         "normal_east": pa.array(nrm[:, 0]),
-        "range_a_m": pa.array(al.g_polar[ga, 0]),
-        "azimuth_a_deg": pa.array(al.g_polar[ga, 1]),
-        "h_a_m": pa.array(al.g_polar[ga, 2]),
-        "range_b_m": pa.array(al.g_polar[gb, 0]),
-        "azimuth_b_deg": pa.array(al.g_polar[gb, 1]),
-        "h_b_m": pa.array(al.g_polar[gb, 2]),
-        "residual_m": pa.array(al.g_y[ga] - al.g_y[gb]),
     })
     return frag, fr, pairs
 
@@ -310,6 +304,8 @@ def result_tables(run_id: int, out: RunOutput) -> dict[str, pa.Table]:
 
     Arrow tables pickle, so a Dask worker can compute them and the client
     (the store's one writer) insert them with :func:`insert_result_tables`.
+    ``alignment_pair`` has the columns stored per pair (``STORED_AS``); the store's view of
+    that name adds the per-radar ones.
     """
     frag, fr, pairs = fragment_tables(run_id, out)
     radar_t, pair_t = time_tables(run_id, out)

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import shutil
 
+import numpy as np
+import pyarrow as pa
 import pytest
 
 from conftest import simulated_store
 from pipeline import results, run as run_mod
+from pipeline.estimate import align as align_mod
 from pipeline.settings import RunSettings
 from pipeline.store.db import connect
 
@@ -17,12 +20,30 @@ def small(tmp_path_factory):
     return simulated_store(tmp_path_factory.mktemp("finish"), {"seed": 4, "n_radars": 6, "hours": 0.25})
 
 
+def _view_columns(out):
+    """alignment_pair's per-radar columns as the run computed them (before schema 10 they were
+    stored so): the view must derive these from fragment_radar to the bit."""
+    al = out.alignment
+    fid, ga, gb = align_mod.pairs(al)
+    return {"d_var_m2": al.g_sigma_y[ga] ** 2 + al.g_sigma_y[gb] ** 2, "n_a": al.g_n[ga].astype(np.int64),
+            "n_b": al.g_n[gb].astype(np.int64), "range_a_m": al.g_polar[ga, 0], "azimuth_a_deg": al.g_polar[ga, 1],
+            "h_a_m": al.g_polar[ga, 2], "range_b_m": al.g_polar[gb, 0], "azimuth_b_deg": al.g_polar[gb, 1],
+            "h_b_m": al.g_polar[gb, 2], "residual_m": al.g_y[ga] - al.g_y[gb]}
+
+
 def test_a_run_stores_the_rows_of_its_result_tables(small, tmp_path):
     copy = tmp_path / "run.duckdb"
     shutil.copy(small, copy)
     res = run_mod.run(copy, RunSettings())
     expected = results.result_tables(res.run_id, res.output)
     assert expected["alignment_pair"].num_rows > 100 and expected["fragment_radar"].num_rows > 100
+    # The table carries what is stored per pair; the rest comes from fragment_radar through the view.
+    assert expected["alignment_pair"].column_names == list(results.STORED_AS["alignment_pair"][1])
+    derived = _view_columns(res.output)
+    pair_table = expected["alignment_pair"]
+    for name, values in derived.items():
+        pair_table = pair_table.append_column(name, pa.array(values))
+    expected["alignment_pair"] = pair_table
     con = connect(copy, read_only=True)
     try:
         for name, table in expected.items():
@@ -36,6 +57,8 @@ def test_a_run_stores_the_rows_of_its_result_tables(small, tmp_path):
         # Only the per-pair columns are stored for it.
         stored_cols = [r[0] for r in con.execute("DESCRIBE alignment_pair_data").fetchall()]
         assert stored_cols == list(results.STORED_AS["alignment_pair"][1])
+        view_cols = [r[0] for r in con.execute("DESCRIBE alignment_pair").fetchall()]
+        assert sorted(view_cols) == sorted(stored_cols + list(derived))
     finally:
         con.close()
 
