@@ -100,6 +100,11 @@ def _start(db_path, settings: RunSettings, workflow: str | None, input_files: li
 # A reader holding the file (a long interactive session) delays the final write;
 # the run waits for it rather than throw away its computation.
 FINISH_WAIT_S = 900.0
+# The results' COMMIT checkpoints at once: DuckDB then writes the rows into the file and skips
+# the WAL (auto_checkpoint_skip_wal_threshold), where below the default 16 MiB (24 h: 11 MB
+# of rows beside the row groups written at insert) it wrote the WAL and folded it into the
+# file at close, serialising the rows twice (commit and close 0.08-0.1 CPU s less on 24 h).
+FINISH_CONFIG = {"checkpoint_threshold": "1MB"}
 
 
 def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None,
@@ -121,7 +126,7 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
         tables = results.result_tables(run_id, output)
     # One thread: DuckDB's parallel scan of the Arrow tables costs twice the CPU and
     # wall of a serial one at these sizes (0.25 against 0.15 s on 6 h); the COMMIT is no slower.
-    con = connect(db_path, wait_s=FINISH_WAIT_S, config={"threads": 1})
+    con = connect(db_path, wait_s=FINISH_WAIT_S, config={"threads": 1, **FINISH_CONFIG})
     try:
         with transaction(con):
             if tables is not None:

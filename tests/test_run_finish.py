@@ -82,3 +82,30 @@ def test_pairs_of_groups_in_order_are_those_of_the_sorted_groups():
     assert np.array_equal(radar[a1], shuffled.g_radar[a2]) and np.array_equal(radar[b1], shuffled.g_radar[b2])
     assert np.array_equal(a1, shuffle[a2]) and np.array_equal(b1, shuffle[b2])
     assert (radar[a1] < radar[b1]).all() and np.array_equal(fid[a1], f1) and np.array_equal(fid[b1], f1)
+
+
+def test_a_final_write_is_all_or_nothing_and_leaves_no_wal(small, tmp_path):
+    """A run's results go into the file (no WAL left for the next open to replay), the whole of
+    them or nothing: a final write that fails at its last table stores none of the run's rows."""
+    copy = tmp_path / "run.duckdb"
+    shutil.copy(small, copy)
+    res = run_mod.run(copy, RunSettings())
+    assert not (tmp_path / "run.duckdb.wal").exists()
+    n_before = {t: _count(copy, t) for t in ("fragment_radar", "alignment_pair_data", "radar_bias")}
+    # A second final write of the same run's tables under a new run id, failing at its last statement.
+    run_id = run_mod.start_run(copy, RunSettings())
+    tables = results.result_tables(run_id, res.output)
+    tables["run_iterations"] = tables["run_iterations"].drop_columns(["iteration"])   # NOT NULL column missing
+    with pytest.raises(Exception):
+        run_mod.finish_run(copy, run_id, "success", tables=tables)
+    assert {t: _count(copy, t) for t in n_before} == n_before
+    assert _count(copy, "runs WHERE status = 'running'") == 1
+    assert not (tmp_path / "run.duckdb.wal").exists()
+
+
+def _count(db, table: str) -> int:
+    con = connect(db, read_only=True)
+    try:
+        return con.execute(f"SELECT count(*) FROM {table}").fetchall()[0][0]
+    finally:
+        con.close()
