@@ -64,11 +64,14 @@ class Increment:
     aircraft_sigma_m: np.ndarray | None = None
     groups_made: dict | None = field(default=None, repr=False)   # the accepted problem's groups_made():
                                                                   # the next increment's takes it over
+    robust_state: object = field(default=None, repr=False)  # robust: solve_robust.RobustState, the next
+                                                             # increment's fit starts from it
+    rounds: int = 0                      # robust: IRLS rounds of the accepted fit
 
     def __getstate__(self):
-        # What the next increment of the same process takes over (threads' pool, buffers) is
-        # no part of the result: not pickled (e.g. to or from a Dask worker).
-        return {**self.__dict__, "groups_made": None}
+        # What the next increment of the same process takes over (threads' pool, buffers, the
+        # fit's weights) is no part of the result: not pickled (e.g. to or from a Dask worker).
+        return {**self.__dict__, "groups_made": None, "robust_state": None}
 
     def global_sigma(self, name: str) -> float:
         i = self.global_names.index(name)
@@ -112,7 +115,8 @@ def solve_increment(network: Network, biases: Biases, al, settings,
     priors on radars' total biases and on global parameters.  ``previous``: the
     run's previous increment; what its problem made from its groups alone
     (fragments, aircraft, the normal equations' layout) serves this one when
-    the groups are the same (:meth:`Problem.take_over`).
+    the groups are the same (:meth:`Problem.take_over`), and the robust fit starts
+    from the weights it ended with (:func:`pipeline.estimate.solve_robust._start_weights`).
 
     The judging is a loop of named steps (:mod:`pipeline.estimate.observability`):
     each pass either accepts its solve or rules out at least one radar and
@@ -152,6 +156,8 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             problem = (judged if judged is not None and judged.global_names == names else
                        Problem(network, biases, al, sel, k, settings, mask, None if paper else joint, names))
             problem.take_over(previous.groups_made if previous is not None else None)
+            # A later increment's fit starts from the previous one's state (solve_robust._start_weights).
+            problem.warm = previous.robust_state if previous is not None else None
             fit = estimator.fit(problem)
             nRk = R * k
             sig = np.sqrt(np.abs(np.diag(fit.cov)[:nRk])).reshape(R, k)
@@ -248,6 +254,7 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
         out.aircraft_ids, out.aircraft_offset_m, out.aircraft_sigma_m = ids, fit.aircraft_offset_m, fit.aircraft_sigma_m
         out.fragment_range_offset_m = _fragment_offsets_m(problem.fragment_keys(), ids, fit.aircraft_offset_m)
     out.groups_made = problem.groups_made()
+    out.robust_state, out.rounds = fit.state, fit.rounds
     return out
 
 

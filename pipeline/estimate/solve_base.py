@@ -65,6 +65,7 @@ class Problem:
     mask: np.ndarray              # (R*k + n_global,) bool: parameters being estimated
     joint: object = None          # pipeline.estimate.joint.JointSetup, or None (biases only)
     global_names: list = field(default_factory=list)
+    warm: object = None           # the previous increment's estimator state (solve_robust.RobustState), or None
     # What is made once per problem (its fragments, aircraft, model): the fit and the
     # increment built from it, and the judging of the globals before it, share them.
     _made: dict = field(default_factory=dict, repr=False, compare=False)
@@ -76,15 +77,15 @@ class Problem:
 
     def groups_made(self) -> dict:
         """What this problem made from its groups alone (GROUP_MADE), with the key they depend on."""
-        return {"key": self._groups_key(), **{n: self._made[n] for n in GROUP_MADE if n in self._made}}
+        return {"key": self.groups_key(), **{n: self._made[n] for n in GROUP_MADE if n in self._made}}
 
     def take_over(self, made: dict | None) -> None:
         """Take over another problem's :meth:`groups_made` (the previous increment's) when its groups
         are these: the same selection of the same groups of the same fragments and aircraft."""
-        if made is not None and _same_key(made["key"], self._groups_key()):
+        if made is not None and same_key(made["key"], self.groups_key()):
             self._made.update((n, made[n]) for n in GROUP_MADE if n in made and n not in self._made)
 
-    def _groups_key(self) -> tuple:
+    def groups_key(self) -> tuple:
         al = self.al
         return (self.k, self.n_params, self.transponder_sigma_m(), al.n_fragments, self.sel, al.g_fid[self.sel],
                 al.g_radar[self.sel], np.asarray(al.f_aircraft, dtype=object))
@@ -162,6 +163,8 @@ class Fit:
     aircraft_offset_m: np.ndarray | None = None   # (n_aircraft,) estimated range offsets, m (None: not modelled)
     aircraft_sigma_m: np.ndarray | None = None    # their standard errors, m
     aircraft_of_group: np.ndarray | None = None   # (G,) local aircraft index of each selected group
+    rounds: int = 0               # robust: IRLS rounds the fit took
+    state: object = None          # robust: what the next increment starts from (solve_robust.RobustState)
 
 
 class SolverBug(RuntimeError):
@@ -349,8 +352,8 @@ def _same_point(a, b) -> bool:
     return True
 
 
-def _same_key(a: tuple, b: tuple) -> bool:
-    """Two :meth:`Problem._groups_key` the same, array by array."""
+def same_key(a: tuple, b: tuple) -> bool:
+    """Two :meth:`Problem.groups_key` the same, array by array."""
     for x, y in zip(a, b):
         if isinstance(x, np.ndarray):
             if not (x is y or (x.shape == y.shape and np.array_equal(x, y))):

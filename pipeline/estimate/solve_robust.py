@@ -4,7 +4,9 @@ Each group's coordinate is weighted by its modelled variance; the nuisance
 line position ``mu_f`` is eliminated by weighted centring within the
 fragment (equivalent to using all pairs D_ij with their correct covariance,
 without counting a radar's noise twice); Huber-reweighted (IRLS) against bad
-fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model.  Beside the
+fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model; a later increment
+of the run starts from the weights the previous one ended with (:func:`_start_weights`) and
+the rounds stop on bounds of what the weights can still move (:func:`_settled`).  Beside the
 radars' biases it solves the global parameters of the problem (refractivity,
 height model) and, as a nuisance eliminated per aircraft, each aircraft's
 range offset with its prior (:mod:`pipeline.estimate.solve_normal`); anchors
@@ -24,8 +26,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from dataclasses import dataclass
+
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
+from pipeline.estimate.solve_base import same_key as _same_groups
 from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 
 # Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
@@ -35,8 +40,23 @@ from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 LINEAR_STEPS = True
 LINEAR_STEP_LIMIT = 1000.0
 AGREEMENT_SIGMA = 1e-3           # exact and predicted model within this many modelled sigmas: converged
-CONVERGED_STEP = 0.05           # converged: the step below this many tolerances ...
-CONVERGED_WEIGHTS = 1e-2        # ... and no Huber weight moved by more than this
+# How a round loop stops (:func:`_settled`): "bounds", when what the weights still have to
+# change can move the step by less than STOP_STEP tolerances and the covariance by less than
+# STOP_COVARIANCE relative; "fixed", the releases before: the step below CONVERGED_STEP
+# tolerances and no Huber weight moved by more than CONVERGED_WEIGHTS.
+STOPPING = "bounds"
+STOP_STEP = 0.1
+STOP_COVARIANCE = 1e-4
+CONVERGED_STEP = 0.05
+CONVERGED_WEIGHTS = 1e-2
+MAX_ROUNDS = 30
+# A later increment starts from where the previous one ended (_start_weights); False: every
+# increment cold (the releases before).
+WARM_START = True
+# Within this many tolerances of the last exact evaluation (and of the Jacobian's point) the
+# linear prediction is the model (its second-order term ~1e-4 of LINEAR_STEP_LIMIT's 1 cm) and
+# the Jacobian the solution's: neither is made again there.  -1: always (the releases before).
+EXACT_MOVE = 10.0
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
 
@@ -44,6 +64,106 @@ LAMBDA_FIRST = 1e-3
 def _huber_weights(z, k):
     a = np.abs(z)
     return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+
+
+def _robust_weights(e_t, w, W_of_group, sqrt_w0, huber_k):
+    """(G,) Huber weights of the centred residuals ``e_t`` (m) under the weights ``w`` (1/m^2).
+
+    Leverage-adjusted standardised residuals drive them: a group's own share of
+    its fragment's weight ``W_of_group`` pulls the line position towards it.
+    """
+    lev = np.clip(w / np.maximum(W_of_group, 1e-300), 0.0, 0.999)
+    return _huber_weights(e_t * sqrt_w0 / np.sqrt(1.0 - lev), huber_k)
+
+
+@dataclass
+class RobustState:
+    """What a robust fit leaves the next increment of the run (``Increment.robust_state``).
+
+    ``key``: its problem's :meth:`Problem.groups_key`; ``rw`` (G,) the Huber
+    weights it ended with; ``moved``: the largest parameter increment it made,
+    in tolerances (``Problem.param_scale``).
+    """
+
+    key: tuple
+    rw: np.ndarray
+    moved: float
+
+
+def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
+    """(G,) the Huber weights a fit starts from.
+
+    The run's first increment (``problem.warm`` None): all 1, the cold start.  A
+    later increment starts where the previous one ended, at the same biases:
+    on the same groups, after an increment within the model's linear range
+    (LINEAR_STEP_LIMIT tolerances), its weights hold there (the alignment moved
+    with biases it could follow); otherwise (groups re-formed, or the previous
+    increment moved far, which re-forms the alignment's outliers) the weights
+    of the residuals at the start, the ones a cold start's second round takes.
+    Huber's cost is convex in the residuals: where a fit starts moves only how
+    many rounds it takes, not where it stops (to the stopping rule's bounds).
+    """
+    warm = getattr(problem, "warm", None)
+    if warm is None:
+        return np.ones(len(e))
+    if warm.moved <= LINEAR_STEP_LIMIT and _same_groups(warm.key, problem.groups_key()):
+        return warm.rw.copy()
+    ok = np.isfinite(e)
+    w = np.where(ok, w0, 0.0)
+    e_t, W_f = centre_in_fragments(fid_local, w, np.where(ok, e, 0.0), n_frag)
+    return np.where(ok, _robust_weights(e_t, w, W_f[fid_local], np.sqrt(w0), problem.settings.huber_k), 1.0)
+
+
+def _settled(step_scaled, last_step, d_rw, w0, w, J, Jg, ne, mask, k) -> bool:
+    """The round loop may stop: what the weights still have to change moves the step by less than
+    STOP_STEP tolerances and the covariance by less than STOP_COVARIANCE relative.
+
+    With the model linear (the rounds' predictions) a round's step is what the
+    previous round's change of the weights moved; the IRLS rounds contract, at
+    the rate ``rho`` of two successive steps (taken no faster than 1/2), so
+    the steps still to come sum to ``step rho / (1 - rho)`` (``step_scaled``, in
+    tolerances).  The pending change ``d_rw`` (G,) of the weights moves each
+    parameter's information by at most ``sum |d_rw| w0 x^2 / N_ii`` (the
+    groups' uncentred Jacobian columns ``x`` against the centred, reduced
+    diagonal: an upper bound of the diagonal's change) and the variance factor
+    by ``sum |d_rw| w0 e_t^2 / sum w e_t^2``; their sum, over the same
+    geometric tail, bounds the covariance's relative change to the fixed point
+    at first order.  Why these bounds: a tenth of the run's tolerances keeps
+    the run's own convergence test (increments below the tolerances) from
+    seeing the solver's stopping error, and 1e-4 relative is far below the
+    covariance's sampling error (~1/sqrt(2 dof) ~ 1e-2 and less for any
+    network this fits).
+    """
+    rho = step_scaled / last_step if last_step > 0 else 1.0
+    if not rho < 1.0:
+        return step_scaled == 0.0 and not np.any(d_rw)
+    rho = max(rho, 0.5)
+    tail = rho / (1.0 - rho)
+    if step_scaled * tail >= STOP_STEP:
+        return False
+    changed = np.flatnonzero(d_rw)
+    if not len(changed):
+        return True
+    dw = np.abs(d_rw[changed]) * w0[changed]
+    cols = np.concatenate([J[changed], Jg[changed]], axis=1)
+    info = np.zeros(ne.N.shape[0])
+    ridx = ne.jacobian[0][changed]
+    n_r = ne.N.shape[0] - Jg.shape[1]
+    for i in range(k):
+        info[:n_r] += np.bincount(ridx * k + i, weights=dw * cols[:, i] ** 2, minlength=n_r)
+    info[n_r:] = dw @ cols[:, k:] ** 2
+    diag = np.diag(ne.N)[mask]
+    info_change = float(np.max(info[mask] / np.maximum(diag, 1e-300), initial=0.0))
+    s2_change = float(np.sum(dw * ne.e_t[changed] ** 2) / max(float(np.sum(w * ne.e_t ** 2)), 1e-300))
+    return (info_change + s2_change) * tail < STOP_COVARIANCE
+
+
+def _moved(delta, a, delta_at, a_at, mask, scale, settings) -> float:
+    """How far (delta, a) is from (delta_at, a_at), in tolerances (the aircraft offsets' the range's)."""
+    d = np.max(np.abs(delta - delta_at)[mask] * scale[mask], initial=0.0)
+    if a is not None and a_at is not None and len(a):
+        d = max(d, float(np.max(np.abs(a - a_at))) / settings.tol_range_m)
+    return float(d)
 
 
 def _covariance(N, mask, s2):
@@ -102,14 +222,16 @@ class RobustGLS:
         scale = problem.param_scale()
         delta = np.zeros(P)
         a = np.zeros(n_air) if air is not None else None
-        rw = np.ones(len(sel))
         J = Jg = j_at = None             # the Jacobian and the point it was made at
         big_step = True
         left_out = np.zeros(len(sel), dtype=bool)    # groups left out of some step
         n_damped = 0
         e = ev.e(delta, a)
         exact = True                     # e is the exact model at delta (else its linear prediction)
-        for it in range(30):
+        exact_at = (delta.copy(), a)     # the point of the last exact evaluation
+        rw = _start_weights(problem, e, w0, fid_local, n_frag) if WARM_START else np.ones(len(sel))
+        last_step = np.inf
+        for it in range(MAX_ROUNDS):
             moved = np.inf if j_at is None else np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0)
             # (Without linear steps: a new Jacobian after each step above a tolerance, as before them.)
             if (exact and moved > 1.0) if LINEAR_STEPS else (big_step or J is None):
@@ -129,10 +251,7 @@ class RobustGLS:
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
                 raise SolverBug("the normal matrix is not finite although every non-finite group was left out")
-            # Leverage-adjusted standardised residuals drive the Huber weights.
-            lev = np.clip(w / np.maximum(ne.W_f[fid_local], 1e-300), 0.0, 0.999)
-            z = ne.e_t * sqrt_w0 / np.sqrt(1.0 - lev)
-            rw_new = np.where(ok, _huber_weights(z, settings.huber_k), rw)
+            rw_new = np.where(ok, _robust_weights(ne.e_t, w, ne.W_f[fid_local], sqrt_w0, settings.huber_k), rw)
             linear = (J, Jg, scale[mask]) if LINEAR_STEPS and ok.all() else None
             step, step_a, tries, e_next, exact_next = self._accepted_step(
                 ev, delta, a, mask, ne, e_ok, w, ok, fid_local, n_frag, air, anchor, linear)
@@ -143,24 +262,42 @@ class RobustGLS:
             delta[mask] += step
             if a is not None:
                 a = a + step_a
+            if e_next is not None and exact_next:
+                exact_at = (delta.copy(), a)
             step_scaled = np.max(np.abs(step) * scale[mask], initial=0.0)
             big_step = step_scaled > 1.0
-            converged = step_scaled < CONVERGED_STEP and np.max(np.abs(rw_new - rw), initial=0.0) < CONVERGED_WEIGHTS
+            if STOPPING == "fixed":
+                converged = (step_scaled < CONVERGED_STEP
+                             and np.max(np.abs(rw_new - rw), initial=0.0) < CONVERGED_WEIGHTS)
+            else:
+                converged = _settled(step_scaled, last_step, rw_new - rw, w0, w, J_ok, Jg_ok, ne, mask, k)
+            last_step = step_scaled
             rw = rw_new
             if converged and it > 0:
                 # Converged on predictions: the exact model decides.  The iterations go
                 # on from it, with its Jacobian, unless it agrees with the prediction
-                # and the Jacobian was made within a tolerance of this point.
-                if not exact:
+                # and the Jacobian was made within a tolerance of this point.  Within
+                # EXACT_MOVE tolerances of the last exact evaluation the prediction is exact.
+                if not exact and _moved(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
                     e_lin, e = e, ev.e(delta, a)
                     exact = True
+                    exact_at = (delta.copy(), a)
                     converged = _agrees(e, e_lin, w0)
                 converged = converged and np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= 1.0
             if converged and it > 0:
                 break
-        if not exact:
+        kept_jacobian = None
+        if not exact and _moved(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
             e = ev.e(delta, a)
-        return self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air))
+        elif np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= EXACT_MOVE:
+            # The Jacobian made within a tolerance of the solution is its Jacobian (to ~1e-6 relative).
+            kept_jacobian = (J, Jg)
+        fit = self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air),
+                          kept_jacobian)
+        fit.rounds = it + 1
+        fit.state = RobustState(problem.groups_key(), rw, float(np.max(np.abs(delta[mask]) * scale[mask],
+                                                                       initial=0.0)))
+        return fit
 
     @staticmethod
     def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor, linear=None):
@@ -207,15 +344,17 @@ class RobustGLS:
                 None, True)
 
     @staticmethod
-    def _final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, aircraft) -> Fit:
+    def _final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, aircraft,
+               kept_jacobian=None) -> Fit:
         """Normal matrix, residuals, variance factor, covariances and Huber cost at the solution.
 
-        ``e``: the model at the solution; ``aircraft``: (index, count) of the fit's aircraft.
+        ``e``: the model at the solution; ``aircraft``: (index, count) of the fit's aircraft;
+        ``kept_jacobian``: (J, Jg) made within EXACT_MOVE tolerances of it (else made here).
         """
         air, n_frag = layout.air, layout.n_frag
         sel, k, mask, hk = problem.sel, problem.k, problem.mask, problem.settings.huber_k
         w0 = problem.base_weights()
-        J, Jg = ev.jac(delta, a, e)
+        J, Jg = kept_jacobian if kept_jacobian is not None else ev.jac(delta, a, e)
         ok = _finite_rows(e, np.concatenate([J, Jg], axis=1))
         left_out |= ~ok
         w = np.where(ok, w0 * rw, 0.0)
