@@ -57,6 +57,9 @@ WARM_START = True
 # linear prediction is the model (its second-order term ~1e-4 of LINEAR_STEP_LIMIT's 1 cm) and
 # the Jacobian the solution's: neither is made again there.  -1: always (the releases before).
 EXACT_MOVE = 10.0
+# Each round solves with the weights of its own point (False: of the previous round's point,
+# the releases before).  A cold fit's first round solves unweighted, as before.
+CURRENT_WEIGHTS = True
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
 
@@ -108,6 +111,8 @@ def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
         return np.ones(len(e))
     if warm.moved <= LINEAR_STEP_LIMIT and _same_groups(warm.key, problem.groups_key()):
         return warm.rw.copy()
+    if CURRENT_WEIGHTS:              # (the first round weighs them)
+        return np.ones(len(e))
     ok = np.isfinite(e)
     w = np.where(ok, w0, 0.0)
     e_t, W_f = centre_in_fragments(fid_local, w, np.where(ok, e, 0.0), n_frag)
@@ -247,11 +252,24 @@ class RobustGLS:
             else:
                 w = np.where(ok, w, 0.0)
                 e_ok, J_ok, Jg_ok = np.where(ok, e, 0.0), np.where(ok[:, None], J, 0.0), np.where(ok[:, None], Jg, 0.0)
+            if CURRENT_WEIGHTS and (it > 0 or problem.warm is not None):
+                # This point's weights for this round's solve: weights a round late (the releases
+                # before) contract only as fast as the square root of these, every other round.
+                e_t, W_f = centre_in_fragments(fid_local, w, e_ok, n_frag)
+                rw_cur = np.where(ok, _robust_weights(e_t, w, W_f[fid_local], sqrt_w0, settings.huber_k), rw)
+                d_rw, rw = rw_cur - rw, rw_cur
+                w = np.where(ok, w0 * rw, 0.0)
             ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
                 raise SolverBug("the normal matrix is not finite although every non-finite group was left out")
-            rw_new = np.where(ok, _robust_weights(ne.e_t, w, ne.W_f[fid_local], sqrt_w0, settings.huber_k), rw)
+            if not CURRENT_WEIGHTS:
+                rw_new = np.where(ok, _robust_weights(ne.e_t, w, ne.W_f[fid_local], sqrt_w0, settings.huber_k), rw)
+                d_rw = rw_new - rw
+            else:
+                rw_new = rw
+                if it == 0 and problem.warm is None:
+                    d_rw = np.ones(len(rw))      # the cold start's first round: its weights are all to come
             linear = (J, Jg, scale[mask]) if LINEAR_STEPS and ok.all() else None
             step, step_a, tries, e_next, exact_next = self._accepted_step(
                 ev, delta, a, mask, ne, e_ok, w, ok, fid_local, n_frag, air, anchor, linear)
@@ -267,16 +285,16 @@ class RobustGLS:
             step_scaled = np.max(np.abs(step) * scale[mask], initial=0.0)
             big_step = step_scaled > 1.0
             if STOPPING == "fixed":
-                converged = (step_scaled < CONVERGED_STEP
-                             and np.max(np.abs(rw_new - rw), initial=0.0) < CONVERGED_WEIGHTS)
+                converged = step_scaled < CONVERGED_STEP and np.max(np.abs(d_rw), initial=0.0) < CONVERGED_WEIGHTS
             else:
-                converged = _settled(step_scaled, last_step, rw_new - rw, w0, w, J_ok, Jg_ok, ne, mask, k)
+                converged = _settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k)
             last_step = step_scaled
             rw = rw_new
             if converged and it > 0:
                 # Converged on predictions: the exact model decides.  The iterations go
                 # on from it, with its Jacobian, unless it agrees with the prediction
-                # and the Jacobian was made within a tolerance of this point.  Within
+                # and the Jacobian was made within a tolerance of this point (where it
+                # was made moves the fixed point by ~1e-2 tolerance at 10).  Within
                 # EXACT_MOVE tolerances of the last exact evaluation the prediction is exact.
                 if not exact and _moved(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
                     e_lin, e = e, ev.e(delta, a)

@@ -23,8 +23,8 @@ from pipeline.settings import RunSettings
 from pipeline.store.db import connect
 
 REFERENCE = {"STOPPING": "fixed", "CONVERGED_STEP": 1e-9, "CONVERGED_WEIGHTS": 1e-12, "MAX_ROUNDS": 400,
-             "WARM_START": False, "EXACT_MOVE": -1.0}
-COLD = {"STOPPING": "fixed", "WARM_START": False, "EXACT_MOVE": -1.0}
+             "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False}
+COLD = {"STOPPING": "fixed", "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False}
 
 
 @pytest.fixture(scope="module")
