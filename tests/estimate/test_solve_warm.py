@@ -15,8 +15,6 @@ import pickle
 import numpy as np
 import pytest
 
-from conftest import simulated_store
-
 from pipeline import calibration
 from pipeline.estimate import solve, solve_part, solve_robust
 from pipeline.settings import RunSettings
@@ -28,9 +26,9 @@ COLD = {"STOPPING": "fixed", "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_W
 
 
 @pytest.fixture(scope="module")
-def calls(tmp_path_factory):
+def calls(solve_store):
     """The pickled (args, kwargs) of each solve_increment call of a default calibration."""
-    db = simulated_store(tmp_path_factory.mktemp("warm"), {"seed": 5, "n_radars": 8, "hours": 0.5})
+    db = solve_store
     kept, real = [], solve.solve_increment
 
     def keep(*args, **kwargs):
