@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
 from pipeline.estimate.solve_base import same_key as _same_groups
+from pipeline.estimate.solve_frozen import gradient_round
 from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 
 # Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
@@ -60,6 +61,9 @@ EXACT_MOVE = 10.0
 # Each round solves with the weights of its own point (False: of the previous round's point,
 # the releases before).  A cold fit's first round solves unweighted, as before.
 CURRENT_WEIGHTS = True
+# A predicted round whose weights moved no parameter's information by more than this (relative)
+# since the last full build keeps its normal matrix (solve_frozen); 0: every round built.
+FROZEN_INFORMATION = 0.05
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
 
@@ -150,6 +154,14 @@ def _settled(step_scaled, last_step, d_rw, w0, w, J, Jg, ne, mask, k) -> bool:
     if not len(changed):
         return True
     dw = np.abs(d_rw[changed]) * w0[changed]
+    s2_change = float(np.sum(dw * ne.e_t[changed] ** 2) / max(float(np.sum(w * ne.e_t ** 2)), 1e-300))
+    return (_information_change(changed, dw, J, Jg, ne, mask, k) + s2_change) * tail < STOP_COVARIANCE
+
+
+def _information_change(changed, dw, J, Jg, ne, mask, k) -> float:
+    """The largest relative change of an active parameter's information that weights changed by
+    ``dw`` (1/m^2) on the groups ``changed`` can make: their uncentred ``sum dw x^2`` against the
+    normal matrix's (centred, reduced) diagonal, an upper bound."""
     cols = np.concatenate([J[changed], Jg[changed]], axis=1)
     info = np.zeros(ne.N.shape[0])
     ridx = ne.jacobian[0][changed]
@@ -158,9 +170,13 @@ def _settled(step_scaled, last_step, d_rw, w0, w, J, Jg, ne, mask, k) -> bool:
         info[:n_r] += np.bincount(ridx * k + i, weights=dw * cols[:, i] ** 2, minlength=n_r)
     info[n_r:] = dw @ cols[:, k:] ** 2
     diag = np.diag(ne.N)[mask]
-    info_change = float(np.max(info[mask] / np.maximum(diag, 1e-300), initial=0.0))
-    s2_change = float(np.sum(dw * ne.e_t[changed] ** 2) / max(float(np.sum(w * ne.e_t ** 2)), 1e-300))
-    return (info_change + s2_change) * tail < STOP_COVARIANCE
+    return float(np.max(info[mask] / np.maximum(diag, 1e-300), initial=0.0))
+
+
+def _changed(w, w_built):
+    """(groups whose weight differs from ``w_built``, by how much (1/m^2))."""
+    changed = np.flatnonzero(w != w_built)
+    return changed, np.abs(w[changed] - w_built[changed])
 
 
 def _moved(delta, a, delta_at, a_at, mask, scale, settings) -> float:
@@ -236,6 +252,7 @@ class RobustGLS:
         exact_at = (delta.copy(), a)     # the point of the last exact evaluation
         rw = _start_weights(problem, e, w0, fid_local, n_frag) if WARM_START else np.ones(len(sel))
         last_step = np.inf
+        built = None                     # (the last full build, its Jacobian's point, its weights)
         for it in range(MAX_ROUNDS):
             moved = np.inf if j_at is None else np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0)
             # (Without linear steps: a new Jacobian after each step above a tolerance, as before them.)
@@ -259,7 +276,15 @@ class RobustGLS:
                 rw_cur = np.where(ok, _robust_weights(e_t, w, W_f[fid_local], sqrt_w0, settings.huber_k), rw)
                 d_rw, rw = rw_cur - rw, rw_cur
                 w = np.where(ok, w0 * rw, 0.0)
-            ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
+            if (FROZEN_INFORMATION > 0 and built is not None and built[1] is j_at and not exact and ok.all()
+                    and _information_change(*_changed(w, built[2]), J, Jg, built[0], mask, k)
+                    < FROZEN_INFORMATION):
+                # Predicted rounds on the same Jacobian whose weights moved the information
+                # little: the last build's normal matrix (solve_frozen).
+                ne = gradient_round(layout, built[0], J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
+            else:
+                ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
+                built = (ne, j_at, w)
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
                 raise SolverBug("the normal matrix is not finite although every non-finite group was left out")

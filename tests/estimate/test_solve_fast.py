@@ -11,14 +11,20 @@ import numpy as np
 import pytest
 
 from pipeline import calibration
+from pipeline import sim
 from pipeline.estimate import solve_base, solve_part, solve_robust
 from pipeline.settings import RunSettings
+from pipeline.store import ingest
 from pipeline.store.db import connect
 
 
 @pytest.fixture(scope="module")
-def store(solve_store):
-    return solve_store
+def store(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fast")
+    sim.simulate(folder, seed=5, n_radars=8, hours=0.5)
+    db = folder / "s.duckdb"
+    ingest.ingest(db, [str(folder / "plots.parquet")], folder / "sites.csv")
+    return db
 
 
 def _calibrated(db, monkeypatch, reference: bool):

@@ -234,3 +234,34 @@ def test_layout_in_two_halves_on_threads_equals_the_single_layout(monkeypatch, i
         a, b = getattr(one, name), getattr(two, name)
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.max(np.abs(a)), err_msg=name)
     assert np.max(np.abs(two.N)) > 1.0 and np.max(np.abs(two.N_ta)) > 0.1
+
+
+@pytest.mark.parametrize("in_halves", [True, False])
+def test_gradient_round_on_the_kept_matrix_is_the_build_at_the_same_weights(monkeypatch, in_halves):
+    """solve_frozen.gradient_round at new residuals (a step later), with the build's weights: the
+    full build's gradient, centred residuals, fragment weights and aircraft half-gradient."""
+    from concurrent.futures import ThreadPoolExecutor
+    from pipeline.estimate import solve_normal
+    from pipeline.estimate.solve_frozen import gradient_round
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=12, n_frag=300, R=7, k=2, n_g=1,
+                                                                    n_air=40)
+    monkeypatch.setattr(solve_normal, "PARALLEL_GROUPS", 100)
+    order = solve_normal.order_in_halves(fid, n_frag, ridx)
+    fid, ridx, J, Jg, ja, e, w = (x[order] for x in (fid, ridx, J, Jg, ja, e, w))
+    air = Aircraft(air.index[order], air.n, air.inv_prior)
+    rng = np.random.default_rng(7)
+    a_cur, a_next = rng.normal(size=air.n), rng.normal(size=air.n)
+    A = rng.normal(size=(P, P))
+    anchor, delta = (A @ A.T * 1e-3, rng.normal(size=P) * 0.1), rng.normal(size=P) * 0.1
+    e_next = e + rng.normal(size=len(e))
+    with ThreadPoolExecutor(2) as pool:
+        layout = Layout(fid, ridx, n_frag, k, P - 1, P, air, pool=pool if in_halves else None)
+        assert (layout.halves is not None) == in_halves
+        kept = layout.normal_equations(J, Jg, ja, e, w, a_cur, anchor, delta)
+        full = layout.normal_equations(J, Jg, ja, e_next, w, a_next, anchor, 2 * delta)
+        round_ = gradient_round(layout, kept, J, Jg, ja, e_next, w, a_next, anchor, 2 * delta)
+    assert round_.N is kept.N
+    for name in ("grad", "e_t", "W_f", "g_a"):
+        a, b = getattr(full, name), getattr(round_, name)
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.max(np.abs(a)), err_msg=name)
+    assert np.max(np.abs(full.grad - kept.grad)) > 1.0

@@ -5,8 +5,9 @@ On a seeded simulation of pipeline.sim (8 radars, 0.5 h), the run's
 (cold starts, the fixed rule pushed to a step of 1e-9 tolerances and Huber
 weights still by 1e-12), main's default before the warm start (cold starts,
 the fixed rule: step below 0.05 tolerances, weights by 1e-2, an exact
-evaluation and Jacobian at every solution) and the default (warm starts, the
-bounds rule).  Each replayed increment takes its own variant's previous one.
+evaluation and Jacobian at every solution, weights a round late, a full build
+of the normal equations each round) and the default (warm starts, the bounds
+rule, each round's own weights, kept normal matrices).  Each replayed increment takes its own variant's previous one.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import simulated_store
 
 from pipeline import calibration
 from pipeline.estimate import solve, solve_part, solve_robust
@@ -21,14 +23,16 @@ from pipeline.settings import RunSettings
 from pipeline.store.db import connect
 
 REFERENCE = {"STOPPING": "fixed", "CONVERGED_STEP": 1e-9, "CONVERGED_WEIGHTS": 1e-12, "MAX_ROUNDS": 400,
-             "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False}
-COLD = {"STOPPING": "fixed", "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False}
+             "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False,
+             "FROZEN_INFORMATION": 0.0}
+COLD = {"STOPPING": "fixed", "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False,
+             "FROZEN_INFORMATION": 0.0}
 
 
 @pytest.fixture(scope="module")
-def calls(solve_store):
+def calls(tmp_path_factory):
     """The pickled (args, kwargs) of each solve_increment call of a default calibration."""
-    db = solve_store
+    db = simulated_store(tmp_path_factory.mktemp("warm"), {"seed": 5, "n_radars": 8, "hours": 0.5})
     kept, real = [], solve.solve_increment
 
     def keep(*args, **kwargs):
