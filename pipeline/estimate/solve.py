@@ -158,6 +158,7 @@ def solve_increment(network: Network, biases: Biases, al, settings,
             problem.take_over(previous.groups_made if previous is not None else None)
             # A later increment's fit starts from the previous one's state (solve_robust._start_weights).
             problem.warm = previous.robust_state if previous is not None else None
+            problem.last = final
             fit = estimator.fit(problem)
             nRk = R * k
             sig = np.sqrt(np.abs(np.diag(fit.cov)[:nRk])).reshape(R, k)

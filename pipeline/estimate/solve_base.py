@@ -66,6 +66,8 @@ class Problem:
     joint: object = None          # pipeline.estimate.joint.JointSetup, or None (biases only)
     global_names: list = field(default_factory=list)
     warm: object = None           # the previous increment's estimator state (solve_robust.RobustState), or None
+    last: bool = True             # the run's last increment, whatever its size (else a large one is
+                                  # provisional: solve_robust.PROVISIONAL_MOVE)
     # What is made once per problem (its fragments, aircraft, model): the fit and the
     # increment built from it, and the judging of the globals before it, share them.
     _made: dict = field(default_factory=dict, repr=False, compare=False)

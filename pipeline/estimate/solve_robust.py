@@ -61,6 +61,11 @@ EXACT_MOVE = 10.0
 # Each round solves with the weights of its own point (False: of the previous round's point,
 # the releases before).  A cold fit's first round solves unweighted, as before.
 CURRENT_WEIGHTS = True
+# A fit whose increment exceeds this many tolerances is provisional unless it is the run's last
+# (Problem.last): the run iterates again, and the next increment re-linearises at the new
+# biases, so it stops on the linear model without an exact evaluation and a new Jacobian at
+# its solution.  0: every fit converged on the exact model (the releases before).
+PROVISIONAL_MOVE = 30.0
 # A predicted round whose weights moved no parameter's information by more than this (relative)
 # since the last full build keeps its normal matrix (solve_frozen); 0: every round built.
 FROZEN_INFORMATION = 0.05
@@ -315,7 +320,9 @@ class RobustGLS:
                 converged = _settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k)
             last_step = step_scaled
             rw = rw_new
-            if converged and it > 0:
+            provisional = (PROVISIONAL_MOVE > 0 and not problem.last
+                           and np.max(np.abs(delta[mask]) * scale[mask], initial=0.0) > PROVISIONAL_MOVE)
+            if converged and it > 0 and not provisional:
                 # Converged on predictions: the exact model decides.  The iterations go
                 # on from it, with its Jacobian, unless it agrees with the prediction
                 # and the Jacobian was made within a tolerance of this point (where it
@@ -330,7 +337,11 @@ class RobustGLS:
             if converged and it > 0:
                 break
         kept_jacobian = None
-        if not exact and _moved(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
+        if provisional:
+            # The run aligns again and re-linearises at these biases: the linear model's solution,
+            # its residuals predicted (within ~1 mm at 300 tolerances) and its last Jacobian.
+            kept_jacobian = (J, Jg)
+        elif not exact and _moved(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
             e = ev.e(delta, a)
         elif np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= EXACT_MOVE:
             # The Jacobian made within a tolerance of the solution is its Jacobian (to ~1e-6 relative).

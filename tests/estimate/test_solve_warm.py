@@ -24,14 +24,14 @@ from pipeline.store.db import connect
 
 REFERENCE = {"STOPPING": "fixed", "CONVERGED_STEP": 1e-9, "CONVERGED_WEIGHTS": 1e-12, "MAX_ROUNDS": 400,
              "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False,
-             "FROZEN_INFORMATION": 0.0}
+             "FROZEN_INFORMATION": 0.0, "PROVISIONAL_MOVE": 0.0}
 COLD = {"STOPPING": "fixed", "WARM_START": False, "EXACT_MOVE": -1.0, "CURRENT_WEIGHTS": False,
-             "FROZEN_INFORMATION": 0.0}
+             "FROZEN_INFORMATION": 0.0, "PROVISIONAL_MOVE": 0.0}
 
 
 @pytest.fixture(scope="module")
-def calls(tmp_path_factory):
-    """The pickled (args, kwargs) of each solve_increment call of a default calibration."""
+def run(tmp_path_factory):
+    """(store, the pickled (args, kwargs) of each solve_increment call of a default calibration, its output)."""
     db = simulated_store(tmp_path_factory.mktemp("warm"), {"seed": 5, "n_radars": 8, "hours": 0.5})
     kept, real = [], solve.solve_increment
 
@@ -40,14 +40,18 @@ def calls(tmp_path_factory):
         return real(*args, **kwargs)
     with pytest.MonkeyPatch.context() as m:
         m.setattr(solve, "solve_increment", keep)
-        settings = RunSettings()
-        con = connect(db, read_only=True)
-        try:
-            calibration.calibrate(con, calibration.measured_network(con, settings), settings)
-        finally:
-            con.close()
+        out = _calibrated(db)
     assert len(kept) >= 2
-    return kept
+    return db, kept, out
+
+
+def _calibrated(db):
+    settings = RunSettings()
+    con = connect(db, read_only=True)
+    try:
+        return calibration.calibrate(con, calibration.measured_network(con, settings), settings)
+    finally:
+        con.close()
 
 
 def _replay(calls, variant: dict) -> list:
@@ -82,24 +86,47 @@ def _evaluations(calls, variant: dict) -> tuple[list, int]:
     return out, len(counted)
 
 
-def test_warm_fit_lands_on_the_tightly_converged_fit(calls):
+def test_warm_fit_lands_on_the_tightly_converged_fit(run):
+    calls = run[1]
     ref = _replay(calls, REFERENCE)
     cold, n_cold = _evaluations(calls, COLD)
     warm, n_warm = _evaluations(calls, {})
     s = RunSettings()
+    tol = np.array([s.tol_azimuth_deg, s.tol_range_m])
     for i, (r, c, w) in enumerate(zip(ref, cold, warm)):
         assert np.array_equal(r.estimable, w.estimable) and r.estimable.sum() >= 6
         d_warm, d_cold = _distance(w, r), _distance(c, r)
-        print(f"increment {i + 1}: rounds ref {r.rounds} cold {c.rounds} warm {w.rounds}; "
-              f"warm {d_warm[0]:.1e} deg {d_warm[1]:.1e} m cov {d_warm[2]:.1e}; "
+        move = max(np.max(np.abs(r.delta.azimuth_deg)) / tol[0], np.max(np.abs(r.delta.range_m)) / tol[1])
+        print(f"increment {i + 1} (moves {move:.3g} tolerances): rounds ref {r.rounds} cold {c.rounds} "
+              f"warm {w.rounds}; warm {d_warm[0]:.1e} deg {d_warm[1]:.1e} m cov {d_warm[2]:.1e}; "
               f"cold {d_cold[0]:.1e} deg {d_cold[1]:.1e} m cov {d_cold[2]:.1e}")
-        # The first increment starts cold, as main's: held to the rule's own bounds (main's is
-        # no closer); the later ones, started warm, to 1e-7 deg and 1e-4 m.
-        az, rng = (1e-7, 1e-4) if i else (solve_robust.STOP_STEP * s.tol_azimuth_deg,
-                                          solve_robust.STOP_STEP * s.tol_range_m)
-        assert d_warm[0] < az and d_warm[1] < rng and d_warm[2] < 2e-4
+        if move > solve_robust.PROVISIONAL_MOVE:
+            # Provisional (the run re-linearises after it): within the stopping rule's tenth of a
+            # tolerance; its covariance only judges separability.
+            assert d_warm[0] < 0.1 * tol[0] and d_warm[1] < 0.1 * tol[1] and d_warm[2] < 1e-3
+            continue
+        assert d_warm[0] < 1e-7 and d_warm[1] < 1e-4 and d_warm[2] < 2e-4
         for dw, dc in zip(d_warm, d_cold):
             assert dw <= 10.0 * dc
-    # Solutions within EXACT_MOVE tolerances of an exact evaluation are not evaluated again.
+    assert move <= solve_robust.PROVISIONAL_MOVE       # the last increment was held to the strict bounds
+    # Solutions within EXACT_MOVE tolerances of an exact evaluation (or provisional) are not evaluated again.
     print(f"exact evaluations and Jacobians: cold {n_cold}, warm {n_warm}")
-    assert n_warm < n_cold
+    assert n_warm < 0.75 * n_cold
+
+
+def test_provisional_increments_end_where_converged_ones_do(run, monkeypatch):
+    """The whole calibration (each iteration aligned with the biases so far) with every increment
+    converged on the exact model: the same iterations and the same final estimates."""
+    db, _, out = run
+    monkeypatch.setattr(solve_robust, "PROVISIONAL_MOVE", 0.0)
+    full = _calibrated(db)
+    assert len(out.iterations) == len(full.iterations) and out.converged and full.converged
+    d_az = np.max(np.abs(out.biases.azimuth_deg - full.biases.azimuth_deg))
+    print(f"provisional against converged: azimuth {d_az:.1e} deg, range "
+          f"{np.max(np.abs(out.biases.range_m - full.biases.range_m)):.1e} m, covariance "
+          f"{_distance(out.increment, full.increment)[2]:.1e}")
+    assert np.max(np.abs(out.biases.azimuth_deg - full.biases.azimuth_deg)) < 1e-7
+    assert np.max(np.abs(out.biases.range_m - full.biases.range_m)) < 1e-4
+    assert _distance(out.increment, full.increment)[2] < 2e-4
+    clocks = np.isfinite(full.timing.offset_s)
+    assert clocks.sum() >= 6 and np.max(np.abs(out.timing.offset_s[clocks] - full.timing.offset_s[clocks])) < 1e-6
