@@ -178,10 +178,14 @@ def _information_change(changed, dw, J, Jg, ne, mask, k) -> float:
     return float(np.max(info[mask] / np.maximum(diag, 1e-300), initial=0.0))
 
 
-def _changed(w, w_built):
-    """(groups whose weight differs from ``w_built``, by how much (1/m^2))."""
+def _kept_matrix_holds(w, w_built, J, Jg, ne, mask, k) -> bool:
+    """The weights ``w`` moved no parameter's information by FROZEN_INFORMATION (relative) from
+    the build's ``w_built`` (those of ``ne``)."""
     changed = np.flatnonzero(w != w_built)
-    return changed, np.abs(w[changed] - w_built[changed])
+    if len(changed) > len(w) // 4:       # (the early rounds: re-weighted throughout)
+        return False
+    dw = np.abs(w[changed] - w_built[changed])
+    return _information_change(changed, dw, J, Jg, ne, mask, k) < FROZEN_INFORMATION
 
 
 def _moved(delta, a, delta_at, a_at, mask, scale, settings) -> float:
@@ -282,8 +286,7 @@ class RobustGLS:
                 d_rw, rw = rw_cur - rw, rw_cur
                 w = np.where(ok, w0 * rw, 0.0)
             if (FROZEN_INFORMATION > 0 and built is not None and built[1] is j_at and not exact and ok.all()
-                    and _information_change(*_changed(w, built[2]), J, Jg, built[0], mask, k)
-                    < FROZEN_INFORMATION):
+                    and _kept_matrix_holds(w, built[2], J, Jg, built[0], mask, k)):
                 # Predicted rounds on the same Jacobian whose weights moved the information
                 # little: the last build's normal matrix (solve_frozen).
                 ne = gradient_round(layout, built[0], J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
