@@ -66,6 +66,7 @@ class Problem:
     joint: object = None          # pipeline.estimate.joint.JointSetup, or None (biases only)
     global_names: list = field(default_factory=list)
     warm: object = None           # the previous increment's estimator state (solve_robust.RobustState), or None
+    same_groups: bool = False     # the previous increment's groups are these (take_over found so)
     last: bool = True             # the run's last increment, whatever its size (else a large one is
                                   # provisional: solve_robust.PROVISIONAL_MOVE)
     # What is made once per problem (its fragments, aircraft, model): the fit and the
@@ -81,13 +82,20 @@ class Problem:
         """What this problem made from its groups alone (GROUP_MADE), with the key they depend on."""
         return {"key": self.groups_key(), **{n: self._made[n] for n in GROUP_MADE if n in self._made}}
 
-    def take_over(self, made: dict | None) -> None:
+    def take_over(self, made: dict | None) -> bool:
         """Take over another problem's :meth:`groups_made` (the previous increment's) when its groups
-        are these: the same selection of the same groups of the same fragments and aircraft."""
-        if made is not None and same_key(made["key"], self.groups_key()):
+        are these: the same selection of the same groups of the same fragments and aircraft.  True
+        when they are (``same_groups`` says so after)."""
+        self.same_groups = made is not None and same_key(made["key"], self.groups_key())
+        if self.same_groups:
             self._made.update((n, made[n]) for n in GROUP_MADE if n in made and n not in self._made)
+        return self.same_groups
 
     def groups_key(self) -> tuple:
+        """What the groups of the problem are (compared by :func:`same_key`), made once."""
+        return self._once("groups_key", self._groups_key)
+
+    def _groups_key(self) -> tuple:
         al = self.al
         return (self.k, self.n_params, self.transponder_sigma_m(), al.n_fragments, self.sel, al.g_fid[self.sel],
                 al.g_radar[self.sel], np.asarray(al.f_aircraft, dtype=object))
@@ -130,9 +138,14 @@ class Problem:
         return self.n_radar_params + len(self.global_names)
 
     def base_weights(self) -> np.ndarray:
-        """1/m^2: inverse modelled variance of each selected group's cross-track coordinate."""
-        # The 1 mm floor keeps a zero modelled sigma (noise-free data) from an infinite weight.
-        return 1.0 / np.maximum(self.al.g_sigma_y[self.sel], 1e-3) ** 2
+        """1/m^2: inverse modelled variance of each selected group's cross-track coordinate (made
+        once, read-only)."""
+        def make():
+            # The 1 mm floor keeps a zero modelled sigma (noise-free data) from an infinite weight.
+            w = 1.0 / np.maximum(self.al.g_sigma_y[self.sel], 1e-3) ** 2
+            w.flags.writeable = False
+            return w
+        return self._once("base_weights", make)
 
     def param_scale(self) -> np.ndarray:
         """(P,) 1/tolerance per parameter: a step of 1 in these units is one tolerance."""

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
-from pipeline.estimate.solve_base import same_key as _same_groups
 from pipeline.estimate.solve_frozen import gradient_round
 from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 
@@ -66,6 +65,7 @@ CURRENT_WEIGHTS = True
 # biases, so it stops on the linear model without an exact evaluation and a new Jacobian at
 # its solution.  0: every fit converged on the exact model (the releases before).
 PROVISIONAL_MOVE = 30.0
+PROVISIONAL_STOP = 1e-4    # its rounds stop within this share of its increment (STOP_STEP at least)
 # A predicted round whose weights moved no parameter's information by more than this (relative)
 # since the last full build keeps its normal matrix (solve_frozen); 0: every round built.
 FROZEN_INFORMATION = 0.05
@@ -92,12 +92,11 @@ def _robust_weights(e_t, w, W_of_group, sqrt_w0, huber_k):
 class RobustState:
     """What a robust fit leaves the next increment of the run (``Increment.robust_state``).
 
-    ``key``: its problem's :meth:`Problem.groups_key`; ``rw`` (G,) the Huber
-    weights it ended with; ``moved``: the largest parameter increment it made,
-    in tolerances (``Problem.param_scale``).
+    ``rw`` (G,) the Huber weights it ended with (on its groups: the next
+    problem's when ``Problem.same_groups``); ``moved``: the largest parameter
+    increment it made, in tolerances (``Problem.param_scale``).
     """
 
-    key: tuple
     rw: np.ndarray
     moved: float
 
@@ -118,7 +117,7 @@ def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
     warm = getattr(problem, "warm", None)
     if warm is None:
         return np.ones(len(e))
-    if warm.moved <= LINEAR_STEP_LIMIT and _same_groups(warm.key, problem.groups_key()):
+    if warm.moved <= LINEAR_STEP_LIMIT and problem.same_groups:
         return warm.rw.copy()
     if CURRENT_WEIGHTS:              # (the first round weighs them)
         return np.ones(len(e))
@@ -128,9 +127,11 @@ def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
     return np.where(ok, _robust_weights(e_t, w, W_f[fid_local], np.sqrt(w0), problem.settings.huber_k), 1.0)
 
 
-def _settled(step_scaled, last_step, d_rw, w0, w, J, Jg, ne, mask, k) -> bool:
+def _settled(step_scaled, last_step, d_rw, w0, w, J, Jg, ne, mask, k, stop_step=None,
+             stop_covariance=None) -> bool:
     """The round loop may stop: what the weights still have to change moves the step by less than
-    STOP_STEP tolerances and the covariance by less than STOP_COVARIANCE relative.
+    ``stop_step`` (default STOP_STEP) tolerances and the covariance by less than ``stop_covariance``
+    (default STOP_COVARIANCE) relative.
 
     With the model linear (the rounds' predictions) a round's step is what the
     previous round's change of the weights moved; the IRLS rounds contract, at
@@ -148,19 +149,21 @@ def _settled(step_scaled, last_step, d_rw, w0, w, J, Jg, ne, mask, k) -> bool:
     covariance's sampling error (~1/sqrt(2 dof) ~ 1e-2 and less for any
     network this fits).
     """
+    stop_step = STOP_STEP if stop_step is None else stop_step
+    stop_covariance = STOP_COVARIANCE if stop_covariance is None else stop_covariance
     rho = step_scaled / last_step if last_step > 0 else 1.0
     if not rho < 1.0:
         return step_scaled == 0.0 and not np.any(d_rw)
     rho = max(rho, 0.5)
     tail = rho / (1.0 - rho)
-    if step_scaled * tail >= STOP_STEP:
+    if step_scaled * tail >= stop_step:
         return False
     changed = np.flatnonzero(d_rw)
     if not len(changed):
         return True
     dw = np.abs(d_rw[changed]) * w0[changed]
     s2_change = float(np.sum(dw * ne.e_t[changed] ** 2) / max(float(np.sum(w * ne.e_t ** 2)), 1e-300))
-    return (_information_change(changed, dw, J, Jg, ne, mask, k) + s2_change) * tail < STOP_COVARIANCE
+    return (_information_change(changed, dw, J, Jg, ne, mask, k) + s2_change) * tail < stop_covariance
 
 
 def _information_change(changed, dw, J, Jg, ne, mask, k) -> float:
@@ -186,6 +189,11 @@ def _kept_matrix_holds(w, w_built, J, Jg, ne, mask, k) -> bool:
         return False
     dw = np.abs(w[changed] - w_built[changed])
     return _information_change(changed, dw, J, Jg, ne, mask, k) < FROZEN_INFORMATION
+
+
+def _provisional(problem, total) -> bool:
+    """A fit whose increment is ``total`` tolerances is provisional (PROVISIONAL_MOVE)."""
+    return PROVISIONAL_MOVE > 0 and not problem.last and total > PROVISIONAL_MOVE
 
 
 def _moved(delta, a, delta_at, a_at, mask, scale, settings) -> float:
@@ -320,11 +328,16 @@ class RobustGLS:
             if STOPPING == "fixed":
                 converged = step_scaled < CONVERGED_STEP and np.max(np.abs(d_rw), initial=0.0) < CONVERGED_WEIGHTS
             else:
-                converged = _settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k)
+                # A provisional fit (below) stops within PROVISIONAL_STOP of its increment: the next
+                # one, after the run's next alignment, moves by about a thousandth of it anyway.
+                total = np.max(np.abs(delta[mask]) * scale[mask], initial=0.0)
+                converged = (_settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k,
+                                      max(STOP_STEP, PROVISIONAL_STOP * total), np.inf)
+                             if _provisional(problem, total) else
+                             _settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k))
             last_step = step_scaled
             rw = rw_new
-            provisional = (PROVISIONAL_MOVE > 0 and not problem.last
-                           and np.max(np.abs(delta[mask]) * scale[mask], initial=0.0) > PROVISIONAL_MOVE)
+            provisional = _provisional(problem, np.max(np.abs(delta[mask]) * scale[mask], initial=0.0))
             if converged and it > 0 and not provisional:
                 # Converged on predictions: the exact model decides.  The iterations go
                 # on from it, with its Jacobian, unless it agrees with the prediction
@@ -352,8 +365,7 @@ class RobustGLS:
         fit = self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air),
                           kept_jacobian)
         fit.rounds = it + 1
-        fit.state = RobustState(problem.groups_key(), rw, float(np.max(np.abs(delta[mask]) * scale[mask],
-                                                                       initial=0.0)))
+        fit.state = RobustState(rw, float(np.max(np.abs(delta[mask]) * scale[mask], initial=0.0)))
         return fit
 
     @staticmethod

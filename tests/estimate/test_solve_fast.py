@@ -107,7 +107,7 @@ def test_increment_on_the_same_groups_takes_over_what_they_made(store, default_r
     reused, _, taken = default_run
     monkeypatch.setattr(solve_base, "GROUP_MADE", ())
     fresh = _calibrated(store, monkeypatch, reference=False)[0]
-    assert {"fragments", "aircraft", "layout", "fragment_keys"} in taken
+    assert {"fragments", "aircraft", "layout", "fragment_keys"} in [t - {"groups_key"} for t in taken]
     np.testing.assert_array_equal(reused.biases.azimuth_deg, fresh.biases.azimuth_deg)
     np.testing.assert_array_equal(reused.biases.range_m, fresh.biases.range_m)
     np.testing.assert_array_equal(reused.increment.cov, fresh.increment.cov)

@@ -101,9 +101,11 @@ def test_warm_fit_lands_on_the_tightly_converged_fit(run):
               f"warm {w.rounds}; warm {d_warm[0]:.1e} deg {d_warm[1]:.1e} m cov {d_warm[2]:.1e}; "
               f"cold {d_cold[0]:.1e} deg {d_cold[1]:.1e} m cov {d_cold[2]:.1e}")
         if move > solve_robust.PROVISIONAL_MOVE:
-            # Provisional (the run re-linearises after it): within the stopping rule's tenth of a
-            # tolerance; its covariance only judges separability.
-            assert d_warm[0] < 0.1 * tol[0] and d_warm[1] < 0.1 * tol[1] and d_warm[2] < 1e-3
+            # Provisional (the run aligns again and re-linearises after it): within its stopping
+            # bound, a tenth of a tolerance or PROVISIONAL_STOP of its move; its covariance only
+            # judges separability.
+            bound = max(solve_robust.STOP_STEP, solve_robust.PROVISIONAL_STOP * move)
+            assert d_warm[0] < bound * tol[0] and d_warm[1] < bound * tol[1] and d_warm[2] < 0.05
             continue
         assert d_warm[0] < 1e-7 and d_warm[1] < 1e-4 and d_warm[2] < 2e-4
         for dw, dc in zip(d_warm, d_cold):
