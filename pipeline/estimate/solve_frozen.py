@@ -1,6 +1,7 @@
-"""A robust round on a kept normal matrix: the gradient alone at the round's point and weights.
+"""The robust rounds' work on the layout's halves: a round on a kept normal matrix, the rounds' weights.
 
-Entry point: :func:`gradient_round`.  Between two of the fit's full builds
+Entry points: :func:`gradient_round` and :func:`current_weights` (each on the
+layout's two threads when it has halves, as its builds).  Between two of the fit's full builds
 (:meth:`pipeline.estimate.solve_normal.Layout.normal_equations`) with the same
 Jacobian, a round's weights differ from the build's on a few groups (the
 outlying ones, by a little): the normal matrix (and the aircraft block that
@@ -28,12 +29,7 @@ def gradient_round(layout: Layout, kept: Normal, J, Jg, ja, e, w, a_cur=None, an
     """
     air = layout.air
     e_t = np.empty(len(e))
-    if layout.halves is None:
-        sums = [_half_sums(layout, slice(None), J, Jg, ja, e, w, e_t)]
-    else:
-        # The halves on the layout's two threads, as its builds (numpy releases the GIL in its loops).
-        sums = [f.result() for f in [layout.pool.submit(_half_sums, h, h.rows, J, Jg, ja, e, w, e_t)
-                                     for h in layout.halves]]
+    sums = on_halves(layout, _half_sums, J, Jg, ja, e, w, e_t)
     grad = sum(s[0] for s in sums)
     g_a = sum(s[1] for s in sums) if air is not None else None
     W_f = [s[2] for s in sums]
@@ -45,6 +41,45 @@ def gradient_round(layout: Layout, kept: Normal, J, Jg, ja, e, w, a_cur=None, an
         grad = grad - np.einsum("pa,a->p", kept.N_ta, g_a / kept.N_aa)
     return Normal(kept.N, grad, e_t, np.concatenate(W_f), (layout.ridx, J, Jg, layout.k, layout.P), kept.N_ta,
                   kept.N_aa, g_a)
+
+
+def _huber_weights(z, k):
+    a = np.abs(z)
+    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+
+
+def robust_weights(e_t, w, W_of_group, sqrt_w0, huber_k):
+    """(G,) Huber weights of the centred residuals ``e_t`` (m) under the weights ``w`` (1/m^2).
+
+    Leverage-adjusted standardised residuals drive them: a group's own share of
+    its fragment's weight ``W_of_group`` pulls the line position towards it.
+    """
+    lev = np.clip(w / np.maximum(W_of_group, 1e-300), 0.0, 0.999)
+    return _huber_weights(e_t * sqrt_w0 / np.sqrt(1.0 - lev), huber_k)
+
+
+def on_halves(layout: Layout, fn, *args) -> list:
+    """``fn(part, rows, *args)`` of each half of ``layout`` on its threads (numpy releases the GIL in
+    its loops), or of the whole layout (rows: all) when it has none."""
+    if layout.halves is None:
+        return [fn(layout, slice(None), *args)]
+    return [f.result() for f in [layout.pool.submit(fn, h, h.rows, *args) for h in layout.halves]]
+
+
+def current_weights(layout: Layout, e, w, sqrt_w0, huber_k, ok, rw) -> np.ndarray:
+    """(G,) the Huber weights of the residuals ``e`` (m) centred under the weights ``w`` (1/m^2), where
+    ``ok``; ``rw`` elsewhere (:func:`robust_weights`).  Each group's
+    value is computed alone within its fragment: the halves give the same bits as one piece."""
+    out = np.empty(len(e))
+
+    def half(part, rows):
+        fid, w_p = part.fid, w[rows]
+        W = np.bincount(fid, weights=w_p, minlength=part.n_frag)
+        e_p = e[rows]
+        e_t = e_p - (np.bincount(fid, weights=w_p * e_p, minlength=part.n_frag) / np.maximum(W, 1e-300))[fid]
+        out[rows] = np.where(ok[rows], robust_weights(e_t, w_p, W[fid], sqrt_w0[rows], huber_k), rw[rows])
+    on_halves(layout, half)
+    return out
 
 
 def _half_sums(part: Layout, rows, J, Jg, ja, e, w, e_t):

@@ -4,11 +4,11 @@ Each group's coordinate is weighted by its modelled variance; the nuisance
 line position ``mu_f`` is eliminated by weighted centring within the
 fragment (equivalent to using all pairs D_ij with their correct covariance,
 without counting a radar's noise twice); Huber-reweighted (IRLS) against bad
-fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model; a later increment
-of the run starts from the weights the previous one ended with (:func:`_start_weights`) and
-the rounds stop on bounds of what the weights can still move (:func:`_settled`).  Beside the
-radars' biases it solves the global parameters of the problem (refractivity,
-height model) and, as a nuisance eliminated per aircraft, each aircraft's
+fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model; a later
+increment of the run starts from the weights the previous one ended with
+(:func:`_start_weights`), and the rounds stop on bounds of what the weights can
+still move (:mod:`pipeline.estimate.solve_stopping`).  Beside the radars' biases
+it solves the global parameters of the problem (refractivity, height model) and, as a nuisance eliminated per aircraft, each aircraft's
 range offset with its prior (:mod:`pipeline.estimate.solve_normal`); anchors
 add their quadratic costs.  Standard errors clustered by aircraft (sandwich;
 ``cluster_standard_errors``), else the inverse normal matrix times the
@@ -30,7 +30,10 @@ from dataclasses import dataclass
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
-from pipeline.estimate.solve_frozen import gradient_round
+from pipeline.estimate.solve_frozen import current_weights, gradient_round, on_halves
+from pipeline.estimate.solve_frozen import robust_weights as _robust_weights
+from pipeline.estimate.solve_stopping import information_change, settled
+from pipeline.estimate.solve_stopping import moved as moved_from
 from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 
 # Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
@@ -40,7 +43,7 @@ from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 LINEAR_STEPS = True
 LINEAR_STEP_LIMIT = 1000.0
 AGREEMENT_SIGMA = 1e-3           # exact and predicted model within this many modelled sigmas: converged
-# How a round loop stops (:func:`_settled`): "bounds", when what the weights still have to
+# How a round loop stops (solve_stopping.settled): "bounds", when what the weights still have to
 # change can move the step by less than STOP_STEP tolerances and the covariance by less than
 # STOP_COVARIANCE relative; "fixed", the releases before: the step below CONVERGED_STEP
 # tolerances and no Huber weight moved by more than CONVERGED_WEIGHTS.
@@ -71,21 +74,6 @@ PROVISIONAL_STOP = 1e-4    # its rounds stop within this share of its increment 
 FROZEN_INFORMATION = 0.05
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
-
-
-def _huber_weights(z, k):
-    a = np.abs(z)
-    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
-
-
-def _robust_weights(e_t, w, W_of_group, sqrt_w0, huber_k):
-    """(G,) Huber weights of the centred residuals ``e_t`` (m) under the weights ``w`` (1/m^2).
-
-    Leverage-adjusted standardised residuals drive them: a group's own share of
-    its fragment's weight ``W_of_group`` pulls the line position towards it.
-    """
-    lev = np.clip(w / np.maximum(W_of_group, 1e-300), 0.0, 0.999)
-    return _huber_weights(e_t * sqrt_w0 / np.sqrt(1.0 - lev), huber_k)
 
 
 @dataclass
@@ -127,58 +115,6 @@ def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
     return np.where(ok, _robust_weights(e_t, w, W_f[fid_local], np.sqrt(w0), problem.settings.huber_k), 1.0)
 
 
-def _settled(step_scaled, last_step, d_rw, w0, w, J, Jg, ne, mask, k, stop_step=None,
-             stop_covariance=None) -> bool:
-    """The round loop may stop: what the weights still have to change moves the step by less than
-    ``stop_step`` (default STOP_STEP) tolerances and the covariance by less than ``stop_covariance``
-    (default STOP_COVARIANCE) relative.
-
-    With the model linear (the rounds' predictions) a round's step is what the
-    previous round's change of the weights moved; the IRLS rounds contract, at
-    the rate ``rho`` of two successive steps (taken no faster than 1/2), so
-    the steps still to come sum to ``step rho / (1 - rho)`` (``step_scaled``, in
-    tolerances).  The pending change ``d_rw`` (G,) of the weights moves each
-    parameter's information by at most ``sum |d_rw| w0 x^2 / N_ii`` (the
-    groups' uncentred Jacobian columns ``x`` against the centred, reduced
-    diagonal: an upper bound of the diagonal's change) and the variance factor
-    by ``sum |d_rw| w0 e_t^2 / sum w e_t^2``; their sum, over the same
-    geometric tail, bounds the covariance's relative change to the fixed point
-    at first order.  Why these bounds: a tenth of the run's tolerances keeps
-    the run's own convergence test (increments below the tolerances) from
-    seeing the solver's stopping error, and 1e-4 relative is far below the
-    covariance's sampling error (~1/sqrt(2 dof) ~ 1e-2 and less for any
-    network this fits).
-    """
-    stop_step = STOP_STEP if stop_step is None else stop_step
-    stop_covariance = STOP_COVARIANCE if stop_covariance is None else stop_covariance
-    rho = step_scaled / last_step if last_step > 0 else 1.0
-    if not rho < 1.0:
-        return step_scaled == 0.0 and not np.any(d_rw)
-    rho = max(rho, 0.5)
-    tail = rho / (1.0 - rho)
-    if step_scaled * tail >= stop_step:
-        return False
-    changed = np.flatnonzero(d_rw)
-    if not len(changed):
-        return True
-    dw = np.abs(d_rw[changed]) * w0[changed]
-    s2_change = float(np.sum(dw * ne.e_t[changed] ** 2) / max(float(np.sum(w * ne.e_t ** 2)), 1e-300))
-    return (_information_change(changed, dw, J, Jg, ne, mask, k) + s2_change) * tail < stop_covariance
-
-
-def _information_change(changed, dw, J, Jg, ne, mask, k) -> float:
-    """The largest relative change of an active parameter's information that weights changed by
-    ``dw`` (1/m^2) on the groups ``changed`` can make: their uncentred ``sum dw x^2`` against the
-    normal matrix's (centred, reduced) diagonal, an upper bound."""
-    cols = np.concatenate([J[changed], Jg[changed]], axis=1)
-    info = np.zeros(ne.N.shape[0])
-    ridx = ne.jacobian[0][changed]
-    n_r = ne.N.shape[0] - Jg.shape[1]
-    for i in range(k):
-        info[:n_r] += np.bincount(ridx * k + i, weights=dw * cols[:, i] ** 2, minlength=n_r)
-    info[n_r:] = dw @ cols[:, k:] ** 2
-    diag = np.diag(ne.N)[mask]
-    return float(np.max(info[mask] / np.maximum(diag, 1e-300), initial=0.0))
 
 
 def _kept_matrix_holds(w, w_built, J, Jg, ne, mask, k) -> bool:
@@ -188,20 +124,13 @@ def _kept_matrix_holds(w, w_built, J, Jg, ne, mask, k) -> bool:
     if len(changed) > len(w) // 4:       # (the early rounds: re-weighted throughout)
         return False
     dw = np.abs(w[changed] - w_built[changed])
-    return _information_change(changed, dw, J, Jg, ne, mask, k) < FROZEN_INFORMATION
+    return information_change(changed, dw, J, Jg, ne, mask, k) < FROZEN_INFORMATION
 
 
 def _provisional(problem, total) -> bool:
     """A fit whose increment is ``total`` tolerances is provisional (PROVISIONAL_MOVE)."""
     return PROVISIONAL_MOVE > 0 and not problem.last and total > PROVISIONAL_MOVE
 
-
-def _moved(delta, a, delta_at, a_at, mask, scale, settings) -> float:
-    """How far (delta, a) is from (delta_at, a_at), in tolerances (the aircraft offsets' the range's)."""
-    d = np.max(np.abs(delta - delta_at)[mask] * scale[mask], initial=0.0)
-    if a is not None and a_at is not None and len(a):
-        d = max(d, float(np.max(np.abs(a - a_at))) / settings.tol_range_m)
-    return float(d)
 
 
 def _covariance(N, mask, s2):
@@ -254,7 +183,7 @@ class RobustGLS:
         anchor = (joint_mod.anchor_terms(problem.joint.anchors, problem.network, problem.biases, k,
                                          problem.global_names)
                   if problem.joint is not None and problem.joint.anchors else None)
-        ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air)
+        ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air, layout)
         w0 = problem.base_weights()
         sqrt_w0 = np.sqrt(w0)
         scale = problem.param_scale()
@@ -289,8 +218,7 @@ class RobustGLS:
             if CURRENT_WEIGHTS and (it > 0 or problem.warm is not None):
                 # This point's weights for this round's solve: weights a round late (the releases
                 # before) contract only as fast as the square root of these, every other round.
-                e_t, W_f = centre_in_fragments(fid_local, w, e_ok, n_frag)
-                rw_cur = np.where(ok, _robust_weights(e_t, w, W_f[fid_local], sqrt_w0, settings.huber_k), rw)
+                rw_cur = current_weights(layout, e_ok, w, sqrt_w0, settings.huber_k, ok, rw)
                 d_rw, rw = rw_cur - rw, rw_cur
                 w = np.where(ok, w0 * rw, 0.0)
             if (FROZEN_INFORMATION > 0 and built is not None and built[1] is j_at and not exact and ok.all()
@@ -331,10 +259,9 @@ class RobustGLS:
                 # A provisional fit (below) stops within PROVISIONAL_STOP of its increment: the next
                 # one, after the run's next alignment, moves by about a thousandth of it anyway.
                 total = np.max(np.abs(delta[mask]) * scale[mask], initial=0.0)
-                converged = (_settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k,
-                                      max(STOP_STEP, PROVISIONAL_STOP * total), np.inf)
-                             if _provisional(problem, total) else
-                             _settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k))
+                bounds = ((max(STOP_STEP, PROVISIONAL_STOP * total), np.inf) if _provisional(problem, total)
+                          else (STOP_STEP, STOP_COVARIANCE))
+                converged = settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k, *bounds)
             last_step = step_scaled
             rw = rw_new
             provisional = _provisional(problem, np.max(np.abs(delta[mask]) * scale[mask], initial=0.0))
@@ -344,7 +271,7 @@ class RobustGLS:
                 # and the Jacobian was made within a tolerance of this point (where it
                 # was made moves the fixed point by ~1e-2 tolerance at 10).  Within
                 # EXACT_MOVE tolerances of the last exact evaluation the prediction is exact.
-                if not exact and _moved(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
+                if not exact and moved_from(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
                     e_lin, e = e, ev.e(delta, a)
                     exact = True
                     exact_at = (delta.copy(), a)
@@ -357,7 +284,7 @@ class RobustGLS:
             # The run aligns again and re-linearises at these biases: the linear model's solution,
             # its residuals predicted (within ~1 mm at 300 tolerances) and its last Jacobian.
             kept_jacobian = (J, Jg)
-        elif not exact and _moved(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
+        elif not exact and moved_from(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
             e = ev.e(delta, a)
         elif np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= EXACT_MOVE:
             # The Jacobian made within a tolerance of the solution is its Jacobian (to ~1e-6 relative).
@@ -453,9 +380,9 @@ class RobustGLS:
 class _Evaluator:
     """The model at a point (theta, aircraft offsets) of the flat parameter vectors."""
 
-    def __init__(self, e_fun, jac_fun, jacg_fun, ridx, k, n_radar_params, air):
+    def __init__(self, e_fun, jac_fun, jacg_fun, ridx, k, n_radar_params, air, layout):
         self.e_fun, self.jac_fun, self.jacg_fun = e_fun, jac_fun, jacg_fun
-        self.ridx, self.k, self.nR, self.air = ridx, k, n_radar_params, air
+        self.ridx, self.k, self.nR, self.air, self.layout = ridx, k, n_radar_params, air, layout
 
     def _args(self, delta, a):
         return (param_vectors(delta[:self.nR], self.ridx, self.k), delta[self.nR:],
@@ -470,16 +397,23 @@ class _Evaluator:
         return self.jac_fun(*args, e0, d_glob, a_g), self.jacg_fun(*args, e0, d_glob, a_g)
 
     def predict(self, e, J, Jg, step, step_a):
-        """The model's linear prediction after a step (theta ``step`` (P,), aircraft ``step_a``)."""
+        """The model's linear prediction after a step (theta ``step`` (P,), aircraft ``step_a``), on the
+        layout's halves (each group's value alone: the same bits)."""
         per_radar = step[:self.nR].reshape(-1, self.k)
-        out = e.copy()
-        # Column by column: an einsum over (G, k) costs several times more.
-        for i in range(self.k):
-            out += J[:, i] * per_radar[self.ridx, i]
-        for j in range(Jg.shape[1]):
-            out += Jg[:, j] * step[self.nR + j]
-        if step_a is not None:
-            out += J[:, 1] * step_a[self.air.index]
+        out = np.empty(len(e))
+
+        def half(_part, rows):
+            o = e[rows].copy()
+            ridx = self.ridx[rows]
+            # Column by column: an einsum over (G, k) costs several times more.
+            for i in range(self.k):
+                o += J[rows, i] * per_radar[ridx, i]
+            for j in range(Jg.shape[1]):
+                o += Jg[rows, j] * step[self.nR + j]
+            if step_a is not None:
+                o += J[rows, 1] * step_a[self.air.index[rows]]
+            out[rows] = o
+        on_halves(self.layout, half)
         return out
 
 

@@ -265,3 +265,27 @@ def test_gradient_round_on_the_kept_matrix_is_the_build_at_the_same_weights(monk
         a, b = getattr(full, name), getattr(round_, name)
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.max(np.abs(a)), err_msg=name)
     assert np.max(np.abs(full.grad - kept.grad)) > 1.0
+
+
+def test_current_weights_on_halves_are_those_of_one_piece(monkeypatch):
+    """solve_frozen.current_weights on two threads' halves: the same bits as the centring and the
+    Huber weights of the whole (solve_base.centre_in_fragments, solve_frozen.robust_weights)."""
+    from concurrent.futures import ThreadPoolExecutor
+    from pipeline.estimate import solve_normal
+    from pipeline.estimate.solve_base import centre_in_fragments
+    from pipeline.estimate.solve_frozen import current_weights, robust_weights
+    fid, ridx, J, Jg, ja, e, w, n_frag, P, k, air = _random_problem(seed=13, n_frag=300, R=7, k=2, n_g=1,
+                                                                    n_air=40)
+    monkeypatch.setattr(solve_normal, "PARALLEL_GROUPS", 100)
+    order = solve_normal.order_in_halves(fid, n_frag, ridx)
+    fid, ridx, e, w = (x[order] for x in (fid, ridx, e, w))
+    sqrt_w0 = np.sqrt(w * 1.5)
+    ok = np.arange(len(e)) % 17 != 0
+    rw = np.full(len(e), 0.5)
+    e_t, W_f = centre_in_fragments(fid, w, e, n_frag)
+    expected = np.where(ok, robust_weights(e_t, w, W_f[fid], sqrt_w0, 3.0), rw)
+    assert 0 < np.count_nonzero(expected < 1.0) < np.count_nonzero(expected == 1.0)
+    with ThreadPoolExecutor(2) as pool:
+        layout = Layout(fid, ridx, n_frag, k, P - 1, P, None, pool=pool)
+        assert layout.halves is not None
+        np.testing.assert_array_equal(current_weights(layout, e, w, sqrt_w0, 3.0, ok, rw), expected)
