@@ -8,9 +8,11 @@ fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model; a later
 increment of the run starts from the weights the previous one ended with
 (:func:`_start_weights`), and the rounds stop on bounds of what the weights can
 still move (:mod:`pipeline.estimate.solve_stopping`).  Beside the radars' biases
-it solves the global parameters of the problem (refractivity, height model) and, as a nuisance eliminated per aircraft, each aircraft's
-range offset with its prior (:mod:`pipeline.estimate.solve_normal`); anchors
-add their quadratic costs.  Standard errors clustered by aircraft (sandwich;
+it solves the global parameters of the problem (refractivity, height model)
+and, as a nuisance eliminated per aircraft, each aircraft's range offset with
+its prior (:mod:`pipeline.estimate.solve_normal`; rounds whose weights barely
+moved keep the last normal matrix, :mod:`pipeline.estimate.solve_frozen`);
+anchors add their quadratic costs.  Standard errors clustered by aircraft (sandwich;
 ``cluster_standard_errors``), else the inverse normal matrix times the
 residual variance factor (``Fit.cov_model``, always given).
 
@@ -24,9 +26,9 @@ finite is a bug (:class:`SolverBug`).
 """
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import dataclass
+
+import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
@@ -102,7 +104,7 @@ def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
     Huber's cost is convex in the residuals: where a fit starts moves only how
     many rounds it takes, not where it stops (to the stopping rule's bounds).
     """
-    warm = getattr(problem, "warm", None)
+    warm = problem.warm
     if warm is None:
         return np.ones(len(e))
     if warm.moved <= LINEAR_STEP_LIMIT and problem.same_groups:
@@ -113,8 +115,6 @@ def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
     w = np.where(ok, w0, 0.0)
     e_t, W_f = centre_in_fragments(fid_local, w, np.where(ok, e, 0.0), n_frag)
     return np.where(ok, _robust_weights(e_t, w, W_f[fid_local], np.sqrt(w0), problem.settings.huber_k), 1.0)
-
-
 
 
 def _kept_matrix_holds(w, w_built, J, Jg, ne, mask, k) -> bool:
@@ -130,7 +130,6 @@ def _kept_matrix_holds(w, w_built, J, Jg, ne, mask, k) -> bool:
 def _provisional(problem, total) -> bool:
     """A fit whose increment is ``total`` tolerances is provisional (PROVISIONAL_MOVE)."""
     return PROVISIONAL_MOVE > 0 and not problem.last and total > PROVISIONAL_MOVE
-
 
 
 def _covariance(N, mask, s2):
@@ -287,7 +286,8 @@ class RobustGLS:
         elif not exact and moved_from(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
             e = ev.e(delta, a)
         elif np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= EXACT_MOVE:
-            # The Jacobian made within a tolerance of the solution is its Jacobian (to ~1e-6 relative).
+            # The Jacobian made within EXACT_MOVE tolerances of the solution serves as its Jacobian
+            # (the covariance moves by ~2e-8 relative on the test simulation's tight fit).
             kept_jacobian = (J, Jg)
         fit = self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air),
                           kept_jacobian)
