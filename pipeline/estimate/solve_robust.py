@@ -4,11 +4,15 @@ Each group's coordinate is weighted by its modelled variance; the nuisance
 line position ``mu_f`` is eliminated by weighted centring within the
 fragment (equivalent to using all pairs D_ij with their correct covariance,
 without counting a radar's noise twice); Huber-reweighted (IRLS) against bad
-fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model.  Beside the
-radars' biases it solves the global parameters of the problem (refractivity,
-height model) and, as a nuisance eliminated per aircraft, each aircraft's
-range offset with its prior (:mod:`pipeline.estimate.solve_normal`); anchors
-add their quadratic costs.  Standard errors clustered by aircraft (sandwich;
+fragments; damped Gauss-Newton (Levenberg-Marquardt) on the exact model; a later
+increment of the run starts from the weights the previous one ended with
+(:func:`_start_weights`), and the rounds stop on bounds of what the weights can
+still move (:mod:`pipeline.estimate.solve_stopping`).  Beside the radars' biases
+it solves the global parameters of the problem (refractivity, height model)
+and, as a nuisance eliminated per aircraft, each aircraft's range offset with
+its prior (:mod:`pipeline.estimate.solve_normal`; rounds whose weights barely
+moved keep the last normal matrix, :mod:`pipeline.estimate.solve_frozen`);
+anchors add their quadratic costs.  Standard errors clustered by aircraft (sandwich;
 ``cluster_standard_errors``), else the inverse normal matrix times the
 residual variance factor (``Fit.cov_model``, always given).
 
@@ -22,10 +26,16 @@ finite is a bug (:class:`SolverBug`).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
+from pipeline.estimate.solve_frozen import current_weights, gradient_round, on_halves
+from pipeline.estimate.solve_frozen import robust_weights as _robust_weights
+from pipeline.estimate.solve_stopping import information_change, settled
+from pipeline.estimate.solve_stopping import moved as moved_from
 from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 
 # Steps below LINEAR_STEP_LIMIT tolerances (0.02 deg, 50 m) on the model's linear
@@ -35,15 +45,91 @@ from pipeline.estimate.solve_normal import aircraft_step, clustered_covariance
 LINEAR_STEPS = True
 LINEAR_STEP_LIMIT = 1000.0
 AGREEMENT_SIGMA = 1e-3           # exact and predicted model within this many modelled sigmas: converged
-CONVERGED_STEP = 0.05           # converged: the step below this many tolerances ...
-CONVERGED_WEIGHTS = 1e-2        # ... and no Huber weight moved by more than this
+# How a round loop stops (solve_stopping.settled): "bounds", when what the weights still have to
+# change can move the step by less than STOP_STEP tolerances and the covariance by less than
+# STOP_COVARIANCE relative; "fixed", the releases before: the step below CONVERGED_STEP
+# tolerances and no Huber weight moved by more than CONVERGED_WEIGHTS.
+STOPPING = "bounds"
+STOP_STEP = 0.1
+STOP_COVARIANCE = 1e-4
+CONVERGED_STEP = 0.05
+CONVERGED_WEIGHTS = 1e-2
+MAX_ROUNDS = 30
+# A later increment starts from where the previous one ended (_start_weights); False: every
+# increment cold (the releases before).
+WARM_START = True
+# Within this many tolerances of the last exact evaluation (and of the Jacobian's point) the
+# linear prediction is the model (its second-order term ~1e-4 of LINEAR_STEP_LIMIT's 1 cm) and
+# the Jacobian the solution's: neither is made again there.  -1: always (the releases before).
+EXACT_MOVE = 10.0
+# Each round solves with the weights of its own point (False: of the previous round's point,
+# the releases before).  A cold fit's first round solves unweighted, as before.
+CURRENT_WEIGHTS = True
+# A fit whose increment exceeds this many tolerances is provisional unless it is the run's last
+# (Problem.last): the run iterates again, and the next increment re-linearises at the new
+# biases, so it stops on the linear model without an exact evaluation and a new Jacobian at
+# its solution.  0: every fit converged on the exact model (the releases before).
+PROVISIONAL_MOVE = 30.0
+PROVISIONAL_STOP = 1e-4    # its rounds stop within this share of its increment (STOP_STEP at least)
+# A predicted round whose weights moved no parameter's information by more than this (relative)
+# since the last full build keeps its normal matrix (solve_frozen); 0: every round built.
+FROZEN_INFORMATION = 0.05
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
 
 
-def _huber_weights(z, k):
-    a = np.abs(z)
-    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+@dataclass
+class RobustState:
+    """What a robust fit leaves the next increment of the run (``Increment.robust_state``).
+
+    ``rw`` (G,) the Huber weights it ended with (on its groups: the next
+    problem's when ``Problem.same_groups``); ``moved``: the largest parameter
+    increment it made, in tolerances (``Problem.param_scale``).
+    """
+
+    rw: np.ndarray
+    moved: float
+
+
+def _start_weights(problem: Problem, e, w0, fid_local, n_frag) -> np.ndarray:
+    """(G,) the Huber weights a fit starts from.
+
+    The run's first increment (``problem.warm`` None): all 1, the cold start.  A
+    later increment starts where the previous one ended, at the same biases:
+    on the same groups, after an increment within the model's linear range
+    (LINEAR_STEP_LIMIT tolerances), its weights hold there (the alignment moved
+    with biases it could follow); otherwise (groups re-formed, or the previous
+    increment moved far, which re-forms the alignment's outliers) the weights
+    of the residuals at the start, the ones a cold start's second round takes.
+    Huber's cost is convex in the residuals: where a fit starts moves only how
+    many rounds it takes, not where it stops (to the stopping rule's bounds).
+    """
+    warm = problem.warm
+    if warm is None:
+        return np.ones(len(e))
+    if warm.moved <= LINEAR_STEP_LIMIT and problem.same_groups:
+        return warm.rw.copy()
+    if CURRENT_WEIGHTS:              # (the first round weighs them)
+        return np.ones(len(e))
+    ok = np.isfinite(e)
+    w = np.where(ok, w0, 0.0)
+    e_t, W_f = centre_in_fragments(fid_local, w, np.where(ok, e, 0.0), n_frag)
+    return np.where(ok, _robust_weights(e_t, w, W_f[fid_local], np.sqrt(w0), problem.settings.huber_k), 1.0)
+
+
+def _kept_matrix_holds(w, w_built, J, Jg, ne, mask, k) -> bool:
+    """The weights ``w`` moved no parameter's information by FROZEN_INFORMATION (relative) from
+    the build's ``w_built`` (those of ``ne``)."""
+    changed = np.flatnonzero(w != w_built)
+    if len(changed) > len(w) // 4:       # (the early rounds: re-weighted throughout)
+        return False
+    dw = np.abs(w[changed] - w_built[changed])
+    return information_change(changed, dw, J, Jg, ne, mask, k) < FROZEN_INFORMATION
+
+
+def _provisional(problem, total) -> bool:
+    """A fit whose increment is ``total`` tolerances is provisional (PROVISIONAL_MOVE)."""
+    return PROVISIONAL_MOVE > 0 and not problem.last and total > PROVISIONAL_MOVE
 
 
 def _covariance(N, mask, s2):
@@ -96,20 +182,23 @@ class RobustGLS:
         anchor = (joint_mod.anchor_terms(problem.joint.anchors, problem.network, problem.biases, k,
                                          problem.global_names)
                   if problem.joint is not None and problem.joint.anchors else None)
-        ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air)
+        ev = _Evaluator(e_fun, jac_fun, jacg_fun, ridx, k, nR, air, layout)
         w0 = problem.base_weights()
         sqrt_w0 = np.sqrt(w0)
         scale = problem.param_scale()
         delta = np.zeros(P)
         a = np.zeros(n_air) if air is not None else None
-        rw = np.ones(len(sel))
         J = Jg = j_at = None             # the Jacobian and the point it was made at
         big_step = True
         left_out = np.zeros(len(sel), dtype=bool)    # groups left out of some step
         n_damped = 0
         e = ev.e(delta, a)
         exact = True                     # e is the exact model at delta (else its linear prediction)
-        for it in range(30):
+        exact_at = (delta.copy(), a)     # the point of the last exact evaluation
+        rw = _start_weights(problem, e, w0, fid_local, n_frag) if WARM_START else np.ones(len(sel))
+        last_step = np.inf
+        built = None                     # (the last full build, its Jacobian's point, its weights)
+        for it in range(MAX_ROUNDS):
             moved = np.inf if j_at is None else np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0)
             # (Without linear steps: a new Jacobian after each step above a tolerance, as before them.)
             if (exact and moved > 1.0) if LINEAR_STEPS else (big_step or J is None):
@@ -125,14 +214,30 @@ class RobustGLS:
             else:
                 w = np.where(ok, w, 0.0)
                 e_ok, J_ok, Jg_ok = np.where(ok, e, 0.0), np.where(ok[:, None], J, 0.0), np.where(ok[:, None], Jg, 0.0)
-            ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
+            if CURRENT_WEIGHTS and (it > 0 or problem.warm is not None):
+                # This point's weights for this round's solve: weights a round late (the releases
+                # before) contract only as fast as the square root of these, every other round.
+                rw_cur = current_weights(layout, e_ok, w, sqrt_w0, settings.huber_k, ok, rw)
+                d_rw, rw = rw_cur - rw, rw_cur
+                w = np.where(ok, w0 * rw, 0.0)
+            if (FROZEN_INFORMATION > 0 and built is not None and built[1] is j_at and not exact and ok.all()
+                    and _kept_matrix_holds(w, built[2], J, Jg, built[0], mask, k)):
+                # Predicted rounds on the same Jacobian whose weights moved the information
+                # little: the last build's normal matrix (solve_frozen).
+                ne = gradient_round(layout, built[0], J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
+            else:
+                ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
+                built = (ne, j_at, w)
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
                 raise SolverBug("the normal matrix is not finite although every non-finite group was left out")
-            # Leverage-adjusted standardised residuals drive the Huber weights.
-            lev = np.clip(w / np.maximum(ne.W_f[fid_local], 1e-300), 0.0, 0.999)
-            z = ne.e_t * sqrt_w0 / np.sqrt(1.0 - lev)
-            rw_new = np.where(ok, _huber_weights(z, settings.huber_k), rw)
+            if not CURRENT_WEIGHTS:
+                rw_new = np.where(ok, _robust_weights(ne.e_t, w, ne.W_f[fid_local], sqrt_w0, settings.huber_k), rw)
+                d_rw = rw_new - rw
+            else:
+                rw_new = rw
+                if it == 0 and problem.warm is None:
+                    d_rw = np.ones(len(rw))      # the cold start's first round: its weights are all to come
             linear = (J, Jg, scale[mask]) if LINEAR_STEPS and ok.all() else None
             step, step_a, tries, e_next, exact_next = self._accepted_step(
                 ev, delta, a, mask, ne, e_ok, w, ok, fid_local, n_frag, air, anchor, linear)
@@ -143,24 +248,52 @@ class RobustGLS:
             delta[mask] += step
             if a is not None:
                 a = a + step_a
+            if e_next is not None and exact_next:
+                exact_at = (delta.copy(), a)
             step_scaled = np.max(np.abs(step) * scale[mask], initial=0.0)
             big_step = step_scaled > 1.0
-            converged = step_scaled < CONVERGED_STEP and np.max(np.abs(rw_new - rw), initial=0.0) < CONVERGED_WEIGHTS
+            if STOPPING == "fixed":
+                converged = step_scaled < CONVERGED_STEP and np.max(np.abs(d_rw), initial=0.0) < CONVERGED_WEIGHTS
+            else:
+                # A provisional fit (below) stops within PROVISIONAL_STOP of its increment: the next
+                # one, after the run's next alignment, moves by about a thousandth of it anyway.
+                total = np.max(np.abs(delta[mask]) * scale[mask], initial=0.0)
+                bounds = ((max(STOP_STEP, PROVISIONAL_STOP * total), np.inf) if _provisional(problem, total)
+                          else (STOP_STEP, STOP_COVARIANCE))
+                converged = settled(step_scaled, last_step, d_rw, w0, w, J_ok, Jg_ok, ne, mask, k, *bounds)
+            last_step = step_scaled
             rw = rw_new
-            if converged and it > 0:
+            provisional = _provisional(problem, np.max(np.abs(delta[mask]) * scale[mask], initial=0.0))
+            if converged and it > 0 and not provisional:
                 # Converged on predictions: the exact model decides.  The iterations go
                 # on from it, with its Jacobian, unless it agrees with the prediction
-                # and the Jacobian was made within a tolerance of this point.
-                if not exact:
+                # and the Jacobian was made within a tolerance of this point (where it
+                # was made moves the fixed point by ~1e-2 tolerance at 10).  Within
+                # EXACT_MOVE tolerances of the last exact evaluation the prediction is exact.
+                if not exact and moved_from(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
                     e_lin, e = e, ev.e(delta, a)
                     exact = True
+                    exact_at = (delta.copy(), a)
                     converged = _agrees(e, e_lin, w0)
                 converged = converged and np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= 1.0
             if converged and it > 0:
                 break
-        if not exact:
+        kept_jacobian = None
+        if provisional:
+            # The run aligns again and re-linearises at these biases: the linear model's solution,
+            # its residuals predicted (within ~1 mm at 300 tolerances) and its last Jacobian.
+            kept_jacobian = (J, Jg)
+        elif not exact and moved_from(delta, a, *exact_at, mask, scale, settings) > EXACT_MOVE:
             e = ev.e(delta, a)
-        return self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air))
+        elif np.max(np.abs(delta - j_at)[mask] * scale[mask], initial=0.0) <= EXACT_MOVE:
+            # The Jacobian made within EXACT_MOVE tolerances of the solution serves as its Jacobian
+            # (the covariance moves by ~2e-8 relative on the test simulation's tight fit).
+            kept_jacobian = (J, Jg)
+        fit = self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air),
+                          kept_jacobian)
+        fit.rounds = it + 1
+        fit.state = RobustState(rw, float(np.max(np.abs(delta[mask]) * scale[mask], initial=0.0)))
+        return fit
 
     @staticmethod
     def _accepted_step(ev, delta, a, mask, ne, e, w, ok, fid_local, n_frag, air, anchor, linear=None):
@@ -207,15 +340,17 @@ class RobustGLS:
                 None, True)
 
     @staticmethod
-    def _final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, aircraft) -> Fit:
+    def _final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, aircraft,
+               kept_jacobian=None) -> Fit:
         """Normal matrix, residuals, variance factor, covariances and Huber cost at the solution.
 
-        ``e``: the model at the solution; ``aircraft``: (index, count) of the fit's aircraft.
+        ``e``: the model at the solution; ``aircraft``: (index, count) of the fit's aircraft;
+        ``kept_jacobian``: (J, Jg) made within EXACT_MOVE tolerances of it (else made here).
         """
         air, n_frag = layout.air, layout.n_frag
         sel, k, mask, hk = problem.sel, problem.k, problem.mask, problem.settings.huber_k
         w0 = problem.base_weights()
-        J, Jg = ev.jac(delta, a, e)
+        J, Jg = kept_jacobian if kept_jacobian is not None else ev.jac(delta, a, e)
         ok = _finite_rows(e, np.concatenate([J, Jg], axis=1))
         left_out |= ~ok
         w = np.where(ok, w0 * rw, 0.0)
@@ -245,9 +380,9 @@ class RobustGLS:
 class _Evaluator:
     """The model at a point (theta, aircraft offsets) of the flat parameter vectors."""
 
-    def __init__(self, e_fun, jac_fun, jacg_fun, ridx, k, n_radar_params, air):
+    def __init__(self, e_fun, jac_fun, jacg_fun, ridx, k, n_radar_params, air, layout):
         self.e_fun, self.jac_fun, self.jacg_fun = e_fun, jac_fun, jacg_fun
-        self.ridx, self.k, self.nR, self.air = ridx, k, n_radar_params, air
+        self.ridx, self.k, self.nR, self.air, self.layout = ridx, k, n_radar_params, air, layout
 
     def _args(self, delta, a):
         return (param_vectors(delta[:self.nR], self.ridx, self.k), delta[self.nR:],
@@ -262,16 +397,23 @@ class _Evaluator:
         return self.jac_fun(*args, e0, d_glob, a_g), self.jacg_fun(*args, e0, d_glob, a_g)
 
     def predict(self, e, J, Jg, step, step_a):
-        """The model's linear prediction after a step (theta ``step`` (P,), aircraft ``step_a``)."""
+        """The model's linear prediction after a step (theta ``step`` (P,), aircraft ``step_a``), on the
+        layout's halves (each group's value alone: the same bits)."""
         per_radar = step[:self.nR].reshape(-1, self.k)
-        out = e.copy()
-        # Column by column: an einsum over (G, k) costs several times more.
-        for i in range(self.k):
-            out += J[:, i] * per_radar[self.ridx, i]
-        for j in range(Jg.shape[1]):
-            out += Jg[:, j] * step[self.nR + j]
-        if step_a is not None:
-            out += J[:, 1] * step_a[self.air.index]
+        out = np.empty(len(e))
+
+        def half(_part, rows):
+            o = e[rows].copy()
+            ridx = self.ridx[rows]
+            # Column by column: an einsum over (G, k) costs several times more.
+            for i in range(self.k):
+                o += J[rows, i] * per_radar[ridx, i]
+            for j in range(Jg.shape[1]):
+                o += Jg[rows, j] * step[self.nR + j]
+            if step_a is not None:
+                o += J[rows, 1] * step_a[self.air.index[rows]]
+            out[rows] = o
+        on_halves(self.layout, half)
         return out
 
 
