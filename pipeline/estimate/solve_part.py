@@ -8,9 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline import geodesy
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.refraction import chord_from_slant_m
 from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, group_sites, model_derivatives_stacked
+
+# An evaluation within these of the part's previous one (largest azimuth and chord change) starts
+# its elevation solve from that one's offsets of the sine of elevation from the Euler sphere
+# (they vary with azimuth and range far more slowly than they are large: the start is then
+# within micrometres, where one Newton step leaves far less than the two a cold start's metres
+# need).  False: every evaluation from the sphere with two steps (the releases before).
+WARM_ELEVATION = True
+WARM_AZIMUTH_DEG = 0.5
+WARM_CHORD_M = 1000.0
 
 
 class PartModel:
@@ -53,6 +63,12 @@ class PartModel:
         self.origin_kept = True
         self._at_origin = None
         self.sites = None              # the groups' site frames, made for the first derivatives
+        bounds = np.searchsorted(self.ridx, np.arange(len(network.frames.h_m) + 1))
+        # Each radar's run of groups (rows sorted by radar), as polar_to_ecef would cut them.
+        self.site_runs = ([(int(r), slice(int(bounds[r]), int(bounds[r + 1])))
+                           for r in np.flatnonzero(np.diff(bounds))]
+                          if np.all(self.ridx[1:] >= self.ridx[:-1]) else None)
+        self._elevation = None         # (chord m, azimuth deg, sine-of-elevation offsets) of the last placement
 
     def e(self, d_az, d_r, d_g, d_glob=None, a=None, extra_h_m=0.0):
         if (self.origin_kept and extra_h_m == 0.0
@@ -75,11 +91,44 @@ class PartModel:
             radius = self.radius(d_az, az)
             if n0 != 0.0:
                 chord = chord_from_slant_m(s_new, self.site_h, h_new, radius, n0, refr.scale_height_m)
-        p = np.stack(frames.polar_to_ecef(self.ridx, chord, az, h_new), -1)
+        p = self.place(chord, az, h_new)
         value = self.y + np.einsum("gi,gi->g", p - self.p0, self.n_ecef)
         shape = s_new.shape
         return value, PointState(p, np.broadcast_to(chord, shape), s_new, np.broadcast_to(h_new, shape),
                                  np.broadcast_to(az, shape), np.broadcast_to(den, shape), radius, n0)
+
+    def place(self, chord_m, azimuth_deg, h_m, warm: bool | None = None) -> np.ndarray:
+        """(G, 3) ECEF m of the groups at straight chords ``chord_m``, azimuths ``azimuth_deg`` and heights
+        ``h_m``: :meth:`pipeline.geodesy.SiteFrames.polar_to_ecef` (the same bits from a cold start).
+
+        ``warm`` (default WARM_ELEVATION): from the previous placement's elevation offsets when
+        it was within WARM_AZIMUTH_DEG and WARM_CHORD_M, with one Newton step instead of two.
+        """
+        frames = self.network.frames
+        if self.site_runs is None:                 # (not sorted by radar: no part of the solver's)
+            return np.stack(frames.polar_to_ecef(self.ridx, chord_m, azimuth_deg, h_m), -1)
+        chord_m, azimuth_deg, h_m = (np.ascontiguousarray(np.broadcast_to(v, self.ridx.shape), dtype=float)
+                                     for v in (chord_m, azimuth_deg, h_m))
+        prev = self._elevation
+        start = None
+        if (WARM_ELEVATION if warm is None else warm) and prev is not None:
+            with np.errstate(invalid="ignore"):
+                near = (np.max(np.abs(azimuth_deg - prev[1]), initial=0.0) <= WARM_AZIMUTH_DEG
+                        and np.max(np.abs(chord_m - prev[0]), initial=0.0) <= WARM_CHORD_M)
+            start = prev[2] if near else None
+        offset = np.empty(len(chord_m))
+        p = np.empty((len(chord_m), 3))
+        saz, caz = geodesy.sin_cos(azimuth_deg * geodesy._DEG)
+        for r, s in self.site_runs:
+            xyz = frames.solve_trig(r, chord_m[s], saz[s], caz[s], frames.euler_radius_m(r, saz[s], caz[s]), h_m[s],
+                                    1 if start is not None else 2,
+                                    sin_el_offset=None if start is None else start[s], offset_out=offset[s])
+            for i, v in enumerate(xyz):
+                p[s, i] = v
+        # A group without a position (NaN) starts the next placement from the sphere.
+        offset[~np.isfinite(offset)] = 0.0
+        self._elevation = (chord_m, azimuth_deg, offset)
+        return p
 
     def origin(self):
         """:meth:`e` at no increment: the alignment's own placement of the centroids, ``p0``.

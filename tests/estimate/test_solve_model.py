@@ -64,6 +64,8 @@ def test_alignment_centroids_are_their_polar_coordinates_placed(problem):
 def test_model_values_are_the_same_bits_in_any_order_of_evaluation(problem, monkeypatch, parallel_from):
     assert problem.network.refraction is not None and len(problem.sel) > 200
     monkeypatch.setattr(solve_base, "MODEL_PARALLEL_GROUPS", parallel_from)
+    # The cold elevation solve is the reference's to the bit (the warm one: the test below).
+    monkeypatch.setattr(solve_part, "WARM_ELEVATION", False)
     ridx, e, jac, jac_global = solve_base.model(problem, jacobian="differences")
     G = len(ridx)
     zero = np.zeros(G)
@@ -86,6 +88,45 @@ def test_model_values_are_the_same_bits_in_any_order_of_evaluation(problem, monk
     # A range-bias increment of 1 m moves the cross-track coordinate by at most its
     # horizontal share, 1 / cos(elevation): under 1.5 m below 48 deg.
     assert 0.05 < np.median(np.abs(J[:, 1])) < 1.0 and np.max(np.abs(J[:, 1])) < 1.5
+
+
+def test_warm_elevation_solve_is_the_cold_one_within_nanometres(problem, monkeypatch):
+    """After a small step the elevation solve starts from the previous evaluation's offsets with one
+    Newton step: the same model values as the cold start's two steps within 5e-9 m (a few roundings
+    of an ECEF coordinate, 9e-10 m at 6.4e6 m; both are that far from a solve of five steps), on
+    every point of a walk (small steps, a jump beyond the warm limits, steps at their edge, back)."""
+    G = len(problem.sel)
+    rng = np.random.default_rng(1)
+    a1, r1 = rng.normal(0, 1e-3, G), rng.normal(0, 2.0, G)
+    a3, r3 = rng.normal(0, 1.0, G), rng.normal(0, 3000.0, G)
+    # Small steps; a jump beyond the warm limits; steps at the edge of them (0.5 deg, 1 km); back.
+    walk = [(a1, r1, 0.0), (a1 + rng.normal(0, 1e-4, G), r1 + rng.normal(0, 0.5, G), 1.0), (a3, r3, -2.0),
+            (a3 + rng.uniform(-0.49, 0.49, G), r3 + rng.uniform(-990.0, 990.0, G), 0.0),
+            (a1, r1, 0.5), (a1 + 1e-5, r1 + 0.01, 0.5)]
+    walk = [(d_az, d_r, np.array([n0])) for d_az, d_r, n0 in walk]
+    steps = []
+    real = problem.network.frames.solve_trig
+
+    def counted(*args, **kwargs):
+        steps.append(args[6])
+        return real(*args, **kwargs)
+    values = {}
+    for warm in (False, True):
+        monkeypatch.setattr(solve_part, "WARM_ELEVATION", warm)
+        ridx, e, _, _ = solve_base.model(solve_base.Problem(problem.network, problem.biases, problem.al,
+                                                            problem.sel, 2, problem.settings, problem.mask,
+                                                            None, ["refractivity_n0"]))
+        steps.clear()
+        monkeypatch.setattr(problem.network.frames, "solve_trig", counted)
+        values[warm] = [e(d_az, d_r, np.zeros(G), d_glob) for d_az, d_r, d_glob in walk]
+        monkeypatch.undo()
+        if warm:
+            assert steps.count(1) == steps.count(2) > 0     # warm but at the start and after the jumps
+        else:
+            assert set(steps) == {2}
+    for cold, warm in zip(values[False], values[True]):
+        assert np.isfinite(cold).mean() > 0.99
+        np.testing.assert_allclose(warm, cold, rtol=0, atol=5e-9, equal_nan=True)
 
 
 @pytest.mark.parametrize("parallel_from", [10 ** 9, 0], ids=["one part", "parts on threads"])
@@ -121,10 +162,11 @@ def test_analytic_jacobian_is_the_derivative_of_the_model(problem, monkeypatch, 
     de_dh = part.derivatives(state)[:, 3]
     ref = (part.e(d_az, d_r, d_g, d_glob, a, 0.5)[0] - part.e(d_az, d_r, d_g, d_glob, a, -0.5)[0]) / 1.0
     assert np.max(np.abs(de_dh - ref)) < 1e-6 * np.max(np.abs(ref))
-    # Asked at a point other than the last evaluations', it evaluates that point itself.
+    # Asked at a point other than the last evaluations', it evaluates that point itself (its elevation
+    # solve warm from the evaluation before: the model within 1e-9 m, the test above).
     e(np.zeros(G), np.zeros(G), np.zeros(G), d_glob, a)
     e(np.zeros(G), np.ones(G), np.zeros(G), d_glob, a)
-    np.testing.assert_allclose(jac(d_az, d_r, d_g, e0, d_glob, a), J, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(jac(d_az, d_r, d_g, e0, d_glob, a), J, rtol=1e-9, atol=0)
 
 
 def test_the_model_at_no_increment_is_the_alignments_placement(problem):
