@@ -109,13 +109,14 @@ class PartModel:
             return np.stack(frames.polar_to_ecef(self.ridx, chord_m, azimuth_deg, h_m), -1)
         chord_m, azimuth_deg, h_m = (np.ascontiguousarray(np.broadcast_to(v, self.ridx.shape), dtype=float)
                                      for v in (chord_m, azimuth_deg, h_m))
-        prev = self._elevation
+        # Before the part's first placement, the alignment's own (the origin's, not evaluated).
+        prev = self._elevation or (self.r_c, self.az_c, None)
         start = None
-        if (WARM_ELEVATION if warm is None else warm) and prev is not None:
+        if WARM_ELEVATION if warm is None else warm:
             with np.errstate(invalid="ignore"):
                 near = (np.max(np.abs(azimuth_deg - prev[1]), initial=0.0) <= WARM_AZIMUTH_DEG
                         and np.max(np.abs(chord_m - prev[0]), initial=0.0) <= WARM_CHORD_M)
-            start = prev[2] if near else None
+            start = (prev[2] if prev[2] is not None else self._origin_offsets()) if near else None
         offset = np.empty(len(chord_m))
         p = np.empty((len(chord_m), 3))
         saz, caz = geodesy.sin_cos(azimuth_deg * geodesy._DEG)
@@ -129,6 +130,21 @@ class PartModel:
         offset[~np.isfinite(offset)] = 0.0
         self._elevation = (chord_m, azimuth_deg, offset)
         return p
+
+    def _origin_offsets(self) -> np.ndarray:
+        """(G,) the sine-of-elevation offsets from the Euler sphere of the origin's placement ``p0`` (at the
+        chords ``r_c``): its elevation's sine against the sphere's start of :meth:`place`."""
+        frames = self.network.frames
+        saz, caz = geodesy.sin_cos(self.az_c * geodesy._DEG)
+        offset = np.empty(len(self.r_c))
+        for r, s in self.site_runs:
+            rs = frames.euler_radius_m(r, saz[s], caz[s]) + frames.h_m[r]
+            rt = rs - frames.h_m[r] + self.h_c[s]
+            chord = self.r_c[s]
+            sphere = np.clip((rt * rt - rs * rs - chord * chord) / (2.0 * chord * rs), -1.0, 1.0)
+            offset[s] = (self.p0[s] - frames.ecef[r]) @ frames.up[r] / chord - sphere
+        offset[~np.isfinite(offset)] = 0.0
+        return offset
 
     def origin(self):
         """:meth:`e` at no increment: the alignment's own placement of the centroids, ``p0``.

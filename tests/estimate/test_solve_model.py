@@ -121,7 +121,8 @@ def test_warm_elevation_solve_is_the_cold_one_within_nanometres(problem, monkeyp
         values[warm] = [e(d_az, d_r, np.zeros(G), d_glob) for d_az, d_r, d_glob in walk]
         monkeypatch.undo()
         if warm:
-            assert steps.count(1) == steps.count(2) > 0     # warm but at the start and after the jumps
+            # Cold only after the two jumps (the first point starts from the origin's placement).
+            assert steps.count(1) == 2 * steps.count(2) > 0
         else:
             assert set(steps) == {2}
     for cold, warm in zip(values[False], values[True]):
