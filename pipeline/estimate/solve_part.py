@@ -1,8 +1,10 @@
 """One part of the solver's exact model (:func:`pipeline.estimate.solve_base.model`): its groups' values and states.
 
 Entry point: :class:`PartModel` (the model cuts the selected groups, sorted by
-radar, into parts evaluated on threads).  Units: metres, degrees of azimuth,
-N-units.
+radar, into parts evaluated on threads).  A part places its groups itself
+(:meth:`PartModel.place`, per radar as polar_to_ecef would), so that an
+evaluation near the previous one (or near the origin) starts its elevation
+solve from that one's offsets.  Units: metres, degrees of azimuth, N-units.
 """
 from __future__ import annotations
 
