@@ -157,42 +157,41 @@ def ellipsoid_height(x_m, y_m, z_m):
     x, y, z = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x_m, y_m, z_m)))
     shape = x.shape
     x, y, z = (np.atleast_1d(v) for v in (x, y, z))
+    # With t = tan(beta), q = cos(beta) = 1 / sqrt(1 + t^2) and (num, den) the
+    # geodetic latitude's (sine, cosine) times L = hypot(num, den):
+    # h = p cos + z sin - a sqrt(1 - e^2 sin^2)
+    #   = (p den + z num - a sqrt(den^2 + (1 - e^2) num^2)) / L.
     p = x * x
     tmp = y * y
     p += tmp
     np.sqrt(p, out=p)
-    t = WGS84_A_M * z
-    np.multiply(WGS84_B_M, p, out=tmp)
-    t /= tmp                                       # A z / (B p): tan of the parametric latitude
-    cb = np.multiply(t, t, out=tmp)
-    cb += 1.0
-    np.sqrt(cb, out=cb)
-    np.divide(1.0, cb, out=cb)
-    sb = np.multiply(t, cb, out=t)
-    num = (WGS84_EP2 * WGS84_B_M) * sb
-    num *= sb
-    num *= sb
+    t = np.divide(z, p)
+    t *= WGS84_A_M / WGS84_B_M                     # tan of the parametric latitude
+    t2 = np.multiply(t, t, out=tmp)
+    q3 = t2 + 1.0
+    np.sqrt(q3, out=q3)
+    np.divide(1.0, q3, out=q3)                     # cos(beta)
+    num = np.multiply(q3, q3)
+    q3 *= num                                      # cos^3(beta)
+    t *= t2
+    t *= q3                                        # sin^3(beta)
+    num = np.multiply(t, WGS84_EP2 * WGS84_B_M, out=num)
     num += z
-    den = (WGS84_E2 * WGS84_A_M) * cb
-    den *= cb
-    den *= cb
-    np.subtract(p, den, out=den)
-    inv = np.multiply(num, num, out=sb)
-    np.multiply(den, den, out=cb)
-    inv += cb
-    np.sqrt(inv, out=inv)
-    np.divide(1.0, inv, out=inv)
-    slat = np.multiply(num, inv, out=num)
-    clat = np.multiply(den, inv, out=den)
-    h = np.multiply(p, clat, out=p)
-    np.multiply(z, slat, out=clat)
-    h += clat
-    w = np.multiply(WGS84_E2, slat, out=inv)
-    w *= slat
-    np.subtract(1.0, w, out=w)
-    np.sqrt(w, out=w)
-    w *= WGS84_A_M
-    h -= w
+    den = np.multiply(q3, -WGS84_E2 * WGS84_A_M, out=q3)
+    den += p
+    h = np.multiply(p, den, out=p)
+    np.multiply(z, num, out=t)
+    h += t
+    num2 = np.multiply(num, num, out=num)
+    den2 = np.multiply(den, den, out=den)
+    np.multiply(num2, 1.0 - WGS84_E2, out=t)
+    t += den2
+    np.sqrt(t, out=t)
+    t *= WGS84_A_M
+    h -= t
+    num2 += den2
+    np.sqrt(num2, out=num2)                        # L
+    h /= num2
     return h.reshape(shape)[()]
 
 

@@ -99,6 +99,21 @@ def test_fast_excess_is_the_reference_integral_over_the_input_range():
     assert np.max(np.abs(fast - ref)) < 1e-9
 
 
+def test_excess_slope_is_the_reference_integral_s_derivative_over_the_input_range():
+    """The slope the chord's Newton step and the placement state use
+    against a central difference of the node-by-node reference excess (0.5 m either side)."""
+    r, h1, h0, n0, scale, radius = _input_range()
+    slope = _by_scale_height(lambda *a: rf._excess_m(*a[:4], a[4], a[5], slope=True)[1],
+                             scale, r, h0, h1, radius, n0)
+    step = 0.5
+    ahead = _by_scale_height(rf._reference_slant_excess_m, scale, r + step, h0, h1, radius, n0)
+    behind = _by_scale_height(rf._reference_slant_excess_m, scale, r - step, h0, h1, radius, n0)
+    difference = (ahead - behind) / (2.0 * step)
+    assert np.abs(difference).max() > 5e-4                    # steep and grazing slopes are in
+    assert np.max(np.abs(slope - difference)) < 1e-11
+    assert np.all(slope[n0 == 0.0] == 0.0)
+
+
 def test_newton_chord_is_the_reference_root_over_the_input_range():
     """One Newton step from the midpoint-height start: < 1e-4 m from the reference's exact root.
 
