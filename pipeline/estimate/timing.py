@@ -147,6 +147,25 @@ def _pair_jacobians(pairs, fo, sens, R, k):
     return out.reshape(P, width)
 
 
+def mad_kept(offset_s: np.ndarray, var_s2: np.ndarray) -> np.ndarray:
+    """Which of one radar pair's fragment offsets (s, variances s^2) are kept: up to three rounds
+    of dropping those beyond MAD_CLIP robust sigmas (the normalised MAD of their z-scores) of the
+    kept ones' weighted mean, stopping when fewer than MIN_PAIR_FRAGMENTS remain or nothing moves."""
+    keep = np.ones(len(offset_s), dtype=bool)
+    for _ in range(3):
+        if keep.sum() < MIN_PAIR_FRAGMENTS:
+            break
+        w = 1.0 / var_s2[keep]
+        mean = np.sum(w * offset_s[keep]) / w.sum()
+        z = (offset_s - mean) / np.sqrt(var_s2)
+        scale = 1.4826 * np.median(np.abs(z[keep]))
+        new_keep = np.abs(z) <= MAD_CLIP * max(scale, 1e-6)
+        if np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    return keep
+
+
 def _pool_pairs(fo, cluster_of_fid, min_plots):
     """Weighted mean over fragments per radar pair, outlying fragments dropped.
 
@@ -171,18 +190,7 @@ def _pool_pairs(fo, cluster_of_fid, min_plots):
     out = []
     for st, en in zip(starts, ends):       # one iteration per radar pair (tens), not per row
         oi, vi, ni = o[st:en], var_o[st:en], n[st:en]
-        keep = np.ones(len(oi), dtype=bool)
-        for _ in range(3):
-            if keep.sum() < MIN_PAIR_FRAGMENTS:
-                break
-            w = 1.0 / vi[keep]
-            mean = np.sum(w * oi[keep]) / w.sum()
-            z = (oi - mean) / np.sqrt(vi)
-            scale = 1.4826 * np.median(np.abs(z[keep]))
-            new_keep = np.abs(z) <= MAD_CLIP * max(scale, 1e-6)
-            if np.array_equal(new_keep, keep):
-                break
-            keep = new_keep
+        keep = mad_kept(oi, vi)
         if keep.all():
             fi, ri = fid[st:en], row[st:en]
         else:

@@ -1,11 +1,12 @@
 """The previous pooling of fragment offsets per radar pair and its Jacobians (a loop over pairs), kept for
-tests/estimate/test_clock_fast.py to pin the array versions in pipeline.estimate.timing against."""
+tests/estimate/test_clock_fast.py to pin the array versions in pipeline.estimate.timing against (the
+per-pair outlier clip, timing.mad_kept, is the same function in both)."""
 from __future__ import annotations
 
 import numpy as np
 
 from pipeline.estimate import timing_fit
-from pipeline.estimate.timing import MAD_CLIP, MIN_PAIR_FRAGMENTS
+from pipeline.estimate.timing import MIN_PAIR_FRAGMENTS, mad_kept
 
 
 def pair_jacobians(pairs, fo, sens, R, k):
@@ -37,18 +38,7 @@ def pool_pairs(fo, cluster_of_fid, min_plots):
     for st, en in zip(starts, ends):
         idx = order[st:en]
         oi, vi, ni = o[idx], var_o[idx], n[idx]
-        keep = np.ones(len(oi), dtype=bool)
-        for _ in range(3):
-            if keep.sum() < MIN_PAIR_FRAGMENTS:
-                break
-            w = 1.0 / vi[keep]
-            mean = np.sum(w * oi[keep]) / w.sum()
-            z = (oi - mean) / np.sqrt(vi)
-            scale = 1.4826 * np.median(np.abs(z[keep]))
-            new_keep = np.abs(z) <= MAD_CLIP * max(scale, 1e-6)
-            if np.array_equal(new_keep, keep):
-                break
-            keep = new_keep
+        keep = mad_kept(oi, vi)
         oi, vi, ni, fi = oi[keep], vi[keep], ni[keep], fid[idx][keep]
         if len(oi) < MIN_PAIR_FRAGMENTS or ni.sum() < min_plots:
             continue
