@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.estimate.solve_base import centre_in_fragments
 from pipeline.estimate.solve_normal import Layout, Normal
 
 
@@ -74,9 +75,7 @@ def current_weights(layout: Layout, e, w, sqrt_w0, huber_k, ok, rw) -> np.ndarra
 
     def half(part, rows):
         fid, w_p = part.fid, w[rows]
-        W = np.bincount(fid, weights=w_p, minlength=part.n_frag)
-        e_p = e[rows]
-        e_t = e_p - (np.bincount(fid, weights=w_p * e_p, minlength=part.n_frag) / np.maximum(W, 1e-300))[fid]
+        e_t, W = centre_in_fragments(fid, w_p, e[rows], part.n_frag)
         out[rows] = np.where(ok[rows], robust_weights(e_t, w_p, W[fid], sqrt_w0[rows], huber_k), rw[rows])
     on_halves(layout, half)
     return out
@@ -87,10 +86,7 @@ def _half_sums(part: Layout, rows, J, Jg, ja, e, w, e_t):
     ``part`` (a half, or the whole layout); their centred residuals written into ``e_t[rows]``."""
     k, n_r = part.k, part.n_r
     fid, w_p = part.fid, w[rows]
-    W = np.bincount(fid, weights=w_p, minlength=part.n_frag)
-    e_p = e[rows]
-    mean = np.bincount(fid, weights=w_p * e_p, minlength=part.n_frag) / np.maximum(W, 1e-300)
-    et = e_p - mean[fid]
+    et, W = centre_in_fragments(fid, w_p, e[rows], part.n_frag)
     we = w_p * et
     grad = np.zeros(part.P)
     cols = part.ridx * k
