@@ -232,7 +232,7 @@ class SiteFrames:
         self.inv_m = (w2 * np.sqrt(w2)) / (WGS84_A_M * (1.0 - WGS84_E2))   # 1 / meridian radius
 
     def polar_to_ecef(self, idx, range_m, azimuth_deg, alt_m, iterations: int = 2, *,
-                      relative: bool = False):
+                      relative: bool = False, sin_el_offset=None, offset_out=None):
         """ECEF (x, y, z) of plots of radars ``idx`` (see :func:`polar_to_ecef`).
 
         Each Newton iteration multiplies the height error by about 1e-3: one
@@ -241,23 +241,31 @@ class SiteFrames:
         numbers for sums; add ``self.ecef[idx]`` for absolute ECEF).  A caller
         that places the same plots many times (a solver's iterations) sorts
         them once by :meth:`site_order` and passes them sorted.
+        ``sin_el_offset``, ``offset_out`` (arrays like ``range_m``, 1-D): as
+        :meth:`solve_trig`'s, per plot (a warm start from a placement of the
+        same plots nearby, and what this one's steps end with).
         """
         idx = np.asarray(idx)
         r = np.asarray(range_m, dtype=float)
         az = np.asarray(azimuth_deg, dtype=float)
         h = np.asarray(alt_m, dtype=float)
         n_sites = len(self.h_m)
+        offsets = (sin_el_offset, offset_out)
         if n_sites <= 64 and r.size > 8 * n_sites and idx.ndim == 1:
             # Many plots of few radars: per radar, with the site's constants as scalars.
             if idx.size and not np.all(idx[1:] >= idx[:-1]):
                 order = self.site_order(idx)
-                parts = self._per_site(idx[order], r[order], az[order], h[order], iterations, relative)
+                sorted_out = None if offset_out is None else np.empty(r.shape)
+                parts = self._per_site(idx[order], r[order], az[order], h[order], iterations, relative,
+                                       (None if sin_el_offset is None else sin_el_offset[order], sorted_out))
                 out = tuple(np.empty(r.shape) for _ in range(3))
                 for o, p in zip(out, parts):
                     o[order] = p
+                if offset_out is not None:
+                    offset_out[order] = sorted_out
                 return out
-            return self._per_site(idx, r, az, h, iterations, relative)
-        return self._solve(idx, r, az, h, iterations, relative)
+            return self._per_site(idx, r, az, h, iterations, relative, offsets)
+        return self._solve(idx, r, az, h, iterations, relative, offsets)
 
     @staticmethod
     def site_order(idx) -> np.ndarray:
@@ -266,24 +274,27 @@ class SiteFrames:
         idx = np.asarray(idx)
         return np.argsort(idx.astype(np.int8 if len(idx) == 0 or idx.max() < 127 else np.int64), kind="stable")
 
-    def _per_site(self, idx, r, az, h, iterations, relative):
+    def _per_site(self, idx, r, az, h, iterations, relative, offsets=(None, None)):
         """polar_to_ecef of plots sorted by site: each site's run of plots as one slice."""
         bounds = np.searchsorted(idx, np.arange(len(self.h_m) + 1))
         if bounds[0] == 0 and bounds[-1] == idx.size and np.count_nonzero(np.diff(bounds)) == 1:
-            return self._solve(int(idx[0]), r, az, h, iterations, relative)
+            return self._solve(int(idx[0]), r, az, h, iterations, relative, offsets)
         px, py, pz = (np.empty(r.shape) for _ in range(3))
         for k in np.flatnonzero(np.diff(bounds)):
             s = slice(bounds[k], bounds[k + 1])
-            px[s], py[s], pz[s] = self._solve(int(k), r[s], az[s], h[s], iterations, relative)
+            px[s], py[s], pz[s] = self._solve(int(k), r[s], az[s], h[s], iterations, relative,
+                                              tuple(None if o is None else o[s] for o in offsets))
         return px, py, pz
 
-    def _solve(self, k, r, az_deg, h, iterations, relative=False):
-        """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int)."""
+    def _solve(self, k, r, az_deg, h, iterations, relative=False, offsets=(None, None)):
+        """Elevation solve for plots of site(s) ``k`` (an index array, or one site as an int);
+        ``offsets``: :meth:`solve_trig`'s (sin_el_offset, offset_out)."""
         r, az_deg, h = np.broadcast_arrays(r, az_deg, h)
         shape = r.shape
         r, az_deg, h = (np.atleast_1d(v) for v in (r, az_deg, h))
         saz, caz = sin_cos(az_deg * _DEG)
-        xyz = self.solve_trig(k, r, saz, caz, self.euler_radius_m(k, saz, caz), h, iterations, relative)
+        xyz = self.solve_trig(k, r, saz, caz, self.euler_radius_m(k, saz, caz), h, iterations, relative,
+                              sin_el_offset=offsets[0], offset_out=offsets[1])
         return tuple(v.reshape(shape)[()] for v in xyz)
 
     def euler_radius_m(self, k, sin_az, cos_az):

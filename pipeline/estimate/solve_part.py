@@ -106,28 +106,21 @@ class PartModel:
         ``warm`` (default WARM_ELEVATION): from the previous placement's elevation offsets when
         it was within WARM_AZIMUTH_DEG and WARM_CHORD_M, with one Newton step instead of two.
         """
-        frames = self.network.frames
-        if self.site_runs is None:                 # (not sorted by radar: no part of the solver's)
-            return np.stack(frames.polar_to_ecef(self.ridx, chord_m, azimuth_deg, h_m), -1)
         chord_m, azimuth_deg, h_m = (np.ascontiguousarray(np.broadcast_to(v, self.ridx.shape), dtype=float)
                                      for v in (chord_m, azimuth_deg, h_m))
         # Before the part's first placement, the alignment's own (the origin's, not evaluated).
         prev = self._elevation or (self.r_c, self.az_c, None)
         start = None
-        if WARM_ELEVATION if warm is None else warm:
+        # (Rows not sorted by radar, no part of the solver's: every placement cold.)
+        if self.site_runs is not None and (WARM_ELEVATION if warm is None else warm):
             with np.errstate(invalid="ignore"):
                 near = (np.max(np.abs(azimuth_deg - prev[1]), initial=0.0) <= WARM_AZIMUTH_DEG
                         and np.max(np.abs(chord_m - prev[0]), initial=0.0) <= WARM_CHORD_M)
             start = (prev[2] if prev[2] is not None else self._origin_offsets()) if near else None
         offset = np.empty(len(chord_m))
-        p = np.empty((len(chord_m), 3))
-        saz, caz = geodesy.sin_cos(azimuth_deg * geodesy._DEG)
-        for r, s in self.site_runs:
-            xyz = frames.solve_trig(r, chord_m[s], saz[s], caz[s], frames.euler_radius_m(r, saz[s], caz[s]), h_m[s],
-                                    1 if start is not None else 2,
-                                    sin_el_offset=None if start is None else start[s], offset_out=offset[s])
-            for i, v in enumerate(xyz):
-                p[s, i] = v
+        p = np.stack(self.network.frames.polar_to_ecef(self.ridx, chord_m, azimuth_deg, h_m,
+                                                       1 if start is not None else 2,
+                                                       sin_el_offset=start, offset_out=offset), -1)
         # A group without a position (NaN) starts the next placement from the sphere.
         offset[~np.isfinite(offset)] = 0.0
         self._elevation = (chord_m, azimuth_deg, offset)
