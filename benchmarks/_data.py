@@ -8,6 +8,23 @@ from pathlib import Path
 CACHE = Path(os.environ.get("RADALIGN_BENCH_CACHE", "/tmp/radalign-bench"))
 
 
+def fresh_copy(src: Path, dst: Path) -> Path:
+    """Copy the store ``src`` to ``dst`` and flush the copy to disk before anything is timed.
+
+    A just-copied file is hundreds of MB of dirty pages: the first COMMIT of a
+    run on it (its fsync) would pay their writeback (24 h: 0.3-0.4 s), a cost
+    of the benchmark's copy that a store written long ago does not have.
+    """
+    import shutil
+    shutil.copyfile(src, dst)
+    fd = os.open(dst, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    return dst
+
+
 def simulated_db(hours: float, seed: int = 7) -> Path:
     """A database holding ``hours`` of the default 12-radar scenario (simulated, ingested)."""
     from pipeline.store import ingest

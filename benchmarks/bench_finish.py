@@ -13,7 +13,6 @@ package instead (e.g. the base of a change), same archive and steps.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import tempfile
 import time
@@ -26,7 +25,8 @@ from pipeline import results, run as run_mod                    # noqa: E402
 from pipeline.settings import RunSettings                       # noqa: E402
 from pipeline.store.db import connect                           # noqa: E402
 
-CACHE = Path("/tmp/radalign-bench")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _data import CACHE, fresh_copy                             # noqa: E402
 
 
 def _timed(fn):
@@ -44,7 +44,7 @@ def main() -> None:
     src = CACHE / f"sim-{args.hours:g}h-seed7" / "radalign.duckdb"
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "finish.duckdb"
-        shutil.copy(src, db)
+        fresh_copy(src, db)
         settings = RunSettings()
         con = connect(db, read_only=True)
         try:
@@ -53,7 +53,7 @@ def main() -> None:
             con.close()
         best: dict[str, tuple[float, float]] = {}
         for _ in range(args.repeats):
-            shutil.copy(src, db)
+            fresh_copy(src, db)
             run_id = run_mod.start_run(db, settings)
             connect(db).close()                 # migrations (if any) outside the measured steps
             size_before = db.stat().st_size
@@ -68,7 +68,7 @@ def main() -> None:
             grown = db.stat().st_size - size_before
             # The tree's own final write as a run does it (tables, its connection settings, insert,
             # COMMIT, the summary read back), on a fresh copy.
-            shutil.copy(src, db)
+            fresh_copy(src, db)
             run_id = run_mod.start_run(db, settings)
             connect(db).close()
             _, *fin = _timed(lambda: run_mod._finish(db, run_id, "success", None, output, {}, summary=True))

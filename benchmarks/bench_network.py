@@ -21,7 +21,6 @@ import argparse
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -102,7 +101,7 @@ def outcome(db: Path, run_id: int, truth_path: Path) -> dict:
 
 
 def main() -> None:
-    from _data import CACHE, peak_rss_mb_of
+    from _data import CACHE, fresh_copy, peak_rss_mb_of
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=2.0)
     ap.add_argument("--radars", default="12,25,50")
@@ -122,7 +121,7 @@ def main() -> None:
     for n in (int(x) for x in args.radars.split(",")):
         src, times = network_db(n, args.hours)
         db = CACHE / f"net-run-{n}r-{args.hours:g}h-{os.getpid()}.duckdb"
-        shutil.copy(src, db)          # a fresh copy: each run starts with no runs
+        fresh_copy(src, db)          # a fresh copy: each run starts with no runs
         prof = str(CACHE / f"profile-{n}r-{args.hours:g}h.txt") if args.profile == n else None
         t = time.perf_counter()
         rss, out = peak_rss_mb_of(__file__, "--child", str(db), *(["--profile-out", prof] if prof else []))

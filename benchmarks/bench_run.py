@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -142,7 +141,7 @@ def check(base: str, hours: float | None = None) -> None:
 
 
 def bench(hours: float, repeats: int, tree: str | None = None) -> dict:
-    from _data import CACHE, simulated_db
+    from _data import CACHE, fresh_copy, simulated_db
     src = simulated_db(hours)
     import duckdb
     con = duckdb.connect(str(src), read_only=True)
@@ -154,7 +153,7 @@ def bench(hours: float, repeats: int, tree: str | None = None) -> dict:
         fl = json.loads(_measured([sys.executable, __file__, "--floor", str(src)])["stdout"].splitlines()[-1])
         if best_floor is None or fl["cpu_s"] < best_floor["cpu_s"]:
             best_floor = fl
-        shutil.copy(src, db)          # a fresh copy: each run starts with no runs
+        fresh_copy(src, db)          # a fresh copy: each run starts with no runs
         run = _measured(radalign_cmd(tree) + ["run", "--db", str(db)])
         if best_run is None or run["cpu_s"] < best_run["cpu_s"]:
             best_run = run
