@@ -197,3 +197,31 @@ def test_geometric_world_has_no_pressure_figures(tmp_path):
     _assert_same(new, old)
     assert not np.any(_floats(new["pressure_share"]))
     assert np.all(np.isnan(_floats(new["pressure_ft"])))
+
+
+def test_numbering_skips_dropped_fragments_in_a_slice(pressure_store):
+    """The gid and fid numbering (each fragment's first gid counted over the fragments kept
+    before it) is the old SQL's when min_radars 3 drops fragments between kept ones, on a
+    time slice that starts and ends inside fragments; then every fid's gids are one run in
+    radar_id order."""
+    con = duckdb.connect(str(pressure_store), read_only=True)
+    try:
+        t0, t1 = con.execute("SELECT min(time), max(time) FROM plots").fetchall()[0]
+        settings = RunSettings(min_radars=3, time_from=t0 + (t1 - t0) / 5, time_to=t1 - (t1 - t0) / 7)
+        pairs = duckdb.connect(str(pressure_store), read_only=True)
+        try:
+            align_mod.form_groups(pairs, RunSettings(time_from=settings.time_from, time_to=settings.time_to))
+            per_fragment = pairs.execute("SELECT count(*) FROM frag_groups GROUP BY fid").fetchnumpy()
+        finally:
+            pairs.close()
+        align_mod.form_groups(con, settings)
+        _assert_groups_are_the_old_sql_s(con, settings)
+        got = con.execute("SELECT gid, fid, radar_id FROM frag_groups ORDER BY gid").fetchnumpy()
+    finally:
+        con.close()
+    two = int(np.sum(per_fragment["count_star()"] == 2))
+    assert two > 20                                   # fragments of two radars: kept above, dropped here
+    assert np.all(np.diff(got["fid"]) >= 0) and np.array_equal(np.unique(got["fid"]), np.arange(got["fid"][-1] + 1))
+    same = np.diff(got["fid"]) == 0
+    assert np.all(got["radar_id"][1:][same] > got["radar_id"][:-1][same])
+    assert np.bincount(got["fid"]).min() >= 3

@@ -22,9 +22,13 @@
 -- times (the pressure figures NULL, the share 0): the per-plot work of the first
 -- branch, carried through the hash table of a pass over every plot, costs
 -- about a tenth of the statement's CPU.  The branch not taken is folded away
--- unread.  Numbered by one window over the groups: fid first, over the
--- fragments (f, a quarter as many rows), then gid over (fid, radar_id), the
--- same order as (win, aircraft_id, radar_id).
+-- unread.  Numbered in the order (win, aircraft_id, radar_id): one window over
+-- the fragments (f, a quarter as many rows) gives each its fid and first gid
+-- (the groups of the fragments before it), and a window partitioned by
+-- fragment the radar's place in its own, ordered by radar_id.  A window over
+-- every group ordered by (fid, radar_id) numbered them the same way at about a
+-- tenth more of the statement's CPU: it sorts the groups' rows, wide with their
+-- aggregates, as one run, where the partitions are small sorts.
 CREATE OR REPLACE TEMP TABLE frag_groups AS
 WITH g AS (
     SELECT aircraft_id,
@@ -68,12 +72,15 @@ WITH g AS (
 f AS (
     -- Numbered window-major: plots stream in time order, so a batch of them
     -- touches a narrow range of gids (the Python sums stay local in memory).
-    SELECT aircraft_id, win, CAST(row_number() OVER (ORDER BY win, aircraft_id) - 1 AS INTEGER) AS fid
+    SELECT aircraft_id, win,
+           CAST(row_number() OVER w - 1 AS INTEGER)          AS fid,
+           CAST(sum(count(*)) OVER w - count(*) AS INTEGER)  AS first_gid
     FROM g
     GROUP BY aircraft_id, win
     HAVING count(*) >= $min_radars
+    WINDOW w AS (ORDER BY win, aircraft_id ROWS BETWEEN UNBOUNDED PRECEDING AND CURRENT ROW)
 )
-SELECT CAST(row_number() OVER (ORDER BY f.fid, g.radar_id) - 1 AS INTEGER) AS gid,
+SELECT f.first_gid + CAST(row_number() OVER (PARTITION BY f.fid ORDER BY g.radar_id) - 1 AS INTEGER) AS gid,
        f.fid,
        g.aircraft_id, g.win, g.radar_id, g.n_plots, g.t_min, g.t_max,
        g.n_pressure / g.n_plots AS pressure_share,
