@@ -27,8 +27,9 @@
 -- (the groups of the fragments before it), and a window partitioned by
 -- fragment the radar's place in its own, ordered by radar_id.  A window over
 -- every group ordered by (fid, radar_id) numbered them the same way at about a
--- tenth more of the statement's CPU: it sorts the groups' rows, wide with their
--- aggregates, as one run, where the partitions are small sorts.
+-- tenth more of the statement's CPU on two DuckDB threads (one sort of all the
+-- groups' wide rows; the partitions are small sorts, run in parallel); on one
+-- thread it is the cheaper of the two.
 CREATE OR REPLACE TEMP TABLE frag_groups AS
 WITH g AS (
     SELECT aircraft_id,
