@@ -56,11 +56,14 @@ class TimeResult:
 def _group_lookup(al, fid, radar, R):
     """Index into the alignment's groups of each (fid, radar), -1 where absent."""
     key = al.g_fid.astype(np.int64) * R + al.g_radar
-    order = np.argsort(key)
-    ks = key[order]
+    # The alignment numbers its groups in (fid, radar) order: then they need no sort.
+    order = None if np.all(key[1:] > key[:-1]) else np.argsort(key)
+    ks = key if order is None else key[order]
     k = fid.astype(np.int64) * R + radar
     pos = np.clip(np.searchsorted(ks, k), 0, max(len(ks) - 1, 0))
-    return np.where(ks[pos] == k, order[pos], -1) if len(ks) else np.full(len(k), -1)
+    if not len(ks):
+        return np.full(len(k), -1)
+    return np.where(ks[pos] == k, pos if order is None else order[pos], -1)
 
 
 def _alignment_terms(network, al, bias_estimable, need_geometry):
@@ -390,8 +393,12 @@ def clock_offsets(con, network, biases, al, settings, bias_estimable,
     geometry = None
     if len(g) and need_geometry:
         # track_moments' groups are candidates: their rows of the geometry made meanwhile.
-        geometry = (tuple(x[np.searchsorted(candidates, g)] for x in candidate_geometry)
-                    if candidate_geometry is not None else _group_geometry(network, al, np.maximum(g, 0)))
+        if candidate_geometry is not None:
+            # One search for all five arrays, their rows gathered by np.take (as in _group_geometry).
+            at = np.searchsorted(candidates, g)
+            geometry = tuple(np.take(x, at, axis=0) for x in candidate_geometry)
+        else:
+            geometry = _group_geometry(network, al, np.maximum(g, 0))
     if fragment_range_offset_m is not None and len(g):
         shift = np.where(g >= 0, transponder_along_shift_m(network, al, np.maximum(g, 0),
                                                            fragment_range_offset_m, geometry), 0.0)

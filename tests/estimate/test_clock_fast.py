@@ -298,3 +298,22 @@ def test_pooled_pairs_and_their_jacobians_equal_the_loop_over_pairs(calibrated):
     jn, jo = timing._pair_jacobians(new, fo, sens, R, k), ref.pair_jacobians(old, fo, sens, R, k)
     assert np.abs(jo).max() > 0
     np.testing.assert_allclose(jn, jo, rtol=1e-12, atol=1e-15 * np.abs(jo).max())
+
+
+def test_group_lookup_finds_each_group_whether_or_not_the_alignment_s_groups_are_sorted(calibrated):
+    """(fid, radar) -> group row: the run's groups come in (fid, radar) order (no sort made); the same
+    groups shuffled (the sorting path) give the shuffled rows; absent pairs give -1."""
+    _, out, _, _ = calibrated
+    al, R = out.alignment, len(out.network)
+    key = al.g_fid.astype(np.int64) * R + al.g_radar
+    assert np.all(key[1:] > key[:-1])                      # the order the sort-free path relies on
+    rng = np.random.default_rng(3)
+    pick = rng.choice(len(key), size=500, replace=False)
+    fid = np.r_[al.g_fid[pick], al.g_fid[pick[:5]]]
+    radar = np.r_[al.g_radar[pick], np.full(5, R)]        # radar R does not exist: absent
+    assert np.array_equal(timing._group_lookup(al, fid, radar, R + 1), np.r_[pick, np.full(5, -1)])
+    perm = rng.permutation(len(key))
+    shuffled = dataclasses.replace(al, g_fid=al.g_fid[perm], g_radar=al.g_radar[perm])
+    found = timing._group_lookup(shuffled, fid, radar, R + 1)
+    inverse = np.argsort(perm)
+    assert np.array_equal(found, np.r_[inverse[pick], np.full(5, -1)])
