@@ -9,7 +9,7 @@ import pyarrow as pa
 import pytest
 
 from conftest import ingest_tables
-from pipeline.estimate import align, align_plots, kept_sort
+from pipeline.estimate import align, align_plots
 from pipeline import geodesy
 from pipeline.store import db as store
 from pipeline.estimate.model import Biases, Network
@@ -437,15 +437,15 @@ def _old_kept_order(gid: np.ndarray, g_radar: np.ndarray) -> np.ndarray:
     return order & 0xFFFFFFFF
 
 
-def test_kept_plots_gathered_by_gid_range_keep_the_old_order(monkeypatch):
-    """Gathered in (gid range, radar) pieces, the kept columns are the old single sort's, bit for bit.
+@pytest.mark.parametrize("batch_rows", [150, 7, 10 ** 6])
+def test_kept_plots_scattered_from_the_batches_keep_the_old_order(batch_rows):
+    """Scattered from the batches (one, a few, many), the kept columns are the old single sort's, bit for bit.
 
     A stream like the store's: windows in time order, each window's groups
-    numbered (fid, radar) and their plots interleaved at random; ranges of a
-    few dozen plots, so that pieces cut through windows and some radars have none in a range.
+    numbered (fid, radar) and their plots interleaved at random; some radars
+    have no groups in a window, and one column comes as float32 (cast).
     """
     rng = np.random.default_rng(21)
-    monkeypatch.setattr(kept_sort, "GATHER_RANGE_ROWS", 37)
     g_radar, gids = [], []
     for _window in range(40):
         radars = [r for r in range(7) if rng.random() < 0.7]
@@ -454,35 +454,26 @@ def test_kept_plots_gathered_by_gid_range_keep_the_old_order(monkeypatch):
         gids.append(rng.integers(first, len(g_radar), rng.integers(5, 60)))
     g_radar = np.array(g_radar, np.int32)
     gid = np.concatenate(gids).astype(np.int32)
-    cols = [rng.normal(size=len(gid)) * 1e5 for _ in range(4)]
-    parts = [(gid[lo:lo + 150], *(c[lo:lo + 150] for c in cols)) for lo in range(0, len(gid), 150)]
+    cols = [rng.normal(size=len(gid)) * 1e5 for _ in range(3)] + [rng.normal(size=len(gid)).astype(np.float32)]
+    parts = [(gid[lo:lo + batch_rows], *(c[lo:lo + batch_rows] for c in cols))
+             for lo in range(0, len(gid), batch_rows)]
     order = _old_kept_order(gid, g_radar)
     np.testing.assert_array_equal(order, np.lexsort((np.arange(len(gid)), gid, g_radar[gid])))
     kept = align_plots._sorted_cache({}, parts, g_radar)
+    assert parts == []
     assert kept.gid.dtype == np.int32 and len(kept.gid) == len(gid)
     np.testing.assert_array_equal(kept.gid, gid[order])
     for got, col in zip((kept.range_m, kept.azimuth_deg, kept.height_m, kept.time_s), cols):
         assert got.dtype == np.float64
-        np.testing.assert_array_equal(got, col[order])
+        np.testing.assert_array_equal(got, col.astype(np.float64)[order])
     np.testing.assert_array_equal(kept.radar_start, np.r_[0, np.cumsum(np.bincount(g_radar[gid], minlength=7))])
 
 
-def test_gather_pieces_tile_the_sorted_rows(monkeypatch):
-    """_gather_pieces: every sorted row in exactly one piece, each piece one radar's and one gid range's."""
-    rng = np.random.default_rng(5)
-    g_radar = rng.integers(0, 4, 500).astype(np.int32)
-    gid = rng.integers(0, 500, 9000).astype(np.int32)
-    by_radar = np.argsort(g_radar, kind="stable")
-    group_plots = np.bincount(gid, minlength=500)
-    sorted_gid = gid[_old_kept_order(gid, g_radar)]
-    for rows in (50, 1000, 10 ** 6):
-        monkeypatch.setattr(kept_sort, "GATHER_RANGE_ROWS", rows)
-        pieces = kept_sort._gather_pieces(g_radar, by_radar, group_plots, 4, len(gid))
-        covered = np.zeros(len(gid), int)
-        for lo, hi in pieces:
-            assert hi > lo
-            covered[lo:hi] += 1
-            assert len(set(g_radar[sorted_gid[lo:hi]])) == 1
-        np.testing.assert_array_equal(covered, 1)
-        assert len(pieces) >= min(len(gid) // rows, 4)
-    assert kept_sort._gather_pieces(np.zeros(0, np.int32), np.zeros(0, np.int64), np.zeros(0, np.int64), 0, 0) == []
+def test_kept_plots_of_an_empty_stream():
+    """No batches (groups without plots, or none at all): empty sorted columns, every radar start at 0."""
+    for g_radar in (np.array([0, 2, 1], np.int32), np.zeros(0, np.int32)):
+        kept = align_plots._sorted_cache({}, [], g_radar)
+        assert kept.gid.dtype == np.int32 and len(kept.gid) == 0
+        for col in (kept.range_m, kept.azimuth_deg, kept.height_m, kept.time_s):
+            assert col.dtype == np.float64 and len(col) == 0
+        np.testing.assert_array_equal(kept.radar_start, np.zeros(len(np.unique(g_radar)) + 1 if len(g_radar) else 1))
