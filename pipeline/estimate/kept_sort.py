@@ -47,9 +47,10 @@ def sorted_plots(params: dict, parts: list, g_radar: np.ndarray, threads: int = 
     radar_start = np.r_[0, np.cumsum(np.bincount(g_radar, weights=group_plots, minlength=n_radars))].astype(np.int64)
     del gid
     # Each stream row's sorted row.  A column gathered by ``order`` would first be
-    # made whole (a copy of every batch into fresh memory: 24 h, 0.3 CPU s of the
-    # five columns); scattered by ``dest``, a batch's plots (a stretch of time) go
-    # to a narrow gid range of each radar, and nothing is copied twice.
+    # made whole (a copy of every batch into fresh memory: 24 h, 0.2-0.4 CPU s of
+    # the four float columns at load 7-8, and 24 MB of peak RSS); scattered by
+    # ``dest``, a batch's plots (a stretch of time) go to a narrow gid range of
+    # each radar, and nothing is copied twice.
     dest = np.empty(len(order), np.int64)
     dest[order] = np.arange(len(order), dtype=np.int64)
     del order
