@@ -57,12 +57,14 @@ class PointState:
     gain_denominator: np.ndarray  # (G,) 1 + range gain (current + increment)
     radius_m: np.ndarray | None   # (G,) Euler radius of the azimuth (None: no refraction)
     n0: float | None              # refractivity used (None: no refraction in the network)
+    sin_cos_az: tuple | None = None   # (sin, cos) of az_deg by sin_cos_deg, when the radius was made from them
 
     def piece(self, rows: slice) -> PointState:
         """The state of the groups ``rows``."""
         return PointState(self.p_ecef[rows], self.chord_m[rows], self.slant_m[rows], self.h_m[rows],
                           self.az_deg[rows], self.gain_denominator[rows],
-                          None if self.radius_m is None else self.radius_m[rows], self.n0)
+                          None if self.radius_m is None else self.radius_m[rows], self.n0,
+                          None if self.sin_cos_az is None else tuple(v[rows] for v in self.sin_cos_az))
 
 
 def ellipsoid_normal(x, y, z):
@@ -131,8 +133,12 @@ def euler_radius_m(frames, ridx, angle_deg):
     :func:`pipeline.estimate.refraction._frames_radius` with the sine and
     cosine from :func:`sin_cos_deg` (a few 1e-16 relative apart).
     """
-    s, c = sin_cos_deg(angle_deg)
-    return 1.0 / (c * c * frames.inv_m[ridx] + s * s * frames.inv_n[ridx])
+    return radius_of_sin_cos_m(frames, ridx, *sin_cos_deg(angle_deg))
+
+
+def radius_of_sin_cos_m(frames, ridx, sin_az, cos_az):
+    """:func:`euler_radius_m` from the azimuth's sine and cosine."""
+    return 1.0 / (cos_az * cos_az * frames.inv_m[ridx] + sin_az * sin_az * frames.inv_n[ridx])
 
 
 def _dot(a, b):
@@ -162,10 +168,12 @@ class GroupSites:
 
 def group_sites(frames, ridx, n_ecef) -> GroupSites:
     """:class:`GroupSites` of groups of radars ``ridx`` (indices into ``frames``) with normals ``n_ecef`` (G, 3)."""
+    # Each component from its own (R,) column by np.take: a (G,) gather of a 2-D array's
+    # column by fancy indexing costs several times more (the same values).
     def parts(a):
-        return tuple(np.ascontiguousarray(a[ridx, i]) for i in range(3))
+        return tuple(np.take(np.ascontiguousarray(a[:, i]), ridx) for i in range(3))
     return GroupSites(parts(frames.ecef), parts(frames.up), parts(frames.east), parts(frames.north),
-                      frames.inv_m[ridx], frames.inv_n[ridx], frames.h_m[ridx],
+                      np.take(frames.inv_m, ridx), np.take(frames.inv_n, ridx), np.take(frames.h_m, ridx),
                       tuple(np.ascontiguousarray(n_ecef[:, i]) for i in range(3)))
 
 
@@ -201,7 +209,8 @@ def model_derivatives(st: PointState, sites: GroupSites, scale_height_m, with_n0
     cos_el = np.sqrt(np.maximum(1.0 - sin_el * sin_el, 1e-30))
     t_scale = c / cos_el
     T = tuple((up[i] - sin_el * u[i]) * t_scale for i in range(3))
-    sa, ca = sin_cos_deg(st.az_deg)
+    # (The evaluation's own, when it made the Euler radius: the same bits.)
+    sa, ca = st.sin_cos_az if st.sin_cos_az is not None else sin_cos_deg(st.az_deg)
     a_scale = c * cos_el
     A = tuple((ca * sites.east[i] - sa * sites.north[i]) * a_scale for i in range(3))
     nu = ellipsoid_normal(*p)

@@ -13,7 +13,8 @@ import numpy as np
 from pipeline import geodesy
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.refraction import chord_from_slant_m
-from pipeline.estimate.solve_jacobian import PointState, euler_radius_m, group_sites, model_derivatives_stacked
+from pipeline.estimate.solve_jacobian import (PointState, group_sites, model_derivatives_stacked,
+                                              radius_of_sin_cos_m, sin_cos_deg)
 
 # An evaluation within these of the part's previous one (largest azimuth and chord change) starts
 # its elevation solve from that one's offsets of the sine of elevation from the Euler sphere
@@ -41,14 +42,15 @@ class PartModel:
         self.ridx = ridx = al.g_radar[sel]
         r_c, az_c, h_c = al.g_polar[sel, 0], al.g_polar[sel, 1], al.g_polar[sel, 2]
         self.r_c, self.az_c, self.h_c = r_c, az_c, h_c
-        # ``normals``: the alignment's (F, 3) fragment normals, when the caller made them.
-        self.n_ecef = (al.normal_ecef() if normals is None else normals)[al.g_fid[sel]]
+        # ``normals``: the alignment's (F, 3) fragment normals, when the caller made them.  Rows of
+        # (n, 3) arrays gathered by np.take (the same copy, about 4x faster than fancy indexing).
+        self.n_ecef = np.take(al.normal_ecef() if normals is None else normals, al.g_fid[sel], axis=0)
         self.y = al.g_y[sel]
         self.g_b = biases.range_gain[ridx]
         frames, self.refr = network.frames, network.refraction
         # The alignment's centroids: what placing their polar coordinates again gives, within
         # its round trip (a few nanometres), without the elevation solve.
-        self.p0 = np.asarray(al.g_ecef[sel], dtype=float)
+        self.p0 = np.take(np.asarray(al.g_ecef, dtype=float), sel, axis=0)
         self.slant_c = self.refr.slant_m(frames, ridx, r_c, az_c, h_c) if self.refr is not None else r_c
         self.site_h = frames.h_m[ridx]
         self.i_n0 = names.index("refractivity_n0") if "refractivity_n0" in names else None
@@ -85,19 +87,19 @@ class PartModel:
             h_new = h_new + joint_mod.height_shift_m(self.network, names, d_glob, self.p_ft, self.p_share,
                                                      self.p_place, current_m=self.h_model_m)
         az = self.az_c - d_az
-        radius = n0 = None
+        radius = n0 = sin_cos = None
         if refr is not None:
             n0 = refr.n0 + (d_glob[self.i_n0] if self.i_n0 is not None and d_glob is not None else 0.0)
             # Refraction.chord_m, with the Euler radius of this azimuth kept for
             # the Jacobian's columns that do not move the azimuth.
-            radius = self.radius(d_az, az)
+            radius, sin_cos = self.radius(d_az, az)
             if n0 != 0.0:
                 chord = chord_from_slant_m(s_new, self.site_h, h_new, radius, n0, refr.scale_height_m)
         p = self.place(chord, az, h_new)
         value = self.y + np.einsum("gi,gi->g", p - self.p0, self.n_ecef)
         shape = s_new.shape
         return value, PointState(p, np.broadcast_to(chord, shape), s_new, np.broadcast_to(h_new, shape),
-                                 np.broadcast_to(az, shape), np.broadcast_to(den, shape), radius, n0)
+                                 np.broadcast_to(az, shape), np.broadcast_to(den, shape), radius, n0, sin_cos)
 
     def place(self, chord_m, azimuth_deg, h_m, warm: bool | None = None) -> np.ndarray:
         """(G, 3) ECEF m of the groups at straight chords ``chord_m``, azimuths ``azimuth_deg`` and heights
@@ -150,13 +152,13 @@ class PartModel:
         """
         if self._at_origin is None:
             refr, den = self.refr, 1.0 + self.g_b
-            n0 = radius = None
+            n0 = radius = sin_cos = None
             if refr is not None:
-                n0, radius = refr.n0, self.radius(np.zeros(len(self.r_c)), self.az_c)
+                n0, (radius, sin_cos) = refr.n0, self.radius(np.zeros(len(self.r_c)), self.az_c)
             chord = self.r_c if refr is None or n0 != 0.0 else self.slant_c
             value = self.y + np.einsum("gi,gi->g", self.p0 - self.p0, self.n_ecef)   # NaN where p0 is
             self._at_origin = value, PointState(self.p0, chord, self.slant_c * den / den, self.h_c, self.az_c,
-                                                den, radius, n0)
+                                                den, radius, n0, sin_cos)
         return self._at_origin
 
     def derivatives(self, st: PointState) -> np.ndarray:
@@ -168,7 +170,8 @@ class PartModel:
 
 
 class RadiusOfAzimuth:
-    """The Euler radius of each group's corrected azimuth, kept for the last two azimuth increments.
+    """The Euler radius of each group's corrected azimuth, kept for the last two azimuth increments,
+    with the azimuth's (sine, cosine) it was made from (the Jacobian's, at the same azimuth).
 
     Two: a Jacobian moves the azimuth for one column and then evaluates the
     other columns at the current point's azimuth again.
@@ -180,11 +183,13 @@ class RadiusOfAzimuth:
         self.frames, self.ridx, self.kept = frames, ridx, []
 
     def __call__(self, d_az, az):
+        """(radius m (G,), (sin, cos) of ``az``) at the azimuths ``az`` = the centroids' minus ``d_az`` (deg)."""
         d_az = np.asarray(d_az, dtype=float)
         for i, (old, value) in enumerate(self.kept):
             if old.shape == d_az.shape and np.array_equal(old, d_az):
                 self.kept.insert(0, self.kept.pop(i))
                 return value
-        value = euler_radius_m(self.frames, self.ridx, az)
+        sin_cos = sin_cos_deg(az)
+        value = radius_of_sin_cos_m(self.frames, self.ridx, *sin_cos), sin_cos
         self.kept = [(d_az.copy(), value)] + self.kept[:self.KEEP - 1]
         return value

@@ -260,3 +260,22 @@ def test_derivatives_in_cache_sized_pieces_are_the_same_bits(problem, monkeypatc
         columns.append(np.column_stack([jac(d_az, d_r, zero, e0, d_glob), jac_global(d_az, d_r, zero, e0, d_glob)]))
     assert G > 5 * 97 and np.isfinite(columns[0]).all() and np.all(np.abs(columns[0][:, 0]) > 0)
     np.testing.assert_array_equal(columns[1], columns[0])
+
+
+def test_derivatives_take_the_evaluations_sines_of_azimuth_bit_for_bit(problem):
+    """The Jacobian from the evaluation's own (sin, cos) of the azimuth (kept with its Euler radius) is
+    the one from the sines made again (solve_jacobian.sin_cos_deg of the state's azimuth)."""
+    import dataclasses
+    from pipeline.estimate import solve_jacobian
+    from pipeline.estimate.solve_part import PartModel
+    G = len(problem.sel)
+    rng = np.random.default_rng(3)
+    d_az, d_r, zero = rng.normal(0, 1e-3, G), rng.normal(0, 2.0, G), np.zeros(G)
+    part = PartModel(dataclasses.replace(problem, _made={}), slice(0, G))
+    _, state = part.e(d_az, d_r, zero, np.array([2.0]))
+    assert state.sin_cos_az is not None
+    np.testing.assert_array_equal(state.sin_cos_az[0], solve_jacobian.sin_cos_deg(state.az_deg)[0])
+    kept = part.derivatives(state)
+    again = part.derivatives(dataclasses.replace(state, sin_cos_az=None))
+    assert np.isfinite(kept).all() and np.all(np.abs(kept[:, 0]) > 0)
+    np.testing.assert_array_equal(kept, again)
