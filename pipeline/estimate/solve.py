@@ -206,6 +206,8 @@ def _judge_globals(network, biases, al, sel, k, settings, joint, active):
     n_air = problem.aircraft()[1]
     ne = layout.normal_equations(Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0), w,
                                  np.zeros(n_air), anchor, np.zeros(problem.n_params))
+    # The cold fit's first round builds these same equations (the origin, the base weights).
+    problem.origin_normal = ne
     return (*joint_mod.judge(joint, ne.N, np.repeat(active, k)), problem)
 
 

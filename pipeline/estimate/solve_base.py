@@ -69,6 +69,8 @@ class Problem:
     same_groups: bool = False     # the previous increment's groups are these (take_over found so)
     last: bool = True             # the run's last increment, whatever its size (else a large one is
                                   # provisional: solve_robust.PROVISIONAL_MOVE)
+    origin_normal: object = None  # the normal equations at no increment under the base weights (Huber weights
+                                  # all 1) when the judging of the globals built them, else None
     # What is made once per problem (its fragments, aircraft, model): the fit and the
     # increment built from it, and the judging of the globals before it, share them.
     _made: dict = field(default_factory=dict, repr=False, compare=False)

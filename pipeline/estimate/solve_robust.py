@@ -32,7 +32,7 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
-from pipeline.estimate.solve_frozen import current_weights, gradient_round, on_halves
+from pipeline.estimate.solve_frozen import current_weights, gradient_round, on_halves, updated_build
 from pipeline.estimate.solve_frozen import robust_weights as _robust_weights
 from pipeline.estimate.solve_stopping import information_change, settled
 from pipeline.estimate.solve_stopping import moved as moved_from
@@ -74,6 +74,9 @@ PROVISIONAL_STOP = 1e-4    # its rounds stop within this share of its increment 
 # A predicted round whose weights moved no parameter's information by more than this (relative)
 # since the last full build keeps its normal matrix (solve_frozen); 0: every round built.
 FROZEN_INFORMATION = 0.05
+# An exact build on the Jacobian of the last full one starts from its sums (_exact_build); False:
+# every exact build whole (the releases before).
+UPDATED_BUILDS = True
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
 
@@ -220,13 +223,19 @@ class RobustGLS:
                 rw_cur = current_weights(layout, e_ok, w, sqrt_w0, settings.huber_k, ok, rw)
                 d_rw, rw = rw_cur - rw, rw_cur
                 w = np.where(ok, w0 * rw, 0.0)
-            if (FROZEN_INFORMATION > 0 and built is not None and built[1] is j_at and not exact and ok.all()
+            if it == 0 and problem.warm is None and problem.origin_normal is not None:
+                # A cold fit's first round is at the origin with the base weights: the equations the
+                # judging of the globals built there (solve._judge_globals), the same bits.
+                ne = problem.origin_normal
+                built = (ne, j_at, w)
+            elif (FROZEN_INFORMATION > 0 and built is not None and built[1] is j_at and not exact and ok.all()
                     and _kept_matrix_holds(w, built[2], J, Jg, built[0], mask, k)):
                 # Predicted rounds on the same Jacobian whose weights moved the information
                 # little: the last build's normal matrix (solve_frozen).
                 ne = gradient_round(layout, built[0], J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
             else:
-                ne = layout.normal_equations(J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
+                ne = _exact_build(layout, built if built is not None and built[1] is j_at else None, ok, J_ok,
+                                  Jg_ok, e_ok, w, a, anchor, delta)
                 built = (ne, j_at, w)
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
@@ -289,8 +298,11 @@ class RobustGLS:
             # The Jacobian made within EXACT_MOVE tolerances of the solution serves as its Jacobian
             # (the covariance moves by ~2e-8 relative on the test simulation's tight fit).
             kept_jacobian = (J, Jg)
+        # The last full build, when it was on the Jacobian the solution keeps: its normal matrix is the
+        # solution's if the weights are the same (_final).
+        kept_build = built if kept_jacobian is not None and built is not None and built[1] is j_at else None
         fit = self._final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, (air_index, n_air),
-                          kept_jacobian)
+                          kept_jacobian, kept_build)
         fit.rounds = it + 1
         fit.state = RobustState(rw, float(np.max(np.abs(delta[mask]) * scale[mask], initial=0.0)))
         return fit
@@ -341,11 +353,15 @@ class RobustGLS:
 
     @staticmethod
     def _final(problem, ev, layout, e, delta, a, rw, anchor, left_out, n_damped, aircraft,
-               kept_jacobian=None) -> Fit:
+               kept_jacobian=None, kept_build=None) -> Fit:
         """Normal matrix, residuals, variance factor, covariances and Huber cost at the solution.
 
         ``e``: the model at the solution; ``aircraft``: (index, count) of the fit's aircraft;
-        ``kept_jacobian``: (J, Jg) made within EXACT_MOVE tolerances of it (else made here).
+        ``kept_jacobian``: (J, Jg) made within EXACT_MOVE tolerances of it (else made here);
+        ``kept_build``: (normal equations, the Jacobian's point, weights) of the rounds' last full
+        build on that Jacobian, or None.  Where its weights are the solution's, its normal
+        matrix is the solution's (it depends on the Jacobian and the weights alone): only what the
+        residuals move is summed again (:func:`~pipeline.estimate.solve_frozen.gradient_round`).
         """
         air, n_frag = layout.air, layout.n_frag
         sel, k, mask, hk = problem.sel, problem.k, problem.mask, problem.settings.huber_k
@@ -355,8 +371,8 @@ class RobustGLS:
         left_out |= ~ok
         w = np.where(ok, w0 * rw, 0.0)
         Jo = np.where(ok[:, None], J, 0.0)
-        ne = layout.normal_equations(Jo, np.where(ok[:, None], Jg, 0.0), Jo[:, 1], np.where(ok, e, 0.0), w, a,
-                                     anchor, delta)
+        ne = _exact_build(layout, kept_build, ok, Jo, np.where(ok[:, None], Jg, 0.0), np.where(ok, e, 0.0), w, a,
+                          anchor, delta)
         if not np.isfinite(ne.N[np.ix_(mask, mask)]).all():
             raise SolverBug("the final normal matrix is not finite although every non-finite group was left out")
         e_t = np.where(ok, ne.e_t, np.nan)
@@ -415,6 +431,26 @@ class _Evaluator:
             out[rows] = o
         on_halves(self.layout, half)
         return out
+
+
+def _exact_build(layout, kept, ok, J, Jg, e, w, a, anchor, delta):
+    """The normal equations at ``e`` under the weights ``w`` (rows not ``ok`` zeroed in all four), exact.
+
+    ``kept``: (normal equations, the Jacobian's point, weights) of the last full build on this
+    Jacobian, or None.  Its normal matrix depends on the Jacobian and the weights alone: with the
+    same weights it is this one's (only what the residuals move is summed again,
+    :func:`~pipeline.estimate.solve_frozen.gradient_round`); with every row finite, the
+    fragments whose weights changed are summed again (``solve_frozen.updated_build``, equal to
+    rounding).  Else the layout builds them whole.
+    """
+    if UPDATED_BUILDS and kept is not None:
+        if np.array_equal(w, kept[2]):
+            return gradient_round(layout, kept[0], J, Jg, J[:, 1], e, w, a, anchor, delta)
+        if ok.all() and kept[0].sums is not None:
+            ne = updated_build(layout, kept[0], kept[2], J, Jg, J[:, 1], e, w, a, anchor, delta)
+            if ne is not None:
+                return ne
+    return layout.normal_equations(J, Jg, J[:, 1], e, w, a, anchor, delta)
 
 
 def _agrees(e_exact, e_predicted, w0) -> bool:
