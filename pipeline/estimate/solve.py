@@ -253,19 +253,30 @@ def _increment(problem, groups, active, reason, fit, paper_weights, geometry_jud
                     global_cov=fit.cov[nRk:, nRk:].copy(), fixed_globals=dict(joint.fixed_reason),
                     fragment_range_offset_m=np.zeros(al.n_fragments))
     if fit.aircraft_offset_m is not None:
-        _, _, ids = problem.aircraft()
+        index, _, ids = problem.aircraft()
         out.aircraft_ids, out.aircraft_offset_m, out.aircraft_sigma_m = ids, fit.aircraft_offset_m, fit.aircraft_sigma_m
-        out.fragment_range_offset_m = _fragment_offsets_m(problem.fragment_keys(), ids, fit.aircraft_offset_m)
+        out.fragment_range_offset_m = _fragment_offsets_m(problem.fragment_keys(), ids, fit.aircraft_offset_m,
+                                                          (al.g_fid[sel], index))
     out.groups_made = problem.groups_made()
     out.robust_state, out.rounds = fit.state, fit.rounds
     return out
 
 
-def _fragment_offsets_m(keys, ids, offset_m) -> np.ndarray:
+def _fragment_offsets_m(keys, ids, offset_m, known_of=None) -> np.ndarray:
     """(F,) the range offset of each fragment's aircraft among ``ids`` (sorted keys), 0 for the others;
-    ``keys`` (F,) the fragments' aircraft keys."""
+    ``keys`` (F,) the fragments' aircraft keys.  ``known_of``: (fragments, their aircraft's positions
+    in ``ids``), fragments whose aircraft is known (the fit's own): only the others' keys are looked up."""
     if not len(ids):
         return np.zeros(len(keys))
+    offset_m = np.asarray(offset_m, dtype=float)
+    out = np.zeros(len(keys))
+    rest = np.arange(len(keys))
+    if known_of is not None:
+        out[known_of[0]] = offset_m[known_of[1]]
+        searched = np.ones(len(keys), dtype=bool)
+        searched[known_of[0]] = False
+        rest = np.flatnonzero(searched)
     known = np.asarray(ids).astype(str)
-    pos = np.minimum(np.searchsorted(known, keys), len(known) - 1)
-    return np.where(known[pos] == keys, np.asarray(offset_m, dtype=float)[pos], 0.0)
+    pos = np.minimum(np.searchsorted(known, keys[rest]), len(known) - 1)
+    out[rest] = np.where(known[pos] == keys[rest], offset_m[pos], 0.0)
+    return out

@@ -279,3 +279,18 @@ def test_derivatives_take_the_evaluations_sines_of_azimuth_bit_for_bit(problem):
     again = part.derivatives(dataclasses.replace(state, sin_cos_az=None))
     assert np.isfinite(kept).all() and np.all(np.abs(kept[:, 0]) > 0)
     np.testing.assert_array_equal(kept, again)
+
+
+def test_fragment_offsets_with_the_fits_own_aircraft_are_those_looked_up(problem):
+    """The fragments of the fit's groups take their aircraft's offset from the fit's aircraft index;
+    only the other fragments' keys are looked up: the offsets of every key looked up."""
+    from pipeline.estimate.solve import _fragment_offsets_m
+    al, sel = problem.al, problem.sel[::3]        # a third of the groups: many fragments outside
+    index, _, ids = solve_base.aircraft_index(al, sel)
+    offsets = np.arange(len(ids), dtype=float) + 1.0
+    keys = problem.fragment_keys()
+    expected = _fragment_offsets_m(keys, ids, offsets)
+    got = _fragment_offsets_m(keys, ids, offsets, (al.g_fid[sel], index))
+    outside = np.setdiff1d(np.arange(al.n_fragments), al.g_fid[sel])
+    assert len(outside) > 10 and np.count_nonzero(expected[outside]) > 10
+    np.testing.assert_array_equal(got, expected)
