@@ -16,11 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.estimate.solve_base import centre_in_fragments
-from pipeline.estimate.solve_normal import Aircraft, Layout, Normal
-
-# An exact build on a kept build's Jacobian sums again only the fragments whose weights changed
-# (updated_build) when they hold at most this share of the groups; else it is built whole.
-UPDATE_SHARE = 0.25
+from pipeline.estimate.solve_normal import Layout, Normal
 
 
 def gradient_round(layout: Layout, kept: Normal, J, Jg, ja, e, w, a_cur=None, anchor=None,
@@ -33,55 +29,19 @@ def gradient_round(layout: Layout, kept: Normal, J, Jg, ja, e, w, a_cur=None, an
     a fragment's groups share its aircraft, and ``e_t`` sums to zero in a fragment.
     """
     air = layout.air
-    grad, g_a, e_t, W_f = _residual_sums(layout, J, Jg, ja, e, w)
+    e_t = np.empty(len(e))
+    sums = on_halves(layout, _half_sums, J, Jg, ja, e, w, e_t)
+    grad = sum(s[0] for s in sums)
+    g_a = sum(s[1] for s in sums) if air is not None else None
+    W_f = [s[2] for s in sums]
     if anchor is not None:
         A_info, r0 = anchor
         grad = grad + A_info @ (r0 + delta)
     if air is not None:
         g_a = g_a + air.inv_prior * a_cur
         grad = grad - np.einsum("pa,a->p", kept.N_ta, g_a / kept.N_aa)
-    return Normal(kept.N, grad, e_t, W_f, (layout.ridx, J, Jg, layout.k, layout.P), kept.N_ta, kept.N_aa, g_a)
-
-
-def _residual_sums(layout: Layout, J, Jg, ja, e, w):
-    """(gradient (P,), aircraft half-gradient or None, centred residuals (G,), fragment weights (F,)) of
-    every group, on the layout's halves: before the anchors and the aircraft's prior."""
-    e_t = np.empty(len(e))
-    sums = on_halves(layout, _half_sums, J, Jg, ja, e, w, e_t)
-    g_a = sum(s[1] for s in sums) if layout.air is not None else None
-    return sum(s[0] for s in sums), g_a, e_t, np.concatenate([s[2] for s in sums])
-
-
-def updated_build(layout: Layout, kept: Normal, w_kept, J, Jg, ja, e, w, a_cur=None, anchor=None,
-                  delta=None) -> Normal | None:
-    """:meth:`Layout.normal_equations` at residuals ``e`` (m) and weights ``w`` (1/m^2) on the Jacobian
-    of the build ``kept`` (made with the weights ``w_kept``), or None when the fragments whose
-    weights changed hold more than UPDATE_SHARE of the groups.
-
-    The sums of the weights alone (the normal matrix, the theta-aircraft block, the aircraft
-    diagonal) are sums over fragments: the kept build's, minus those of the changed fragments
-    under the old weights, plus theirs under the new (equal to a whole build's to rounding).
-    What the residuals move is summed over every group, as :func:`gradient_round` does.  Rows of
-    ``J`` that changed since the build must have no old weight (a non-finite row left out then).
-    """
-    fid = layout.fid
-    hit = np.zeros(layout.n_frag, dtype=bool)
-    hit[fid[np.flatnonzero(w != w_kept)]] = True
-    rows = np.flatnonzero(hit[fid])
-    if len(rows) > UPDATE_SHARE * len(fid):
-        return None
-    air = layout.air
-    sub = Layout((np.cumsum(hit) - 1)[fid[rows]], layout.ridx[rows], int(np.count_nonzero(hit)), layout.k,
-                 layout.n_r, layout.P, None if air is None else Aircraft(air.index[rows], air.n, air.inv_prior))
-    J_s, Jg_s, ja_s, e_s = np.take(J, rows, axis=0), np.take(Jg, rows, axis=0), ja[rows], e[rows]
-    new = sub._sums(J_s, Jg_s, ja_s, e_s, w[rows])
-    old = sub._sums(J_s, Jg_s, ja_s, e_s, w_kept[rows])
-    N_s, N_ta, N_aa = kept.sums
-    N_s = N_s + (new[0] - old[0])
-    if air is not None:
-        N_ta, N_aa = N_ta + (new[4] - old[4]), N_aa + (new[5] - old[5])
-    grad, g_a, e_t, W_f = _residual_sums(layout, J, Jg, ja, e, w)
-    return layout.reduced(N_s, grad, e_t, W_f, N_ta, N_aa, g_a, J, Jg, a_cur, anchor, delta)
+    return Normal(kept.N, grad, e_t, np.concatenate(W_f), (layout.ridx, J, Jg, layout.k, layout.P), kept.N_ta,
+                  kept.N_aa, g_a)
 
 
 def _huber_weights(z, k):

@@ -44,8 +44,6 @@ class Normal:
     N_ta: np.ndarray | None   # (P, A) theta-aircraft block
     N_aa: np.ndarray | None   # (A,) aircraft diagonal (prior included)
     g_a: np.ndarray | None    # (A,) aircraft half-gradient (prior included)
-    sums: tuple | None = None  # (N, N_ta, N_aa) of the weights alone before the anchors, the prior and the
-                               # elimination (what solve_frozen.updated_build changes), or None
 
     @property
     def Js(self):
@@ -145,15 +143,9 @@ class Layout:
         global columns group by group.
         """
         if self.halves is None:
-            sums = self._sums(J, Jg, ja, e, w)
+            N, grad, e_t, W_f, N_ta, N_aa, g_a = self._sums(J, Jg, ja, e, w)
         else:
-            sums = self._sums_of_halves(J, Jg, ja, e, w)
-        return self.reduced(*sums, J, Jg, a_cur, anchor, delta)
-
-    def reduced(self, N, grad, e_t, W_f, N_ta, N_aa, g_a, J, Jg, a_cur=None, anchor=None, delta=None) -> Normal:
-        """The :class:`Normal` of the sums of :meth:`_sums` (before the anchors, the aircraft's prior and
-        their elimination), with those three applied; its ``sums`` keep what they started from."""
-        sums = (N, N_ta, N_aa)
+            N, grad, e_t, W_f, N_ta, N_aa, g_a = self._sums_of_halves(J, Jg, ja, e, w)
         if anchor is not None:
             A_info, r0 = anchor
             N = N + A_info
@@ -164,7 +156,7 @@ class Layout:
             g_a = g_a + air.inv_prior * a_cur
             N = N - _gram(N_ta / np.sqrt(N_aa)[None, :])
             grad = grad - np.einsum("pa,a->p", N_ta, g_a / N_aa)
-        return Normal(N, grad, e_t, W_f, (self.ridx, J, Jg, self.k, self.P), N_ta, N_aa, g_a, sums)
+        return Normal(N, grad, e_t, W_f, (self.ridx, J, Jg, self.k, self.P), N_ta, N_aa, g_a)
 
     def _sums_of_halves(self, J, Jg, ja, e, w):
         """:meth:`_sums` of the two halves on the pool's threads, joined."""

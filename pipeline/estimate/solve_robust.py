@@ -32,7 +32,7 @@ import numpy as np
 
 from pipeline.estimate import joint as joint_mod
 from pipeline.estimate.solve_base import Fit, Problem, SolverBug, centre_in_fragments, param_vectors
-from pipeline.estimate.solve_frozen import current_weights, gradient_round, on_halves, updated_build
+from pipeline.estimate.solve_frozen import current_weights, gradient_round, on_halves
 from pipeline.estimate.solve_frozen import robust_weights as _robust_weights
 from pipeline.estimate.solve_stopping import information_change, settled
 from pipeline.estimate.solve_stopping import moved as moved_from
@@ -74,9 +74,9 @@ PROVISIONAL_STOP = 1e-4    # its rounds stop within this share of its increment 
 # A predicted round whose weights moved no parameter's information by more than this (relative)
 # since the last full build keeps its normal matrix (solve_frozen); 0: every round built.
 FROZEN_INFORMATION = 0.05
-# An exact build on the Jacobian of the last full one starts from its sums (_exact_build); False:
-# every exact build whole (the releases before).
-UPDATED_BUILDS = True
+# An exact build with the Jacobian and the weights of the last full one keeps its normal matrix
+# (_exact_build); False: every exact build whole (the releases before).
+KEEP_BUILT_MATRIX = True
 MAX_DAMPING_TRIES = 12           # lambda up to 1e8 x diag(N): the step is then ~1e-8 of Gauss-Newton's
 LAMBDA_FIRST = 1e-3
 
@@ -234,8 +234,8 @@ class RobustGLS:
                 # little: the last build's normal matrix (solve_frozen).
                 ne = gradient_round(layout, built[0], J_ok, Jg_ok, J_ok[:, 1], e_ok, w, a, anchor, delta)
             else:
-                ne = _exact_build(layout, built if built is not None and built[1] is j_at else None, ok, J_ok,
-                                  Jg_ok, e_ok, w, a, anchor, delta)
+                ne = _exact_build(layout, built if built is not None and built[1] is j_at else None, J_ok, Jg_ok,
+                                  e_ok, w, a, anchor, delta)
                 built = (ne, j_at, w)
             Nm = ne.N[np.ix_(mask, mask)]
             if not (np.isfinite(Nm).all() and np.isfinite(ne.grad).all()):
@@ -371,8 +371,8 @@ class RobustGLS:
         left_out |= ~ok
         w = np.where(ok, w0 * rw, 0.0)
         Jo = np.where(ok[:, None], J, 0.0)
-        ne = _exact_build(layout, kept_build, ok, Jo, np.where(ok[:, None], Jg, 0.0), np.where(ok, e, 0.0), w, a,
-                          anchor, delta)
+        ne = _exact_build(layout, kept_build, Jo, np.where(ok[:, None], Jg, 0.0), np.where(ok, e, 0.0), w, a, anchor,
+                          delta)
         if not np.isfinite(ne.N[np.ix_(mask, mask)]).all():
             raise SolverBug("the final normal matrix is not finite although every non-finite group was left out")
         e_t = np.where(ok, ne.e_t, np.nan)
@@ -433,23 +433,16 @@ class _Evaluator:
         return out
 
 
-def _exact_build(layout, kept, ok, J, Jg, e, w, a, anchor, delta):
-    """The normal equations at ``e`` under the weights ``w`` (rows not ``ok`` zeroed in all four), exact.
+def _exact_build(layout, kept, J, Jg, e, w, a, anchor, delta):
+    """The normal equations at ``e`` under the weights ``w`` (rows left out zeroed in all four), exact.
 
     ``kept``: (normal equations, the Jacobian's point, weights) of the last full build on this
-    Jacobian, or None.  Its normal matrix depends on the Jacobian and the weights alone: with the
-    same weights it is this one's (only what the residuals move is summed again,
-    :func:`~pipeline.estimate.solve_frozen.gradient_round`); with every row finite, the
-    fragments whose weights changed are summed again (``solve_frozen.updated_build``, equal to
-    rounding).  Else the layout builds them whole.
+    Jacobian, or None.  The normal matrix depends on the Jacobian and the weights alone: with
+    that build's weights it is this one's, and only what the residuals move is summed again
+    (:func:`~pipeline.estimate.solve_frozen.gradient_round`).  Else the layout builds them.
     """
-    if UPDATED_BUILDS and kept is not None:
-        if np.array_equal(w, kept[2]):
-            return gradient_round(layout, kept[0], J, Jg, J[:, 1], e, w, a, anchor, delta)
-        if ok.all() and kept[0].sums is not None:
-            ne = updated_build(layout, kept[0], kept[2], J, Jg, J[:, 1], e, w, a, anchor, delta)
-            if ne is not None:
-                return ne
+    if KEEP_BUILT_MATRIX and kept is not None and np.array_equal(w, kept[2]):
+        return gradient_round(layout, kept[0], J, Jg, J[:, 1], e, w, a, anchor, delta)
     return layout.normal_equations(J, Jg, J[:, 1], e, w, a, anchor, delta)
 
 
