@@ -127,17 +127,10 @@ def sin_cos_deg(angle_deg):
     return 2.0 * t * inv, (1.0 - t * t) * inv
 
 
-def euler_radius_m(frames, ridx, angle_deg):
-    """Euler radius of curvature (m) of WGS84 at each radar ``ridx`` in azimuth ``angle_deg``.
-
-    :func:`pipeline.estimate.refraction._frames_radius` with the sine and
-    cosine from :func:`sin_cos_deg` (a few 1e-16 relative apart).
-    """
-    return radius_of_sin_cos_m(frames, ridx, *sin_cos_deg(angle_deg))
-
-
 def radius_of_sin_cos_m(frames, ridx, sin_az, cos_az):
-    """:func:`euler_radius_m` from the azimuth's sine and cosine."""
+    """Euler radius of curvature (m) of WGS84 at each radar ``ridx`` in the azimuth of sine ``sin_az`` and
+    cosine ``cos_az``: :func:`pipeline.estimate.refraction._frames_radius` with the sine and cosine of
+    :func:`sin_cos_deg` (a few 1e-16 relative apart)."""
     return 1.0 / (cos_az * cos_az * frames.inv_m[ridx] + sin_az * sin_az * frames.inv_n[ridx])
 
 
@@ -168,12 +161,10 @@ class GroupSites:
 
 def group_sites(frames, ridx, n_ecef) -> GroupSites:
     """:class:`GroupSites` of groups of radars ``ridx`` (indices into ``frames``) with normals ``n_ecef`` (G, 3)."""
-    # Each component from its own (R,) column by np.take: a (G,) gather of a 2-D array's
-    # column by fancy indexing costs several times more (the same values).
     def parts(a):
-        return tuple(np.take(np.ascontiguousarray(a[:, i]), ridx) for i in range(3))
+        return tuple(np.ascontiguousarray(a[ridx, i]) for i in range(3))
     return GroupSites(parts(frames.ecef), parts(frames.up), parts(frames.east), parts(frames.north),
-                      np.take(frames.inv_m, ridx), np.take(frames.inv_n, ridx), np.take(frames.h_m, ridx),
+                      frames.inv_m[ridx], frames.inv_n[ridx], frames.h_m[ridx],
                       tuple(np.ascontiguousarray(n_ecef[:, i]) for i in range(3)))
 
 
