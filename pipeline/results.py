@@ -334,17 +334,36 @@ STORED_AS = {"alignment_pair": ("alignment_pair_data", ("run_id", "fragment_id",
                                                        "normal_north", "normal_east"))}
 
 
-def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table]) -> None:
-    """Insert result tables built by :func:`result_tables` (the caller holds the transaction)."""
+# Rows of a DuckDB row group (the storage's fixed default): an INSERT on several threads
+# compresses and writes each row group its threads fill while it inserts, where on one thread
+# every row group of the transaction is compressed at COMMIT, serially (24 h: 0.36 CPU s of
+# the COMMIT's 0.48 moved onto two threads).  A table below one row group has no full row
+# group to write and pays only the parallel scan of its Arrow table (6 h: +0.04 CPU s).
+ROW_GROUP_ROWS = 122_880
+
+
+def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Table],
+                         threads: int | None = None) -> None:
+    """Insert result tables built by :func:`result_tables` (the caller holds the transaction).
+
+    ``threads``: DuckDB threads for the tables of at least ``ROW_GROUP_ROWS`` rows, the others
+    inserted on one; the connection is left at one thread.  None: every table on the
+    connection's own setting.  The stored rows and their order are the same either way
+    (DuckDB keeps the insertion order).
+    """
     for name, table in tables.items():
         if name not in RESULT_TABLES:
             raise ValueError(f"{name!r} is not a result table")
         target, columns = STORED_AS.get(name, (name, ("*",)))
+        if threads is not None:
+            con.execute("SET threads = ?", [threads if table.num_rows >= ROW_GROUP_ROWS else 1])
         con.register("result_rows", table)
         try:
             con.execute(f"INSERT INTO {target} BY NAME SELECT {', '.join(columns)} FROM result_rows")
         finally:
             con.unregister("result_rows")
+    if threads is not None:
+        con.execute("SET threads = 1")
 
 
 def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -> None:

@@ -105,6 +105,10 @@ FINISH_WAIT_S = 900.0
 # of rows beside the row groups written at insert) it wrote the WAL and folded it into the
 # file at close, serialising the rows twice (commit and close 0.08-0.1 CPU s less on 24 h).
 FINISH_CONFIG = {"checkpoint_threshold": "1MB"}
+# DuckDB threads for the result tables of a row group or more (results.insert_result_tables):
+# their full row groups are then compressed on two threads while they are inserted instead of
+# on one at COMMIT (24 h: the final write's CPU the same, its longest thread 0.73 -> 0.45 s).
+FINISH_INSERT_THREADS = 2
 
 
 def _finish(db_path, run_id: int, status: str, message: str | None, output=None, stats=None,
@@ -124,13 +128,13 @@ def _finish(db_path, run_id: int, status: str, message: str | None, output=None,
         warnings = output.warnings
         # Made before the file is opened for writing: the write lock is held for the inserts only.
         tables = results.result_tables(run_id, output)
-    # One thread: DuckDB's parallel scan of the Arrow tables costs twice the CPU and
-    # wall of a serial one at these sizes (0.25 against 0.15 s on 6 h); the COMMIT is no slower.
+    # One thread but for the large tables' inserts: DuckDB's parallel scan of a small Arrow table
+    # costs more CPU than a serial one and saves no wall time (6 h: 0.09 against 0.13 CPU s).
     con = connect(db_path, wait_s=FINISH_WAIT_S, config={"threads": 1, **FINISH_CONFIG})
     try:
         with transaction(con):
             if tables is not None:
-                results.insert_result_tables(con, tables)
+                results.insert_result_tables(con, tables, threads=FINISH_INSERT_THREADS)
             stats = stats or {}
             con.execute(sqlfiles.load("run/finish"), {
                 "finished_at": utcnow(), "status": status, "message": message, "run_id": run_id,

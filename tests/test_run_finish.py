@@ -109,3 +109,66 @@ def _count(db, table: str) -> int:
         return con.execute(f"SELECT count(*) FROM {table}").fetchall()[0][0]
     finally:
         con.close()
+
+
+def _pair_rows(run_id: int, n_rows: int, seed: int) -> pa.Table:
+    """An alignment_pair result table of ``n_rows`` random pairs, in no sorted order."""
+    rng = np.random.default_rng(seed)
+    radars = np.array([f"R{i:02d}" for i in range(12)])
+    return pa.table({
+        "run_id": pa.array(np.full(n_rows, run_id, np.int32)),
+        "fragment_id": pa.array(rng.permutation(n_rows).astype(np.int64)),
+        "radar_a": pa.array(radars[rng.integers(0, 12, n_rows)]),
+        "radar_b": pa.array(radars[rng.integers(0, 12, n_rows)]),
+        "d_m": pa.array(rng.normal(0.0, 150.0, n_rows)),
+        "normal_north": pa.array(np.sin(rng.uniform(0.0, 2 * np.pi, n_rows))),
+        "normal_east": pa.array(rng.normal(size=n_rows)),
+    })
+
+
+def test_large_tables_inserted_on_threads_store_the_same_rows_in_the_same_order(tmp_path):
+    """insert_result_tables(threads=2) writes a table of more than two row groups on two DuckDB threads:
+    the stored rows, in storage order, are those of the table and of a one-thread insert, and the
+    connection is left at one thread."""
+    n_rows = 2 * results.ROW_GROUP_ROWS + 12_345
+    table = _pair_rows(1, n_rows, seed=3)
+    stored = {}
+    for threads in (None, 2):
+        db = tmp_path / f"threads-{threads}.duckdb"
+        con = connect(db, config={"threads": 1})
+        try:
+            con.execute("BEGIN TRANSACTION")
+            results.insert_result_tables(con, {"alignment_pair": table}, threads=threads)
+            assert con.execute("SELECT current_setting('threads')").fetchall()[0][0] == 1
+            con.execute("COMMIT")
+        finally:
+            con.close()
+        con = connect(db, read_only=True)
+        try:
+            stored[threads] = con.sql("SELECT * FROM alignment_pair_data ORDER BY rowid").to_arrow_table()
+        finally:
+            con.close()
+    assert stored[None].num_rows == n_rows
+    assert stored[None].equals(table) and stored[2].equals(table)
+
+
+def test_a_failed_final_write_of_large_tables_stores_nothing(tmp_path):
+    """The row groups a threaded insert writes before COMMIT are the transaction's: a final write
+    that fails after them stores none of its rows and leaves no WAL; the store stays writable."""
+    db = tmp_path / "store.duckdb"
+    connect(db).close()
+    run_id = run_mod.start_run(db, RunSettings())
+    broken = results.iteration_table(run_id, type("Out", (), {"iterations": [
+        {"iteration": 1, "cost": 1.0, "residual_rms_m": 1.0, "max_azimuth_step_deg": 0.0,
+         "max_range_step_m": 0.0, "fragments_used": 1, "fragment_radars_used": 2}]})())
+    broken = broken.drop_columns(["iteration"])                     # NOT NULL column missing
+    big = _pair_rows(run_id, 3 * results.ROW_GROUP_ROWS, seed=5)
+    with pytest.raises(Exception):
+        run_mod.finish_run(db, run_id, "success", tables={"alignment_pair": big, "run_iterations": broken})
+    assert not (tmp_path / "store.duckdb.wal").exists()
+    assert _count(db, "alignment_pair_data") == 0
+    assert _count(db, "runs WHERE status = 'running'") == 1
+    # The same run's write without the broken table stores all of it.
+    run_mod.finish_run(db, run_id, "success", tables={"alignment_pair": big})
+    assert _count(db, "alignment_pair_data") == big.num_rows
+    assert _count(db, "runs WHERE status = 'success'") == 1
