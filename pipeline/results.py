@@ -385,7 +385,7 @@ def bias_summary(db_path, run_id: int, con: duckdb.DuckDBPyConnection | None = N
         cols = [d[0] for d in rel.description]
         rows = rel.fetchall()
         status = con.execute(sqlfiles.load("run/status"), {"run_id": run_id}).fetchall()[0]
-        left_out = con.execute(sqlfiles.load("run/left_out"), {"run_id": run_id}).fetchall()[0]
+        left_out = con.execute(sqlfiles.load("run/left_out"), {"t_from": status[5], "t_to": status[6]}).fetchall()[0]
     finally:
         if own:
             con.close()

@@ -107,3 +107,46 @@ def test_psr_only_plots_placed_again_when_their_site_moves(stored, tmp_path):
     # at the antenna's height still: no height given, none stored
     assert all(a[2:] == (None, None) and a[0] == pytest.approx(b[0] + 0.01, abs=2e-3)
                for a, b in zip(after, before))
+
+
+# The left-out counts as one scan of the plots joined with the run's window (the query before
+# it was split into two scans with the window bound as constants): the reference.
+_LEFT_OUT_ONE_SCAN = """
+SELECT count(*) FILTER (WHERE contains(p.report_type, '[test]')),
+       count(*) FILTER (WHERE contains(p.report_type, '[simulated]')),
+       count(*) FILTER (WHERE contains(p.report_type, '[field monitor]')),
+       count(*) FILTER (WHERE NOT p.associable)
+FROM plots p, runs r
+WHERE r.run_id = ? AND (r.time_from IS NULL OR p.time >= r.time_from)
+  AND (r.time_to IS NULL OR p.time < r.time_to) AND (NOT p.associable OR p.report_type LIKE '%[%')"""
+
+
+@pytest.mark.parametrize("window_s", [(None, None), (20.0, None), (None, 41.0), (10.2, 60.7), (90.0, None)])
+def test_left_out_counts_follow_the_run_s_window(stored, tmp_path, window_s):
+    """The summary's left-out counts are those of the plots in the run's window [time_from, time_to)
+    (run 99 beside the fixture's run 1, which another test may have added)."""
+    import shutil
+    db = tmp_path / "window.duckdb"
+    shutil.copy(stored[0], db)
+    bounds = [None if s is None else (T0 + dt.timedelta(seconds=s)).replace(tzinfo=None) for s in window_s]
+    con = connect(db)
+    try:
+        con.execute("INSERT INTO runs (run_id, started_at, finished_at, status, n_iterations, converged, "
+                    "n_fragments_used, n_plots, settings_json, time_from, time_to) "
+                    "VALUES (99, now(), now(), 'success', 1, true, 1, 40, '{}', ?, ?)", bounds)
+        expected = con.execute(_LEFT_OUT_ONE_SCAN, [99]).fetchall()[0]
+    finally:
+        con.close()
+    text = results.bias_summary(db, 99)
+    kinds = [f"{n} {what}" for n, what in zip(expected, ("test-target", "simulated-target", "field-monitor",
+                                                         "non-associable (no Mode S address)")) if n]
+    if kinds:
+        assert f"left out of fragments: {', '.join(kinds)} plots\n" in text
+    else:
+        assert "left out of fragments" not in text
+    if window_s == (None, None):
+        assert expected == (40, 40, 40, 10)
+    if window_s == (10.2, 60.7):
+        assert 0 < expected[0] < 40 and 0 < expected[3] < 10      # a window that cuts every kind
+    if window_s == (90.0, None):
+        assert expected == (0, 0, 0, 0)
