@@ -347,23 +347,26 @@ def insert_result_tables(con: duckdb.DuckDBPyConnection, tables: dict[str, pa.Ta
     """Insert result tables built by :func:`result_tables` (the caller holds the transaction).
 
     ``threads``: DuckDB threads for the tables of at least ``ROW_GROUP_ROWS`` rows, the others
-    inserted on one; the connection is left at one thread.  None: every table on the
-    connection's own setting.  The stored rows and their order are the same either way
+    inserted on one; the connection's own setting is restored afterwards.  None: every table
+    on the connection's own setting.  The stored rows and their order are the same either way
     (DuckDB keeps the insertion order).
     """
-    for name, table in tables.items():
-        if name not in RESULT_TABLES:
-            raise ValueError(f"{name!r} is not a result table")
-        target, columns = STORED_AS.get(name, (name, ("*",)))
-        if threads is not None:
-            con.execute("SET threads = ?", [threads if table.num_rows >= ROW_GROUP_ROWS else 1])
-        con.register("result_rows", table)
-        try:
-            con.execute(f"INSERT INTO {target} BY NAME SELECT {', '.join(columns)} FROM result_rows")
-        finally:
-            con.unregister("result_rows")
-    if threads is not None:
-        con.execute("SET threads = 1")
+    previous = con.execute("SELECT current_setting('threads')").fetchall()[0][0] if threads is not None else None
+    try:
+        for name, table in tables.items():
+            if name not in RESULT_TABLES:
+                raise ValueError(f"{name!r} is not a result table")
+            target, columns = STORED_AS.get(name, (name, ("*",)))
+            if threads is not None:
+                con.execute("SET threads = ?", [threads if table.num_rows >= ROW_GROUP_ROWS else 1])
+            con.register("result_rows", table)
+            try:
+                con.execute(f"INSERT INTO {target} BY NAME SELECT {', '.join(columns)} FROM result_rows")
+            finally:
+                con.unregister("result_rows")
+    finally:
+        if previous is not None:
+            con.execute("SET threads = ?", [previous])
 
 
 def write_results(con: duckdb.DuckDBPyConnection, run_id: int, out: RunOutput) -> None:

@@ -129,7 +129,7 @@ def _pair_rows(run_id: int, n_rows: int, seed: int) -> pa.Table:
 def test_large_tables_inserted_on_threads_store_the_same_rows_in_the_same_order(tmp_path):
     """insert_result_tables(threads=2) writes a table of more than two row groups on two DuckDB threads:
     the stored rows, in storage order, are those of the table and of a one-thread insert, and the
-    connection is left at one thread."""
+    connection is left at its own setting (one thread)."""
     n_rows = 2 * results.ROW_GROUP_ROWS + 12_345
     table = _pair_rows(1, n_rows, seed=3)
     stored = {}
@@ -172,3 +172,19 @@ def test_a_failed_final_write_of_large_tables_stores_nothing(tmp_path):
     run_mod.finish_run(db, run_id, "success", tables={"alignment_pair": big})
     assert _count(db, "alignment_pair_data") == big.num_rows
     assert _count(db, "runs WHERE status = 'success'") == 1
+
+
+def test_threaded_insert_restores_the_connections_thread_setting(tmp_path):
+    """insert_result_tables(threads=...) leaves a connection of three threads at three, also when an
+    insert fails."""
+    con = connect(tmp_path / "store.duckdb", config={"threads": 3})
+    try:
+        con.execute("BEGIN TRANSACTION")
+        results.insert_result_tables(con, {"alignment_pair": _pair_rows(1, 1_000, seed=7)}, threads=2)
+        assert con.execute("SELECT current_setting('threads')").fetchall()[0][0] == 3
+        with pytest.raises(ValueError):
+            results.insert_result_tables(con, {"not_a_result": _pair_rows(1, 10, seed=8)}, threads=2)
+        assert con.execute("SELECT current_setting('threads')").fetchall()[0][0] == 3
+        con.execute("ROLLBACK")
+    finally:
+        con.close()
